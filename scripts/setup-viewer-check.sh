@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Installs what the real-client check needs: the rerun Python SDK (which ships the viewer
+# binary) in a project-local venv, and software Vulkan so the viewer can render headless.
+# Idempotent; safe to run on every CI run.
+set -euo pipefail
+here=$(cd "$(dirname "$0")/.." && pwd)
+venv="$here/.venv"
+pkgs=(xvfb mesa-vulkan-drivers libvulkan1 libgl1-mesa-dri libegl1 libxkbcommon-x11-0 xauth)
+missing=()
+for p in "${pkgs[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
+if ((${#missing[@]})); then
+  echo "setup: installing ${missing[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq
+  apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+fi
+if [[ ! -x "$venv/bin/python" ]]; then
+  python3 -m venv "$venv"
+fi
+if ! "$venv/bin/python" -c 'import rerun, sys; sys.exit(0 if rerun.__version__ == "0.36.3" else 1)' 2>/dev/null; then
+  echo "setup: installing rerun-sdk 0.36.3 into $venv"
+  "$venv/bin/pip" install -q "rerun-sdk[datafusion]==0.36.3" numpy pillow
+fi
+"$venv/bin/rerun" analytics disable >/dev/null 2>&1 || true
+echo "setup: viewer check ready ($("$venv/bin/python" -c 'import rerun; print("rerun-sdk", rerun.__version__)'))"

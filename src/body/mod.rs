@@ -1,0 +1,1 @@
+//! The MakeHuman body: asset, shaping, skinning, motion (DESIGN §8).

@@ -1,0 +1,76 @@
+//! Command-line interface. Each subcommand lives in its own file with its clap `Args` and a
+//! `run` function; this file only dispatches.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+mod basis;
+mod body;
+mod densify;
+mod info;
+mod synth;
+
+/// deformstream: track a deformable human template through Kinect-style RGB-D recordings
+/// and stream registration and dense correspondence to the rerun viewer.
+#[derive(Parser, Debug)]
+#[command(name = "deformstream", version, about, long_about = None)]
+struct Cli {
+    /// More log output (-v: debug, -vv: trace).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    /// Only warnings and errors.
+    #[arg(short, long, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Print a recording's format, frame count, resolution, duration, intrinsics and depth statistics.
+    Info(info::InfoArgs),
+    /// Build the project's body asset from the MakeHuman data.
+    Body(body::BodyArgs),
+    /// Render synthetic recordings (or training shapes) with ground truth from a virtual Kinect.
+    Synth(synth::SynthArgs),
+    /// Inspect the deformation basis (nodes, supports, conditioning).
+    Basis(basis::BasisArgs),
+    /// Sparse-to-dense: deform the template to a target cloud from a few keypoint pairs.
+    Densify(densify::DensifyArgs),
+}
+
+/// Parses the command line, sets up logging, runs the subcommand and maps errors to exit codes.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_logging(cli.verbose, cli.quiet);
+    let result = match cli.command {
+        Command::Info(a) => info::run(a),
+        Command::Body(a) => body::run(a),
+        Command::Synth(a) => synth::run(a),
+        Command::Basis(a) => basis::run(a),
+        Command::Densify(a) => densify::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn init_logging(verbose: u8, quiet: bool) {
+    let level = match (quiet, verbose) {
+        (true, _) => "warn",
+        (false, 0) => "info",
+        (false, 1) => "debug",
+        _ => "trace",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("deformstream={level},warn")));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
+}

@@ -1,0 +1,6 @@
+//! The `deformstream` command: parses arguments and calls the library.
+mod cli;
+
+fn main() -> std::process::ExitCode {
+    cli::main()
+}

@@ -1,0 +1,1 @@
+//! preprocess stage (DESIGN §1).

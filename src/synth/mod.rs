@@ -1,0 +1,1 @@
+//! Synthetic recordings with ground truth from a virtual Kinect (DESIGN §8).

@@ -1,0 +1,1 @@
+//! viz stage (DESIGN §1).

@@ -1,0 +1,236 @@
+//! Connected components on the pixel grid with a depth-discontinuity threshold.
+//!
+//! Two 4-neighbours are connected when both are active and their depths differ by less
+//! than `depth_jump_m + depth_jump_per_m2·z²`. Classic two-pass labelling: the first pass
+//! gives each pixel the label of its left or upper neighbour and records label
+//! equivalences in a union-find over labels (far fewer than pixels); the second pass
+//! resolves every pixel to its final cluster and accumulates the cluster's statistics.
+//! O(pixels), no per-pixel allocation, all buffers kept across frames.
+
+use super::config::ClusterConfig;
+use super::person::{Axes, ClusterStats};
+use glam::Vec3;
+
+/// Label of an inactive pixel.
+pub const NONE: u32 = u32::MAX;
+
+/// Reusable state of the grid labelling.
+#[derive(Clone, Debug, Default)]
+pub struct GridComponents {
+    /// Per pixel: provisional label after pass 1, final cluster index after pass 2.
+    labels: Vec<u32>,
+    /// Union-find forest over provisional labels; a root is its own parent and every
+    /// parent is smaller than its child.
+    parent: Vec<u32>,
+    /// Provisional label → cluster index.
+    resolved: Vec<u32>,
+    /// Per cluster statistics, indexed by cluster.
+    pub clusters: Vec<ClusterStats>,
+}
+
+#[inline]
+fn find(parent: &mut [u32], mut x: u32) -> u32 {
+    while parent[x as usize] != x {
+        let p = parent[x as usize];
+        // Path halving keeps later finds short.
+        parent[x as usize] = parent[p as usize];
+        x = p;
+    }
+    x
+}
+
+#[inline]
+fn union(parent: &mut [u32], a: u32, b: u32) -> u32 {
+    let ra = find(parent, a);
+    let rb = find(parent, b);
+    let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+    parent[hi as usize] = lo;
+    lo
+}
+
+impl GridComponents {
+    /// Labels the active pixels (z > 0) of a `width × height` grid. `points` and `z` are
+    /// the per-pixel buffers of [`fill_grid`](super::backproject::fill_grid); cluster
+    /// extents are measured in `axes`.
+    pub fn label(
+        &mut self,
+        points: &[Vec3],
+        z: &[f32],
+        width: usize,
+        height: usize,
+        cfg: &ClusterConfig,
+        axes: &Axes,
+    ) {
+        let n = (width * height).min(z.len()).min(points.len());
+        self.labels.clear();
+        self.labels.resize(n, NONE);
+        self.parent.clear();
+        self.clusters.clear();
+        if width == 0 {
+            return;
+        }
+        let (jump, jump2) = (cfg.depth_jump_m, cfg.depth_jump_per_m2);
+        let labels = &mut self.labels;
+        let parent = &mut self.parent;
+        for v in 0..n / width {
+            let row = v * width;
+            for u in 0..width {
+                let i = row + u;
+                let zi = z[i];
+                if zi <= 0.0 {
+                    continue;
+                }
+                let thr = jump + jump2 * zi * zi;
+                let left = if u > 0 && (z[i - 1] - zi).abs() < thr {
+                    labels[i - 1]
+                } else {
+                    NONE
+                };
+                let up = if v > 0 && (z[i - width] - zi).abs() < thr {
+                    labels[i - width]
+                } else {
+                    NONE
+                };
+                // Inactive neighbours have z = 0 and fail the test unless zi < thr, in which
+                // case their label is NONE anyway.
+                labels[i] = match (left, up) {
+                    (NONE, NONE) => {
+                        let l = parent.len() as u32;
+                        parent.push(l);
+                        l
+                    }
+                    (l, NONE) | (NONE, l) => l,
+                    (l, t) if l == t => l,
+                    (l, t) => {
+                        union(parent, l, t);
+                        l
+                    }
+                };
+            }
+        }
+
+        // Resolve provisional labels to dense cluster indices in first-seen order.
+        self.resolved.clear();
+        self.resolved.resize(self.parent.len(), NONE);
+        let mut next = 0u32;
+        for l in 0..self.parent.len() {
+            let root = find(&mut self.parent, l as u32) as usize;
+            if root == l {
+                self.resolved[l] = next;
+                next += 1;
+            } else {
+                // root < l, already resolved.
+                self.resolved[l] = self.resolved[root];
+            }
+        }
+        self.clusters.resize(next as usize, ClusterStats::default());
+        for i in 0..n {
+            let l = self.labels[i];
+            if l == NONE {
+                continue;
+            }
+            let c = self.resolved[l as usize];
+            self.labels[i] = c;
+            let p = points[i];
+            self.clusters[c as usize].add(p, axes.coords(p));
+        }
+    }
+
+    /// Appends the pixel indices of `cluster` to `out` (cleared first), in scan order.
+    pub fn members(&self, cluster: usize, out: &mut Vec<u32>) {
+        out.clear();
+        let c = cluster as u32;
+        out.extend(
+            self.labels
+                .iter()
+                .enumerate()
+                .filter(|(_, &l)| l == c)
+                .map(|(i, _)| i as u32),
+        );
+    }
+
+    /// Cluster index of every pixel (`NONE` for inactive ones), valid after [`label`](Self::label).
+    pub fn labels(&self) -> &[u32] {
+        &self.labels
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Grid with two rectangles at different depths that touch in the image.
+    fn two_blobs(w: usize, h: usize) -> (Vec<Vec3>, Vec<f32>) {
+        let mut z = vec![0.0f32; w * h];
+        for v in 2..18 {
+            for u in 2..10 {
+                z[v * w + u] = 1.5;
+            }
+            // Touches the first blob at u = 10 but is 0.8 m deeper: a separate object.
+            for u in 10..30 {
+                z[v * w + u] = 2.3;
+            }
+        }
+        let pts = z
+            .iter()
+            .enumerate()
+            .map(|(i, &d)| {
+                if d > 0.0 {
+                    Vec3::new((i % w) as f32 * 0.01, (i / w) as f32 * 0.01, d)
+                } else {
+                    Vec3::ZERO
+                }
+            })
+            .collect();
+        (pts, z)
+    }
+
+    #[test]
+    fn depth_jump_separates_touching_blobs() {
+        let (w, h) = (32, 20);
+        let (pts, z) = two_blobs(w, h);
+        let mut cc = GridComponents::default();
+        cc.label(
+            &pts,
+            &z,
+            w,
+            h,
+            &ClusterConfig::default(),
+            &Axes::from_up(Vec3::NEG_Y),
+        );
+        let mut sizes: Vec<usize> = cc.clusters.iter().map(|c| c.count).collect();
+        sizes.sort();
+        assert_eq!(sizes, vec![16 * 8, 16 * 20]);
+        let mut members = Vec::new();
+        let big = cc.clusters.iter().position(|c| c.count == 320).unwrap();
+        cc.members(big, &mut members);
+        assert_eq!(members.len(), 320);
+        assert!(members.iter().all(|&i| z[i as usize] == 2.3));
+    }
+
+    #[test]
+    fn u_shape_merges_into_one_cluster() {
+        // A "U": two arms joined only at the bottom row, which pass 1 sees last.
+        let (w, h) = (12, 10);
+        let mut z = vec![0.0f32; w * h];
+        for v in 0..10 {
+            z[v * w + 1] = 1.0;
+            z[v * w + 10] = 1.0;
+        }
+        for u in 1..11 {
+            z[9 * w + u] = 1.0;
+        }
+        let pts: Vec<Vec3> = z.iter().map(|&d| Vec3::new(0.0, 0.0, d)).collect();
+        let mut cc = GridComponents::default();
+        cc.label(
+            &pts,
+            &z,
+            w,
+            h,
+            &ClusterConfig::default(),
+            &Axes::from_up(Vec3::NEG_Y),
+        );
+        assert_eq!(cc.clusters.len(), 1);
+        assert_eq!(cc.clusters[0].count, 10 + 10 + 8);
+    }
+}

@@ -1,0 +1,221 @@
+//! Choosing the person among the connected clusters of a frame.
+//!
+//! A cluster is *plausible* when it is big enough and its extents fit a person: along the
+//! up axis (floor normal, else the camera's up guess) between `min_height_m` and
+//! `max_height_m`, horizontally at most `max_width_m` in both directions. Walls, corridors
+//! and long furniture fail the width test; small clutter fails the size or height test.
+//! Among the plausible clusters the one whose centroid is within `track_gate_m` of the
+//! previous frame's person (the nearest such) wins, so a second, larger person walking
+//! into view does not steal the track; without a previous person, the largest wins.
+
+use super::config::ClusterConfig;
+use glam::{DVec3, Vec3};
+
+/// Orthonormal measuring frame: `up`, and two horizontal axes (`right` follows the camera's
+/// x axis, `forward` completes the frame).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Axes {
+    /// Horizontal, along the camera's x axis as far as possible.
+    pub right: Vec3,
+    /// Up (unit).
+    pub up: Vec3,
+    /// Horizontal, roughly along the viewing direction.
+    pub forward: Vec3,
+}
+
+impl Axes {
+    /// Frame for a given up direction (need not be unit length).
+    pub fn from_up(up: Vec3) -> Axes {
+        let up = up.normalize_or(Vec3::NEG_Y);
+        let mut right = Vec3::X - up * up.x;
+        if right.length_squared() < 1e-6 {
+            right = Vec3::Z - up * up.z;
+        }
+        let right = right.normalize();
+        let forward = right.cross(up);
+        Axes { right, up, forward }
+    }
+
+    /// Coordinates of `p` in this frame: (right, up, forward).
+    #[inline]
+    pub fn coords(&self, p: Vec3) -> Vec3 {
+        Vec3::new(self.right.dot(p), self.up.dot(p), self.forward.dot(p))
+    }
+}
+
+/// Running size, centroid and extents of one cluster.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ClusterStats {
+    /// Points (pixels) in the cluster.
+    pub count: usize,
+    sum: DVec3,
+    /// Minimum of the points' [`Axes::coords`].
+    pub lo: Vec3,
+    /// Maximum of the points' [`Axes::coords`].
+    pub hi: Vec3,
+}
+
+impl Default for ClusterStats {
+    fn default() -> Self {
+        Self {
+            count: 0,
+            sum: DVec3::ZERO,
+            lo: Vec3::splat(f32::INFINITY),
+            hi: Vec3::splat(f32::NEG_INFINITY),
+        }
+    }
+}
+
+impl ClusterStats {
+    /// Adds point `p` whose measuring-frame coordinates are `q`.
+    #[inline]
+    pub fn add(&mut self, p: Vec3, q: Vec3) {
+        self.count += 1;
+        self.sum += p.as_dvec3();
+        self.lo = self.lo.min(q);
+        self.hi = self.hi.max(q);
+    }
+
+    /// Mean position, camera frame.
+    pub fn centroid(&self) -> Vec3 {
+        if self.count == 0 {
+            return Vec3::ZERO;
+        }
+        (self.sum / self.count as f64).as_vec3()
+    }
+
+    /// Extents (right, up, forward), metres.
+    pub fn extent(&self) -> Vec3 {
+        (self.hi - self.lo).max(Vec3::ZERO)
+    }
+
+    /// Whether the size and extents fit a person.
+    pub fn plausible(&self, cfg: &ClusterConfig) -> bool {
+        let e = self.extent();
+        self.count >= cfg.min_points.max(1)
+            && e.y >= cfg.min_height_m
+            && e.y <= cfg.max_height_m
+            && e.x <= cfg.max_width_m
+            && e.z <= cfg.max_width_m
+    }
+}
+
+/// Outcome of [`choose`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Choice {
+    /// Index of the chosen cluster.
+    pub chosen: Option<usize>,
+    /// Clusters with at least `min_points` points.
+    pub candidates: usize,
+    /// Of those, the ones whose extents fit a person.
+    pub plausible: usize,
+}
+
+/// Picks the person cluster (see the module documentation).
+pub fn choose(clusters: &[ClusterStats], cfg: &ClusterConfig, previous: Option<Vec3>) -> Choice {
+    let mut choice = Choice::default();
+    let mut largest: Option<(usize, usize)> = None;
+    let mut nearest: Option<(f32, usize)> = None;
+    for (i, c) in clusters.iter().enumerate() {
+        if c.count < cfg.min_points.max(1) {
+            continue;
+        }
+        choice.candidates += 1;
+        if !c.plausible(cfg) {
+            continue;
+        }
+        choice.plausible += 1;
+        if largest.is_none_or(|(n, _)| c.count > n) {
+            largest = Some((c.count, i));
+        }
+        if let Some(prev) = previous {
+            let d = c.centroid().distance(prev);
+            if d <= cfg.track_gate_m && nearest.is_none_or(|(best, _)| d < best) {
+                nearest = Some((d, i));
+            }
+        }
+    }
+    choice.chosen = nearest.map(|(_, i)| i).or(largest.map(|(_, i)| i));
+    choice
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn blob(centre: Vec3, half: Vec3, n: usize, axes: &Axes) -> ClusterStats {
+        let mut s = ClusterStats::default();
+        let side = (n as f32).sqrt().ceil() as usize;
+        for k in 0..n {
+            let (a, b) = (
+                (k % side) as f32 / side as f32,
+                (k / side) as f32 / side as f32,
+            );
+            let p = centre + Vec3::new((a * 2.0 - 1.0) * half.x, (b * 2.0 - 1.0) * half.y, 0.0);
+            s.add(p, axes.coords(p));
+        }
+        s
+    }
+
+    #[test]
+    fn largest_plausible_wins_without_history() {
+        let axes = Axes::from_up(Vec3::NEG_Y);
+        let cfg = ClusterConfig::default();
+        let small = blob(
+            Vec3::new(-0.8, 0.0, 2.0),
+            Vec3::new(0.2, 0.5, 0.0),
+            2000,
+            &axes,
+        );
+        let big = blob(
+            Vec3::new(0.8, 0.0, 2.5),
+            Vec3::new(0.3, 0.8, 0.0),
+            5000,
+            &axes,
+        );
+        let wall = blob(
+            Vec3::new(0.0, 0.0, 4.0),
+            Vec3::new(2.0, 1.0, 0.0),
+            20000,
+            &axes,
+        );
+        let c = choose(&[small, big, wall], &cfg, None);
+        assert_eq!(c.chosen, Some(1));
+        assert_eq!(c.candidates, 3);
+        assert_eq!(c.plausible, 2, "the 4 m wide wall is not a person");
+    }
+
+    #[test]
+    fn previous_person_beats_larger_newcomer() {
+        let axes = Axes::from_up(Vec3::NEG_Y);
+        let cfg = ClusterConfig::default();
+        let tracked = blob(
+            Vec3::new(-0.8, 0.0, 2.0),
+            Vec3::new(0.2, 0.5, 0.0),
+            2000,
+            &axes,
+        );
+        let newcomer = blob(
+            Vec3::new(0.8, 0.0, 1.5),
+            Vec3::new(0.3, 0.8, 0.0),
+            8000,
+            &axes,
+        );
+        let prev = Some(Vec3::new(-0.7, 0.05, 2.1));
+        assert_eq!(choose(&[tracked, newcomer], &cfg, prev).chosen, Some(0));
+        // Far from both: back to the largest.
+        let far = Some(Vec3::new(5.0, 0.0, 5.0));
+        assert_eq!(choose(&[tracked, newcomer], &cfg, far).chosen, Some(1));
+    }
+
+    #[test]
+    fn axes_are_orthonormal_for_tilted_up() {
+        let a = Axes::from_up(Vec3::new(0.1, -0.85, -0.5));
+        for (u, v) in [(a.right, a.up), (a.up, a.forward), (a.right, a.forward)] {
+            assert!(u.dot(v).abs() < 1e-5);
+        }
+        for v in [a.right, a.up, a.forward] {
+            assert!((v.length() - 1.0).abs() < 1e-5);
+        }
+    }
+}

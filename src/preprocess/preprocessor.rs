@@ -1,0 +1,515 @@
+//! The per-frame preprocess stage: back-project → floor → person → downsample → normals.
+
+use super::backproject::{
+    fill_grid, ray_tables, sample_grid, CloudSource, DepthSource, PixelSource,
+};
+use super::cell_clusters::CellClusters;
+use super::components::GridComponents;
+use super::config::PreprocessConfig;
+use super::downsample::{DownsampleInput, DownsampleOutput, VoxelDownsampler};
+use super::error::PreprocessError;
+use super::floor::FloorTracker;
+use super::normals::{GridView, KnnNormals};
+use super::person::{choose, Axes};
+use super::plane::Plane;
+use super::scan::{EmptyReason, Scan};
+use crate::camera::{CameraConfig, Intrinsics};
+use crate::frame::{Frame, FrameData, PointCloud, RgbImage};
+use glam::Vec3;
+use std::time::Instant;
+
+/// Turns frames into [`Scan`]s. Owns every per-pixel buffer, so steady-state processing
+/// allocates only the returned scan, and carries the state that makes consecutive frames
+/// cheaper and steadier: the floor plane, the previous person's centroid and voxel size.
+pub struct Preprocessor {
+    cfg: PreprocessConfig,
+    floor: FloorTracker,
+    previous_person: Option<Vec3>,
+    rays: Option<(Intrinsics, Vec<f32>, Vec<f32>)>,
+    sample: Vec<Vec3>,
+    grid_points: Vec<Vec3>,
+    grid_z: Vec<f32>,
+    components: GridComponents,
+    cells: CellClusters,
+    members: Vec<u32>,
+    downsampler: VoxelDownsampler,
+    source: Vec<u32>,
+    cloud_points: Vec<Vec3>,
+    cloud_colors: Vec<[u8; 3]>,
+    member_points: Vec<Vec3>,
+    knn: KnnNormals,
+}
+
+/// Milliseconds since `t`.
+fn ms(t: Instant) -> f32 {
+    t.elapsed().as_secs_f32() * 1e3
+}
+
+impl Preprocessor {
+    /// A preprocessor with no history.
+    pub fn new(cfg: PreprocessConfig) -> Self {
+        Self {
+            cfg,
+            floor: FloorTracker::default(),
+            previous_person: None,
+            rays: None,
+            sample: Vec::new(),
+            grid_points: Vec::new(),
+            grid_z: Vec::new(),
+            components: GridComponents::default(),
+            cells: CellClusters::default(),
+            members: Vec::new(),
+            downsampler: VoxelDownsampler::default(),
+            source: Vec::new(),
+            cloud_points: Vec::new(),
+            cloud_colors: Vec::new(),
+            member_points: Vec::new(),
+            knn: KnnNormals::default(),
+        }
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &PreprocessConfig {
+        &self.cfg
+    }
+
+    /// The floor plane currently tracked (kept across frames where the floor was hidden).
+    pub fn tracked_floor(&self) -> Option<Plane> {
+        self.floor.plane()
+    }
+
+    /// Forgets the history (floor, previous person, voxel size), e.g. after a seek or when
+    /// the tracker downstream lost the person.
+    pub fn reset(&mut self) {
+        self.floor.reset();
+        self.previous_person = None;
+        self.downsampler.reset();
+    }
+
+    /// Preprocesses one frame into a new [`Scan`].
+    pub fn process(&mut self, frame: &Frame) -> Result<Scan, PreprocessError> {
+        let mut scan = Scan::default();
+        self.process_into(frame, &mut scan)?;
+        Ok(scan)
+    }
+
+    /// Preprocesses one frame into `scan`, reusing its allocations. An empty frame or a
+    /// frame without a person is not an error: `scan` is then empty and
+    /// `scan.stats.empty_reason` says why.
+    pub fn process_into(&mut self, frame: &Frame, scan: &mut Scan) -> Result<(), PreprocessError> {
+        let t0 = Instant::now();
+        self.cfg.validate()?;
+        scan.clear();
+        match &frame.data {
+            FrameData::Rgbd { depth, rgb } => {
+                let (w, h) = (depth.width as usize, depth.height as usize);
+                check_len(frame, "depth", depth.data.len(), w * h)?;
+                check_camera(frame, &frame.camera, depth.width, depth.height)?;
+                let colors = rgb
+                    .as_ref()
+                    .map(|rgb| rgb_pixels(frame, rgb, depth.width, depth.height))
+                    .transpose()?;
+                let intr = frame.camera.intrinsics;
+                if self.rays.as_ref().is_none_or(|(i, _, _)| *i != intr) {
+                    let (mut rx, mut ry) = (Vec::new(), Vec::new());
+                    ray_tables(&intr, &mut rx, &mut ry);
+                    self.rays = Some((intr, rx, ry));
+                }
+                // Taken out for the call so `self` stays borrowable; put back below.
+                let Some((ri, rx, ry)) = self.rays.take() else {
+                    return Ok(());
+                };
+                let src = DepthSource {
+                    depth: &depth.data,
+                    metres_per_unit: 1.0 / frame.camera.depth_scale_per_metre,
+                    ray_x: &rx,
+                    ray_y: &ry,
+                };
+                self.process_grid(&src, w, h, colors, &intr, scan);
+                self.rays = Some((ri, rx, ry));
+            }
+            FrameData::Cloud(cloud) => {
+                if let Some(c) = &cloud.colors {
+                    check_len(frame, "cloud colours", c.len(), cloud.points.len())?;
+                }
+                match cloud.organised {
+                    Some((w, h)) => {
+                        check_len(
+                            frame,
+                            "organised cloud",
+                            cloud.points.len(),
+                            w as usize * h as usize,
+                        )?;
+                        let src = CloudSource {
+                            points: &cloud.points,
+                        };
+                        let intr = frame.camera.intrinsics;
+                        self.process_grid(
+                            &src,
+                            w as usize,
+                            h as usize,
+                            cloud.colors.as_deref(),
+                            &intr,
+                            scan,
+                        );
+                    }
+                    None => self.process_cloud(cloud, scan),
+                }
+            }
+        }
+        scan.stats.output_points = scan.points.len();
+        if !scan.points.is_empty() {
+            self.previous_person = scan.centroid();
+        }
+        scan.stats.times.total_ms = ms(t0);
+        Ok(())
+    }
+
+    /// Organised input: depth image or image-shaped cloud.
+    fn process_grid<S: PixelSource>(
+        &mut self,
+        src: &S,
+        w: usize,
+        h: usize,
+        colors: Option<&[[u8; 3]]>,
+        intr: &Intrinsics,
+        scan: &mut Scan,
+    ) {
+        let cfg = &self.cfg;
+        let range = (cfg.min_depth_m, cfg.max_depth_m);
+        let stats = &mut scan.stats;
+        stats.input = w * h;
+
+        let t = Instant::now();
+        let per_sample = sample_grid(
+            src,
+            w,
+            h,
+            cfg.floor.sample_stride_px as usize,
+            range,
+            &mut self.sample,
+        );
+        let (floor, status) = self.floor.update(&self.sample, per_sample, &cfg.floor);
+        scan.floor = floor;
+        stats.floor_status = status;
+        stats.times.floor_ms = ms(t);
+
+        let t = Instant::now();
+        let counts = fill_grid(
+            src,
+            w,
+            h,
+            range,
+            floor.map(|p| (p, cfg.floor.clearance_m)),
+            &mut self.grid_points,
+            &mut self.grid_z,
+        );
+        stats.valid = counts.valid;
+        stats.in_range = counts.in_range;
+        stats.floor_points = counts.floor;
+        stats.times.backproject_ms = ms(t);
+        if let Some(reason) = empty_reason(counts.valid, counts.in_range, counts.active()) {
+            stats.empty_reason = Some(reason);
+            return;
+        }
+
+        let t = Instant::now();
+        let axes = Axes::from_up(floor.map_or(Vec3::from_array(cfg.floor.up_hint), |p| p.normal));
+        self.components
+            .label(&self.grid_points, &self.grid_z, w, h, &cfg.cluster, &axes);
+        let choice = choose(
+            &self.components.clusters,
+            &cfg.cluster,
+            self.previous_person,
+        );
+        stats.clusters = choice.candidates;
+        stats.plausible_clusters = choice.plausible;
+        let Some(person) = choice.chosen else {
+            stats.empty_reason = Some(EmptyReason::NoPerson);
+            stats.times.segment_ms = ms(t);
+            return;
+        };
+        self.components.members(person, &mut self.members);
+        stats.person_points = self.members.len();
+        stats.times.segment_ms = ms(t);
+
+        let t = Instant::now();
+        // Pixel footprint at depth z is (z/fx)·(z/fy) m² for a surface facing the camera.
+        let inv_f2 = if intr.fx > 0.0 && intr.fy > 0.0 {
+            1.0 / (intr.fx * intr.fy)
+        } else {
+            0.0
+        };
+        let area: f32 = self
+            .members
+            .iter()
+            .map(|&i| self.grid_z[i as usize].powi(2))
+            .sum::<f32>()
+            * inv_f2;
+        let mut out_colors = colors.map(|_| scan.colors.take().unwrap_or_default());
+        let ds = self.downsampler.run(
+            &DownsampleInput {
+                points: &self.grid_points,
+                members: &self.members,
+                colors,
+                area_hint_m2: area,
+            },
+            cfg.target_points,
+            cfg.target_tolerance,
+            DownsampleOutput {
+                points: &mut scan.points,
+                colors: out_colors.as_mut(),
+                source: &mut self.source,
+            },
+        );
+        scan.colors = out_colors;
+        scan.pixels.clear();
+        scan.pixels.extend_from_slice(&self.source);
+        stats.voxel_m = ds.voxel_m;
+        stats.voxel_passes = ds.passes;
+        stats.times.downsample_ms = ms(t);
+
+        if cfg.normals {
+            let t = Instant::now();
+            let view = GridView {
+                points: &self.grid_points,
+                width: w,
+                height: h,
+                jump_m: cfg.cluster.depth_jump_m,
+                jump_per_m2: cfg.cluster.depth_jump_per_m2,
+            };
+            let mut fallbacks = 0;
+            scan.normals.clear();
+            scan.normals
+                .extend(scan.pixels.iter().zip(&scan.points).map(|(&px, &p)| {
+                    view.normal_at(px as usize, cfg.normal_radius_px)
+                        .unwrap_or_else(|| {
+                            fallbacks += 1;
+                            super::normals::facing_camera(p)
+                        })
+                }));
+            stats.normal_fallbacks = fallbacks;
+            stats.times.normals_ms = ms(t);
+        }
+    }
+
+    /// Unorganised cloud: no pixel grid, so clusters come from a cell grid and normals from
+    /// nearest neighbours.
+    fn process_cloud(&mut self, cloud: &PointCloud, scan: &mut Scan) {
+        let cfg = &self.cfg;
+        let stats = &mut scan.stats;
+        stats.input = cloud.points.len();
+
+        let t = Instant::now();
+        self.cloud_points.clear();
+        self.cloud_colors.clear();
+        let mut valid = 0;
+        for (i, &p) in cloud.points.iter().enumerate() {
+            if !p.is_finite() || p.z <= 0.0 {
+                continue;
+            }
+            valid += 1;
+            if p.z >= cfg.min_depth_m && p.z <= cfg.max_depth_m {
+                self.cloud_points.push(p);
+                if let Some(c) = cloud.colors.as_ref().and_then(|c| c.get(i)) {
+                    self.cloud_colors.push(*c);
+                }
+            }
+        }
+        let has_colors =
+            cloud.colors.is_some() && self.cloud_colors.len() == self.cloud_points.len();
+        stats.valid = valid;
+        stats.in_range = self.cloud_points.len();
+        stats.times.backproject_ms = ms(t);
+
+        let t = Instant::now();
+        let n = self.cloud_points.len();
+        let step = n.div_ceil(cfg.floor.sample_points.max(1)).max(1);
+        self.sample.clear();
+        self.sample
+            .extend(self.cloud_points.iter().step_by(step).copied());
+        let (floor, status) = self.floor.update(&self.sample, step as f32, &cfg.floor);
+        scan.floor = floor;
+        stats.floor_status = status;
+        if let Some(plane) = floor {
+            let clearance = cfg.floor.clearance_m;
+            let mut k = 0;
+            for i in 0..n {
+                let p = self.cloud_points[i];
+                if plane.signed_distance(p) >= clearance {
+                    self.cloud_points[k] = p;
+                    if has_colors {
+                        self.cloud_colors[k] = self.cloud_colors[i];
+                    }
+                    k += 1;
+                }
+            }
+            stats.floor_points = n - k;
+            self.cloud_points.truncate(k);
+            if has_colors {
+                self.cloud_colors.truncate(k);
+            }
+        }
+        stats.times.floor_ms = ms(t);
+        if let Some(reason) = empty_reason(valid, n, self.cloud_points.len()) {
+            stats.empty_reason = Some(reason);
+            return;
+        }
+
+        let t = Instant::now();
+        let axes = Axes::from_up(floor.map_or(Vec3::from_array(cfg.floor.up_hint), |p| p.normal));
+        self.cells.label(&self.cloud_points, &cfg.cluster, &axes);
+        let choice = choose(&self.cells.clusters, &cfg.cluster, self.previous_person);
+        stats.clusters = choice.candidates;
+        stats.plausible_clusters = choice.plausible;
+        let Some(person) = choice.chosen else {
+            stats.empty_reason = Some(EmptyReason::NoPerson);
+            stats.times.segment_ms = ms(t);
+            return;
+        };
+        let extent = self.cells.clusters[person].extent();
+        self.cells.members(person, &mut self.members);
+        stats.person_points = self.members.len();
+        stats.times.segment_ms = ms(t);
+
+        let t = Instant::now();
+        // Rough visible area of a person-sized blob: its two largest extents.
+        let mut e = extent.to_array();
+        e.sort_by(|a, b| b.total_cmp(a));
+        let colors = has_colors.then_some(&self.cloud_colors[..]);
+        let mut out_colors = colors.map(|_| scan.colors.take().unwrap_or_default());
+        let ds = self.downsampler.run(
+            &DownsampleInput {
+                points: &self.cloud_points,
+                members: &self.members,
+                colors,
+                area_hint_m2: e[0] * e[1],
+            },
+            cfg.target_points,
+            cfg.target_tolerance,
+            DownsampleOutput {
+                points: &mut scan.points,
+                colors: out_colors.as_mut(),
+                source: &mut self.source,
+            },
+        );
+        scan.colors = out_colors;
+        scan.pixels.clear();
+        scan.pixels.resize(scan.points.len(), u32::MAX);
+        stats.voxel_m = ds.voxel_m;
+        stats.voxel_passes = ds.passes;
+        stats.times.downsample_ms = ms(t);
+
+        if cfg.normals {
+            let t = Instant::now();
+            self.member_points.clear();
+            self.member_points
+                .extend(self.members.iter().map(|&i| self.cloud_points[i as usize]));
+            stats.normal_fallbacks = self.knn.compute(
+                &self.member_points,
+                &scan.points,
+                cfg.normal_neighbours,
+                &mut scan.normals,
+            );
+            stats.times.normals_ms = ms(t);
+        }
+    }
+}
+
+fn empty_reason(valid: usize, in_range: usize, active: usize) -> Option<EmptyReason> {
+    if valid == 0 {
+        Some(EmptyReason::NoValidPoints)
+    } else if in_range == 0 {
+        Some(EmptyReason::NothingInRange)
+    } else if active == 0 {
+        Some(EmptyReason::OnlyFloor)
+    } else {
+        None
+    }
+}
+
+fn check_len(
+    frame: &Frame,
+    what: &'static str,
+    got: usize,
+    expected: usize,
+) -> Result<(), PreprocessError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(PreprocessError::BufferSize {
+            index: frame.index,
+            name: frame.name.clone(),
+            what,
+            got,
+            expected,
+        })
+    }
+}
+
+fn check_camera(
+    frame: &Frame,
+    cam: &CameraConfig,
+    width: u32,
+    height: u32,
+) -> Result<(), PreprocessError> {
+    let i = &cam.intrinsics;
+    let why = if !(i.fx.is_finite() && i.fy.is_finite() && i.fx > 0.0 && i.fy > 0.0) {
+        Some(format!(
+            "focal lengths must be positive, got fx = {}, fy = {}",
+            i.fx, i.fy
+        ))
+    } else if !(i.cx.is_finite() && i.cy.is_finite()) {
+        Some(format!(
+            "principal point must be finite, got ({}, {})",
+            i.cx, i.cy
+        ))
+    } else if !(cam.depth_scale_per_metre.is_finite() && cam.depth_scale_per_metre > 0.0) {
+        Some(format!(
+            "depth_scale_per_metre must be positive, got {}",
+            cam.depth_scale_per_metre
+        ))
+    } else if i.width != width || i.height != height {
+        Some(format!(
+            "intrinsics are for {}×{} images, the depth image is {width}×{height}",
+            i.width, i.height
+        ))
+    } else {
+        None
+    };
+    match why {
+        None => Ok(()),
+        Some(why) => Err(PreprocessError::Camera {
+            index: frame.index,
+            name: frame.name.clone(),
+            camera: cam.name.clone(),
+            why,
+        }),
+    }
+}
+
+/// The colour image as one `[r, g, b]` per pixel, checked against the depth size.
+fn rgb_pixels<'a>(
+    frame: &Frame,
+    rgb: &'a RgbImage,
+    width: u32,
+    height: u32,
+) -> Result<&'a [[u8; 3]], PreprocessError> {
+    if rgb.width != width || rgb.height != height {
+        return Err(PreprocessError::RgbSizeMismatch {
+            index: frame.index,
+            name: frame.name.clone(),
+            width,
+            height,
+            rgb_width: rgb.width,
+            rgb_height: rgb.height,
+        });
+    }
+    check_len(
+        frame,
+        "rgb bytes",
+        rgb.data.len(),
+        width as usize * height as usize * 3,
+    )?;
+    Ok(bytemuck::cast_slice(&rgb.data))
+}

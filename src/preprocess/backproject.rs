@@ -205,7 +205,7 @@ mod tests {
         );
         let expected = intr.backproject(50.0, 100.0, 1.5);
         assert!((pts[100 * w + 50] - expected).length() < 1e-6);
-        assert_eq!(z[100 * w + 50], 1.5);
+        assert!((z[100 * w + 50] - 1.5).abs() < 1e-6);
         // y = (479 − 239.5)/525 m ≈ 0.456 m below the optical centre, within 3 cm of the
         // floor 0.47 m down: removed.
         assert_eq!(z[479 * w + 639], 0.0);

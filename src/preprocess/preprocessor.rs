@@ -513,3 +513,213 @@ fn rgb_pixels<'a>(
     )?;
     Ok(bytemuck::cast_slice(&rgb.data))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::DepthImage;
+
+    const W: u32 = 640;
+    const H: u32 = 480;
+
+    /// A depth frame (mm) with upright boxes `(u0, u1, v0, v1, depth_mm)` over no background.
+    fn frame_with(boxes: &[(u32, u32, u32, u32, u16)], rgb: Option<RgbImage>) -> Frame {
+        let mut data = vec![0u16; (W * H) as usize];
+        for &(u0, u1, v0, v1, d) in boxes {
+            for v in v0..v1 {
+                for u in u0..u1 {
+                    // A slight bulge so the surface is not a perfect plane.
+                    let bulge = (((u - u0) as f32 / (u1 - u0) as f32 - 0.5).powi(2) * 80.0) as u16;
+                    data[(v * W + u) as usize] = d + bulge;
+                }
+            }
+        }
+        Frame {
+            index: 3,
+            timestamp: 0.1,
+            name: "synthetic.png".into(),
+            camera: CameraConfig::kinect_v1_mm(),
+            data: FrameData::Rgbd {
+                depth: DepthImage {
+                    width: W,
+                    height: H,
+                    data,
+                },
+                rgb,
+            },
+        }
+    }
+
+    #[test]
+    fn picks_larger_blob_then_keeps_tracking_it() {
+        let mut pre = Preprocessor::new(PreprocessConfig::default());
+        // Left "person" 120×300 px at 2 m (0.46 × 1.14 m), right one 80×200 px at 2.5 m.
+        let scan = pre
+            .process(&frame_with(
+                &[(100, 220, 100, 400, 2000), (450, 530, 150, 350, 2500)],
+                None,
+            ))
+            .unwrap();
+        assert_eq!(scan.stats.plausible_clusters, 2);
+        let c = scan.centroid().unwrap();
+        assert!(c.x < 0.0, "larger (left) blob chosen, centroid {c}");
+        let n = scan.len() as f32;
+        assert!((n / 3000.0 - 1.0).abs() <= 0.1, "{n} points");
+        // Next frame the right blob grows larger than the left; the track stays left.
+        let scan = pre
+            .process(&frame_with(
+                &[(105, 225, 100, 400, 2000), (400, 600, 60, 440, 2400)],
+                None,
+            ))
+            .unwrap();
+        assert!(scan.centroid().unwrap().x < 0.0, "tracked blob kept");
+        // A fresh preprocessor takes the larger one.
+        let mut fresh = Preprocessor::new(PreprocessConfig::default());
+        let scan = fresh
+            .process(&frame_with(
+                &[(105, 225, 100, 400, 2000), (400, 600, 60, 440, 2400)],
+                None,
+            ))
+            .unwrap();
+        assert!(scan.centroid().unwrap().x > 0.0);
+    }
+
+    #[test]
+    fn colours_come_from_the_rgb_image() {
+        let mut rgb = vec![0u8; (W * H * 3) as usize];
+        for px in rgb.chunks_exact_mut(3) {
+            px.copy_from_slice(&[10, 200, 30]);
+        }
+        let frame = frame_with(
+            &[(100, 220, 100, 400, 2000)],
+            Some(RgbImage {
+                width: W,
+                height: H,
+                data: rgb,
+            }),
+        );
+        let scan = Preprocessor::new(PreprocessConfig::default())
+            .process(&frame)
+            .unwrap();
+        let colors = scan.colors.as_ref().expect("colours");
+        assert_eq!(colors.len(), scan.len());
+        assert!(colors.iter().all(|c| *c == [10, 200, 30]));
+        assert_eq!(scan.normals.len(), scan.len());
+        for ((&p, &n), &px) in scan.points.iter().zip(&scan.normals).zip(&scan.pixels) {
+            assert!(n.dot(p) < 0.0);
+            let (u, v) = (px % W, px / W);
+            assert!((100..220).contains(&u) && (100..400).contains(&v));
+        }
+    }
+
+    #[test]
+    fn empty_and_out_of_range_frames_are_empty_scans() {
+        let mut pre = Preprocessor::new(PreprocessConfig::default());
+        let scan = pre.process(&frame_with(&[], None)).unwrap();
+        assert!(scan.is_empty());
+        assert_eq!(scan.stats.empty_reason, Some(EmptyReason::NoValidPoints));
+        let scan = pre
+            .process(&frame_with(&[(100, 220, 100, 400, 6000)], None))
+            .unwrap();
+        assert_eq!(scan.stats.empty_reason, Some(EmptyReason::NothingInRange));
+        // Too small to be a person.
+        let scan = pre
+            .process(&frame_with(&[(100, 110, 100, 110, 2000)], None))
+            .unwrap();
+        assert_eq!(scan.stats.empty_reason, Some(EmptyReason::NoPerson));
+    }
+
+    #[test]
+    fn inconsistent_input_is_an_error() {
+        let mut pre = Preprocessor::new(PreprocessConfig::default());
+        let small_rgb = RgbImage {
+            width: 320,
+            height: 240,
+            data: vec![0; 320 * 240 * 3],
+        };
+        let err = pre
+            .process(&frame_with(&[(100, 220, 100, 400, 2000)], Some(small_rgb)))
+            .unwrap_err();
+        assert!(
+            matches!(err, PreprocessError::RgbSizeMismatch { .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("synthetic.png"), "{err}");
+
+        let mut frame = frame_with(&[], None);
+        if let FrameData::Rgbd { depth, .. } = &mut frame.data {
+            depth.data.truncate(1000);
+        }
+        assert!(matches!(
+            pre.process(&frame).unwrap_err(),
+            PreprocessError::BufferSize { what: "depth", .. }
+        ));
+
+        let mut frame = frame_with(&[], None);
+        frame.camera.intrinsics.width = 512;
+        assert!(matches!(
+            pre.process(&frame).unwrap_err(),
+            PreprocessError::Camera { .. }
+        ));
+
+        let cloud = Frame {
+            data: FrameData::Cloud(PointCloud {
+                points: vec![Vec3::Z; 4],
+                colors: Some(vec![[0; 3]; 3]),
+                organised: None,
+            }),
+            ..frame_with(&[], None)
+        };
+        assert!(matches!(
+            pre.process(&cloud).unwrap_err(),
+            PreprocessError::BufferSize {
+                what: "cloud colours",
+                ..
+            }
+        ));
+    }
+
+    #[test]
+    fn unorganised_cloud_segments_and_gets_normals() {
+        // Two vertical sheets: a person-sized one at 2 m and a smaller one 1 m to the right.
+        let mut points = Vec::new();
+        for i in 0..120 {
+            for j in 0..300 {
+                let x = -0.3 + i as f32 * 0.005;
+                points.push(Vec3::new(x, -0.8 + j as f32 * 0.005, 2.0 + x * x));
+            }
+        }
+        for i in 0..40 {
+            for j in 0..100 {
+                points.push(Vec3::new(1.0 + i as f32 * 0.005, j as f32 * 0.005, 2.2));
+            }
+        }
+        points.push(Vec3::NAN);
+        let frame = Frame {
+            data: FrameData::Cloud(PointCloud {
+                points,
+                colors: None,
+                organised: None,
+            }),
+            ..frame_with(&[], None)
+        };
+        let scan = Preprocessor::new(PreprocessConfig::default())
+            .process(&frame)
+            .unwrap();
+        assert_eq!(scan.stats.valid, 120 * 300 + 40 * 100);
+        assert_eq!(scan.stats.person_points, 120 * 300);
+        assert!(
+            (scan.len() as f32 / 3000.0 - 1.0).abs() <= 0.1,
+            "{}",
+            scan.len()
+        );
+        assert!(scan.pixels.iter().all(|&p| p == u32::MAX));
+        assert!(scan.colors.is_none());
+        for (&p, &n) in scan.points.iter().zip(&scan.normals) {
+            assert!(p.x < 0.35);
+            // Surface z = 2 + x²: normal ∝ (2x, 0, −1) toward the camera.
+            let expected = Vec3::new(2.0 * p.x, 0.0, -1.0).normalize();
+            assert!(n.dot(expected) > 0.97, "{n} vs {expected} at {p}");
+        }
+    }
+}

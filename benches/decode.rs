@@ -1,0 +1,80 @@
+//! Depth-frame decoding, the first stage of the per-frame hot path (target: decode +
+//! preprocess of a 640×480 frame ≤ 5 ms median on one core; this bench measures decode).
+//!
+//! Uses a real Kinect frame from `../shared/data/kinect` when present (Redwood depth and a
+//! Skeltrack frame), and always a synthetic 640×480 frame written by our own encoder, so
+//! the bench runs in a fresh clone too.
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use deformstream::frame::DepthImage;
+use deformstream::io::png_depth::{self, DepthPngReader};
+use deformstream::source;
+use std::hint::black_box;
+use std::path::{Path, PathBuf};
+
+fn synthetic_frame(dir: &Path) -> PathBuf {
+    // A smooth body-like blob over a zero background, roughly what a segmented Kinect frame
+    // compresses like.
+    let (w, h) = (640u32, 480u32);
+    let data = (0..w * h)
+        .map(|i| {
+            let (u, v) = ((i % w) as f32, (i / w) as f32);
+            let r2 = ((u - 320.0) / 140.0).powi(2) + ((v - 240.0) / 200.0).powi(2);
+            if r2 < 1.0 {
+                (1300.0 + 200.0 * r2 + (u * 0.37).sin() * 8.0) as u16
+            } else {
+                0
+            }
+        })
+        .collect();
+    let p = dir.join("synthetic.png");
+    png_depth::write_depth_png(&p, &DepthImage { width: w, height: h, data }).expect("write synthetic frame");
+    p
+}
+
+fn bench_decode(c: &mut Criterion) {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let mut inputs = vec![("synthetic_640x480", synthetic_frame(tmp.path()))];
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kinect");
+    for (name, rel) in [
+        ("redwood_640x480", "open3d-rgbd/RGBD/depth/00000.png"),
+        ("skeltrack_640x480", "skeltrack/depth-data-1028894671.png"),
+    ] {
+        let p = data.join(rel);
+        if p.is_file() {
+            inputs.push((name, p));
+        } else {
+            eprintln!("skipping {name}: {} is absent", p.display());
+        }
+    }
+
+    let mut group = c.benchmark_group("decode_depth_png");
+    group.throughput(Throughput::Elements(640 * 480));
+    for (name, path) in &inputs {
+        // Steady state of the pipeline's decode thread: file and output buffers reused.
+        let mut reader = DepthPngReader::new();
+        let mut out = DepthImage { width: 0, height: 0, data: Vec::new() };
+        group.bench_function(format!("{name}/reused_buffers"), |b| {
+            b.iter(|| reader.read_into(black_box(path), &mut out).expect("decode"))
+        });
+        // What `source::decode` does per frame (fresh output image, owned by the Frame).
+        let rec = source::open(path, None).expect("open");
+        group.bench_function(format!("{name}/source_decode"), |b| {
+            b.iter(|| source::decode(black_box(&rec.frames[0]), &rec).expect("decode"))
+        });
+    }
+    group.finish();
+
+    let pcd = data.join("pcl-people/five_people.pcd");
+    if pcd.is_file() {
+        let mut group = c.benchmark_group("decode_pcd");
+        group.throughput(Throughput::Elements(640 * 480));
+        group.bench_function("five_people_binary_compressed", |b| {
+            b.iter(|| deformstream::io::pcd::read_pcd(black_box(&pcd)).expect("pcd"))
+        });
+        group.finish();
+    }
+}
+
+criterion_group!(benches, bench_decode);
+criterion_main!(benches);

@@ -1,2 +1,239 @@
-//! Configuration: camera presets and pipeline parameters, read from TOML under `config/`;
-//! command-line flags override the file.
+//! Configuration: camera presets (`config/cameras/*.toml`, embedded in the binary so they work
+//! from any directory) and pipeline parameters (`config/default.toml` documents every key).
+//! Precedence, lowest first: built-in defaults < `--config FILE` < command-line flags.
+
+use crate::camera::CameraConfig;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The configuration of `deformstream run` (`--config FILE`; `config/default.toml` lists
+/// every key with its default).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunConfig {
+    /// Camera preset name or camera TOML path; unset = the recording's own camera.
+    pub camera: Option<String>,
+    /// Threading and pacing.
+    pub pipeline: PipelineConfig,
+    /// Back-projection, floor removal, segmentation, downsampling, normals.
+    pub preprocess: crate::preprocess::PreprocessConfig,
+    /// What is logged to the viewer.
+    pub viewer: ViewerConfig,
+}
+
+/// Threading and pacing of the pipeline.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// Frames each inter-stage channel holds (replay blocks when full: lossless).
+    pub channel_capacity: usize,
+    /// Pace frames by their timestamps.
+    pub realtime: bool,
+    /// A bad frame stops the run.
+    pub strict: bool,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            channel_capacity: 4,
+            realtime: false,
+            strict: false,
+        }
+    }
+}
+
+/// What is logged to the viewer.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ViewerConfig {
+    /// Log the depth image every frame.
+    pub depth_image: bool,
+    /// Log the colour image every frame.
+    pub rgb_image: bool,
+    /// Radius of the scan points, metres.
+    pub point_radius_m: f32,
+}
+
+impl Default for ViewerConfig {
+    fn default() -> Self {
+        Self {
+            depth_image: true,
+            rgb_image: true,
+            point_radius_m: 0.004,
+        }
+    }
+}
+
+/// Camera presets shipped with the crate: `(name, TOML text)`.
+pub const CAMERA_PRESETS: &[(&str, &str)] = &[
+    (
+        "kinect-v1",
+        include_str!("../config/cameras/kinect-v1.toml"),
+    ),
+    ("tum", include_str!("../config/cameras/tum.toml")),
+    (
+        "kinect-v2",
+        include_str!("../config/cameras/kinect-v2.toml"),
+    ),
+    (
+        "azure-nfov-unbinned",
+        include_str!("../config/cameras/azure-nfov-unbinned.toml"),
+    ),
+    (
+        "azure-nfov-binned",
+        include_str!("../config/cameras/azure-nfov-binned.toml"),
+    ),
+];
+
+/// Errors reading configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The offending path.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The TOML did not parse or had unexpected keys/values.
+    #[error("{what}: {message}")]
+    Toml {
+        /// The file or preset name.
+        what: String,
+        /// The parser's message (with line and column).
+        message: String,
+    },
+    /// A camera was named that is neither a preset nor a file.
+    #[error("unknown camera '{0}': not a preset ({presets}) and no such file", presets = preset_names().join(", "))]
+    UnknownCamera(String),
+    /// A value is out of its valid range.
+    #[error("{what}: {message}")]
+    Invalid {
+        /// The key or file.
+        what: String,
+        /// What was expected.
+        message: String,
+    },
+}
+
+/// Names of the shipped camera presets.
+pub fn preset_names() -> Vec<&'static str> {
+    CAMERA_PRESETS.iter().map(|(n, _)| *n).collect()
+}
+
+/// Parses camera TOML text (`name`, `width`, `height`, `fx`, `fy`, `cx`, `cy`,
+/// `depth_scale_per_metre`) and checks it is physically sensible.
+pub fn parse_camera(text: &str, what: &str) -> Result<CameraConfig, ConfigError> {
+    let mut cam: CameraConfig = toml::from_str(text).map_err(|e| ConfigError::Toml {
+        what: what.to_string(),
+        message: e.to_string(),
+    })?;
+    if cam.name.is_empty() {
+        cam.name = what.to_string();
+    }
+    validate_camera(&cam, what)?;
+    Ok(cam)
+}
+
+/// Checks a camera model for values that would make back-projection meaningless.
+pub fn validate_camera(cam: &CameraConfig, what: &str) -> Result<(), ConfigError> {
+    let k = &cam.intrinsics;
+    let bad = |message: String| ConfigError::Invalid {
+        what: what.to_string(),
+        message,
+    };
+    if k.width == 0 || k.height == 0 || k.width > 16384 || k.height > 16384 {
+        return Err(bad(format!(
+            "expected a resolution of 1..=16384 pixels a side, got {}x{}",
+            k.width, k.height
+        )));
+    }
+    for (name, v) in [("fx", k.fx), ("fy", k.fy)] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(bad(format!("expected {name} > 0 pixels, got {v}")));
+        }
+    }
+    for (name, v) in [("cx", k.cx), ("cy", k.cy)] {
+        if !v.is_finite() {
+            return Err(bad(format!("expected a finite {name}, got {v}")));
+        }
+    }
+    if !(cam.depth_scale_per_metre.is_finite() && cam.depth_scale_per_metre > 0.0) {
+        return Err(bad(format!(
+            "expected depth_scale_per_metre > 0, got {}",
+            cam.depth_scale_per_metre
+        )));
+    }
+    Ok(())
+}
+
+/// Resolves `--camera`: a preset name, or a path to a camera TOML file.
+pub fn resolve_camera(spec: &str) -> Result<CameraConfig, ConfigError> {
+    if let Some((name, text)) = CAMERA_PRESETS.iter().find(|(n, _)| *n == spec) {
+        return parse_camera(text, name);
+    }
+    let path = Path::new(spec);
+    if path.is_file() {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        return parse_camera(&text, &path.display().to_string());
+    }
+    Err(ConfigError::UnknownCamera(spec.to_string()))
+}
+
+/// Reads a TOML configuration file into `T` (unknown keys are errors, so typos are caught).
+pub fn load_toml<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    toml::from_str(&text).map_err(|e| ConfigError::Toml {
+        what: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+/// Serialises a configuration back to TOML (for `--print-config` and run summaries).
+pub fn to_toml<T: Serialize>(value: &T) -> String {
+    toml::to_string_pretty(value).unwrap_or_else(|e| format!("# could not serialise: {e}\n"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_parses_and_is_valid() {
+        for (name, text) in CAMERA_PRESETS {
+            let cam = parse_camera(text, name).unwrap();
+            assert_eq!(&cam.name, name);
+        }
+        let tum = resolve_camera("tum").unwrap();
+        assert_eq!(tum.depth_scale_per_metre, 5000.0);
+        assert_eq!(tum.intrinsics, crate::Intrinsics::KINECT_V1);
+        let v2 = resolve_camera("kinect-v2").unwrap();
+        assert_eq!((v2.intrinsics.width, v2.intrinsics.height), (512, 424));
+    }
+
+    #[test]
+    fn bad_cameras_are_refused_with_reasons() {
+        let e = resolve_camera("no-such-camera").unwrap_err().to_string();
+        assert!(
+            e.contains("no-such-camera") && e.contains("kinect-v1"),
+            "{e}"
+        );
+        let e = parse_camera("width = 640\nheight = 480\nfx = -1.0\nfy = 525.0\ncx = 1.0\ncy = 1.0\ndepth_scale_per_metre = 1000.0", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("fx > 0"), "{e}");
+        let e = parse_camera("width = 640", "y.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("y.toml"), "{e}");
+    }
+}

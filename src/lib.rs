@@ -14,6 +14,7 @@ pub mod deform;
 pub mod frame;
 pub mod geom;
 pub mod io;
+pub mod live;
 pub mod pipeline;
 pub mod preprocess;
 pub mod source;

@@ -8,6 +8,9 @@ mod basis;
 mod body;
 mod densify;
 mod info;
+mod progress;
+mod run;
+mod send;
 mod synth;
 
 /// deformstream: track a deformable human template through Kinect-style RGB-D recordings
@@ -27,6 +30,10 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Replay a recording (or listen for live frames) through the pipeline into the rerun viewer.
+    Run(run::RunArgs),
+    /// Stream a recording to a live node over TCP, paced like the sensor.
+    Send(send::SendArgs),
     /// Print a recording's format, frame count, resolution, duration, intrinsics and depth statistics.
     Info(info::InfoArgs),
     /// Build the project's body asset from the MakeHuman data.
@@ -44,6 +51,8 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging(cli.verbose, cli.quiet);
     let result = match cli.command {
+        Command::Run(a) => run::run(a),
+        Command::Send(a) => send::run(a),
         Command::Info(a) => info::run(a),
         Command::Body(a) => body::run(a),
         Command::Synth(a) => synth::run(a),
@@ -66,8 +75,9 @@ fn init_logging(verbose: u8, quiet: bool) {
         (false, 1) => "debug",
         _ => "trace",
     };
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("deformstream={level},warn")));
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new(format!("deformstream={level},warn"))
+    });
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

@@ -1,1 +1,549 @@
-//! pipeline stage (DESIGN §1).
+//! The streaming pipeline (DESIGN §1): each stage on its own thread, joined by bounded
+//! crossbeam channels. Replay is lossless (back-pressure); per-stage timings travel with each
+//! frame; a frame that fails to decode or preprocess is a counted, logged skip (fatal with
+//! `strict`); a stop flag (Ctrl-C) ends the source and lets the stages drain, so sinks flush.
+//!
+//! ```text
+//! source ──▶ decode ──▶ preprocess ──▶ sink (calling thread)
+//! ```
+
+pub mod channel;
+pub mod stats;
+
+use crate::frame::Frame;
+use crate::preprocess::{PreprocessConfig, Preprocessor, Scan};
+use crate::source::{self, FrameRef, Recording};
+use crossbeam_channel::{bounded, Receiver, Sender};
+use serde::Serialize;
+use stats::{LatencyRecorder, LatencySummary};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// How a replay runs.
+#[derive(Clone, Debug)]
+pub struct PipelineOptions {
+    /// First frame of the recording to use.
+    pub start: usize,
+    /// Stop after this many frames in total (over all loops); `None` = whole recording.
+    pub max_frames: Option<usize>,
+    /// Start again at `start` after the last frame.
+    pub looping: bool,
+    /// Pace frames by their timestamps instead of as fast as possible.
+    pub realtime: bool,
+    /// A bad frame stops the run with an error instead of being skipped.
+    pub strict: bool,
+    /// Capacity of each inter-stage channel (frames).
+    pub channel_capacity: usize,
+    /// Preprocessing parameters.
+    pub preprocess: PreprocessConfig,
+}
+
+impl Default for PipelineOptions {
+    fn default() -> Self {
+        Self {
+            start: 0,
+            max_frames: None,
+            looping: false,
+            realtime: false,
+            strict: false,
+            channel_capacity: 4,
+            preprocess: PreprocessConfig::default(),
+        }
+    }
+}
+
+/// Milliseconds spent on one frame, per stage.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct StageTimings {
+    /// Reading + decoding the files.
+    pub decode_ms: f64,
+    /// Back-projection, floor removal, segmentation, downsampling, normals.
+    pub preprocess_ms: f64,
+    /// From leaving the source to reaching the sink (includes queueing).
+    pub end_to_end_ms: f64,
+}
+
+impl StageTimings {
+    fn ms_since(t: Instant) -> f64 {
+        t.elapsed().as_secs_f64() * 1e3
+    }
+}
+
+/// Everything the pipeline produced for one frame.
+pub struct FrameOutput {
+    /// Output sequence number (keeps increasing over loops): the `frame` timeline.
+    pub seq: u64,
+    /// Sensor time in seconds (shifted by whole recording lengths when looping).
+    pub sensor_time: f64,
+    /// The decoded frame.
+    pub frame: Frame,
+    /// The segmented, downsampled scan.
+    pub scan: Scan,
+    /// Per-stage timings.
+    pub timings: StageTimings,
+    /// When the source released this frame into the pipeline.
+    pub released: Instant,
+}
+
+/// A frame that was not processed, and why.
+#[derive(Clone, Debug, Serialize)]
+pub struct SkippedFrame {
+    /// Index in the recording.
+    pub index: usize,
+    /// The file.
+    pub name: String,
+    /// The error message.
+    pub reason: String,
+}
+
+/// Rolling numbers a sink may show while the run goes on.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LiveStats {
+    /// Frames per second over the last second of output.
+    pub fps: f64,
+    /// Frames skipped so far.
+    pub skipped: u64,
+    /// Frames whose scan held no person so far.
+    pub empty_scans: u64,
+}
+
+/// Receives the pipeline's output on the calling thread.
+pub trait FrameSink {
+    /// Called once per processed frame, in order.
+    fn frame(&mut self, out: &FrameOutput, live: &LiveStats);
+    /// Called once per skipped frame.
+    fn skipped(&mut self, _skip: &SkippedFrame) {}
+}
+
+/// A sink that ignores everything (benchmarks, `--viewer none`).
+pub struct NullSink;
+
+impl FrameSink for NullSink {
+    fn frame(&mut self, _out: &FrameOutput, _live: &LiveStats) {}
+}
+
+/// What a run did, for the closing summary and `--json`.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RunSummary {
+    /// Frames handed to the decoder.
+    pub frames_read: u64,
+    /// Frames that reached the sink.
+    pub frames_processed: u64,
+    /// Frames skipped because of errors.
+    pub frames_skipped: u64,
+    /// Live frames dropped because the pipeline was behind (drop-oldest).
+    pub frames_dropped: u64,
+    /// Processed frames with no person in the scan.
+    pub empty_scans: u64,
+    /// The first skipped frames (at most 50) with reasons.
+    pub skips: Vec<SkippedFrame>,
+    /// Whether the run was stopped early (Ctrl-C).
+    pub interrupted: bool,
+    /// Wall-clock duration, seconds.
+    pub wall_s: f64,
+    /// Processed frames per wall-clock second.
+    pub fps: f64,
+    /// Decode latency.
+    pub decode: LatencySummary,
+    /// Preprocess latency.
+    pub preprocess: LatencySummary,
+    /// Source-to-sink latency.
+    pub end_to_end: LatencySummary,
+    /// Mean number of scan points per processed frame.
+    pub mean_scan_points: f64,
+    /// Peak resident memory of the process, MiB (Linux; 0 elsewhere).
+    pub peak_rss_mib: f64,
+}
+
+/// Errors that end a run.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// `strict` was set and a frame failed.
+    #[error("frame {index} ({name}): {reason} (strict mode: stopping)")]
+    Strict {
+        /// Index in the recording.
+        index: usize,
+        /// The file.
+        name: String,
+        /// The error message.
+        reason: String,
+    },
+    /// The options select no frames.
+    #[error("{0}")]
+    NoFrames(String),
+    /// The live source failed (e.g. the port is taken).
+    #[error("live source: {0}")]
+    Live(String),
+    /// A stage thread panicked (a bug, reported rather than propagated).
+    #[error("the {0} stage stopped unexpectedly")]
+    StagePanicked(&'static str),
+}
+
+struct Job {
+    seq: u64,
+    sensor_time: f64,
+    frame: FrameRef,
+    sent: Instant,
+}
+
+struct Decoded {
+    job: Job,
+    frame: Frame,
+    decode_ms: f64,
+}
+
+enum Msg<T> {
+    Item(T),
+    Skipped(SkippedFrame),
+}
+
+/// What feeds the pipeline.
+pub enum Input<'a> {
+    /// Replay of a recording: lossless, back-pressure.
+    Recording(&'a Recording),
+    /// Live frames over TCP: the newest `queue` frames are kept, older ones dropped and counted.
+    Live {
+        /// Address to listen on, e.g. `0.0.0.0:7000`.
+        addr: String,
+        /// Frames the drop-oldest queue keeps.
+        queue: usize,
+        /// Called with the bound address once listening (useful with port 0).
+        on_bound: Box<dyn FnOnce(std::net::SocketAddr) + Send + 'a>,
+    },
+}
+
+/// Replays `recording` through decode and preprocess into `sink`. `stop` ends it early
+/// (set it from a Ctrl-C handler); the frames already in flight still reach the sink.
+pub fn run_recording(
+    recording: &Recording,
+    opts: &PipelineOptions,
+    sink: &mut dyn FrameSink,
+    stop: Arc<AtomicBool>,
+) -> Result<RunSummary, PipelineError> {
+    run(Input::Recording(recording), opts, sink, stop)
+}
+
+/// Runs the pipeline from any input into `sink` until the input ends or `stop` is set.
+pub fn run(
+    input: Input<'_>,
+    opts: &PipelineOptions,
+    sink: &mut dyn FrameSink,
+    stop: Arc<AtomicBool>,
+) -> Result<RunSummary, PipelineError> {
+    if let Input::Recording(recording) = &input {
+        if recording
+            .frames
+            .get(opts.start..)
+            .is_none_or(|f| f.is_empty())
+        {
+            return Err(PipelineError::NoFrames(format!(
+                "{}: --start {} leaves no frames (the recording has {})",
+                recording.root.display(),
+                opts.start,
+                recording.frames.len()
+            )));
+        }
+    }
+    let cap = opts.channel_capacity.max(1);
+    let (dec_tx, dec_rx) = bounded::<Msg<Decoded>>(cap);
+    let (out_tx, out_rx) = bounded::<Msg<FrameOutput>>(cap);
+    let started = Instant::now();
+    let dropped = Arc::new(std::sync::atomic::AtomicU64::new(0));
+
+    std::thread::scope(|s| {
+        let mut handles = Vec::new();
+        let spawn_err = |_| PipelineError::StagePanicked("spawn");
+        let read_count: Box<dyn FnOnce() -> Result<u64, PipelineError> + '_> = match input {
+            Input::Recording(recording) => {
+                let frames = &recording.frames[opts.start..];
+                let (job_tx, job_rx) = bounded::<Job>(cap);
+                let stop = &stop;
+                let source = std::thread::Builder::new()
+                    .name("source".into())
+                    .spawn_scoped(s, move || feed(frames, opts, job_tx, stop, started))
+                    .map_err(spawn_err)?;
+                handles.push((
+                    "decode",
+                    std::thread::Builder::new()
+                        .name("decode".into())
+                        .spawn_scoped(s, move || decode_stage(recording, job_rx, dec_tx))
+                        .map_err(spawn_err)?,
+                ));
+                Box::new(move || {
+                    source
+                        .join()
+                        .map_err(|_| PipelineError::StagePanicked("source"))
+                })
+            }
+            Input::Live {
+                addr,
+                queue,
+                on_bound,
+            } => {
+                let (q_tx, q_rx) = bounded::<Frame>(queue.max(1));
+                let q_tx = channel::DropOldestSender::new(q_tx, q_rx.clone());
+                let counter = q_tx.drop_counter();
+                let stop = &stop;
+                let max = opts.max_frames;
+                let net = std::thread::Builder::new()
+                    .name("live".into())
+                    .spawn_scoped(s, move || {
+                        crate::live::serve(&addr, q_tx, stop, max, on_bound)
+                    })
+                    .map_err(spawn_err)?;
+                handles.push((
+                    "live",
+                    std::thread::Builder::new()
+                        .name("live-queue".into())
+                        .spawn_scoped(s, move || {
+                            for (seq, frame) in (0u64..).zip(q_rx) {
+                                let job = Job {
+                                    seq,
+                                    sensor_time: frame.timestamp,
+                                    frame: FrameRef {
+                                        index: frame.index,
+                                        timestamp: frame.timestamp,
+                                        path: frame.name.clone().into(),
+                                        rgb_path: None,
+                                    },
+                                    sent: Instant::now(),
+                                };
+                                let d = Decoded {
+                                    job,
+                                    frame,
+                                    decode_ms: 0.0,
+                                };
+                                if dec_tx.send(Msg::Item(d)).is_err() {
+                                    break;
+                                }
+                            }
+                        })
+                        .map_err(spawn_err)?,
+                ));
+                let dropped = dropped.clone();
+                Box::new(move || {
+                    let r = net
+                        .join()
+                        .map_err(|_| PipelineError::StagePanicked("live"))?;
+                    dropped.store(counter.load(Ordering::Relaxed), Ordering::Relaxed);
+                    r.map_err(|e| PipelineError::Live(e.to_string()))
+                })
+            }
+        };
+        handles.push((
+            "preprocess",
+            std::thread::Builder::new()
+                .name("preprocess".into())
+                .spawn_scoped(s, || preprocess_stage(&opts.preprocess, dec_rx, out_tx))
+                .map_err(spawn_err)?,
+        ));
+        let summary = drain(out_rx, opts, sink, &stop, started);
+        let read = read_count();
+        for (name, h) in handles {
+            h.join().map_err(|_| PipelineError::StagePanicked(name))?;
+        }
+        let read = read?;
+        summary.map(|mut s| {
+            s.frames_read = read;
+            s.frames_dropped = dropped.load(Ordering::Relaxed);
+            s
+        })
+    })
+}
+
+/// The source stage: hands out frame references in order, paced or as fast as possible.
+fn feed(
+    frames: &[FrameRef],
+    opts: &PipelineOptions,
+    tx: Sender<Job>,
+    stop: &AtomicBool,
+    started: Instant,
+) -> u64 {
+    let t0 = frames[0].timestamp;
+    let last = frames[frames.len() - 1].timestamp;
+    // One loop lasts the recording's span plus one mean frame period.
+    let period = if frames.len() > 1 {
+        (last - t0) / (frames.len() - 1) as f64
+    } else {
+        1.0 / 30.0
+    };
+    let loop_len = (last - t0) + period;
+    let mut seq = 0u64;
+    let mut lap = 0u64;
+    'outer: loop {
+        for fr in frames {
+            if stop.load(Ordering::Relaxed) || opts.max_frames.is_some_and(|m| seq >= m as u64) {
+                break 'outer;
+            }
+            let rel = fr.timestamp - t0 + lap as f64 * loop_len;
+            if opts.realtime {
+                let due = started + Duration::from_secs_f64(rel.max(0.0));
+                // Sleep in short slices so Ctrl-C stays responsive on long gaps.
+                while let Some(wait) = due.checked_duration_since(Instant::now()) {
+                    if stop.load(Ordering::Relaxed) {
+                        break 'outer;
+                    }
+                    std::thread::sleep(wait.min(Duration::from_millis(50)));
+                }
+            }
+            let job = Job {
+                seq,
+                sensor_time: fr.timestamp + lap as f64 * loop_len,
+                frame: fr.clone(),
+                sent: Instant::now(),
+            };
+            if tx.send(job).is_err() {
+                break 'outer;
+            }
+            seq += 1;
+        }
+        if !opts.looping {
+            break;
+        }
+        lap += 1;
+    }
+    seq
+}
+
+fn decode_stage(recording: &Recording, rx: Receiver<Job>, tx: Sender<Msg<Decoded>>) {
+    for job in rx {
+        let t = Instant::now();
+        let msg = match source::decode(&job.frame, recording) {
+            Ok(mut frame) => {
+                frame.index = job.frame.index;
+                Msg::Item(Decoded {
+                    decode_ms: StageTimings::ms_since(t),
+                    job,
+                    frame,
+                })
+            }
+            Err(e) => Msg::Skipped(SkippedFrame {
+                index: job.frame.index,
+                name: job.frame.path.display().to_string(),
+                reason: e.to_string(),
+            }),
+        };
+        if tx.send(msg).is_err() {
+            break;
+        }
+    }
+}
+
+fn preprocess_stage(
+    cfg: &PreprocessConfig,
+    rx: Receiver<Msg<Decoded>>,
+    tx: Sender<Msg<FrameOutput>>,
+) {
+    let mut pre = Preprocessor::new(cfg.clone());
+    for msg in rx {
+        let out = match msg {
+            Msg::Skipped(s) => Msg::Skipped(s),
+            Msg::Item(d) => {
+                let t = Instant::now();
+                match pre.process(&d.frame) {
+                    Ok(scan) => Msg::Item(FrameOutput {
+                        seq: d.job.seq,
+                        sensor_time: d.job.sensor_time,
+                        timings: StageTimings {
+                            decode_ms: d.decode_ms,
+                            preprocess_ms: StageTimings::ms_since(t),
+                            end_to_end_ms: 0.0,
+                        },
+                        released: d.job.sent,
+                        frame: d.frame,
+                        scan,
+                    }),
+                    Err(e) => Msg::Skipped(SkippedFrame {
+                        index: d.frame.index,
+                        name: d.frame.name.clone(),
+                        reason: e.to_string(),
+                    }),
+                }
+            }
+        };
+        if tx.send(out).is_err() {
+            break;
+        }
+    }
+}
+
+/// The sink side, on the calling thread: hands frames to the sink, keeps the books.
+fn drain(
+    rx: Receiver<Msg<FrameOutput>>,
+    opts: &PipelineOptions,
+    sink: &mut dyn FrameSink,
+    stop: &AtomicBool,
+    started: Instant,
+) -> Result<RunSummary, PipelineError> {
+    let mut summary = RunSummary::default();
+    let (mut dec, mut pre, mut e2e) = (
+        LatencyRecorder::default(),
+        LatencyRecorder::default(),
+        LatencyRecorder::default(),
+    );
+    let mut live = LiveStats::default();
+    let mut recent: std::collections::VecDeque<Instant> = Default::default();
+    let mut points_total = 0u64;
+    let mut strict_error = None;
+    for msg in rx {
+        match msg {
+            Msg::Skipped(skip) => {
+                summary.frames_skipped += 1;
+                live.skipped += 1;
+                tracing::warn!(
+                    "skipped frame {} ({}): {}",
+                    skip.index,
+                    skip.name,
+                    skip.reason
+                );
+                sink.skipped(&skip);
+                if opts.strict && strict_error.is_none() {
+                    stop.store(true, Ordering::Relaxed);
+                    strict_error = Some(PipelineError::Strict {
+                        index: skip.index,
+                        name: skip.name.clone(),
+                        reason: skip.reason.clone(),
+                    });
+                }
+                if summary.skips.len() < 50 {
+                    summary.skips.push(skip);
+                }
+            }
+            Msg::Item(mut out) => {
+                let now = Instant::now();
+                out.timings.end_to_end_ms = StageTimings::ms_since(out.released);
+                recent.push_back(now);
+                while recent
+                    .front()
+                    .is_some_and(|t| now.duration_since(*t) > Duration::from_secs(1))
+                {
+                    recent.pop_front();
+                }
+                live.fps = recent.len() as f64;
+                if out.scan.points.is_empty() {
+                    summary.empty_scans += 1;
+                    live.empty_scans += 1;
+                }
+                summary.frames_processed += 1;
+                points_total += out.scan.points.len() as u64;
+                dec.push(out.timings.decode_ms);
+                pre.push(out.timings.preprocess_ms);
+                e2e.push(out.timings.end_to_end_ms);
+                sink.frame(&out, &live);
+            }
+        }
+    }
+    summary.interrupted = stop.load(Ordering::Relaxed) && strict_error.is_none();
+    summary.wall_s = started.elapsed().as_secs_f64();
+    summary.fps = summary.frames_processed as f64 / summary.wall_s.max(1e-9);
+    summary.decode = dec.summary();
+    summary.preprocess = pre.summary();
+    summary.end_to_end = e2e.summary();
+    summary.mean_scan_points = points_total as f64 / summary.frames_processed.max(1) as f64;
+    summary.peak_rss_mib = stats::peak_rss_mib();
+    match strict_error {
+        Some(e) => Err(e),
+        None => Ok(summary),
+    }
+}

@@ -1,1 +1,7 @@
-//! viz stage (DESIGN §1).
+//! Visualisation: the rerun sink (DESIGN §7). One recording per run, application id
+//! `deformstream`; timelines `frame` (output sequence) and `sensor_time` (the recording's clock).
+
+pub mod entities;
+pub mod rerun_sink;
+
+pub use rerun_sink::{RerunSink, ViewerTarget, VizError, VizOptions};

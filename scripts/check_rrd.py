@@ -1,0 +1,127 @@
+#!/usr/bin/env python3
+"""Real-client check of a deformstream .rrd file.
+
+1. Reads the file back with the rerun Python SDK (the same reader any user's notebook would
+   use) and checks the entity layout of DESIGN §7: static view coordinates and pinhole, and one
+   row per frame for the scan, depth image and metrics on the `frame` timeline.
+2. Renders it with the real viewer (headless, software Vulkan under Xvfb) and checks that the
+   screenshot shows the scan: enough strongly coloured pixels in the 3D view, not a blank or
+   welcome screen.
+
+Exit code 0 when every check passes; the failing check is printed otherwise.
+"""
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def fail(msg):
+    print(f"check_rrd: FAIL: {msg}")
+    sys.exit(1)
+
+
+def check_layout(path, frames, require):
+    import rerun as rr
+
+    reader = rr.experimental.RrdReader(str(path))
+    static, rows = set(), {}
+    for c in reader.stream().to_chunks():
+        if c.is_static:
+            static.add(c.entity_path)
+        elif "frame" in c.timeline_names:
+            rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
+    for e in ("/world", "/world/camera"):
+        if e not in static:
+            fail(f"{path}: expected static data at {e}, found static {sorted(static)}")
+    for e in require:
+        n = rows.get(e, 0)
+        if n != frames:
+            fail(f"{path}: expected {frames} rows at {e} on timeline 'frame', got {n} (all: {rows})")
+    df = reader.stream().collect().reader(index="frame", contents="/world/scan").to_pandas()
+    col = "/world/scan:Points3D:positions"
+    if col not in df.columns:
+        fail(f"{path}: no {col} column (columns: {list(df.columns)})")
+    sizes = [len(v) for v in df[col] if v is not None]
+    if len(sizes) != frames or min(sizes) < 100:
+        fail(f"{path}: expected {frames} scans of >= 100 points, got sizes {sizes}")
+    print(f"check_rrd: layout ok: {len(rows)} entities on 'frame', scan points per frame {min(sizes)}..{max(sizes)}")
+
+
+def free_display():
+    for n in range(90, 140):
+        if not Path(f"/tmp/.X11-unix/X{n}").exists() and not Path(f"/tmp/.X{n}-lock").exists():
+            return n
+    fail("no free X display number")
+
+
+def screenshot(path, out, rerun_bin):
+    n = free_display()
+    xvfb = subprocess.Popen(["Xvfb", f":{n}", "-screen", "0", "1280x720x24", "-nolisten", "tcp"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        for _ in range(50):
+            if Path(f"/tmp/.X11-unix/X{n}").exists():
+                break
+            time.sleep(0.1)
+        env = dict(os.environ, DISPLAY=f":{n}")
+        env.pop("WAYLAND_DISPLAY", None)
+        # The viewer writes the PNG and exits with code 102 by design: judge the file, not the code.
+        with tempfile.TemporaryFile() as log:
+            try:
+                subprocess.run([rerun_bin, str(path), "--screenshot-to", str(out), "--window-size", "1280x720"],
+                               env=env, stdout=log, stderr=log, timeout=120)
+            except subprocess.TimeoutExpired:
+                fail("the viewer did not write a screenshot within 120 s")
+            if not Path(out).is_file():
+                log.seek(0)
+                fail(f"the viewer wrote no screenshot; its output:\n{log.read().decode(errors='replace')[-3000:]}")
+    finally:
+        xvfb.terminate()
+        xvfb.wait()
+
+
+def check_screenshot(out, min_fraction):
+    import numpy as np
+    from PIL import Image
+
+    img = np.asarray(Image.open(out).convert("RGB")).astype(np.float32) / 255.0
+    h, w, _ = img.shape
+    # The 3D view is the central panel (left: sources/blueprint, right: selection, bottom: timeline).
+    view = img[int(0.08 * h):int(0.62 * h), int(0.17 * w):int(0.75 * w)]
+    mx, mn = view.max(axis=2), view.min(axis=2)
+    sat = (mx - mn) / np.maximum(mx, 1e-6)
+    coloured = (sat > 0.45) & (mx > 0.35)
+    frac = float(coloured.mean())
+    if view.std() < 0.02:
+        fail(f"{out}: the 3D view is blank (std {view.std():.4f})")
+    if frac < min_fraction:
+        fail(f"{out}: only {frac:.4%} of the 3D view is scan-coloured, expected >= {min_fraction:.2%}")
+    print(f"check_rrd: screenshot ok: {out} ({w}x{h}), {frac:.2%} of the 3D view shows coloured points")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("rrd", type=Path)
+    ap.add_argument("--frames", type=int, required=True, help="frames the replay logged")
+    ap.add_argument("--require", nargs="*", default=["/world/scan", "/world/camera/depth", "/metrics/fps"],
+                    help="entities that must have one row per frame")
+    ap.add_argument("--screenshot", type=Path, help="render with the real viewer into this PNG")
+    ap.add_argument("--min-coloured", type=float, default=0.005,
+                    help="minimum fraction of the 3D view covered by coloured points")
+    args = ap.parse_args()
+    if not args.rrd.is_file():
+        fail(f"{args.rrd}: no such file")
+    check_layout(args.rrd, args.frames, args.require)
+    if args.screenshot:
+        rerun_bin = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+        screenshot(args.rrd, args.screenshot, rerun_bin)
+        check_screenshot(args.screenshot, args.min_coloured)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,263 @@
+//! `deformstream run`: replay a recording through the pipeline into the rerun viewer.
+
+use anyhow::{bail, Context};
+use deformstream::config::{self, RunConfig};
+use deformstream::pipeline::{self, PipelineOptions, RunSummary};
+use deformstream::viz::{rerun_sink::find_viewer_binary, RerunSink, ViewerTarget, VizOptions};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// Arguments of `deformstream run`.
+#[derive(clap::Args, Debug)]
+#[command(after_help = "VIEWER MODES:\n  \
+    spawn              start a local viewer (`rerun` on PATH or in .venv) [default when found]\n  \
+    connect [URL]      stream to a running viewer (default rerun+http://127.0.0.1:9876/proxy)\n  \
+    serve              host the web viewer on --web-port (open the printed URL in a browser)\n  \
+    save [FILE.rrd]    write a recording file; open it later with `rerun FILE.rrd` [default otherwise]\n  \
+    none               no viewer (print the summary only)\n\n\
+EXAMPLES:\n  \
+    deformstream run                                  # the shipped default recording\n  \
+    deformstream run recordings/step-turn --realtime --loop\n  \
+    deformstream run ~/tum/rgbd_dataset_freiburg1_xyz --viewer save out.rrd --frames 100")]
+pub struct RunArgs {
+    /// Recording directory (TUM, Redwood, raw depth dumps, PLY/PCD frames), a single frame
+    /// file, or `tcp://HOST:PORT` to listen for live frames (see `deformstream send`).
+    /// Default: the shipped recording `recordings/arms`.
+    pub recording: Option<PathBuf>,
+    /// Where the rerun stream goes: spawn | connect [URL] | serve | save [FILE.rrd] | none.
+    #[arg(long, num_args = 1..=2, value_names = ["MODE", "ARG"])]
+    pub viewer: Vec<String>,
+    /// Pace frames by their timestamps (like a live sensor) instead of as fast as possible.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Start over at the end (stop with Ctrl-C or --frames).
+    #[arg(long = "loop")]
+    pub looping: bool,
+    /// Process at most N frames (over all loops).
+    #[arg(long, value_name = "N")]
+    pub frames: Option<usize>,
+    /// Skip the first N frames of the recording.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub start: usize,
+    /// Pipeline configuration file (TOML; see config/default.toml). Flags override it.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Camera: a preset (kinect-v1, tum, kinect-v2, azure-nfov-unbinned, azure-nfov-binned) or a
+    /// camera TOML file. Overrides the recording's own camera.toml.
+    #[arg(long, value_name = "NAME|FILE")]
+    pub camera: Option<String>,
+    /// Stop at the first bad frame instead of skipping it.
+    #[arg(long)]
+    pub strict: bool,
+    /// Port of the web viewer (with --viewer serve).
+    #[arg(long, default_value_t = 9090)]
+    pub web_port: u16,
+    /// Port of the gRPC server (with --viewer serve).
+    #[arg(long, default_value_t = 9876)]
+    pub grpc_port: u16,
+    /// Write the run summary as JSON to this file.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// Do not log depth and colour images (smaller .rrd files).
+    #[arg(long)]
+    pub no_images: bool,
+    /// Live input: frames the drop-oldest queue keeps before dropping the oldest.
+    #[arg(long, default_value_t = 2, value_name = "N")]
+    pub live_queue: usize,
+}
+
+/// The shipped default recording: next to the sources (works from a clone and from `cargo run`).
+pub fn default_recording() -> PathBuf {
+    let local = PathBuf::from("recordings/arms");
+    if local.is_dir() {
+        return local;
+    }
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("recordings/arms")
+}
+
+/// Parses `--viewer MODE [ARG]`; `None` means no viewer.
+fn viewer_target(
+    args: &RunArgs,
+    recording: &std::path::Path,
+) -> anyhow::Result<Option<ViewerTarget>> {
+    let default_rrd = || {
+        let stem = recording
+            .file_name()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "recording".into());
+        PathBuf::from(format!("{stem}.rrd"))
+    };
+    let mode = args.viewer.first().map(String::as_str);
+    let arg = args.viewer.get(1).cloned();
+    Ok(Some(match mode {
+        None => {
+            if find_viewer_binary().is_some() {
+                ViewerTarget::Spawn
+            } else {
+                let path = default_rrd();
+                eprintln!(
+                    "no `rerun` viewer found (install: pip install rerun-sdk==0.36.3); saving {} — open it with `rerun {}`",
+                    path.display(),
+                    path.display()
+                );
+                ViewerTarget::Save(path)
+            }
+        }
+        Some("spawn") => ViewerTarget::Spawn,
+        Some("connect") => ViewerTarget::Connect(
+            arg.unwrap_or_else(|| "rerun+http://127.0.0.1:9876/proxy".into()),
+        ),
+        Some("serve") => ViewerTarget::Serve {
+            web_port: args.web_port,
+            grpc_port: args.grpc_port,
+        },
+        Some("save") => ViewerTarget::Save(arg.map(PathBuf::from).unwrap_or_else(default_rrd)),
+        Some("none") => return Ok(None),
+        Some(other) => bail!(
+            "--viewer: unknown mode '{other}' (expected spawn, connect [URL], serve, save [FILE.rrd] or none)"
+        ),
+    }))
+}
+
+/// Runs `deformstream run`.
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    let recording_path = args.recording.clone().unwrap_or_else(default_recording);
+    let mut cfg: RunConfig = match &args.config {
+        Some(p) => config::load_toml(p)?,
+        None => RunConfig::default(),
+    };
+    if let Some(c) = &args.camera {
+        cfg.camera = Some(c.clone());
+    }
+    let camera = cfg
+        .camera
+        .as_deref()
+        .map(config::resolve_camera)
+        .transpose()?;
+    let live_addr = recording_path
+        .to_str()
+        .and_then(|s| s.strip_prefix("tcp://"))
+        .map(str::to_string);
+    let recording = match &live_addr {
+        Some(_) => None,
+        None => Some(open_recording(&recording_path, camera.as_ref())?),
+    };
+    let opts = PipelineOptions {
+        start: args.start,
+        max_frames: args.frames,
+        looping: args.looping,
+        realtime: args.realtime || cfg.pipeline.realtime,
+        strict: args.strict || cfg.pipeline.strict,
+        channel_capacity: cfg.pipeline.channel_capacity,
+        preprocess: cfg.preprocess.clone(),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        let _ = ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::Relaxed) {
+                eprintln!("second Ctrl-C: exiting now");
+                std::process::exit(130);
+            }
+            eprintln!(
+                "stopping: finishing the frames in flight and flushing (Ctrl-C again to quit now)"
+            );
+        });
+    }
+    let total = match (&recording, args.frames, args.looping) {
+        (_, Some(n), _) => n as u64,
+        (None, None, _) | (_, None, true) => 0,
+        (Some(r), None, false) => r.frames.len().saturating_sub(args.start) as u64,
+    };
+    let name = recording_path.display().to_string();
+    let viz = VizOptions {
+        depth_image: cfg.viewer.depth_image && !args.no_images,
+        rgb_image: cfg.viewer.rgb_image && !args.no_images,
+        point_radius_m: cfg.viewer.point_radius_m,
+    };
+    let target = viewer_target(&args, &recording_path)?;
+    let input = || match (&recording, &live_addr) {
+        (Some(r), _) => pipeline::Input::Recording(r),
+        (None, addr) => pipeline::Input::Live {
+            addr: addr.clone().unwrap_or_default(),
+            queue: args.live_queue,
+            on_bound: Box::new(|a| {
+                eprintln!("listening for live frames on {a} (send with `deformstream send RECORDING --to {a}`)")
+            }),
+        },
+    };
+    let summary = match &target {
+        Some(t) => {
+            let mut sink = super::progress::Progress::new(RerunSink::open(t, &name, viz)?, total);
+            let s = pipeline::run(input(), &opts, &mut sink, stop)?;
+            sink.finish();
+            s
+        }
+        None => {
+            let mut sink = super::progress::Progress::new(pipeline::NullSink, total);
+            let s = pipeline::run(input(), &opts, &mut sink, stop)?;
+            sink.finish();
+            s
+        }
+    };
+    print_summary(&summary);
+    if let Some(ViewerTarget::Save(p)) = &target {
+        eprintln!(
+            "saved {} — open it with `rerun {}`",
+            p.display(),
+            p.display()
+        );
+    }
+    if let Some(p) = &args.json {
+        std::fs::write(p, serde_json::to_string_pretty(&summary)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
+/// Opens a recording and logs what it is.
+pub fn open_recording(
+    path: &std::path::Path,
+    camera: Option<&deformstream::CameraConfig>,
+) -> anyhow::Result<deformstream::source::Recording> {
+    let recording = deformstream::source::open(path, camera)
+        .with_context(|| format!("opening recording {}", path.display()))?;
+    for w in &recording.warnings {
+        tracing::warn!("{w}");
+    }
+    tracing::info!(
+        "{}: {:?}, {} frames, {:.1} s, camera {}",
+        recording.root.display(),
+        recording.format,
+        recording.frames.len(),
+        recording.duration(),
+        recording.camera.name
+    );
+    Ok(recording)
+}
+
+fn print_summary(s: &RunSummary) {
+    eprintln!(
+        "{} frames in {:.2} s ({:.1} fps){}; {} skipped, {} dropped (live), {} without a person; mean {:.0} scan points",
+        s.frames_processed,
+        s.wall_s,
+        s.fps,
+        if s.interrupted { ", interrupted" } else { "" },
+        s.frames_skipped,
+        s.frames_dropped,
+        s.empty_scans,
+        s.mean_scan_points
+    );
+    for (name, l) in [
+        ("decode", &s.decode),
+        ("preprocess", &s.preprocess),
+        ("end-to-end", &s.end_to_end),
+    ] {
+        eprintln!(
+            "  {name:<11} p50 {:7.2} ms  p95 {:7.2} ms  p99 {:7.2} ms",
+            l.p50_ms, l.p95_ms, l.p99_ms
+        );
+    }
+    eprintln!("  peak memory {:.0} MiB", s.peak_rss_mib);
+}

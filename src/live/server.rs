@@ -1,0 +1,115 @@
+//! The TCP listener: accepts senders one after another and forwards their frames.
+
+use super::protocol::{self, HEADER_LEN};
+use crate::frame::Frame;
+use crate::pipeline::channel::DropOldestSender;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use tokio::io::AsyncReadExt;
+use tokio::net::{TcpListener, TcpStream};
+
+/// Errors that stop the live source.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    /// Binding the listening socket failed.
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        /// The address asked for.
+        addr: String,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The tokio runtime could not start.
+    #[error("cannot start the network runtime: {0}")]
+    Runtime(#[source] std::io::Error),
+}
+
+/// Listens on `addr` until `stop` is set (or `max_frames` arrived), pushing every received
+/// frame into `tx`. A sender that disconnects or breaks the protocol is logged and dropped;
+/// the listener waits for the next one. Returns the number of frames received.
+pub fn serve(
+    addr: &str,
+    tx: DropOldestSender<Frame>,
+    stop: &AtomicBool,
+    max_frames: Option<usize>,
+    on_bound: impl FnOnce(std::net::SocketAddr),
+) -> Result<u64, LiveError> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(LiveError::Runtime)?;
+    rt.block_on(async move {
+        let listener = TcpListener::bind(addr)
+            .await
+            .map_err(|source| LiveError::Bind {
+                addr: addr.to_string(),
+                source,
+            })?;
+        if let Ok(a) = listener.local_addr() {
+            on_bound(a);
+        }
+        let mut received = 0u64;
+        while !stop.load(Ordering::Relaxed) && max_frames.is_none_or(|m| received < m as u64) {
+            let accepted =
+                tokio::time::timeout(Duration::from_millis(100), listener.accept()).await;
+            let Ok(Ok((stream, peer))) = accepted else {
+                continue;
+            };
+            tracing::info!("live: sender connected from {peer}");
+            let peer = peer.to_string();
+            match read_frames(stream, &peer, &tx, stop, max_frames, &mut received).await {
+                Ok(()) => tracing::info!("live: {peer} disconnected after {received} frames"),
+                Err(e) => tracing::warn!("live: dropping {peer}: {e}"),
+            }
+        }
+        Ok(received)
+    })
+}
+
+async fn read_frames(
+    mut stream: TcpStream,
+    peer: &str,
+    tx: &DropOldestSender<Frame>,
+    stop: &AtomicBool,
+    max_frames: Option<usize>,
+    received: &mut u64,
+) -> Result<(), String> {
+    let mut header = [0u8; HEADER_LEN];
+    let mut payload = Vec::new();
+    loop {
+        if stop.load(Ordering::Relaxed) || max_frames.is_some_and(|m| *received >= m as u64) {
+            return Ok(());
+        }
+        // Poll with a timeout so a silent sender does not block Ctrl-C.
+        match tokio::time::timeout(
+            Duration::from_millis(200),
+            stream.read_exact(&mut header[..1]),
+        )
+        .await
+        {
+            Err(_) => continue,
+            Ok(Err(e)) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(()),
+            Ok(Err(e)) => return Err(e.to_string()),
+            Ok(Ok(_)) => {}
+        }
+        stream
+            .read_exact(&mut header[1..])
+            .await
+            .map_err(|e| format!("frame {}: truncated header: {e}", *received))?;
+        let h = protocol::parse_header(&header).map_err(|e| format!("frame {}: {e}", *received))?;
+        payload.resize(h.payload_len(), 0);
+        stream.read_exact(&mut payload).await.map_err(|e| {
+            format!(
+                "frame {}: truncated payload ({} bytes expected): {e}",
+                *received,
+                payload.len()
+            )
+        })?;
+        let frame = protocol::frame_from_payload(h, &payload, *received as usize, peer);
+        *received += 1;
+        if tx.send(frame).is_err() {
+            return Ok(());
+        }
+    }
+}

@@ -1,0 +1,102 @@
+//! Latency and throughput bookkeeping (DESIGN §9: p50/p95/p99 per stage and end to end).
+
+use serde::Serialize;
+
+/// Collects samples (milliseconds) and reports percentiles.
+#[derive(Clone, Debug, Default)]
+pub struct LatencyRecorder {
+    samples_ms: Vec<f64>,
+}
+
+/// Percentile summary of one latency series.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct LatencySummary {
+    /// Number of samples.
+    pub count: usize,
+    /// Mean, milliseconds.
+    pub mean_ms: f64,
+    /// Median, milliseconds.
+    pub p50_ms: f64,
+    /// 95th percentile, milliseconds.
+    pub p95_ms: f64,
+    /// 99th percentile, milliseconds.
+    pub p99_ms: f64,
+    /// Maximum, milliseconds.
+    pub max_ms: f64,
+}
+
+impl LatencyRecorder {
+    /// Adds one sample in milliseconds (non-finite samples are ignored).
+    pub fn push(&mut self, ms: f64) {
+        if ms.is_finite() {
+            self.samples_ms.push(ms);
+        }
+    }
+
+    /// Summarises the samples so far; all zeros when empty.
+    pub fn summary(&self) -> LatencySummary {
+        if self.samples_ms.is_empty() {
+            return LatencySummary::default();
+        }
+        let mut s = self.samples_ms.clone();
+        s.sort_by(f64::total_cmp);
+        LatencySummary {
+            count: s.len(),
+            mean_ms: s.iter().sum::<f64>() / s.len() as f64,
+            p50_ms: percentile_sorted(&s, 0.50),
+            p95_ms: percentile_sorted(&s, 0.95),
+            p99_ms: percentile_sorted(&s, 0.99),
+            max_ms: s[s.len() - 1],
+        }
+    }
+}
+
+/// Linear-interpolated percentile of an ascending slice (`q` in 0..=1). Empty → 0.
+pub fn percentile_sorted(sorted: &[f64], q: f64) -> f64 {
+    match sorted.len() {
+        0 => 0.0,
+        1 => sorted[0],
+        n => {
+            let pos = q.clamp(0.0, 1.0) * (n - 1) as f64;
+            let lo = pos.floor() as usize;
+            let hi = (lo + 1).min(n - 1);
+            let f = pos - lo as f64;
+            sorted[lo] * (1.0 - f) + sorted[hi] * f
+        }
+    }
+}
+
+/// Peak resident set size of this process in MiB (`VmHWM` from `/proc/self/status`);
+/// 0 where that file does not exist.
+pub fn peak_rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_of_one_to_hundred() {
+        let mut r = LatencyRecorder::default();
+        for i in (1..=100).rev() {
+            r.push(i as f64);
+        }
+        r.push(f64::NAN);
+        let s = r.summary();
+        assert_eq!(s.count, 100);
+        assert!((s.p50_ms - 50.5).abs() < 1e-9);
+        assert!((s.p99_ms - 99.01).abs() < 1e-9);
+        assert_eq!(s.max_ms, 100.0);
+        assert!((s.mean_ms - 50.5).abs() < 1e-9);
+        assert_eq!(LatencyRecorder::default().summary().count, 0);
+    }
+}

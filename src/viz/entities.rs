@@ -1,0 +1,22 @@
+//! Entity paths of the rerun layout (DESIGN §7), in one place so tests and the viewer agree.
+
+/// Root: static `ViewCoordinates` (RDF, camera-centric).
+pub const WORLD: &str = "world";
+/// Static `Pinhole` of the depth camera.
+pub const CAMERA: &str = "world/camera";
+/// Per-frame `DepthImage` (meter = the recording's depth scale).
+pub const DEPTH: &str = "world/camera/depth";
+/// Per-frame colour `Image`.
+pub const RGB: &str = "world/camera/rgb";
+/// Per-frame segmented, downsampled scan `Points3D`.
+pub const SCAN: &str = "world/scan";
+/// Per-frame floor plane estimate (a flat box).
+pub const FLOOR: &str = "world/floor";
+/// Prefix of the per-frame `Scalars` metrics.
+pub const METRICS: &str = "metrics";
+/// Timeline of output sequence numbers.
+pub const TIMELINE_FRAME: &str = "frame";
+/// Timeline of sensor timestamps.
+pub const TIMELINE_SENSOR: &str = "sensor_time";
+/// Application id of every recording we write.
+pub const APP_ID: &str = "deformstream";

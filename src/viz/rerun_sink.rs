@@ -1,0 +1,278 @@
+//! Streams pipeline output to rerun: spawn a local viewer, connect to a running one over gRPC,
+//! serve the web viewer, or save an `.rrd` file. Logging never stops the run: when the viewer
+//! goes away the SDK drops data with a warning and the pipeline carries on.
+
+use super::entities as ent;
+use crate::camera::CameraConfig;
+use crate::frame::FrameData;
+use crate::pipeline::{FrameOutput, FrameSink, LiveStats, SkippedFrame};
+use std::path::{Path, PathBuf};
+
+/// Where the rerun stream goes.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ViewerTarget {
+    /// Spawn a local viewer process (`rerun` from PATH or the project's `.venv`).
+    Spawn,
+    /// Connect to a running viewer at this gRPC URL (`rerun+http://HOST:PORT/proxy`).
+    Connect(String),
+    /// Host a gRPC server and the web viewer in this process.
+    Serve {
+        /// Port of the web viewer's HTTP server.
+        web_port: u16,
+        /// Port of the gRPC server the web viewer connects to.
+        grpc_port: u16,
+    },
+    /// Write an `.rrd` file.
+    Save(PathBuf),
+}
+
+/// What to log besides the scan.
+#[derive(Clone, Debug)]
+pub struct VizOptions {
+    /// Log the depth image every frame.
+    pub depth_image: bool,
+    /// Log the colour image every frame.
+    pub rgb_image: bool,
+    /// Radius of scan points, metres.
+    pub point_radius_m: f32,
+}
+
+impl Default for VizOptions {
+    fn default() -> Self {
+        Self {
+            depth_image: true,
+            rgb_image: true,
+            point_radius_m: 0.004,
+        }
+    }
+}
+
+/// Errors setting up the viewer stream.
+#[derive(Debug, thiserror::Error)]
+pub enum VizError {
+    /// The rerun SDK refused to create the stream (bad URL, unwritable file, no viewer binary).
+    #[error("rerun ({target}): {message}")]
+    Stream {
+        /// Which target was asked for.
+        target: String,
+        /// The SDK's message.
+        message: String,
+    },
+}
+
+/// A rerun recording stream plus the web-viewer server guard when serving.
+pub struct RerunSink {
+    rec: rerun::RecordingStream,
+    opts: VizOptions,
+    camera_logged: Option<CameraConfig>,
+    log_errors: u64,
+    /// Keeps the web-viewer HTTP server alive while the sink lives.
+    _web: Option<Box<dyn std::any::Any>>,
+}
+
+/// Finds a `rerun` viewer binary: PATH first, then the project's `.venv` (scripts/setup-viewer-check.sh).
+pub fn find_viewer_binary() -> Option<PathBuf> {
+    let exe = "rerun";
+    if let Some(paths) = std::env::var_os("PATH") {
+        for dir in std::env::split_paths(&paths) {
+            let p = dir.join(exe);
+            if p.is_file() {
+                return Some(p);
+            }
+        }
+    }
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join(".venv/bin")
+        .join(exe);
+    venv.is_file().then_some(venv)
+}
+
+impl RerunSink {
+    /// Opens the stream. `recording_name` labels the recording in the viewer.
+    pub fn open(
+        target: &ViewerTarget,
+        recording_name: &str,
+        opts: VizOptions,
+    ) -> Result<Self, VizError> {
+        let builder =
+            rerun::RecordingStreamBuilder::new(ent::APP_ID).recording_name(recording_name);
+        let err = |what: &str, e: &dyn std::fmt::Display| VizError::Stream {
+            target: what.to_string(),
+            message: e.to_string(),
+        };
+        let mut web = None;
+        let rec = match target {
+            ViewerTarget::Save(path) => builder
+                .save(path)
+                .map_err(|e| err(&format!("save {}", path.display()), &e))?,
+            ViewerTarget::Connect(url) => builder
+                .connect_grpc_opts(url.clone())
+                .map_err(|e| err(&format!("connect {url}"), &e))?,
+            ViewerTarget::Spawn => {
+                let bin = find_viewer_binary().ok_or_else(|| VizError::Stream {
+                    target: "spawn".into(),
+                    message: "no `rerun` viewer on PATH or in .venv; install it with \
+                              `pip install rerun-sdk==0.36.3`, or use --viewer save FILE.rrd"
+                        .into(),
+                })?;
+                let opts = rerun::SpawnOptions {
+                    executable_path: Some(bin.display().to_string()),
+                    ..Default::default()
+                };
+                builder.spawn_opts(&opts).map_err(|e| err("spawn", &e))?
+            }
+            ViewerTarget::Serve {
+                web_port,
+                grpc_port,
+            } => {
+                let rec = builder
+                    .serve_grpc_opts("0.0.0.0", *grpc_port, Default::default())
+                    .map_err(|e| err(&format!("serve grpc :{grpc_port}"), &e))?;
+                let server = rerun::serve_web_viewer(rerun::web_viewer::WebViewerConfig {
+                    connect_to: vec![format!("rerun+http://127.0.0.1:{grpc_port}/proxy")],
+                    web_port: (*web_port).into(),
+                    open_browser: false,
+                    ..Default::default()
+                })
+                .map_err(|e| err(&format!("serve web :{web_port}"), &e))?;
+                tracing::info!(
+                    "web viewer: http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+                );
+                web = Some(Box::new(server) as Box<dyn std::any::Any>);
+                rec
+            }
+        };
+        rec.log_static(ent::WORLD, &rerun::ViewCoordinates::RDF())
+            .map_err(|e| err("log", &e))?;
+        Ok(Self {
+            rec,
+            opts,
+            camera_logged: None,
+            log_errors: 0,
+            _web: web,
+        })
+    }
+
+    /// The underlying stream, for stages that log their own entities.
+    pub fn stream(&self) -> &rerun::RecordingStream {
+        &self.rec
+    }
+
+    /// Logs the camera's pinhole (static; again only if the camera changes).
+    pub fn log_camera(&mut self, cam: &CameraConfig) {
+        if self.camera_logged.as_ref() == Some(cam) {
+            return;
+        }
+        let k = &cam.intrinsics;
+        let pinhole = rerun::Pinhole::from_focal_length_and_resolution(
+            [k.fx, k.fy],
+            [k.width as f32, k.height as f32],
+        )
+        .with_principal_point([k.cx, k.cy])
+        .with_image_plane_distance(0.5);
+        let r = self.rec.log_static(ent::CAMERA, &pinhole);
+        self.check(r);
+        self.camera_logged = Some(cam.clone());
+    }
+
+    fn check(&mut self, r: rerun::RecordingStreamResult<()>) {
+        if let Err(e) = r {
+            self.log_errors += 1;
+            if self.log_errors <= 3 {
+                tracing::warn!("rerun logging failed (the run goes on): {e}");
+            }
+        }
+    }
+
+    fn set_time(&self, seq: u64, sensor_time: f64) {
+        self.rec.set_time_sequence(ent::TIMELINE_FRAME, seq as i64);
+        // TUM timestamps are Unix seconds; synthetic and Redwood ones start near zero.
+        if sensor_time > 1e8 {
+            self.rec
+                .set_timestamp_secs_since_epoch(ent::TIMELINE_SENSOR, sensor_time);
+        } else {
+            self.rec
+                .set_duration_secs(ent::TIMELINE_SENSOR, sensor_time);
+        }
+    }
+
+    /// Logs one scalar under `metrics/NAME`.
+    pub fn scalar(&mut self, name: &str, value: f64) {
+        let r = self.rec.log(
+            format!("{}/{name}", ent::METRICS),
+            &rerun::Scalars::single(value),
+        );
+        self.check(r);
+    }
+
+    /// Flushes everything to the sink (file or viewer); errors are logged, not returned.
+    pub fn flush(&mut self) {
+        if let Err(e) = self.rec.flush_blocking() {
+            tracing::warn!("rerun flush failed: {e}");
+        }
+    }
+}
+
+impl FrameSink for RerunSink {
+    fn frame(&mut self, out: &FrameOutput, live: &LiveStats) {
+        self.set_time(out.seq, out.sensor_time);
+        self.log_camera(&out.frame.camera);
+        if let FrameData::Rgbd { depth, rgb } = &out.frame.data {
+            if self.opts.depth_image {
+                let img = rerun::DepthImage::from_gray16(
+                    bytemuck::cast_slice::<u16, u8>(&depth.data).to_vec(),
+                    [depth.width, depth.height],
+                )
+                .with_meter(out.frame.camera.depth_scale_per_metre);
+                let r = self.rec.log(ent::DEPTH, &img);
+                self.check(r);
+            }
+            if let (true, Some(rgb)) = (self.opts.rgb_image, rgb) {
+                let img = rerun::Image::from_rgb24(rgb.data.clone(), [rgb.width, rgb.height]);
+                let r = self.rec.log(ent::RGB, &img);
+                self.check(r);
+            }
+        }
+        let scan = &out.scan;
+        let pts: Vec<[f32; 3]> = scan.points.iter().map(|p| p.to_array()).collect();
+        let mut points = rerun::Points3D::new(pts).with_radii([self.opts.point_radius_m]);
+        if let Some(colors) = &scan.colors {
+            points = points.with_colors(
+                colors
+                    .iter()
+                    .map(|c| rerun::Color::from_rgb(c[0], c[1], c[2])),
+            );
+        }
+        let r = self.rec.log(ent::SCAN, &points);
+        self.check(r);
+        let t = out.timings;
+        for (name, v) in [
+            ("fps", live.fps),
+            ("latency_ms/decode", t.decode_ms),
+            ("latency_ms/preprocess", t.preprocess_ms),
+            ("latency_ms/end_to_end", t.end_to_end_ms),
+            ("scan_points", scan.points.len() as f64),
+            ("skipped_frames", live.skipped as f64),
+        ] {
+            self.scalar(name, v);
+        }
+    }
+
+    fn skipped(&mut self, skip: &SkippedFrame) {
+        let r = self.rec.log(
+            "log",
+            &rerun::TextLog::new(format!(
+                "skipped frame {} ({}): {}",
+                skip.index, skip.name, skip.reason
+            ))
+            .with_level(rerun::TextLogLevel::WARN),
+        );
+        self.check(r);
+    }
+}
+
+impl Drop for RerunSink {
+    fn drop(&mut self) {
+        self.flush();
+    }
+}

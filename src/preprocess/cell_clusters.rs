@@ -94,15 +94,15 @@ impl CellClusters {
         }
     }
 
-    /// Indices (into the clustered points) of the members of `cluster`, into `out`.
-    pub fn members(&self, cluster: usize, out: &mut Vec<u32>) {
+    /// The indices (into the clustered points) of every cluster marked in `selected`
+    /// (indexed by cluster), into `out` (cleared first), in input order.
+    pub fn members(&self, selected: &[bool], out: &mut Vec<u32>) {
         out.clear();
-        let c = cluster as u32;
         out.extend(
             self.point_label
                 .iter()
                 .enumerate()
-                .filter(|(_, &l)| l == c)
+                .filter(|(_, &l)| selected.get(l as usize).copied().unwrap_or(false))
                 .map(|(i, _)| i as u32),
         );
     }
@@ -133,7 +133,9 @@ mod tests {
         assert_eq!(sizes, vec![400, 410]);
         let mut m = Vec::new();
         let near = cc.clusters.iter().position(|c| c.count == 410).unwrap();
-        cc.members(near, &mut m);
+        let mut selected = vec![false; cc.clusters.len()];
+        selected[near] = true;
+        cc.members(&selected, &mut m);
         assert!(m.iter().all(|&i| pts[i as usize].z == 2.0));
     }
 }

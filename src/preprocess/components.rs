@@ -136,15 +136,15 @@ impl GridComponents {
         }
     }
 
-    /// Appends the pixel indices of `cluster` to `out` (cleared first), in scan order.
-    pub fn members(&self, cluster: usize, out: &mut Vec<u32>) {
+    /// The pixel indices of every cluster marked in `selected` (indexed by cluster), into
+    /// `out` (cleared first), in input order.
+    pub fn members(&self, selected: &[bool], out: &mut Vec<u32>) {
         out.clear();
-        let c = cluster as u32;
         out.extend(
             self.labels
                 .iter()
                 .enumerate()
-                .filter(|(_, &l)| l == c)
+                .filter(|(_, &l)| selected.get(l as usize).copied().unwrap_or(false))
                 .map(|(i, _)| i as u32),
         );
     }
@@ -203,7 +203,9 @@ mod tests {
         assert_eq!(sizes, vec![16 * 8, 16 * 20]);
         let mut members = Vec::new();
         let big = cc.clusters.iter().position(|c| c.count == 320).unwrap();
-        cc.members(big, &mut members);
+        let mut selected = vec![false; cc.clusters.len()];
+        selected[big] = true;
+        cc.members(&selected, &mut members);
         assert_eq!(members.len(), 320);
         assert!(members.iter().all(|&i| z[i as usize] == 2.3));
     }

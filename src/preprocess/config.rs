@@ -78,6 +78,9 @@ pub struct FloorConfig {
     pub sample_points: usize,
     /// Smallest floor accepted, in input points (pixels of an organised frame).
     pub min_inliers: usize,
+    /// The floor's inliers must span at least this much along both in-plane directions
+    /// (2–98 % quantiles), metres.
+    pub min_extent_m: f32,
     /// The tracked plane is kept while it still has this fraction of its previous support.
     pub track_min_fraction: f32,
     /// Largest change of the floor normal accepted by tracking, degrees; beyond it RANSAC
@@ -90,7 +93,7 @@ impl Default for FloorConfig {
         Self {
             enabled: true,
             up_hint: [0.0, -1.0, 0.0],
-            max_tilt_deg: 60.0,
+            max_tilt_deg: 45.0,
             inlier_m: 0.02,
             clearance_m: 0.03,
             below_margin_m: 0.05,
@@ -99,6 +102,7 @@ impl Default for FloorConfig {
             sample_stride_px: 8,
             sample_points: 5000,
             min_inliers: 4000,
+            min_extent_m: 1.0,
             track_min_fraction: 0.5,
             track_max_turn_deg: 5.0,
         }
@@ -131,6 +135,16 @@ pub struct ClusterConfig {
     /// A cluster whose centroid is this close to the previous frame's person is preferred
     /// over a larger one, metres.
     pub track_gate_m: f32,
+    /// Self-occlusion cuts body parts off the body on the pixel grid (hands held in front
+    /// of the torso, an arm across it). Smaller clusters whose bounding box comes within
+    /// this distance of the person's are added to it, metres; 0 switches this off.
+    pub attach_gap_m: f32,
+    /// Only clusters of at least this many points are attached (smaller ones are mostly
+    /// flying pixels along depth edges).
+    pub attach_min_points: usize,
+    /// Only clusters smaller than this fraction of the person are attached, so a second
+    /// person standing close by is not.
+    pub attach_max_fraction: f32,
 }
 
 impl Default for ClusterConfig {
@@ -144,6 +158,9 @@ impl Default for ClusterConfig {
             min_height_m: 0.3,
             max_width_m: 2.0,
             track_gate_m: 0.5,
+            attach_gap_m: 0.3,
+            attach_min_points: 150,
+            attach_max_fraction: 0.25,
         }
     }
 }
@@ -192,6 +209,7 @@ impl PreprocessConfig {
             || !(f.max_tilt_deg.is_finite() && f.max_tilt_deg > 0.0 && f.max_tilt_deg < 90.0)
             || !(f.track_max_turn_deg.is_finite() && f.track_max_turn_deg >= 0.0)
             || !f.track_min_fraction.is_finite()
+            || !(f.min_extent_m.is_finite() && f.min_extent_m >= 0.0)
             || f.sample_stride_px == 0
             || f.sample_points < 3
         {
@@ -205,6 +223,8 @@ impl PreprocessConfig {
             || !(c.min_height_m.is_finite() && c.min_height_m <= c.max_height_m)
             || !finite_pos(c.max_width_m)
             || !(c.track_gate_m.is_finite() && c.track_gate_m >= 0.0)
+            || !(c.attach_gap_m.is_finite() && c.attach_gap_m >= 0.0)
+            || !(c.attach_max_fraction.is_finite() && c.attach_max_fraction >= 0.0)
         {
             return bad(format!("cluster parameters out of range: {c:?}"));
         }

@@ -9,10 +9,13 @@
 //! up guess) and is scored by its inliers minus a penalty for every point clearly *below*
 //! it: nothing is under a floor, whereas a table top or a seat has the floor and chair legs
 //! under it. That one physical rule tells the floor from the other large horizontal planes
-//! of a room.
+//! of a room. The winner must also stretch at least `min_extent_m` both away from the
+//! camera and across the view, which a torso (that can look horizontal enough to a camera
+//! looking down at it) does not.
 
 use super::config::FloorConfig;
 use super::eigen::Moments;
+use super::person::Axes;
 use super::plane::Plane;
 use glam::Vec3;
 use rand::rngs::SmallRng;
@@ -34,7 +37,7 @@ pub enum FloorStatus {
 }
 
 /// RANSAC hypotheses scored on the whole sample after a first cut on a small subset.
-const FINALISTS: usize = 4;
+const FINALISTS: usize = 8;
 /// Size of the subset every hypothesis is first scored on.
 const PRESCORE_POINTS: usize = 256;
 /// Least-squares refinement rounds (refit on the inliers of the previous fit).
@@ -74,6 +77,8 @@ pub struct FloorTracker {
     support: usize,
     rng: SmallRng,
     prescore: Vec<Vec3>,
+    along: Vec<f32>,
+    across: Vec<f32>,
 }
 
 impl Default for FloorTracker {
@@ -83,6 +88,8 @@ impl Default for FloorTracker {
             support: 0,
             rng: SmallRng::seed_from_u64(0x0f10_02),
             prescore: Vec::with_capacity(PRESCORE_POINTS),
+            along: Vec::new(),
+            across: Vec::new(),
         }
     }
 }
@@ -112,72 +119,96 @@ impl FloorTracker {
         if !cfg.enabled {
             return (None, FloorStatus::Disabled);
         }
-        let up = Vec3::from_array(cfg.up_hint).normalize_or(Vec3::NEG_Y);
-        let cos_tilt = cfg.max_tilt_deg.to_radians().cos();
-        let min_sample_inliers = (cfg.min_inliers as f32 / points_per_sample.max(1e-6)).max(3.0);
-        let acceptable = |plane: &Plane, s: &Support| {
-            plane.normal.dot(up) >= cos_tilt
-                && plane.d > 0.0
-                && s.inliers as f32 >= min_sample_inliers
-                && s.score(cfg) > 0.0
+        let limits = Limits {
+            up: Vec3::from_array(cfg.up_hint).normalize_or(Vec3::NEG_Y),
+            cos_tilt: cfg.max_tilt_deg.to_radians().cos(),
+            min_inliers: (cfg.min_inliers as f32 / points_per_sample.max(1e-6)).max(3.0),
         };
 
         if let Some(prev) = self.plane {
             let s = support(&prev, sample, cfg);
-            if acceptable(&prev, &s)
-                && s.inliers as f32 >= cfg.track_min_fraction * self.support as f32
-            {
+            if s.inliers as f32 >= cfg.track_min_fraction * self.support as f32 {
                 let refined = refine(prev, sample, cfg);
-                let s2 = support(&refined, sample, cfg);
                 let turn = refined
                     .normal
                     .dot(prev.normal)
                     .clamp(-1.0, 1.0)
                     .acos()
                     .to_degrees();
-                if turn <= cfg.track_max_turn_deg && acceptable(&refined, &s2) {
-                    self.plane = Some(refined);
-                    self.support = s2.inliers;
-                    return (self.plane, FloorStatus::Tracked);
+                if turn <= cfg.track_max_turn_deg {
+                    if let Some(s2) = self.accept(&refined, sample, cfg, &limits) {
+                        self.plane = Some(refined);
+                        self.support = s2.inliers;
+                        return (self.plane, FloorStatus::Tracked);
+                    }
                 }
             }
         }
 
-        match self.search(sample, up, cos_tilt, cfg) {
-            Some(plane) => {
-                let s = support(&plane, sample, cfg);
-                if acceptable(&plane, &s) {
-                    self.plane = Some(plane);
-                    self.support = s.inliers;
-                    return (self.plane, FloorStatus::Detected);
-                }
-                (None, FloorStatus::NotFound)
+        // The old plane stays as the first guess for the next frame when nothing is found
+        // now: the floor is often only hidden for a moment (someone walks through the view).
+        let mut finalists = [None; FINALISTS];
+        self.search(sample, &limits, cfg, &mut finalists);
+        for plane in finalists.into_iter().flatten() {
+            let refined = refine(plane, sample, cfg);
+            if let Some(s) = self.accept(&refined, sample, cfg, &limits) {
+                self.plane = Some(refined);
+                self.support = s.inliers;
+                return (self.plane, FloorStatus::Detected);
             }
-            // Keep the old plane as the first guess for the next frame: the floor is often
-            // only hidden for a moment (someone walks through the view).
-            None => (None, FloorStatus::NotFound),
         }
+        (None, FloorStatus::NotFound)
     }
 
-    /// Full RANSAC search, refined by least squares; `None` when no hypothesis is horizontal
-    /// enough.
+    /// The plane's support when it passes every floor test, else `None`.
+    fn accept(
+        &mut self,
+        plane: &Plane,
+        sample: &[Vec3],
+        cfg: &FloorConfig,
+        limits: &Limits,
+    ) -> Option<Support> {
+        if plane.normal.dot(limits.up) < limits.cos_tilt || plane.d <= 0.0 {
+            return None;
+        }
+        let s = support(plane, sample, cfg);
+        if (s.inliers as f32) < limits.min_inliers || s.score(cfg) <= 0.0 {
+            return None;
+        }
+        // A floor stretches away from the camera and across the view; a torso or a seat,
+        // however flat, is well under a metre in one direction.
+        let axes = Axes::from_up(plane.normal);
+        self.along.clear();
+        self.across.clear();
+        for &p in sample {
+            if plane.signed_distance(p).abs() < cfg.inlier_m {
+                self.along.push(axes.forward.dot(p));
+                self.across.push(axes.right.dot(p));
+            }
+        }
+        let spread = |xs: &mut Vec<f32>| quantile(xs, 0.98) - quantile(xs, 0.02);
+        let extent = spread(&mut self.along).min(spread(&mut self.across));
+        (extent >= cfg.min_extent_m).then_some(s)
+    }
+
+    /// Full RANSAC search: the best horizontal hypotheses by full-sample score, best first,
+    /// in `finalists` (unrefined).
     fn search(
         &mut self,
         sample: &[Vec3],
-        up: Vec3,
-        cos_tilt: f32,
+        limits: &Limits,
         cfg: &FloorConfig,
-    ) -> Option<Plane> {
+        finalists: &mut [Option<Plane>; FINALISTS],
+    ) {
         if sample.len() < 3 {
-            return None;
+            return;
         }
         // Evenly strided subset: the sample is in scan order, so this spreads over the image.
         self.prescore.clear();
         let step = (sample.len() / PRESCORE_POINTS).max(1);
         self.prescore.extend(sample.iter().step_by(step).copied());
 
-        let mut finalists: [(f32, Option<Plane>); FINALISTS] =
-            [(f32::NEG_INFINITY, None); FINALISTS];
+        let mut best: [(f32, Option<Plane>); FINALISTS] = [(f32::NEG_INFINITY, None); FINALISTS];
         let n = sample.len();
         for _ in 0..cfg.ransac_iterations {
             let i = self.rng.random_range(0..n);
@@ -190,27 +221,44 @@ impl FloorTracker {
                 continue;
             };
             let plane = plane.facing(Vec3::ZERO);
-            if plane.normal.dot(up) < cos_tilt {
+            if plane.normal.dot(limits.up) < limits.cos_tilt {
                 continue;
             }
             let score = support(&plane, &self.prescore, cfg).score(cfg);
             // Replace the weakest finalist.
-            let (worst, _) = finalists
-                .iter()
-                .enumerate()
-                .min_by(|a, b| a.1 .0.total_cmp(&b.1 .0))?;
-            if score > finalists[worst].0 {
-                finalists[worst] = (score, Some(plane));
+            let worst = (0..FINALISTS)
+                .min_by(|&a, &b| best[a].0.total_cmp(&best[b].0))
+                .unwrap_or(0);
+            if score > best[worst].0 {
+                best[worst] = (score, Some(plane));
             }
         }
-        let best = finalists
-            .iter()
-            .filter_map(|(_, p)| *p)
-            .map(|p| (support(&p, sample, cfg).score(cfg), p))
-            .max_by(|a, b| a.0.total_cmp(&b.0))?
-            .1;
-        Some(refine(best, sample, cfg))
+        let mut scored: [(f32, Option<Plane>); FINALISTS] = best.map(|(_, p)| {
+            let score = p.map_or(f32::NEG_INFINITY, |p| support(&p, sample, cfg).score(cfg));
+            (score, p)
+        });
+        scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+        for (slot, (_, p)) in finalists.iter_mut().zip(scored) {
+            *slot = p;
+        }
     }
+}
+
+/// Per-frame acceptance limits derived from the configuration.
+struct Limits {
+    up: Vec3,
+    cos_tilt: f32,
+    /// Smallest number of sample inliers.
+    min_inliers: f32,
+}
+
+/// Value at quantile `q` of `xs` (reordered); 0 when empty.
+fn quantile(xs: &mut [f32], q: f32) -> f32 {
+    if xs.is_empty() {
+        return 0.0;
+    }
+    let k = ((xs.len() - 1) as f32 * q).round() as usize;
+    *xs.select_nth_unstable_by(k, f32::total_cmp).1
 }
 
 /// Least-squares refit on the inliers, a few rounds; keeps the camera on the positive side.

@@ -7,6 +7,11 @@
 //! Among the plausible clusters the one whose centroid is within `track_gate_m` of the
 //! previous frame's person (the nearest such) wins, so a second, larger person walking
 //! into view does not steal the track; without a previous person, the largest wins.
+//!
+//! Self-occlusion splits a body on the pixel grid: hands held in front of the torso are
+//! separated from it by a depth jump all round. [`attach`] adds such parts back: clusters
+//! much smaller than the person whose bounding box nearly touches the person's, as long as
+//! the union still has a person's extents.
 
 use super::config::ClusterConfig;
 use glam::{DVec3, Vec3};
@@ -89,6 +94,16 @@ impl ClusterStats {
         (self.hi - self.lo).max(Vec3::ZERO)
     }
 
+    /// Statistics of the union of two clusters.
+    pub fn merged(&self, o: &ClusterStats) -> ClusterStats {
+        ClusterStats {
+            count: self.count + o.count,
+            sum: self.sum + o.sum,
+            lo: self.lo.min(o.lo),
+            hi: self.hi.max(o.hi),
+        }
+    }
+
     /// Whether the size and extents fit a person.
     pub fn plausible(&self, cfg: &ClusterConfig) -> bool {
         let e = self.extent();
@@ -137,6 +152,51 @@ pub fn choose(clusters: &[ClusterStats], cfg: &ClusterConfig, previous: Option<V
     }
     choice.chosen = nearest.map(|(_, i)| i).or(largest.map(|(_, i)| i));
     choice
+}
+
+/// Distance between two clusters' bounding boxes in the measuring frame (0 when they
+/// overlap).
+fn box_gap(a: &ClusterStats, b: &ClusterStats) -> f32 {
+    (a.lo - b.hi).max(b.lo - a.hi).max(Vec3::ZERO).length()
+}
+
+/// Marks in `selected` (resized to `clusters.len()`) the person cluster `chosen` and the
+/// body parts attached to it (see the module documentation). Returns the number of
+/// attached clusters and the combined statistics.
+pub fn attach(
+    clusters: &[ClusterStats],
+    chosen: usize,
+    cfg: &ClusterConfig,
+    selected: &mut Vec<bool>,
+) -> (usize, ClusterStats) {
+    selected.clear();
+    selected.resize(clusters.len(), false);
+    let Some(&person) = clusters.get(chosen) else {
+        return (0, ClusterStats::default());
+    };
+    selected[chosen] = true;
+    let mut union = person;
+    let mut attached = 0;
+    if cfg.attach_gap_m <= 0.0 {
+        return (0, union);
+    }
+    let max_count = (person.count as f32 * cfg.attach_max_fraction) as usize;
+    for (i, c) in clusters.iter().enumerate() {
+        if i == chosen
+            || c.count < cfg.attach_min_points.max(1)
+            || c.count > max_count
+            || box_gap(&person, c) > cfg.attach_gap_m
+        {
+            continue;
+        }
+        let merged = union.merged(c);
+        if merged.plausible(cfg) {
+            union = merged;
+            selected[i] = true;
+            attached += 1;
+        }
+    }
+    (attached, union)
 }
 
 #[cfg(test)]
@@ -206,6 +266,56 @@ mod tests {
         // Far from both: back to the largest.
         let far = Some(Vec3::new(5.0, 0.0, 5.0));
         assert_eq!(choose(&[tracked, newcomer], &cfg, far).chosen, Some(1));
+    }
+
+    #[test]
+    fn hands_in_front_are_attached_but_not_a_neighbour() {
+        let axes = Axes::from_up(Vec3::NEG_Y);
+        let cfg = ClusterConfig::default();
+        let body = blob(
+            Vec3::new(0.0, 0.0, 1.25),
+            Vec3::new(0.4, 0.45, 0.0),
+            60000,
+            &axes,
+        );
+        // Hands 0.25 m in front of the torso, cut off by the depth jump.
+        let hand_l = blob(
+            Vec3::new(-0.3, 0.2, 1.0),
+            Vec3::new(0.06, 0.05, 0.0),
+            2500,
+            &axes,
+        );
+        let hand_r = blob(
+            Vec3::new(0.3, 0.2, 1.0),
+            Vec3::new(0.06, 0.05, 0.0),
+            2500,
+            &axes,
+        );
+        // A second person beside: too large to be a part.
+        let other = blob(
+            Vec3::new(0.9, 0.0, 1.4),
+            Vec3::new(0.25, 0.45, 0.0),
+            30000,
+            &axes,
+        );
+        // A small object 1 m to the side: too far.
+        let cup = blob(
+            Vec3::new(-1.5, 0.2, 1.2),
+            Vec3::new(0.05, 0.05, 0.0),
+            500,
+            &axes,
+        );
+        let clusters = [body, hand_l, other, hand_r, cup];
+        let mut selected = Vec::new();
+        let (n, union) = attach(&clusters, 0, &cfg, &mut selected);
+        assert_eq!(n, 2);
+        assert_eq!(selected, vec![true, true, false, true, false]);
+        assert_eq!(union.count, 65000);
+        let off = ClusterConfig {
+            attach_gap_m: 0.0,
+            ..cfg
+        };
+        assert_eq!(attach(&clusters, 0, &off, &mut selected).0, 0);
     }
 
     #[test]

@@ -10,7 +10,7 @@ use super::downsample::{DownsampleInput, DownsampleOutput, VoxelDownsampler};
 use super::error::PreprocessError;
 use super::floor::FloorTracker;
 use super::normals::{GridView, KnnNormals};
-use super::person::{choose, Axes};
+use super::person::{attach, choose, Axes};
 use super::plane::Plane;
 use super::scan::{EmptyReason, Scan};
 use crate::camera::{CameraConfig, Intrinsics};
@@ -31,6 +31,7 @@ pub struct Preprocessor {
     grid_z: Vec<f32>,
     components: GridComponents,
     cells: CellClusters,
+    selected: Vec<bool>,
     members: Vec<u32>,
     downsampler: VoxelDownsampler,
     source: Vec<u32>,
@@ -58,6 +59,7 @@ impl Preprocessor {
             grid_z: Vec::new(),
             components: GridComponents::default(),
             cells: CellClusters::default(),
+            selected: Vec::new(),
             members: Vec::new(),
             downsampler: VoxelDownsampler::default(),
             source: Vec::new(),
@@ -229,7 +231,14 @@ impl Preprocessor {
             stats.times.segment_ms = ms(t);
             return;
         };
-        self.components.members(person, &mut self.members);
+        let (attached, _) = attach(
+            &self.components.clusters,
+            person,
+            &cfg.cluster,
+            &mut self.selected,
+        );
+        stats.attached_clusters = attached;
+        self.components.members(&self.selected, &mut self.members);
         stats.person_points = self.members.len();
         stats.times.segment_ms = ms(t);
 
@@ -367,8 +376,15 @@ impl Preprocessor {
             stats.times.segment_ms = ms(t);
             return;
         };
-        let extent = self.cells.clusters[person].extent();
-        self.cells.members(person, &mut self.members);
+        let (attached, union) = attach(
+            &self.cells.clusters,
+            person,
+            &cfg.cluster,
+            &mut self.selected,
+        );
+        stats.attached_clusters = attached;
+        let extent = union.extent();
+        self.cells.members(&self.selected, &mut self.members);
         stats.person_points = self.members.len();
         stats.times.segment_ms = ms(t);
 

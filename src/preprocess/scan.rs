@@ -129,7 +129,10 @@ pub struct PreprocessStats {
     pub clusters: usize,
     /// Of those, with the extents of a person.
     pub plausible_clusters: usize,
-    /// Points of the chosen (person) cluster, before downsampling.
+    /// Smaller clusters added to the person as cut-off body parts (hands in front of the
+    /// torso and the like).
+    pub attached_clusters: usize,
+    /// Points of the person (chosen cluster and attached parts), before downsampling.
     pub person_points: usize,
     /// Points in the scan.
     pub output_points: usize,

@@ -1,0 +1,210 @@
+//! Preprocessing of real Kinect data from `../shared/data/kinect` (skipped, with a message,
+//! when the shared folder is absent, as in a fresh clone).
+//!
+//! - Skeltrack: six real Kinect v1 depth frames of one person's upper body, background
+//!   already removed, 640×480 millimetres; intrinsics are not shipped, so the Kinect v1
+//!   defaults (525/525/319.5/239.5) are assumed, as the data README says.
+//! - PCL `five_people.pcd`: an organised 640×480 Kinect cloud of five people in a corridor.
+//! - Open3D/TUM `TUM_depth.png`: an office scene (5000 units per metre) whose lower part
+//!   is floor, seen from about 1.7 m with the camera pitched down.
+
+use deformstream::camera::CameraConfig;
+use deformstream::frame::{Frame, FrameData};
+use deformstream::preprocess::{FloorStatus, PreprocessConfig, Preprocessor, Scan};
+use deformstream::source;
+use glam::Vec3;
+use std::path::{Path, PathBuf};
+
+fn kinect_dir() -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kinect");
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!(
+            "skipping: {} not found (shared test data absent)",
+            dir.display()
+        );
+        None
+    }
+}
+
+/// Every frame of a recording (directory or single file), decoded.
+fn frames(path: &Path, camera: Option<&CameraConfig>) -> Vec<Frame> {
+    let rec = source::open(path, camera).unwrap();
+    rec.frames
+        .iter()
+        .map(|f| source::decode(f, &rec).unwrap())
+        .collect()
+}
+
+/// Value at quantile `q` of `xs` (sorted in place).
+fn quantile(xs: &mut [f32], q: f32) -> f32 {
+    xs.sort_by(f32::total_cmp);
+    xs[((xs.len() - 1) as f32 * q).round() as usize]
+}
+
+/// Checks that hold for every non-empty scan of an organised frame.
+fn check_scan_invariants(scan: &Scan, frame: &Frame) {
+    let cfg = PreprocessConfig::default();
+    let n = scan.len();
+    let target = cfg.target_points as f32;
+    assert!(
+        (n as f32 / target - 1.0).abs() <= cfg.target_tolerance,
+        "{}: {n} points for a target of {target}",
+        frame.name
+    );
+    assert_eq!(scan.normals.len(), n);
+    assert_eq!(scan.pixels.len(), n);
+    let (w, _) = match &frame.data {
+        FrameData::Rgbd { depth, .. } => (depth.width, depth.height),
+        FrameData::Cloud(c) => c.organised.unwrap(),
+    };
+    let cam = &frame.camera;
+    for ((&p, &nrm), &px) in scan.points.iter().zip(&scan.normals).zip(&scan.pixels) {
+        assert!((nrm.length() - 1.0).abs() < 1e-4);
+        assert!(
+            nrm.dot(p) < 0.0,
+            "{}: normal {nrm} at {p} faces away",
+            frame.name
+        );
+        // The recorded pixel is a real measurement near the point (inside its voxel).
+        let source_point = match &frame.data {
+            FrameData::Rgbd { depth, .. } => {
+                let raw = depth.data[px as usize];
+                assert!(raw > 0, "{}: pixel {px} has no depth", frame.name);
+                cam.intrinsics
+                    .backproject((px % w) as f32, (px / w) as f32, cam.depth_m(raw))
+            }
+            FrameData::Cloud(c) => c.points[px as usize],
+        };
+        assert!(
+            source_point.distance(p) <= scan.stats.voxel_m * 3f32.sqrt() + 1e-4,
+            "{}: pixel {px} at {source_point} is not in the voxel of {p}",
+            frame.name
+        );
+    }
+}
+
+#[test]
+fn skeltrack_frames_segment_to_one_upper_body() {
+    let Some(dir) = kinect_dir() else { return };
+    let frames = frames(&dir.join("skeltrack"), None);
+    assert_eq!(frames.len(), 6);
+    // One preprocessor for the sequence, as the pipeline runs it.
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    for frame in &frames {
+        let scan = pre.process(frame).unwrap();
+        let s = &scan.stats;
+        eprintln!("{}: {s:?}", frame.name);
+        assert!(!scan.is_empty(), "{}: {:?}", frame.name, s.empty_reason);
+        check_scan_invariants(&scan, frame);
+        // The background is already removed, so the person is (nearly) every valid pixel:
+        // one cluster, not a fragment.
+        assert!(
+            s.person_points as f32 >= 0.95 * s.valid as f32,
+            "{}: person {} of {} valid pixels",
+            frame.name,
+            s.person_points,
+            s.valid
+        );
+        // No floor in these frames.
+        assert!(
+            scan.floor.is_none(),
+            "{}: floor {:?}",
+            frame.name,
+            scan.floor
+        );
+        // Upper-body extents (0.5–99.5 % quantiles against stray pixels): 0.4–1.4 m wide
+        // with arms out, 0.6–1.3 m tall, 1–2 m from the camera.
+        let q = |f: fn(&Vec3) -> f32, a: f32| {
+            quantile(&mut scan.points.iter().map(f).collect::<Vec<_>>(), a)
+        };
+        let width = q(|p| p.x, 0.995) - q(|p| p.x, 0.005);
+        let height = q(|p| p.y, 0.995) - q(|p| p.y, 0.005);
+        let depth = q(|p| p.z, 0.5);
+        eprintln!("  width {width:.2} m, height {height:.2} m, median depth {depth:.2} m");
+        assert!(
+            (0.4..=1.4).contains(&width),
+            "{}: width {width}",
+            frame.name
+        );
+        assert!(
+            (0.6..=1.3).contains(&height),
+            "{}: height {height}",
+            frame.name
+        );
+        assert!(
+            (1.0..=2.0).contains(&depth),
+            "{}: depth {depth}",
+            frame.name
+        );
+        let (lo, hi) = scan.bbox().unwrap();
+        assert!(
+            lo.z >= 0.8 && hi.z <= 2.0,
+            "{}: bbox {lo}..{hi}",
+            frame.name
+        );
+    }
+}
+
+#[test]
+fn five_people_cloud_segments_to_one_person() {
+    let Some(dir) = kinect_dir() else { return };
+    let frames = frames(&dir.join("pcl-people/five_people.pcd"), None);
+    let frame = &frames[0];
+    match &frame.data {
+        FrameData::Cloud(c) => assert_eq!(c.organised, Some((640, 480))),
+        other => panic!("expected an organised cloud, got {other:?}"),
+    }
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let scan = pre.process(frame).unwrap();
+    let s = &scan.stats;
+    eprintln!("five_people: {s:?}\n  floor {:?}", scan.floor);
+    assert!(!scan.is_empty(), "{:?}", s.empty_reason);
+    check_scan_invariants(&scan, frame);
+    assert!(s.plausible_clusters >= 2, "several people in view: {s:?}");
+    let floor = scan.floor.expect("the corridor floor is in view");
+    // Extents in the floor's frame: height along its normal, width across.
+    let up = floor.normal;
+    let heights: Vec<f32> = scan
+        .points
+        .iter()
+        .map(|&p| floor.signed_distance(p))
+        .collect();
+    let (mut hs, mut xs) = (heights.clone(), Vec::new());
+    let right = (Vec3::X - up * up.x).normalize();
+    xs.extend(scan.points.iter().map(|p| p.dot(right)));
+    let top = quantile(&mut hs, 0.995);
+    let bottom = quantile(&mut hs, 0.005);
+    let width = quantile(&mut xs, 0.995) - quantile(&mut xs, 0.005);
+    eprintln!("  person: top {top:.2} m above the floor, bottom {bottom:.2} m, width {width:.2} m");
+    assert!((1.4..=2.1).contains(&top), "head {top} m above the floor");
+    assert!((0.25..=1.2).contains(&width), "width {width}");
+    assert!(bottom < 0.8, "legs reach down to {bottom} m");
+}
+
+#[test]
+fn tum_frame_has_the_floor_plane() {
+    let Some(dir) = kinect_dir() else { return };
+    let path = dir.join("open3d-rgbd/RGBD/other_formats/TUM_depth.png");
+    let frames = frames(&path, Some(&CameraConfig::tum()));
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let first = pre.process(&frames[0]).unwrap();
+    eprintln!("TUM: {:?}\n  floor {:?}", first.stats, first.floor);
+    assert_eq!(first.stats.floor_status, FloorStatus::Detected);
+    let floor = first.floor.expect("floor in view");
+    // The camera looks down at a desk scene from standing height: the floor (not the
+    // table top, ≈ 0.75 m higher) is ≈ 1.7 m below it, the camera pitched ≈ 28° down.
+    let tilt = floor.normal.dot(Vec3::NEG_Y).acos().to_degrees();
+    assert!((1.5..=2.0).contains(&floor.d), "camera height {}", floor.d);
+    assert!((15.0..=40.0).contains(&tilt), "tilt {tilt}°");
+    // Much of the lower image is floor.
+    assert!(first.stats.floor_points as f32 > 0.1 * first.stats.in_range as f32);
+    // Every remaining point is above the floor.
+    assert!(first.points.iter().all(|&p| floor.signed_distance(p) > 0.0));
+    // The same view again: the plane is tracked, not searched afresh, and stays put.
+    let second = pre.process(&frames[0]).unwrap();
+    assert_eq!(second.stats.floor_status, FloorStatus::Tracked);
+    let again = second.floor.unwrap();
+    assert!(again.normal.dot(floor.normal) > 0.9998 && (again.d - floor.d).abs() < 0.01);
+}

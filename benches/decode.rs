@@ -28,7 +28,15 @@ fn synthetic_frame(dir: &Path) -> PathBuf {
         })
         .collect();
     let p = dir.join("synthetic.png");
-    png_depth::write_depth_png(&p, &DepthImage { width: w, height: h, data }).expect("write synthetic frame");
+    png_depth::write_depth_png(
+        &p,
+        &DepthImage {
+            width: w,
+            height: h,
+            data,
+        },
+    )
+    .expect("write synthetic frame");
     p
 }
 
@@ -53,7 +61,11 @@ fn bench_decode(c: &mut Criterion) {
     for (name, path) in &inputs {
         // Steady state of the pipeline's decode thread: file and output buffers reused.
         let mut reader = DepthPngReader::new();
-        let mut out = DepthImage { width: 0, height: 0, data: Vec::new() };
+        let mut out = DepthImage {
+            width: 0,
+            height: 0,
+            data: Vec::new(),
+        };
         group.bench_function(format!("{name}/reused_buffers"), |b| {
             b.iter(|| reader.read_into(black_box(path), &mut out).expect("decode"))
         });
@@ -72,8 +84,32 @@ fn bench_decode(c: &mut Criterion) {
         group.bench_function("five_people_binary_compressed", |b| {
             b.iter(|| deformstream::io::pcd::read_pcd(black_box(&pcd)).expect("pcd"))
         });
+        // The LZF stage alone (the payload after `DATA binary_compressed\n`).
+        if let Some(payload) = lzf_payload(&pcd) {
+            let (csize, usize_) = (le32(&payload[0..4]), le32(&payload[4..8]));
+            let compressed = &payload[8..8 + csize];
+            group.throughput(Throughput::Bytes(usize_ as u64));
+            let mut out = Vec::new();
+            group.bench_function("five_people_lzf_only", |b| {
+                b.iter(|| {
+                    deformstream::io::lzf::decompress_into(black_box(compressed), usize_, &mut out)
+                        .expect("lzf")
+                })
+            });
+        }
         group.finish();
     }
+}
+
+fn le32(b: &[u8]) -> usize {
+    u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize
+}
+
+fn lzf_payload(pcd: &Path) -> Option<Vec<u8>> {
+    let bytes = std::fs::read(pcd).ok()?;
+    let tag = b"DATA binary_compressed\n";
+    let at = bytes.windows(tag.len()).position(|w| w == tag)? + tag.len();
+    Some(bytes[at..].to_vec())
 }
 
 criterion_group!(benches, bench_decode);

@@ -1,10 +1,202 @@
-//! `deformstream info` (being built).
+//! `deformstream info`: what a recording is, before running anything on it.
+
+use anyhow::Context;
+use deformstream::frame::FrameData;
+use deformstream::source::depth_stats::{DepthStats, DepthStatsAccumulator};
+use deformstream::source::{self, CameraSource, RecordingFormat};
+use std::path::PathBuf;
 
 /// Arguments of `deformstream info`.
 #[derive(clap::Args, Debug)]
-pub struct InfoArgs {}
+#[command(
+    long_about = "Print a recording's layout, frame count, resolution, duration, camera intrinsics \
+    (and whether they are assumed), depth scale, and depth statistics (valid-pixel fraction, \
+    min/median/max depth in metres) sampled over a few evenly spread frames.\n\n\
+    RECORDING is a TUM RGB-D folder (rgb.txt/depth.txt), a Redwood folder (color/ + depth/), a \
+    folder of .ply/.pcd clouds, of 16-bit depth .png images or of raw u16 depth dumps, or a \
+    single .png/.ply/.pcd file."
+)]
+pub struct InfoArgs {
+    /// Recording folder or single frame file.
+    pub recording: PathBuf,
+    /// Camera file (camera.toml, or Open3D intrinsics .json) that overrides the recording's
+    /// own camera.toml and the layout default.
+    #[arg(long, value_name = "FILE")]
+    pub camera: Option<PathBuf>,
+    /// Number of frames (evenly spread) to decode for depth statistics; 0 skips decoding.
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    pub sample: usize,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(serde::Serialize)]
+struct Report {
+    recording: String,
+    format: RecordingFormat,
+    format_description: &'static str,
+    frames: usize,
+    frames_with_colour: usize,
+    width: u32,
+    height: u32,
+    organised_cloud: Option<(u32, u32)>,
+    /// For cloud recordings: whether the sampled clouds carry colour.
+    cloud_colours: Option<bool>,
+    duration_s: f64,
+    mean_fps: Option<f64>,
+    camera_name: String,
+    camera_source: CameraSource,
+    intrinsics_assumed: bool,
+    fx: f32,
+    fy: f32,
+    cx: f32,
+    cy: f32,
+    depth_scale_per_metre: f32,
+    sampled_frames: usize,
+    depth: Option<DepthStats>,
+    non_finite_points: usize,
+    failed_frames: Vec<String>,
+    warnings: Vec<String>,
+}
 
 /// Runs `deformstream info`.
-pub fn run(_args: InfoArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`info` is being built")
+pub fn run(args: InfoArgs) -> anyhow::Result<()> {
+    let camera = match &args.camera {
+        Some(p) => Some(source::load_camera_file(p).context("reading --camera")?),
+        None => None,
+    };
+    let rec = source::open(&args.recording, camera.as_ref())
+        .with_context(|| format!("opening recording {}", args.recording.display()))?;
+
+    let n = rec.frames.len();
+    let picks: Vec<usize> = match args.sample.min(n) {
+        0 => Vec::new(),
+        1 => vec![0],
+        k => (0..k).map(|i| i * (n - 1) / (k - 1)).collect(),
+    };
+    let bar = indicatif::ProgressBar::new(picks.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template("sampling {bar:30} {pos}/{len} frames")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    if args.json || picks.len() < 4 {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut acc = DepthStatsAccumulator::new();
+    let (mut failed, mut non_finite, mut organised, mut cloud_colours) =
+        (Vec::new(), 0, None, None);
+    for &i in &picks {
+        match source::decode_with_report(&rec.frames[i], &rec) {
+            Ok((frame, report)) => {
+                if let FrameData::Cloud(c) = &frame.data {
+                    organised = organised.or(c.organised);
+                    cloud_colours = Some(cloud_colours.unwrap_or(true) && c.colors.is_some());
+                }
+                non_finite += report.map_or(0, |r| r.non_finite);
+                acc.add(&frame, report.map(|r| r.declared_points));
+            }
+            Err(e) => failed.push(e.to_string()),
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let duration = rec.duration();
+    let i = rec.camera.intrinsics;
+    let report = Report {
+        recording: rec.root.display().to_string(),
+        format: rec.format,
+        format_description: rec.format.describe(),
+        frames: n,
+        frames_with_colour: rec.frames.iter().filter(|f| f.rgb_path.is_some()).count(),
+        width: i.width,
+        height: i.height,
+        organised_cloud: organised,
+        cloud_colours,
+        duration_s: duration,
+        mean_fps: (duration > 0.0).then(|| (n - 1) as f64 / duration),
+        camera_name: rec.camera.name.clone(),
+        intrinsics_assumed: rec.camera_source.is_assumed(),
+        camera_source: rec.camera_source.clone(),
+        fx: i.fx,
+        fy: i.fy,
+        cx: i.cx,
+        cy: i.cy,
+        depth_scale_per_metre: rec.camera.depth_scale_per_metre,
+        sampled_frames: picks.len(),
+        depth: acc.finish(),
+        non_finite_points: non_finite,
+        failed_frames: failed,
+        warnings: rec.warnings.clone(),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_text(&report);
+    }
+    Ok(())
+}
+
+fn print_text(r: &Report) {
+    println!("recording   {}", r.recording);
+    println!("format      {}", r.format_description);
+    match r.cloud_colours {
+        Some(true) => println!("frames      {} (coloured clouds)", r.frames),
+        Some(false) => println!("frames      {} (clouds without colour)", r.frames),
+        None => println!(
+            "frames      {} ({} with colour)",
+            r.frames, r.frames_with_colour
+        ),
+    }
+    match r.organised_cloud {
+        Some((w, h)) => println!(
+            "resolution  {}×{} (camera); clouds organised {w}×{h}",
+            r.width, r.height
+        ),
+        None => println!("resolution  {}×{}", r.width, r.height),
+    }
+    match r.mean_fps {
+        Some(fps) => println!("duration    {:.3} s ({fps:.2} frames/s)", r.duration_s),
+        None => println!("duration    {:.3} s", r.duration_s),
+    }
+    let from = match &r.camera_source {
+        CameraSource::Override => "from --camera".to_string(),
+        CameraSource::RecordingFile(p) => format!("from {}", p.display()),
+        CameraSource::LayoutDefault => {
+            "ASSUMED: layout default; no camera.toml in the recording, no --camera".to_string()
+        }
+    };
+    println!("camera      {} ({from})", r.camera_name);
+    println!(
+        "intrinsics  fx {} fy {} cx {} cy {}",
+        r.fx, r.fy, r.cx, r.cy
+    );
+    println!("depth scale {} units per metre", r.depth_scale_per_metre);
+    match &r.depth {
+        Some(d) => println!(
+            "depth       {:.1} % valid; min {:.3} m, median {:.3} m, max {:.3} m (over {} sampled frames)",
+            d.valid_fraction * 100.0,
+            d.min_m,
+            d.median_m,
+            d.max_m,
+            d.frames
+        ),
+        None if r.sampled_frames == 0 => println!("depth       not sampled (--sample 0)"),
+        None => println!("depth       no valid depth in {} sampled frames", r.sampled_frames),
+    }
+    if r.non_finite_points > 0 {
+        println!(
+            "NaN/Inf     {} points in the sampled frames",
+            r.non_finite_points
+        );
+    }
+    for f in &r.failed_frames {
+        println!("bad frame   {f}");
+    }
+    const SHOWN: usize = 10;
+    for w in r.warnings.iter().take(SHOWN) {
+        println!("warning     {w}");
+    }
+    if r.warnings.len() > SHOWN {
+        println!("warning     … and {} more", r.warnings.len() - SHOWN);
+    }
 }

@@ -36,7 +36,11 @@ pub enum LzfError {
 }
 
 /// Decompresses `input` into exactly `expected_len` bytes, appended to a cleared `out`.
-pub fn decompress_into(input: &[u8], expected_len: usize, out: &mut Vec<u8>) -> Result<(), LzfError> {
+pub fn decompress_into(
+    input: &[u8],
+    expected_len: usize,
+    out: &mut Vec<u8>,
+) -> Result<(), LzfError> {
     out.clear();
     out.reserve(expected_len);
     let mut i = 0;
@@ -62,20 +66,35 @@ pub fn decompress_into(input: &[u8], expected_len: usize, out: &mut Vec<u8>) -> 
             i += 1;
             let offset = (((ctrl & 0x1f) as usize) << 8 | low) + 1;
             if offset > out.len() {
-                return Err(LzfError::BadReference { at, offset, available: out.len() });
+                return Err(LzfError::BadReference {
+                    at,
+                    offset,
+                    available: out.len(),
+                });
             }
             if out.len() + len > expected_len {
                 return Err(LzfError::Overflow(expected_len));
             }
             let start = out.len() - offset;
-            for k in 0..len {
-                let b = out[start + k];
-                out.push(b);
+            if offset >= len {
+                out.extend_from_within(start..start + len);
+            } else {
+                // Overlapping copy: the output from `start` is periodic with period
+                // `offset`, so copying its own growing prefix extends it correctly.
+                let mut remaining = len;
+                while remaining > 0 {
+                    let k = remaining.min(out.len() - start);
+                    out.extend_from_within(start..start + k);
+                    remaining -= k;
+                }
             }
         }
     }
     if out.len() != expected_len {
-        return Err(LzfError::Short { expected: expected_len, got: out.len() });
+        return Err(LzfError::Short {
+            expected: expected_len,
+            got: out.len(),
+        });
     }
     Ok(())
 }
@@ -105,7 +124,10 @@ mod tests {
     #[test]
     fn literal_runs_round_trip() {
         let data: Vec<u8> = (0..1000u32).map(|i| (i * 7 % 251) as u8).collect();
-        assert_eq!(decompress(&encode_literal(&data), data.len()).unwrap(), data);
+        assert_eq!(
+            decompress(&encode_literal(&data), data.len()).unwrap(),
+            data
+        );
         assert_eq!(decompress(&[], 0).unwrap(), Vec::<u8>::new());
     }
 
@@ -123,9 +145,18 @@ mod tests {
     #[test]
     fn corrupt_streams_are_errors_not_panics() {
         assert_eq!(decompress(&[5, 1, 2], 6), Err(LzfError::Truncated(0)));
-        assert!(matches!(decompress(&[0, 1, 1 << 5, 9], 4), Err(LzfError::BadReference { .. })));
+        assert!(matches!(
+            decompress(&[0, 1, 1 << 5, 9], 4),
+            Err(LzfError::BadReference { .. })
+        ));
         assert_eq!(decompress(&[1, 1, 2], 1), Err(LzfError::Overflow(1)));
-        assert_eq!(decompress(&[0, 1], 2), Err(LzfError::Short { expected: 2, got: 1 }));
+        assert_eq!(
+            decompress(&[0, 1], 2),
+            Err(LzfError::Short {
+                expected: 2,
+                got: 1
+            })
+        );
         assert_eq!(decompress(&[7 << 5], 9), Err(LzfError::Truncated(0)));
         // Arbitrary garbage never panics.
         let mut state = 12345u32;

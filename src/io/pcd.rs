@@ -70,7 +70,9 @@ impl PcdHeader {
     }
 
     fn find(&self, names: &[&str]) -> Option<usize> {
-        self.fields.iter().position(|f| names.contains(&f.name.as_str()))
+        self.fields
+            .iter()
+            .position(|f| names.contains(&f.name.as_str()))
     }
 }
 
@@ -81,7 +83,8 @@ const MAX_POINTS: usize = 1 << 27;
 /// Parses the header of PCD bytes; `path` names the file in errors.
 pub fn parse_header(bytes: &[u8], path: &Path) -> Result<PcdHeader, FileError> {
     let mut fields: Vec<Field> = Vec::new();
-    let (mut sizes, mut kinds, mut counts) = (None::<Vec<usize>>, None::<Vec<u8>>, None::<Vec<usize>>);
+    let (mut sizes, mut kinds, mut counts) =
+        (None::<Vec<usize>>, None::<Vec<u8>>, None::<Vec<usize>>);
     let (mut width, mut height, mut points) = (None::<u32>, None::<u32>, None::<usize>);
     let mut pos = 0;
     let mut line_no = 0;
@@ -89,9 +92,16 @@ pub fn parse_header(bytes: &[u8], path: &Path) -> Result<PcdHeader, FileError> {
         line_no += 1;
         let rest = bytes.get(pos..).unwrap_or(&[]);
         if rest.is_empty() {
-            return Err(FileError::parse(path, line_no, "PCD header ended before a DATA line"));
+            return Err(FileError::parse(
+                path,
+                line_no,
+                "PCD header ended before a DATA line",
+            ));
         }
-        let end = rest.iter().position(|&b| b == b'\n').map_or(rest.len(), |e| e + 1);
+        let end = rest
+            .iter()
+            .position(|&b| b == b'\n')
+            .map_or(rest.len(), |e| e + 1);
         let line = std::str::from_utf8(&rest[..end])
             .map_err(|_| FileError::parse(path, line_no, "PCD header line is not text"))?
             .trim();
@@ -103,15 +113,25 @@ pub fn parse_header(bytes: &[u8], path: &Path) -> Result<PcdHeader, FileError> {
         let key = tok.next().unwrap_or_default().to_ascii_uppercase();
         let values: Vec<&str> = tok.collect();
         let num = |v: &str| -> Result<usize, FileError> {
-            v.parse::<usize>()
-                .map_err(|_| FileError::parse(path, line_no, format!("{key}: `{v}` is not a non-negative integer")))
+            v.parse::<usize>().map_err(|_| {
+                FileError::parse(
+                    path,
+                    line_no,
+                    format!("{key}: `{v}` is not a non-negative integer"),
+                )
+            })
         };
         match key.as_str() {
             "VERSION" | "VIEWPOINT" => {}
             "FIELDS" | "COLUMNS" => {
                 fields = values
                     .iter()
-                    .map(|n| Field { name: n.to_string(), size: 0, kind: b'F', count: 1 })
+                    .map(|n| Field {
+                        name: n.to_string(),
+                        size: 0,
+                        kind: b'F',
+                        count: 1,
+                    })
                     .collect()
             }
             "SIZE" => sizes = Some(values.iter().map(|v| num(v)).collect::<Result<_, _>>()?),
@@ -122,18 +142,24 @@ pub fn parse_header(bytes: &[u8], path: &Path) -> Result<PcdHeader, FileError> {
                         .iter()
                         .map(|v| match v.as_bytes() {
                             [k @ (b'F' | b'I' | b'U')] => Ok(*k),
-                            _ => Err(FileError::parse(path, line_no, format!("TYPE `{v}`: expected F, I or U"))),
+                            _ => Err(FileError::parse(
+                                path,
+                                line_no,
+                                format!("TYPE `{v}`: expected F, I or U"),
+                            )),
                         })
                         .collect::<Result<_, _>>()?,
                 )
             }
             "WIDTH" | "HEIGHT" | "POINTS" => {
-                let v = values
-                    .first()
-                    .ok_or_else(|| FileError::parse(path, line_no, format!("{key} needs a value")))?;
+                let v = values.first().ok_or_else(|| {
+                    FileError::parse(path, line_no, format!("{key} needs a value"))
+                })?;
                 let v = num(v)?;
                 let as_u32 = || {
-                    u32::try_from(v).map_err(|_| FileError::parse(path, line_no, format!("{key} {v} is too large")))
+                    u32::try_from(v).map_err(|_| {
+                        FileError::parse(path, line_no, format!("{key} {v} is too large"))
+                    })
                 };
                 match key.as_str() {
                     "WIDTH" => width = Some(as_u32()?),
@@ -150,7 +176,10 @@ pub fn parse_header(bytes: &[u8], path: &Path) -> Result<PcdHeader, FileError> {
                         return Err(FileError::parse(
                             path,
                             line_no,
-                            format!("DATA {}: expected ascii, binary or binary_compressed", other.unwrap_or("")),
+                            format!(
+                                "DATA {}: expected ascii, binary or binary_compressed",
+                                other.unwrap_or("")
+                            ),
                         ))
                     }
                 };
@@ -158,8 +187,10 @@ pub fn parse_header(bytes: &[u8], path: &Path) -> Result<PcdHeader, FileError> {
                 if n == 0 {
                     return Err(FileError::parse(path, line_no, "no FIELDS before DATA"));
                 }
-                let sizes = sizes.ok_or_else(|| FileError::parse(path, line_no, "no SIZE before DATA"))?;
-                let kinds = kinds.ok_or_else(|| FileError::parse(path, line_no, "no TYPE before DATA"))?;
+                let sizes =
+                    sizes.ok_or_else(|| FileError::parse(path, line_no, "no SIZE before DATA"))?;
+                let kinds =
+                    kinds.ok_or_else(|| FileError::parse(path, line_no, "no TYPE before DATA"))?;
                 let counts = counts.unwrap_or_else(|| vec![1; n]);
                 if sizes.len() != n || kinds.len() != n || counts.len() != n {
                     return Err(FileError::parse(
@@ -185,11 +216,15 @@ pub fn parse_header(bytes: &[u8], path: &Path) -> Result<PcdHeader, FileError> {
                         return Err(FileError::parse(
                             path,
                             line_no,
-                            format!("field `{}`: TYPE {} SIZE {} COUNT {} is not valid", f.name, f.kind as char, f.size, f.count),
+                            format!(
+                                "field `{}`: TYPE {} SIZE {} COUNT {} is not valid",
+                                f.name, f.kind as char, f.size, f.count
+                            ),
                         ));
                     }
                 }
-                let width = width.ok_or_else(|| FileError::parse(path, line_no, "no WIDTH before DATA"))?;
+                let width =
+                    width.ok_or_else(|| FileError::parse(path, line_no, "no WIDTH before DATA"))?;
                 let height = height.unwrap_or(1).max(1);
                 let grid = width as usize * height as usize;
                 let points = points.unwrap_or(grid);
@@ -201,12 +236,27 @@ pub fn parse_header(bytes: &[u8], path: &Path) -> Result<PcdHeader, FileError> {
                     ));
                 }
                 if points > MAX_POINTS {
-                    return Err(FileError::parse(path, line_no, format!("POINTS {points} exceeds {MAX_POINTS}")));
+                    return Err(FileError::parse(
+                        path,
+                        line_no,
+                        format!("POINTS {points} exceeds {MAX_POINTS}"),
+                    ));
                 }
-                return Ok(PcdHeader { fields, width, height, points, data, data_offset: pos });
+                return Ok(PcdHeader {
+                    fields,
+                    width,
+                    height,
+                    points,
+                    data,
+                    data_offset: pos,
+                });
             }
             other => {
-                return Err(FileError::parse(path, line_no, format!("unknown PCD header keyword `{other}`")));
+                return Err(FileError::parse(
+                    path,
+                    line_no,
+                    format!("unknown PCD header keyword `{other}`"),
+                ));
             }
         }
     }
@@ -228,6 +278,16 @@ fn scalar(b: &[u8], f: &Field) -> f64 {
         (_, 2) => i16::from_le_bytes([a[0], a[1]]) as f64,
         (_, 4) => i32::from_le_bytes([a[0], a[1], a[2], a[3]]) as f64,
         _ => i64::from_le_bytes(a) as f64,
+    }
+}
+
+/// The common case (`F 4`) without the generic widening.
+#[inline]
+fn scalar_f32(b: &[u8], f: &Field) -> f32 {
+    if f.kind == b'F' && f.size == 4 {
+        f32::from_le_bytes([b[0], b[1], b[2], b[3]])
+    } else {
+        scalar(b, f) as f32
     }
 }
 
@@ -285,7 +345,11 @@ pub fn decode_pcd(bytes: &[u8], path: &Path) -> Result<(PointCloud, CloudReport)
             let mut tokens: Vec<&str> = Vec::with_capacity(per_line);
             for i in 0..n {
                 let line = lines.next().ok_or_else(|| {
-                    FileError::format(path, format!("{n} ascii points"), format!("{i} (file truncated)"))
+                    FileError::format(
+                        path,
+                        format!("{n} ascii points"),
+                        format!("{i} (file truncated)"),
+                    )
                 })?;
                 let line = std::str::from_utf8(line)
                     .map_err(|_| FileError::parse(path, 0, format!("point {i}: not text")))?;
@@ -295,24 +359,40 @@ pub fn decode_pcd(bytes: &[u8], path: &Path) -> Result<(PointCloud, CloudReport)
                     return Err(FileError::parse(
                         path,
                         0,
-                        format!("point {i}: expected {per_line} values, got {}", tokens.len()),
+                        format!(
+                            "point {i}: expected {per_line} values, got {}",
+                            tokens.len()
+                        ),
                     ));
                 }
                 let value = |fi: usize| -> Result<f64, FileError> {
                     let s = tokens[first[fi]];
-                    s.parse::<f64>()
-                        .map_err(|_| FileError::parse(path, 0, format!("point {i}: `{s}` is not a number")))
+                    s.parse::<f64>().map_err(|_| {
+                        FileError::parse(path, 0, format!("point {i}: `{s}` is not a number"))
+                    })
                 };
-                points.push(Vec3::new(value(ix)? as f32, value(iy)? as f32, value(iz)? as f32));
+                points.push(Vec3::new(
+                    value(ix)? as f32,
+                    value(iy)? as f32,
+                    value(iz)? as f32,
+                ));
                 if let (Some(ic), Some(colors)) = (icolor, colors.as_mut()) {
                     let s = tokens[first[ic]];
                     // PCL writes float-typed rgb as the float whose bits are the packed colour.
                     let bits = if h.fields[ic].kind == b'F' {
                         s.parse::<f32>().map(f32::to_bits).ok()
                     } else {
-                        s.parse::<u32>().ok().or_else(|| s.parse::<i64>().ok().map(|v| v as u32))
+                        s.parse::<u32>()
+                            .ok()
+                            .or_else(|| s.parse::<i64>().ok().map(|v| v as u32))
                     }
-                    .ok_or_else(|| FileError::parse(path, 0, format!("point {i}: colour `{s}` is not a number")))?;
+                    .ok_or_else(|| {
+                        FileError::parse(
+                            path,
+                            0,
+                            format!("point {i}: colour `{s}` is not a number"),
+                        )
+                    })?;
                     colors.push(unpack_rgb(bits));
                 }
             }
@@ -337,7 +417,11 @@ pub fn decode_pcd(bytes: &[u8], path: &Path) -> Result<(PointCloud, CloudReport)
                         .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
                 };
                 let (Some(csize), Some(usize_)) = (word(0), word(4)) else {
-                    return Err(FileError::format(path, "compressed and uncompressed sizes after DATA", "end of file"));
+                    return Err(FileError::format(
+                        path,
+                        "compressed and uncompressed sizes after DATA",
+                        "end of file",
+                    ));
                 };
                 if usize_ != need {
                     return Err(FileError::format(
@@ -353,8 +437,9 @@ pub fn decode_pcd(bytes: &[u8], path: &Path) -> Result<(PointCloud, CloudReport)
                         format!("{} bytes (file truncated)", payload.len().saturating_sub(8)),
                     )
                 })?;
-                decompressed = lzf::decompress(compressed, need)
-                    .map_err(|e| FileError::format(path, "valid LZF-compressed point data", e.to_string()))?;
+                decompressed = lzf::decompress(compressed, need).map_err(|e| {
+                    FileError::format(path, "valid LZF-compressed point data", e.to_string())
+                })?;
                 (&decompressed[..], false)
             };
             // binary: records of `step` bytes; binary_compressed: each field's values for all
@@ -368,23 +453,37 @@ pub fn decode_pcd(bytes: &[u8], path: &Path) -> Result<(PointCloud, CloudReport)
                 s += n * f.bytes();
                 o += f.bytes();
             }
-            let at = |fi: usize, i: usize| -> &[u8] {
-                let start = if aos { i * step + aos_offset[fi] } else { soa_start[fi] + i * h.fields[fi].bytes() };
-                &data[start..start + h.fields[fi].size]
-            };
-            let (fx, fy, fz) = (&h.fields[ix], &h.fields[iy], &h.fields[iz]);
-            for i in 0..n {
-                points.push(Vec3::new(
-                    scalar(at(ix, i), fx) as f32,
-                    scalar(at(iy, i), fy) as f32,
-                    scalar(at(iz, i), fz) as f32,
-                ));
-            }
-            if let (Some(ic), Some(colors)) = (icolor, colors.as_mut()) {
-                for i in 0..n {
-                    let b = at(ic, i);
-                    colors.push(unpack_rgb(u32::from_le_bytes([b[0], b[1], b[2], b[3]])));
+            // (first byte, stride) of a field's values; the sizes were checked above, so
+            // every slice below lies inside `data`.
+            let column = |fi: usize| {
+                if aos {
+                    (aos_offset[fi], step)
+                } else {
+                    (soa_start[fi], h.fields[fi].bytes())
                 }
+            };
+            let values = |fi: usize| {
+                let (start, stride) = column(fi);
+                let f = &h.fields[fi];
+                data[start..]
+                    .chunks(stride)
+                    .take(n)
+                    .map(move |c| scalar_f32(c, f))
+            };
+            points.extend(
+                values(ix)
+                    .zip(values(iy))
+                    .zip(values(iz))
+                    .map(|((x, y), z)| Vec3::new(x, y, z)),
+            );
+            if let (Some(ic), Some(colors)) = (icolor, colors.as_mut()) {
+                let (start, stride) = column(ic);
+                colors.extend(
+                    data[start..]
+                        .chunks(stride)
+                        .take(n)
+                        .map(|b| unpack_rgb(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))),
+                );
             }
         }
     }
@@ -395,7 +494,10 @@ pub fn decode_pcd(bytes: &[u8], path: &Path) -> Result<(PointCloud, CloudReport)
     };
     let (cloud, report) = sanitise_cloud(cloud);
     if cloud.points.is_empty() {
-        return Err(FileError::empty(path, format!("all {n} points have NaN/Inf coordinates")));
+        return Err(FileError::empty(
+            path,
+            format!("all {n} points have NaN/Inf coordinates"),
+        ));
     }
     Ok((cloud, report))
 }
@@ -407,20 +509,34 @@ pub fn write_pcd(path: &Path, cloud: &PointCloud, data: PcdData) -> Result<(), F
     let n = cloud.points.len();
     if let Some(c) = &cloud.colors {
         if c.len() != n {
-            return Err(FileError::format(path, format!("{n} colours (one per point)"), format!("{}", c.len())));
+            return Err(FileError::format(
+                path,
+                format!("{n} colours (one per point)"),
+                format!("{}", c.len()),
+            ));
         }
     }
     let (w, h) = match cloud.organised {
         Some((w, h)) if w as usize * h as usize == n => (w, h),
         Some((w, h)) => {
-            return Err(FileError::format(path, format!("{w}×{h} points for the organised grid"), format!("{n}")))
+            return Err(FileError::format(
+                path,
+                format!("{w}×{h} points for the organised grid"),
+                format!("{n}"),
+            ))
         }
-        None => (u32::try_from(n).map_err(|_| FileError::format(path, "fewer than 2^32 points", format!("{n}")))?, 1),
+        None => (
+            u32::try_from(n)
+                .map_err(|_| FileError::format(path, "fewer than 2^32 points", format!("{n}")))?,
+            1,
+        ),
     };
     let color = cloud.colors.as_deref();
     let packed = |i: usize| color.map(|c| u32::from_be_bytes([0, c[i][0], c[i][1], c[i][2]]));
     let mut out = String::new();
-    out.push_str("# .PCD v0.7 - Point Cloud Data file format (written by deformstream)\nVERSION 0.7\n");
+    out.push_str(
+        "# .PCD v0.7 - Point Cloud Data file format (written by deformstream)\nVERSION 0.7\n",
+    );
     if color.is_some() {
         out.push_str("FIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\n");
     } else {
@@ -431,7 +547,9 @@ pub fn write_pcd(path: &Path, cloud: &PointCloud, data: PcdData) -> Result<(), F
         PcdData::Binary => "binary",
         PcdData::BinaryCompressed => "binary_compressed",
     };
-    out.push_str(&format!("WIDTH {w}\nHEIGHT {h}\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {mode}\n"));
+    out.push_str(&format!(
+        "WIDTH {w}\nHEIGHT {h}\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {mode}\n"
+    ));
     let mut bytes = out.into_bytes();
     match data {
         PcdData::Ascii => {
@@ -468,7 +586,11 @@ pub fn write_pcd(path: &Path, cloud: &PointCloud, data: PcdData) -> Result<(), F
                 }
             }
             let compressed = lzf::encode_literal(&soa);
-            let len32 = |v: usize| u32::try_from(v).map_err(|_| FileError::format(path, "under 4 GiB of point data", format!("{v} bytes")));
+            let len32 = |v: usize| {
+                u32::try_from(v).map_err(|_| {
+                    FileError::format(path, "under 4 GiB of point data", format!("{v} bytes"))
+                })
+            };
             bytes.extend_from_slice(&len32(compressed.len())?.to_le_bytes());
             bytes.extend_from_slice(&len32(soa.len())?.to_le_bytes());
             bytes.extend_from_slice(&compressed);
@@ -497,8 +619,18 @@ mod tests {
         )
         .unwrap();
         let (c, r) = read_pcd_report(&p).unwrap();
-        assert_eq!(r, CloudReport { declared_points: 3, non_finite: 1, dropped: 1 });
-        assert_eq!(c.points, vec![Vec3::new(1.0, 2.0, 3.0), Vec3::new(-1.0, 0.5, 2.0)]);
+        assert_eq!(
+            r,
+            CloudReport {
+                declared_points: 3,
+                non_finite: 1,
+                dropped: 1
+            }
+        );
+        assert_eq!(
+            c.points,
+            vec![Vec3::new(1.0, 2.0, 3.0), Vec3::new(-1.0, 0.5, 2.0)]
+        );
         assert_eq!(c.colors.unwrap(), vec![[64, 64, 64]; 2]);
         assert_eq!(c.organised, None);
     }
@@ -507,10 +639,22 @@ mod tests {
     fn all_three_encodings_round_trip_organised_with_colour() {
         let dir = tempfile::tempdir().unwrap();
         let points: Vec<Vec3> = (0..12)
-            .map(|i| if i == 5 { Vec3::NAN } else { Vec3::new(i as f32 * 0.25, -(i as f32), 1.0 + i as f32 / 7.0) })
+            .map(|i| {
+                if i == 5 {
+                    Vec3::NAN
+                } else {
+                    Vec3::new(i as f32 * 0.25, -(i as f32), 1.0 + i as f32 / 7.0)
+                }
+            })
             .collect();
-        let colors: Vec<[u8; 3]> = (0..12u8).map(|i| [i, 255 - i, i.wrapping_mul(17)]).collect();
-        let cloud = PointCloud { points, colors: Some(colors), organised: Some((4, 3)) };
+        let colors: Vec<[u8; 3]> = (0..12u8)
+            .map(|i| [i, 255 - i, i.wrapping_mul(17)])
+            .collect();
+        let cloud = PointCloud {
+            points,
+            colors: Some(colors),
+            organised: Some((4, 3)),
+        };
         for mode in [PcdData::Ascii, PcdData::Binary, PcdData::BinaryCompressed] {
             let p = dir.path().join(format!("{mode:?}.pcd"));
             write_pcd(&p, &cloud, mode).unwrap();
@@ -527,7 +671,11 @@ mod tests {
     #[test]
     fn truncated_and_inconsistent_files_are_errors() {
         let dir = tempfile::tempdir().unwrap();
-        let cloud = PointCloud { points: vec![Vec3::ONE; 10], colors: None, organised: None };
+        let cloud = PointCloud {
+            points: vec![Vec3::ONE; 10],
+            colors: None,
+            organised: None,
+        };
         for mode in [PcdData::Ascii, PcdData::Binary, PcdData::BinaryCompressed] {
             let p = dir.path().join("t.pcd");
             write_pcd(&p, &cloud, mode).unwrap();
@@ -541,7 +689,11 @@ mod tests {
         assert!(matches!(read_pcd(&p), Err(FileError::Parse { .. })));
         std::fs::write(&p, "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 1\nPOINTS 3\nDATA ascii\n0 0 0\n").unwrap();
         assert!(matches!(read_pcd(&p), Err(FileError::Parse { .. })));
-        std::fs::write(&p, "FIELDS a b\nSIZE 4 4\nTYPE F F\nWIDTH 1\nPOINTS 1\nDATA ascii\n0 0\n").unwrap();
+        std::fs::write(
+            &p,
+            "FIELDS a b\nSIZE 4 4\nTYPE F F\nWIDTH 1\nPOINTS 1\nDATA ascii\n0 0\n",
+        )
+        .unwrap();
         assert!(matches!(read_pcd(&p), Err(FileError::Format { .. })));
     }
 }

@@ -28,6 +28,9 @@ pub enum PlyFormat {
     Binary,
 }
 
+/// Per-vertex RGB colours, one per vertex.
+pub type VertexColors = Vec<[u8; 3]>;
+
 /// Header comment that records an organised cloud's grid, so it survives a round trip.
 const ORGANISED_TAG: &str = "deformstream organised";
 
@@ -258,7 +261,7 @@ pub fn read_mesh(path: &Path) -> Result<TriMesh, FileError> {
 
 /// Reads a PLY triangle mesh and its per-vertex colours, if it has any. Meshes cannot
 /// drop vertices without renumbering faces, so a non-finite vertex is an error here.
-pub fn read_mesh_with_colors(path: &Path) -> Result<(TriMesh, Option<Vec<[u8; 3]>>), FileError> {
+pub fn read_mesh_with_colors(path: &Path) -> Result<(TriMesh, Option<VertexColors>), FileError> {
     let content = read_ply_content(path, true)?;
     if content.points.is_empty() {
         return Err(FileError::empty(path, "a PLY mesh with no vertices"));
@@ -309,7 +312,10 @@ enum ElemOut {
 
 impl PropertyAccess for ElemOut {
     fn new() -> Self {
-        ElemOut::Vertex { p: [0.0; 3], c: [0; 3] }
+        ElemOut::Vertex {
+            p: [0.0; 3],
+            c: [0; 3],
+        }
     }
 
     fn get_float(&self, name: &str) -> Option<f32> {
@@ -355,6 +361,17 @@ fn write_ply(
             ));
         }
     }
+    // ply-rs-bw's ascii grammar has no spelling for NaN/Inf, so such a file could not be
+    // read back: refuse it here rather than write something unreadable.
+    if format == PlyFormat::Ascii {
+        if let Some(i) = points.iter().position(|p| !p.is_finite()) {
+            return Err(FileError::format(
+                path,
+                "finite coordinates for an ascii PLY (write binary to keep NaN points)",
+                format!("point {i} = {}", points[i]),
+            ));
+        }
+    }
     let mut ply = Ply::<ElemOut>::new();
     ply.header.encoding = match format {
         PlyFormat::Ascii => Encoding::Ascii,
@@ -366,11 +383,17 @@ fn write_ply(
     }
     let mut vertex = ElementDef::new("vertex".into());
     for axis in ["x", "y", "z"] {
-        vertex.properties.add(PropertyDef::new(axis.into(), PropertyType::Scalar(ScalarType::Float)));
+        vertex.properties.add(PropertyDef::new(
+            axis.into(),
+            PropertyType::Scalar(ScalarType::Float),
+        ));
     }
     if colors.is_some() {
         for ch in ["red", "green", "blue"] {
-            vertex.properties.add(PropertyDef::new(ch.into(), PropertyType::Scalar(ScalarType::UChar)));
+            vertex.properties.add(PropertyDef::new(
+                ch.into(),
+                PropertyType::Scalar(ScalarType::UChar),
+            ));
         }
     }
     ply.header.elements.add(vertex);
@@ -385,7 +408,10 @@ fn write_ply(
     ply.payload.insert("vertex".into(), verts);
     if !triangles.is_empty() {
         let n = points.len();
-        if let Some(t) = triangles.iter().find(|t| t.iter().any(|&i| i as usize >= n)) {
+        if let Some(t) = triangles
+            .iter()
+            .find(|t| t.iter().any(|&i| i as usize >= n))
+        {
             return Err(FileError::format(
                 path,
                 format!("triangle indices below the vertex count {n}"),
@@ -393,7 +419,11 @@ fn write_ply(
             ));
         }
         if n > i32::MAX as usize {
-            return Err(FileError::format(path, "fewer than 2^31 vertices", format!("{n}")));
+            return Err(FileError::format(
+                path,
+                "fewer than 2^31 vertices",
+                format!("{n}"),
+            ));
         }
         let mut face = ElementDef::new("face".into());
         face.properties.add(PropertyDef::new(
@@ -416,7 +446,11 @@ fn write_ply(
 }
 
 /// Writes a triangle mesh (binary little-endian), with per-vertex colours when given.
-pub fn write_mesh(path: &Path, mesh: &TriMesh, colors: Option<&[[u8; 3]]>) -> Result<(), FileError> {
+pub fn write_mesh(
+    path: &Path,
+    mesh: &TriMesh,
+    colors: Option<&[[u8; 3]]>,
+) -> Result<(), FileError> {
     write_mesh_as(path, mesh, colors, PlyFormat::Binary)
 }
 
@@ -438,7 +472,14 @@ pub fn write_cloud(path: &Path, cloud: &PointCloud) -> Result<(), FileError> {
 
 /// Writes a point cloud in the chosen encoding.
 pub fn write_cloud_as(path: &Path, cloud: &PointCloud, format: PlyFormat) -> Result<(), FileError> {
-    write_ply(path, &cloud.points, cloud.colors.as_deref(), &[], cloud.organised, format)
+    write_ply(
+        path,
+        &cloud.points,
+        cloud.colors.as_deref(),
+        &[],
+        cloud.organised,
+        format,
+    )
 }
 
 #[cfg(test)]
@@ -460,7 +501,10 @@ mod tests {
         let (mesh, colors) = read_mesh_with_colors(&p).unwrap();
         assert_eq!(mesh.vertices.len(), 4);
         assert_eq!(mesh.triangles, vec![[0, 1, 2], [0, 2, 3]]);
-        assert_eq!(colors.unwrap(), vec![[255, 0, 0], [0, 255, 0], [0, 0, 255], [128, 128, 128]]);
+        assert_eq!(
+            colors.unwrap(),
+            vec![[255, 0, 0], [0, 255, 0], [0, 0, 255], [128, 128, 128]]
+        );
     }
 
     #[test]
@@ -482,15 +526,30 @@ mod tests {
     #[test]
     fn nan_points_are_dropped_unless_organised() {
         let cloud = PointCloud {
-            points: vec![Vec3::ONE, Vec3::new(f32::NAN, 0.0, 1.0), Vec3::new(0.0, f32::INFINITY, 1.0), Vec3::ZERO],
+            points: vec![
+                Vec3::ONE,
+                Vec3::new(f32::NAN, 0.0, 1.0),
+                Vec3::new(0.0, f32::INFINITY, 1.0),
+                Vec3::ZERO,
+            ],
             colors: Some(vec![[1; 3], [2; 3], [3; 3], [4; 3]]),
             organised: None,
         };
         let (c, r) = sanitise_cloud(cloud.clone());
-        assert_eq!(r, CloudReport { declared_points: 4, non_finite: 2, dropped: 2 });
+        assert_eq!(
+            r,
+            CloudReport {
+                declared_points: 4,
+                non_finite: 2,
+                dropped: 2
+            }
+        );
         assert_eq!(c.points, vec![Vec3::ONE, Vec3::ZERO]);
         assert_eq!(c.colors.unwrap(), vec![[1; 3], [4; 3]]);
-        let (c, r) = sanitise_cloud(PointCloud { organised: Some((2, 2)), ..cloud });
+        let (c, r) = sanitise_cloud(PointCloud {
+            organised: Some((2, 2)),
+            ..cloud
+        });
         assert_eq!((r.non_finite, r.dropped), (2, 0));
         assert_eq!(c.points.len(), 4);
         assert!(c.points[2].x.is_nan() && c.points[2].y.is_nan());

@@ -65,9 +65,9 @@ const EXPECTED: &str = "a 16-bit grayscale depth PNG";
 pub fn probe_png(path: &Path) -> Result<PngHeader, FileError> {
     let file = std::fs::File::open(path).map_err(|e| FileError::io(path, e))?;
     let mut decoder = png::Decoder::new(std::io::BufReader::with_capacity(256, file));
-    let info = decoder
-        .read_header_info()
-        .map_err(|e| FileError::format(path, "a PNG image", format!("an unreadable header ({e})")))?;
+    let info = decoder.read_header_info().map_err(|e| {
+        FileError::format(path, "a PNG image", format!("an unreadable header ({e})"))
+    })?;
     Ok(PngHeader {
         width: info.width,
         height: info.height,
@@ -79,7 +79,9 @@ pub fn probe_png(path: &Path) -> Result<PngHeader, FileError> {
 /// Decodes a 16-bit grayscale PNG held in memory into `out`, reusing `out.data`'s
 /// allocation. `path` is only used in error messages.
 pub fn decode_depth_png(bytes: &[u8], path: &Path, out: &mut DepthImage) -> Result<(), FileError> {
-    let corrupt = |e: png::DecodingError| FileError::format(path, EXPECTED, format!("corrupt or truncated data ({e})"));
+    let corrupt = |e: png::DecodingError| {
+        FileError::format(path, EXPECTED, format!("corrupt or truncated data ({e})"))
+    };
     let mut decoder = png::Decoder::new(bytes);
     decoder.set_transformations(png::Transformations::IDENTITY);
     let mut reader = decoder.read_info().map_err(corrupt)?;
@@ -88,7 +90,11 @@ pub fn decode_depth_png(bytes: &[u8], path: &Path, out: &mut DepthImage) -> Resu
         (info.width, info.height, info.color_type, info.bit_depth)
     };
     if color != png::ColorType::Grayscale || bit_depth != png::BitDepth::Sixteen {
-        return Err(FileError::format(path, EXPECTED, describe_layout(color, bit_depth)));
+        return Err(FileError::format(
+            path,
+            EXPECTED,
+            describe_layout(color, bit_depth),
+        ));
     }
     let pixels = u64::from(width) * u64::from(height);
     if pixels == 0 || pixels > MAX_PIXELS {
@@ -164,7 +170,10 @@ pub fn write_depth_png(path: &Path, depth: &DepthImage) -> Result<(), FileError>
     if depth.data.len() != n || n == 0 {
         return Err(FileError::format(
             path,
-            format!("{}×{} = {n} depth samples (non-empty)", depth.width, depth.height),
+            format!(
+                "{}×{} = {n} depth samples (non-empty)",
+                depth.width, depth.height
+            ),
             format!("{} samples", depth.data.len()),
         ));
     }
@@ -202,7 +211,11 @@ mod tests {
         assert!(header.is_depth16());
         assert_eq!((header.width, header.height), (33, 17));
         let mut reader = DepthPngReader::new();
-        let mut out = DepthImage { width: 0, height: 0, data: Vec::with_capacity(4096) };
+        let mut out = DepthImage {
+            width: 0,
+            height: 0,
+            data: Vec::with_capacity(4096),
+        };
         let cap = out.data.capacity();
         reader.read_into(&p, &mut out).unwrap();
         assert_eq!(out, img);
@@ -217,7 +230,10 @@ mod tests {
         let mut enc = png::Encoder::new(f, 4, 4);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        enc.write_header().unwrap().write_image_data(&[7u8; 48]).unwrap();
+        enc.write_header()
+            .unwrap()
+            .write_image_data(&[7u8; 48])
+            .unwrap();
         let err = read_depth_png(&p).unwrap_err();
         assert!(matches!(err, FileError::Format { .. }));
         assert!(err.to_string().contains("8-bit RGB"), "{err}");

@@ -14,7 +14,12 @@ pub fn read_raw_depth(path: &Path, width: u32, height: u32) -> Result<DepthImage
 }
 
 /// Decodes raw dump bytes already in memory; `path` names the file in errors.
-pub fn decode_raw_depth(bytes: &[u8], path: &Path, width: u32, height: u32) -> Result<DepthImage, FileError> {
+pub fn decode_raw_depth(
+    bytes: &[u8],
+    path: &Path,
+    width: u32,
+    height: u32,
+) -> Result<DepthImage, FileError> {
     let n = width as usize * height as usize;
     if n == 0 {
         return Err(FileError::empty(path, "a raw depth size of 0 pixels"));
@@ -22,7 +27,10 @@ pub fn decode_raw_depth(bytes: &[u8], path: &Path, width: u32, height: u32) -> R
     if bytes.len() != 2 * n {
         return Err(FileError::format(
             path,
-            format!("{} bytes (a headerless {width}×{height} little-endian u16 depth dump)", 2 * n),
+            format!(
+                "{} bytes (a headerless {width}×{height} little-endian u16 depth dump)",
+                2 * n
+            ),
             format!("{} bytes", bytes.len()),
         ));
     }
@@ -30,7 +38,11 @@ pub fn decode_raw_depth(bytes: &[u8], path: &Path, width: u32, height: u32) -> R
         .chunks_exact(2)
         .map(|b| u16::from_le_bytes([b[0], b[1]]))
         .collect();
-    Ok(DepthImage { width, height, data })
+    Ok(DepthImage {
+        width,
+        height,
+        data,
+    })
 }
 
 /// Writes `depth` as a headerless little-endian `u16` dump.
@@ -47,12 +59,19 @@ mod tests {
     fn round_trip_and_size_check() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("frame.raw");
-        let img = DepthImage { width: 3, height: 2, data: vec![0, 1, 256, 65535, 1000, 4242] };
+        let img = DepthImage {
+            width: 3,
+            height: 2,
+            data: vec![0, 1, 256, 65535, 1000, 4242],
+        };
         write_raw_depth(&p, &img).unwrap();
         assert_eq!(std::fs::metadata(&p).unwrap().len(), 12);
         assert_eq!(read_raw_depth(&p, 3, 2).unwrap(), img);
         let err = read_raw_depth(&p, 4, 2).unwrap_err();
         assert!(matches!(err, FileError::Format { .. }));
-        assert!(err.to_string().contains("frame.raw") && err.to_string().contains("16 bytes"), "{err}");
+        assert!(
+            err.to_string().contains("frame.raw") && err.to_string().contains("16 bytes"),
+            "{err}"
+        );
     }
 }

@@ -13,7 +13,11 @@ pub fn read_rgb(path: &Path) -> Result<RgbImage, FileError> {
         .map_err(|e| FileError::io(path, e))?;
     let img = reader.decode().map_err(|e| match e {
         image::ImageError::IoError(io) => FileError::io(path, io),
-        other => FileError::format(path, "a JPEG or PNG colour image", format!("undecodable data ({other})")),
+        other => FileError::format(
+            path,
+            "a JPEG or PNG colour image",
+            format!("undecodable data ({other})"),
+        ),
     })?;
     let rgb = img.into_rgb8();
     let (width, height) = rgb.dimensions();
@@ -39,6 +43,10 @@ pub fn write_rgb_png(path: &Path, rgb: &RgbImage) -> Result<(), FileError> {
     )
     .map_err(|e| match e {
         image::ImageError::IoError(io) => FileError::io(path, io),
-        other => FileError::format(path, format!("{}×{} RGB8 pixels", rgb.width, rgb.height), other.to_string()),
+        other => FileError::format(
+            path,
+            format!("{}×{} RGB8 pixels", rgb.width, rgb.height),
+            other.to_string(),
+        ),
     })
 }

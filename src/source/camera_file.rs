@@ -47,7 +47,9 @@ fn parse_open3d_json(text: &str, path: &Path) -> Result<CameraConfig, SourceErro
     let j: Open3d = serde_json::from_str(text).map_err(|e| SourceError::Parse {
         path: path.to_path_buf(),
         line: e.line(),
-        message: format!("expected Open3D pinhole intrinsics (width, height, intrinsic_matrix[9]): {e}"),
+        message: format!(
+            "expected Open3D pinhole intrinsics (width, height, intrinsic_matrix[9]): {e}"
+        ),
     })?;
     let m = j.intrinsic_matrix;
     Ok(CameraConfig {
@@ -68,11 +70,20 @@ fn parse_open3d_json(text: &str, path: &Path) -> Result<CameraConfig, SourceErro
 pub fn validate_camera(cam: &CameraConfig, path: &Path) -> Result<(), SourceError> {
     let i = &cam.intrinsics;
     let problem = if i.width == 0 || i.height == 0 {
-        Some(format!("a non-zero image size, got {}×{}", i.width, i.height))
+        Some(format!(
+            "a non-zero image size, got {}×{}",
+            i.width, i.height
+        ))
     } else if !(i.fx.is_finite() && i.fy.is_finite() && i.fx > 0.0 && i.fy > 0.0) {
-        Some(format!("positive focal lengths, got fx={} fy={}", i.fx, i.fy))
+        Some(format!(
+            "positive focal lengths, got fx={} fy={}",
+            i.fx, i.fy
+        ))
     } else if !(i.cx.is_finite() && i.cy.is_finite()) {
-        Some(format!("a finite principal point, got cx={} cy={}", i.cx, i.cy))
+        Some(format!(
+            "a finite principal point, got cx={} cy={}",
+            i.cx, i.cy
+        ))
     } else if !(cam.depth_scale_per_metre.is_finite() && cam.depth_scale_per_metre > 0.0) {
         Some(format!(
             "a positive depth_scale_per_metre, got {}",
@@ -109,7 +120,11 @@ mod tests {
         assert_eq!(cam.name, p.display().to_string());
 
         let j = dir.path().join("intr.json");
-        std::fs::write(&j, r#"{"width":640,"height":480,"intrinsic_matrix":[525,0,0,0,525,0,319.5,239.5,1]}"#).unwrap();
+        std::fs::write(
+            &j,
+            r#"{"width":640,"height":480,"intrinsic_matrix":[525,0,0,0,525,0,319.5,239.5,1]}"#,
+        )
+        .unwrap();
         let cam = load_camera_file(&j).unwrap();
         assert_eq!(cam.intrinsics, Intrinsics::KINECT_V1);
     }
@@ -123,6 +138,9 @@ mod tests {
         assert!(matches!(err, SourceError::Parse { .. }));
         assert!(err.to_string().contains("camera.toml"), "{err}");
         std::fs::write(&p, "width = 640\nheight = 0\nfx = 525\nfy = 525\ncx = 1\ncy = 1\ndepth_scale_per_metre = 1000\n").unwrap();
-        assert!(load_camera_file(&p).unwrap_err().to_string().contains("non-zero image size"));
+        assert!(load_camera_file(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("non-zero image size"));
     }
 }

@@ -39,15 +39,26 @@ impl DepthStatsAccumulator {
             FrameData::Rgbd { depth, .. } => {
                 self.samples += depth.data.len();
                 let s = frame.camera.depth_scale_per_metre;
-                self.depths_m
-                    .extend(depth.data.iter().filter(|&&d| d != 0).map(|&d| d as f32 / s));
+                self.depths_m.extend(
+                    depth
+                        .data
+                        .iter()
+                        .filter(|&&d| d != 0)
+                        .map(|&d| d as f32 / s),
+                );
             }
             FrameData::Cloud(c) => {
-                self.samples += declared_points.unwrap_or(c.points.len()).max(c.points.len());
+                self.samples += declared_points
+                    .unwrap_or(c.points.len())
+                    .max(c.points.len());
                 // Camera-frame clouds: depth is z. Points at or behind the camera are not
                 // depth measurements.
-                self.depths_m
-                    .extend(c.points.iter().filter(|p| p.is_finite() && p.z > 0.0).map(|p| p.z));
+                self.depths_m.extend(
+                    c.points
+                        .iter()
+                        .filter(|p| p.is_finite() && p.z > 0.0)
+                        .map(|p| p.z),
+                );
             }
         }
     }
@@ -63,7 +74,9 @@ impl DepthStatsAccumulator {
         let (min_m, max_m) = self
             .depths_m
             .iter()
-            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &d| (lo.min(d), hi.max(d)));
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &d| {
+                (lo.min(d), hi.max(d))
+            });
         Some(DepthStats {
             frames: self.frames,
             valid_fraction: n as f64 / self.samples.max(1) as f64,

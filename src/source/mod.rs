@@ -122,8 +122,24 @@ impl From<FileError> for SourceError {
     fn from(e: FileError) -> Self {
         match e {
             FileError::Io { path, source } => Self::Io { path, source },
-            FileError::Format { path, expected, got } => Self::Format { path, expected, got },
-            FileError::Parse { path, line, message } => Self::Parse { path, line, message },
+            FileError::Format {
+                path,
+                expected,
+                got,
+            } => Self::Format {
+                path,
+                expected,
+                got,
+            },
+            FileError::Parse {
+                path,
+                line,
+                message,
+            } => Self::Parse {
+                path,
+                line,
+                message,
+            },
             FileError::Empty { path, what } => Self::Empty { path, what },
         }
     }
@@ -228,10 +244,10 @@ impl Recording {
         match frame.path.strip_prefix(&self.root) {
             Ok(rel) if !rel.as_os_str().is_empty() => rel.display().to_string(),
             // A single-file recording: its root is the file itself.
-            _ => frame
-                .path
-                .file_name()
-                .map_or_else(|| frame.path.display().to_string(), |n| n.to_string_lossy().into_owned()),
+            _ => frame.path.file_name().map_or_else(
+                || frame.path.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            ),
         }
     }
 }
@@ -240,10 +256,21 @@ impl Recording {
 /// `camera_override` (the CLI's `--camera`) beats the recording's own `camera.toml`, which
 /// beats the layout default.
 pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recording, SourceError> {
-    let meta = std::fs::metadata(path).map_err(|e| SourceError::Io { path: path.to_path_buf(), source: e })?;
-    let camera_dir = if meta.is_dir() { path.to_path_buf() } else { path.parent().map(Path::to_path_buf).unwrap_or_default() };
+    let meta = std::fs::metadata(path).map_err(|e| SourceError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    let camera_dir = if meta.is_dir() {
+        path.to_path_buf()
+    } else {
+        path.parent().map(Path::to_path_buf).unwrap_or_default()
+    };
     let own_camera = camera_dir.join(CAMERA_FILE);
-    let own = if own_camera.is_file() { Some(load_camera_file(&own_camera)?) } else { None };
+    let own = if own_camera.is_file() {
+        Some(load_camera_file(&own_camera)?)
+    } else {
+        None
+    };
     // The camera matters for detection: raw dumps are recognised by their size.
     let pick = |default: CameraConfig| -> (CameraConfig, CameraSource) {
         match (camera_override, &own) {
@@ -259,14 +286,26 @@ pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recor
     } else {
         let (raw_cam, _) = pick(CameraConfig::kinect_v1_mm());
         let format = single_file_format(path, &raw_cam)?;
-        let frame = FrameRef { index: 0, timestamp: 0.0, path: path.to_path_buf(), rgb_path: None };
+        let frame = FrameRef {
+            index: 0,
+            timestamp: 0.0,
+            path: path.to_path_buf(),
+            rgb_path: None,
+        };
         (format, vec![frame])
     };
     let (camera, camera_source) = pick(match format {
         RecordingFormat::Tum => CameraConfig::tum(),
         _ => CameraConfig::kinect_v1_mm(),
     });
-    let recording = Recording { root: path.to_path_buf(), format, camera, camera_source, frames, warnings };
+    let recording = Recording {
+        root: path.to_path_buf(),
+        format,
+        camera,
+        camera_source,
+        frames,
+        warnings,
+    };
     check_first_frame(&recording)?;
     Ok(recording)
 }
@@ -277,7 +316,12 @@ fn single_file_format(path: &Path, cam: &CameraConfig) -> Result<RecordingFormat
         Some("ply") => Ok(RecordingFormat::Ply),
         Some("pcd") => Ok(RecordingFormat::Pcd),
         _ => {
-            let len = std::fs::metadata(path).map_err(|e| SourceError::Io { path: path.to_path_buf(), source: e })?.len();
+            let len = std::fs::metadata(path)
+                .map_err(|e| SourceError::Io {
+                    path: path.to_path_buf(),
+                    source: e,
+                })?
+                .len();
             if len == raw_frame_bytes(cam) {
                 Ok(RecordingFormat::RawDepth)
             } else {
@@ -301,7 +345,8 @@ fn raw_frame_bytes(cam: &CameraConfig) -> u64 {
 
 /// Extensions that are never raw depth dumps (index files, images, clouds, metadata).
 const NOT_RAW: [&str; 16] = [
-    "png", "jpg", "jpeg", "ppm", "pgm", "ply", "pcd", "txt", "toml", "json", "md", "log", "match", "csv", "yaml", "yml",
+    "png", "jpg", "jpeg", "ppm", "pgm", "ply", "pcd", "txt", "toml", "json", "md", "log", "match",
+    "csv", "yaml", "yml",
 ];
 
 fn list_directory(
@@ -313,12 +358,18 @@ fn list_directory(
         return Ok((RecordingFormat::Tum, tum::list_frames(root, warnings)?));
     }
     if redwood::detect(root) {
-        return Ok((RecordingFormat::Redwood, redwood::list_frames(root, warnings)?));
+        return Ok((
+            RecordingFormat::Redwood,
+            redwood::list_frames(root, warnings)?,
+        ));
     }
     let files = regular_files(root)?;
     let with_ext = |ext: &str| -> Vec<PathBuf> {
-        let mut v: Vec<PathBuf> =
-            files.iter().filter(|p| io::extension_lowercase(p).as_deref() == Some(ext)).cloned().collect();
+        let mut v: Vec<PathBuf> = files
+            .iter()
+            .filter(|p| io::extension_lowercase(p).as_deref() == Some(ext))
+            .cloned()
+            .collect();
         natural_order::sort_paths(&mut v);
         v
     };
@@ -327,14 +378,23 @@ fn list_directory(
         paths
             .into_iter()
             .enumerate()
-            .map(|(index, path)| FrameRef { index, timestamp: synth_timestamp(index), path, rgb_path: None })
+            .map(|(index, path)| FrameRef {
+                index,
+                timestamp: synth_timestamp(index),
+                path,
+                rgb_path: None,
+            })
             .collect()
     };
     match (ply.is_empty(), pcd.is_empty()) {
         (false, false) => {
             return Err(SourceError::UnknownLayout {
                 path: root.to_path_buf(),
-                why: format!("mixes {} .ply and {} .pcd files; a cloud recording holds one format", ply.len(), pcd.len()),
+                why: format!(
+                    "mixes {} .ply and {} .pcd files; a cloud recording holds one format",
+                    ply.len(),
+                    pcd.len()
+                ),
             })
         }
         (false, true) => return Ok((RecordingFormat::Ply, numbered(ply))),
@@ -348,12 +408,19 @@ fn list_directory(
     let mut raw = Vec::new();
     let mut rejected = 0usize;
     for p in &files {
-        let hidden = p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'));
+        let hidden = p
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().starts_with('.'));
         let known = io::extension_lowercase(p).is_some_and(|e| NOT_RAW.contains(&e.as_str()));
         if hidden || known {
             continue;
         }
-        let len = std::fs::metadata(p).map_err(|e| SourceError::Io { path: p.clone(), source: e })?.len();
+        let len = std::fs::metadata(p)
+            .map_err(|e| SourceError::Io {
+                path: p.clone(),
+                source: e,
+            })?
+            .len();
         if len == want {
             raw.push(p.clone());
         } else {
@@ -371,7 +438,10 @@ fn list_directory(
         return Ok((RecordingFormat::RawDepth, numbered(raw)));
     }
     if files.is_empty() && rejected == 0 {
-        return Err(SourceError::Empty { path: root.to_path_buf(), what: "the directory holds no frame files".into() });
+        return Err(SourceError::Empty {
+            path: root.to_path_buf(),
+            what: "the directory holds no frame files".into(),
+        });
     }
     Err(SourceError::UnknownLayout {
         path: root.to_path_buf(),
@@ -387,10 +457,16 @@ fn list_directory(
 
 /// Regular files directly inside `dir`.
 fn regular_files(dir: &Path) -> Result<Vec<PathBuf>, SourceError> {
-    let rd = std::fs::read_dir(dir).map_err(|e| SourceError::Io { path: dir.to_path_buf(), source: e })?;
+    let rd = std::fs::read_dir(dir).map_err(|e| SourceError::Io {
+        path: dir.to_path_buf(),
+        source: e,
+    })?;
     let mut out = Vec::new();
     for entry in rd {
-        let entry = entry.map_err(|e| SourceError::Io { path: dir.to_path_buf(), source: e })?;
+        let entry = entry.map_err(|e| SourceError::Io {
+            path: dir.to_path_buf(),
+            source: e,
+        })?;
         let p = entry.path();
         if p.is_file() {
             out.push(p);
@@ -410,7 +486,10 @@ pub(crate) fn files_with_ext(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>, 
 /// A recording whose depth images do not match its camera cannot be back-projected at all,
 /// so that is an `open` error, found by reading only the first image's PNG header.
 fn check_first_frame(rec: &Recording) -> Result<(), SourceError> {
-    if !matches!(rec.format, RecordingFormat::Tum | RecordingFormat::Redwood | RecordingFormat::DepthPng) {
+    if !matches!(
+        rec.format,
+        RecordingFormat::Tum | RecordingFormat::Redwood | RecordingFormat::DepthPng
+    ) {
         return Ok(());
     }
     let Some(first) = rec.frames.iter().find(|f| f.path.is_file()) else {
@@ -427,7 +506,12 @@ fn check_first_frame(rec: &Recording) -> Result<(), SourceError> {
     check_depth_size(rec, &first.path, header.width, header.height)
 }
 
-fn check_depth_size(rec: &Recording, path: &Path, width: u32, height: u32) -> Result<(), SourceError> {
+fn check_depth_size(
+    rec: &Recording,
+    path: &Path,
+    width: u32,
+    height: u32,
+) -> Result<(), SourceError> {
     let i = &rec.camera.intrinsics;
     if (width, height) != (i.width, i.height) {
         return Err(SourceError::Format {
@@ -458,7 +542,10 @@ pub fn decode(frame: &FrameRef, recording: &Recording) -> Result<Frame, SourceEr
 
 /// Reads and decodes one frame; for point-cloud frames also returns what the reader found
 /// (NaN/Inf points counted and dropped or kept).
-pub fn decode_with_report(frame: &FrameRef, rec: &Recording) -> Result<(Frame, Option<CloudReport>), SourceError> {
+pub fn decode_with_report(
+    frame: &FrameRef,
+    rec: &Recording,
+) -> Result<(Frame, Option<CloudReport>), SourceError> {
     let missing = |e: FileError, what: &'static str| -> SourceError {
         match e {
             FileError::Io { path, source } if source.kind() == std::io::ErrorKind::NotFound => {
@@ -470,7 +557,11 @@ pub fn decode_with_report(frame: &FrameRef, rec: &Recording) -> Result<(Frame, O
     let mut report = None;
     let data = match rec.format {
         RecordingFormat::Tum | RecordingFormat::Redwood | RecordingFormat::DepthPng => {
-            let mut depth = DepthImage { width: 0, height: 0, data: Vec::new() };
+            let mut depth = DepthImage {
+                width: 0,
+                height: 0,
+                data: Vec::new(),
+            };
             PNG_READER
                 .with(|r| r.borrow_mut().read_into(&frame.path, &mut depth))
                 .map_err(|e| missing(e, "depth image"))?;
@@ -503,7 +594,8 @@ pub fn decode_with_report(frame: &FrameRef, rec: &Recording) -> Result<(Frame, O
             FrameData::Rgbd { depth, rgb: None }
         }
         RecordingFormat::Ply | RecordingFormat::Pcd => {
-            let (cloud, r) = io::read_point_cloud(&frame.path).map_err(|e| missing(e, "point cloud"))?;
+            let (cloud, r) =
+                io::read_point_cloud(&frame.path).map_err(|e| missing(e, "point cloud"))?;
             report = Some(r);
             FrameData::Cloud(cloud)
         }

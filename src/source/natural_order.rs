@@ -48,7 +48,9 @@ pub fn sort_paths(paths: &mut [PathBuf]) {
 }
 
 fn name_of(p: &Path) -> String {
-    p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+    p.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
 }
 
 #[cfg(test)]
@@ -57,10 +59,30 @@ mod tests {
 
     #[test]
     fn numbers_compare_by_value() {
-        let mut v = vec!["f10.png", "f9.png", "f009b.png", "f1.png", "e.png", "f10.pcd"];
+        let mut v = vec![
+            "f10.png",
+            "f9.png",
+            "f009b.png",
+            "f1.png",
+            "e.png",
+            "f10.pcd",
+        ];
         v.sort_by(|a, b| natural_cmp(a, b));
-        assert_eq!(v, vec!["e.png", "f1.png", "f9.png", "f009b.png", "f10.pcd", "f10.png"]);
+        assert_eq!(
+            v,
+            vec![
+                "e.png",
+                "f1.png",
+                "f9.png",
+                "f009b.png",
+                "f10.pcd",
+                "f10.png"
+            ]
+        );
         assert_eq!(natural_cmp("00001", "1"), Ordering::Greater);
-        assert_eq!(natural_cmp("a99999999999999999999999", "a100000000000000000000000"), Ordering::Less);
+        assert_eq!(
+            natural_cmp("a99999999999999999999999", "a100000000000000000000000"),
+            Ordering::Less
+        );
     }
 }

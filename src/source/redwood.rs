@@ -40,7 +40,8 @@ pub fn list_frames(root: &Path, warnings: &mut Vec<String>) -> Result<Vec<FrameR
         depth.iter().map(|d| m.get(d).cloned()).collect()
     } else {
         let stem = |p: &PathBuf| p.file_stem().map(|s| s.to_string_lossy().into_owned());
-        let by_stem: HashMap<String, &PathBuf> = color.iter().filter_map(|c| Some((stem(c)?, c))).collect();
+        let by_stem: HashMap<String, &PathBuf> =
+            color.iter().filter_map(|c| Some((stem(c)?, c))).collect();
         let matched: Vec<Option<PathBuf>> = depth
             .iter()
             .map(|d| stem(d).and_then(|s| by_stem.get(&s)).map(|c| (*c).clone()))
@@ -58,8 +59,15 @@ pub fn list_frames(root: &Path, warnings: &mut Vec<String>) -> Result<Vec<FrameR
     let missing = partner.iter().filter(|p| p.is_none()).count();
     if missing > 0 {
         warnings.push(match &color_dir {
-            Some(d) => format!("{missing} of {} depth images have no colour image in {}; kept without colour", depth.len(), d.display()),
-            None => format!("no colour folder ({}); frames are depth-only", COLOR_DIRS.join("/")),
+            Some(d) => format!(
+                "{missing} of {} depth images have no colour image in {}; kept without colour",
+                depth.len(),
+                d.display()
+            ),
+            None => format!(
+                "no colour folder ({}); frames are depth-only",
+                COLOR_DIRS.join("/")
+            ),
         });
     }
     Ok(depth
@@ -76,7 +84,10 @@ pub fn list_frames(root: &Path, warnings: &mut Vec<String>) -> Result<Vec<FrameR
 }
 
 /// Reads `rgbd.match` into depth path → colour path, when the file exists.
-fn read_match_file(root: &Path, warnings: &mut Vec<String>) -> Result<Option<HashMap<PathBuf, PathBuf>>, SourceError> {
+fn read_match_file(
+    root: &Path,
+    warnings: &mut Vec<String>,
+) -> Result<Option<HashMap<PathBuf, PathBuf>>, SourceError> {
     let p = root.join("rgbd.match");
     let text = match std::fs::read_to_string(&p) {
         Ok(t) => t,
@@ -99,7 +110,12 @@ fn read_match_file(root: &Path, warnings: &mut Vec<String>) -> Result<Option<Has
         };
         let (d, c) = (root.join(d), root.join(c));
         if !c.is_file() {
-            warnings.push(format!("{}:{}: {} does not exist; that frame will fail to decode", p.display(), i + 1, c.display()));
+            warnings.push(format!(
+                "{}:{}: {} does not exist; that frame will fail to decode",
+                p.display(),
+                i + 1,
+                c.display()
+            ));
         }
         m.insert(d, c);
     }

@@ -30,7 +30,11 @@ pub struct ListEntry {
 
 /// Parses a `timestamp path [...]` list. Malformed lines are errors naming file and line;
 /// out-of-order entries are dropped with a warning.
-pub fn parse_list(text: &str, path: &Path, warnings: &mut Vec<String>) -> Result<Vec<ListEntry>, SourceError> {
+pub fn parse_list(
+    text: &str,
+    path: &Path,
+    warnings: &mut Vec<String>,
+) -> Result<Vec<ListEntry>, SourceError> {
     let mut out: Vec<ListEntry> = Vec::new();
     for (i, raw) in text.lines().enumerate() {
         let line = raw.trim();
@@ -39,10 +43,18 @@ pub fn parse_list(text: &str, path: &Path, warnings: &mut Vec<String>) -> Result
         }
         let mut tok = line.split_whitespace();
         let (Some(ts), Some(file)) = (tok.next(), tok.next()) else {
-            return Err(parse_err(path, i + 1, format!("expected `timestamp path`, got `{line}`")));
+            return Err(parse_err(
+                path,
+                i + 1,
+                format!("expected `timestamp path`, got `{line}`"),
+            ));
         };
         let timestamp = parse_ts(ts, path, i + 1)?;
-        let entry = ListEntry { timestamp, file: file.to_string(), line: i + 1 };
+        let entry = ListEntry {
+            timestamp,
+            file: file.to_string(),
+            line: i + 1,
+        };
         push_monotonic(&mut out, entry, path, warnings);
     }
     Ok(out)
@@ -51,12 +63,20 @@ pub fn parse_list(text: &str, path: &Path, warnings: &mut Vec<String>) -> Result
 fn parse_ts(s: &str, path: &Path, line: usize) -> Result<f64, SourceError> {
     match s.parse::<f64>() {
         Ok(t) if t.is_finite() => Ok(t),
-        _ => Err(parse_err(path, line, format!("`{s}` is not a finite timestamp in seconds"))),
+        _ => Err(parse_err(
+            path,
+            line,
+            format!("`{s}` is not a finite timestamp in seconds"),
+        )),
     }
 }
 
 fn parse_err(path: &Path, line: usize, message: String) -> SourceError {
-    SourceError::Parse { path: path.to_path_buf(), line, message }
+    SourceError::Parse {
+        path: path.to_path_buf(),
+        line,
+        message,
+    }
 }
 
 fn push_monotonic(out: &mut Vec<ListEntry>, e: ListEntry, path: &Path, warnings: &mut Vec<String>) {
@@ -125,15 +145,26 @@ pub fn list_frames(root: &Path, warnings: &mut Vec<String>) -> Result<Vec<FrameR
             }
             let tok: Vec<&str> = line.split_whitespace().collect();
             let [t1, f1, t2, f2, ..] = tok[..] else {
-                return Err(parse_err(&apath, i + 1, format!("expected `timestamp rgb timestamp depth`, got `{line}`")));
+                return Err(parse_err(
+                    &apath,
+                    i + 1,
+                    format!("expected `timestamp rgb timestamp depth`, got `{line}`"),
+                ));
             };
             let (t1, t2) = (parse_ts(t1, &apath, i + 1)?, parse_ts(t2, &apath, i + 1)?);
             // associate.py writes the first list given first; `rgb.txt depth.txt` is the
             // usual order, but accept depth-first files too.
             let depth_first = Path::new(f1).components().next().is_some_and(|c| {
-                c.as_os_str().to_string_lossy().to_ascii_lowercase().starts_with("depth")
+                c.as_os_str()
+                    .to_string_lossy()
+                    .to_ascii_lowercase()
+                    .starts_with("depth")
             });
-            let (td, fd, fr) = if depth_first { (t1, f1, f2) } else { (t2, f2, f1) };
+            let (td, fd, fr) = if depth_first {
+                (t1, f1, f2)
+            } else {
+                (t2, f2, f1)
+            };
             if last.is_some_and(|l| td <= l) {
                 warnings.push(format!(
                     "{}:{}: depth timestamp {td:.6} is not after the previous entry; dropped",
@@ -172,16 +203,30 @@ pub fn list_frames(root: &Path, warnings: &mut Vec<String>) -> Result<Vec<FrameR
             }
             let unused = r.len().saturating_sub(depth.len() - unmatched);
             if unused > 0 {
-                warnings.push(format!("{unused} RGB images in {} have no depth partner; unused", rpath.display()));
+                warnings.push(format!(
+                    "{unused} RGB images in {} have no depth partner; unused",
+                    rpath.display()
+                ));
             }
         }
         for (d, p) in depth.iter().zip(partner) {
-            let rgb_path = p.and_then(|ri| rgb.as_ref().and_then(|(_, r)| r.get(ri))).map(|r| root.join(&r.file));
-            pairs.push((d.timestamp, root.join(&d.file), rgb_path, dpath.clone(), d.line));
+            let rgb_path = p
+                .and_then(|ri| rgb.as_ref().and_then(|(_, r)| r.get(ri)))
+                .map(|r| root.join(&r.file));
+            pairs.push((
+                d.timestamp,
+                root.join(&d.file),
+                rgb_path,
+                dpath.clone(),
+                d.line,
+            ));
         }
     }
     if pairs.is_empty() {
-        return Err(SourceError::Empty { path: root.to_path_buf(), what: "no frames listed in the TUM index".into() });
+        return Err(SourceError::Empty {
+            path: root.to_path_buf(),
+            what: "no frames listed in the TUM index".into(),
+        });
     }
     let mut frames = Vec::with_capacity(pairs.len());
     for (index, (timestamp, path, rgb_path, listed_in, line)) in pairs.into_iter().enumerate() {
@@ -194,7 +239,12 @@ pub fn list_frames(root: &Path, warnings: &mut Vec<String>) -> Result<Vec<FrameR
                 ));
             }
         }
-        frames.push(FrameRef { index, timestamp, path, rgb_path });
+        frames.push(FrameRef {
+            index,
+            timestamp,
+            path,
+            rgb_path,
+        });
     }
     Ok(frames)
 }
@@ -204,7 +254,14 @@ mod tests {
     use super::*;
 
     fn entries(ts: &[f64]) -> Vec<ListEntry> {
-        ts.iter().enumerate().map(|(i, &t)| ListEntry { timestamp: t, file: format!("{i}.png"), line: i + 1 }).collect()
+        ts.iter()
+            .enumerate()
+            .map(|(i, &t)| ListEntry {
+                timestamp: t,
+                file: format!("{i}.png"),
+                line: i + 1,
+            })
+            .collect()
     }
 
     #[test]
@@ -212,10 +269,17 @@ mod tests {
         let text = "# color images\n# file: 'x.bag'\n# timestamp filename\n1.0 rgb/1.png\n\n1.5 rgb/2.png extra\n1.2 rgb/3.png\n2.0 rgb/4.png\n";
         let mut w = Vec::new();
         let e = parse_list(text, Path::new("rgb.txt"), &mut w).unwrap();
-        assert_eq!(e.iter().map(|x| x.file.as_str()).collect::<Vec<_>>(), ["rgb/1.png", "rgb/2.png", "rgb/4.png"]);
+        assert_eq!(
+            e.iter().map(|x| x.file.as_str()).collect::<Vec<_>>(),
+            ["rgb/1.png", "rgb/2.png", "rgb/4.png"]
+        );
         assert_eq!(e[2].line, 8);
         assert_eq!(w.len(), 1);
-        assert!(w[0].contains("rgb.txt:7") && w[0].contains("rgb/3.png"), "{}", w[0]);
+        assert!(
+            w[0].contains("rgb.txt:7") && w[0].contains("rgb/3.png"),
+            "{}",
+            w[0]
+        );
         let err = parse_list("1.0\n", Path::new("depth.txt"), &mut w).unwrap_err();
         assert!(err.to_string().starts_with("depth.txt:1:"), "{err}");
         assert!(parse_list("nan x.png\n", Path::new("d.txt"), &mut w).is_err());
@@ -227,7 +291,10 @@ mod tests {
         // 0.040 (0.033 is taken and closer to 0.030; 0.066 is 0.026 away > 0.02), 0.2 (none).
         let rgb = entries(&[0.0, 0.033, 0.066]);
         let depth = entries(&[0.010, 0.030, 0.040, 0.2]);
-        assert_eq!(associate(&rgb, &depth, 0.02), vec![Some(0), Some(1), None, None]);
+        assert_eq!(
+            associate(&rgb, &depth, 0.02),
+            vec![Some(0), Some(1), None, None]
+        );
         // The closest pair wins even when it comes later in the list.
         let rgb = entries(&[1.0]);
         let depth = entries(&[0.985, 0.995]);

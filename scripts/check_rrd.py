@@ -91,8 +91,10 @@ def check_screenshot(out, min_fraction):
 
     img = np.asarray(Image.open(out).convert("RGB")).astype(np.float32) / 255.0
     h, w, _ = img.shape
-    # The 3D view is the central panel (left: sources/blueprint, right: selection, bottom: timeline).
-    view = img[int(0.08 * h):int(0.62 * h), int(0.17 * w):int(0.75 * w)]
+    # With deformstream's default blueprint the 3D scene is the left three quarters of the
+    # viewport (left of it: sources/blueprint panel; right: the image/plot column and the
+    # selection panel; below: the timeline).
+    view = img[int(0.08 * h):int(0.62 * h), int(0.17 * w):int(0.58 * w)]
     mx, mn = view.max(axis=2), view.min(axis=2)
     sat = (mx - mn) / np.maximum(mx, 1e-6)
     coloured = (sat > 0.45) & (mx > 0.35)

@@ -1,6 +1,7 @@
 //! Visualisation: the rerun sink (DESIGN §7). One recording per run, application id
 //! `deformstream`; timelines `frame` (output sequence) and `sensor_time` (the recording's clock).
 
+pub mod blueprint;
 pub mod entities;
 pub mod rerun_sink;
 

@@ -142,6 +142,15 @@ impl RerunSink {
                 rec
             }
         };
+        super::blueprint::default_blueprint()
+            .send(
+                &rec,
+                rerun::blueprint::BlueprintActivation {
+                    make_active: true,
+                    make_default: true,
+                },
+            )
+            .map_err(|e| err("blueprint", &e))?;
         rec.log_static(ent::WORLD, &rerun::ViewCoordinates::RDF())
             .map_err(|e| err("log", &e))?;
         Ok(Self {
@@ -242,6 +251,12 @@ impl FrameSink for RerunSink {
                     .iter()
                     .map(|c| rerun::Color::from_rgb(c[0], c[1], c[2])),
             );
+        } else if scan.normals.len() == scan.points.len() {
+            // No colour camera: shade by the surface normal so the shape reads in 3D.
+            points = points.with_colors(scan.normals.iter().map(|n| {
+                let c = (*n * 0.5 + glam::Vec3::splat(0.5)) * 255.0;
+                rerun::Color::from_rgb(c.x as u8, c.y as u8, c.z as u8)
+            }));
         }
         let r = self.rec.log(ent::SCAN, &points);
         self.check(r);

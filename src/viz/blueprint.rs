@@ -1,0 +1,39 @@
+//! The default viewer layout: the 3D scene large on the left; depth, colour and the time
+//! series stacked on the right. Sent as the application's *default* blueprint, so a user's own
+//! layout in the viewer is kept until they reset it.
+
+use super::entities as ent;
+use rerun::blueprint::{
+    Blueprint, ContainerLike, Horizontal, Spatial2DView, Spatial3DView, TimeSeriesView, Vertical,
+};
+
+/// Builds the default blueprint of DESIGN §7's layout.
+pub fn default_blueprint() -> Blueprint {
+    // The depth image would also show in 3D as a dense cloud under the pinhole and hide the
+    // segmented scan; it has its own 2D view.
+    let scene: ContainerLike = Spatial3DView::new("scene")
+        .with_origin(format!("/{}", ent::WORLD))
+        .with_contents([
+            format!("+ /{}/**", ent::WORLD),
+            format!("- /{}", ent::DEPTH),
+            format!("- /{}", ent::RGB),
+        ])
+        .into();
+    let depth: ContainerLike = Spatial2DView::new("depth")
+        .with_origin(format!("/{}", ent::CAMERA))
+        .with_contents([format!("/{}", ent::DEPTH)])
+        .into();
+    let rgb: ContainerLike = Spatial2DView::new("colour")
+        .with_origin(format!("/{}", ent::CAMERA))
+        .with_contents([format!("/{}", ent::RGB)])
+        .into();
+    let latency: ContainerLike = TimeSeriesView::new("latency (ms)")
+        .with_origin(format!("/{}/latency_ms", ent::METRICS))
+        .into();
+    let rate: ContainerLike = TimeSeriesView::new("fps")
+        .with_origin(format!("/{}", ent::METRICS))
+        .with_contents([format!("/{}/fps", ent::METRICS)])
+        .into();
+    let side: ContainerLike = Vertical::new([depth, rgb, latency, rate]).into();
+    Blueprint::new(Horizontal::new([scene, side]).with_column_shares([3.0, 1.0]))
+}

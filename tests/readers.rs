@@ -750,6 +750,14 @@ fn info_prints_json_for_a_recording_and_fails_clearly() {
     assert!(!text.status.success());
     assert!(err.contains("0.png") && err.contains("640×480"), "{err}");
 
+    let preset = std::process::Command::new(exe)
+        .args(["info", "--camera", "no-such-preset"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(!preset.status.success());
+    assert!(String::from_utf8_lossy(&preset.stderr).contains("no-such-preset"));
+
     let missing = std::process::Command::new(exe)
         .args(["info", "/no/such/recording"])
         .output()

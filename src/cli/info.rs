@@ -8,21 +8,16 @@ use std::path::PathBuf;
 
 /// Arguments of `deformstream info`.
 #[derive(clap::Args, Debug)]
-#[command(
-    long_about = "Print a recording's layout, frame count, resolution, duration, camera intrinsics \
-    (and whether they are assumed), depth scale, and depth statistics (valid-pixel fraction, \
-    min/median/max depth in metres) sampled over a few evenly spread frames.\n\n\
-    RECORDING is a TUM RGB-D folder (rgb.txt/depth.txt), a Redwood folder (color/ + depth/), a \
-    folder of .ply/.pcd clouds, of 16-bit depth .png images or of raw u16 depth dumps, or a \
-    single .png/.ply/.pcd file."
-)]
 pub struct InfoArgs {
-    /// Recording folder or single frame file.
+    /// Recording: a TUM RGB-D folder (depth.txt, rgb.txt), a Redwood folder (depth/ +
+    /// color/), a folder of .ply or .pcd clouds, of 16-bit depth .png images or of raw u16
+    /// depth dumps, or a single .png/.ply/.pcd file.
     pub recording: PathBuf,
-    /// Camera file (camera.toml, or Open3D intrinsics .json) that overrides the recording's
-    /// own camera.toml and the layout default.
-    #[arg(long, value_name = "FILE")]
-    pub camera: Option<PathBuf>,
+    /// Camera that overrides the recording's own camera.toml and the layout default: a
+    /// preset name (kinect-v1, tum, kinect-v2, …) or a file (camera TOML, or Open3D
+    /// intrinsics .json).
+    #[arg(long, value_name = "PRESET|FILE")]
+    pub camera: Option<String>,
     /// Number of frames (evenly spread) to decode for depth statistics; 0 skips decoding.
     #[arg(long, value_name = "N", default_value_t = 10)]
     pub sample: usize,
@@ -63,7 +58,12 @@ struct Report {
 /// Runs `deformstream info`.
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
     let camera = match &args.camera {
-        Some(p) => Some(source::load_camera_file(p).context("reading --camera")?),
+        // A file is read by the recording loader (TOML or Open3D JSON); anything else
+        // must be one of the shipped presets.
+        Some(spec) if std::path::Path::new(spec).is_file() => {
+            Some(source::load_camera_file(std::path::Path::new(spec)).context("reading --camera")?)
+        }
+        Some(spec) => Some(deformstream::config::resolve_camera(spec).context("--camera")?),
         None => None,
     };
     let rec = source::open(&args.recording, camera.as_ref())

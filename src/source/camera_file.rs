@@ -69,9 +69,9 @@ fn parse_open3d_json(text: &str, path: &Path) -> Result<CameraConfig, SourceErro
 /// Refuses cameras that would make back-projection meaningless.
 pub fn validate_camera(cam: &CameraConfig, path: &Path) -> Result<(), SourceError> {
     let i = &cam.intrinsics;
-    let problem = if i.width == 0 || i.height == 0 {
+    let problem = if i.width == 0 || i.height == 0 || i.width > 16384 || i.height > 16384 {
         Some(format!(
-            "a non-zero image size, got {}×{}",
+            "a non-zero image size of at most 16384 a side, got {}×{}",
             i.width, i.height
         ))
     } else if !(i.fx.is_finite() && i.fy.is_finite() && i.fx > 0.0 && i.fy > 0.0) {

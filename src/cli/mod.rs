@@ -24,8 +24,16 @@ struct Cli {
     /// Only warnings and errors.
     #[arg(short, long, global = true)]
     quiet: bool,
+    /// Without a subcommand: `run` on the shipped default recording.
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+}
+
+/// `deformstream` with no subcommand behaves as `deformstream run` with its defaults.
+#[derive(Parser, Debug)]
+struct RunDefaults {
+    #[command(flatten)]
+    args: run::RunArgs,
 }
 
 #[derive(Subcommand, Debug)]
@@ -50,7 +58,10 @@ enum Command {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging(cli.verbose, cli.quiet);
-    let result = match cli.command {
+    let command = cli
+        .command
+        .unwrap_or_else(|| Command::Run(RunDefaults::parse_from(["deformstream"]).args));
+    let result = match command {
         Command::Run(a) => run::run(a),
         Command::Send(a) => send::run(a),
         Command::Info(a) => info::run(a),

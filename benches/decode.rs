@@ -69,9 +69,37 @@ fn bench_decode(c: &mut Criterion) {
         group.bench_function(format!("{name}/reused_buffers"), |b| {
             b.iter(|| reader.read_into(black_box(path), &mut out).expect("decode"))
         });
+        // The same decode through `image`'s PNG decoder (png 0.18), for comparison.
+        let bytes = std::fs::read(path).expect("read");
+        let mut buf16 = vec![0u16; 640 * 480];
+        group.bench_function(format!("{name}/image_crate_png018"), |b| {
+            b.iter(|| {
+                use image::ImageDecoder;
+                let d = image::codecs::png::PngDecoder::new(std::io::Cursor::new(black_box(
+                    &bytes[..],
+                )))
+                .expect("png header");
+                assert_eq!(d.color_type(), image::ColorType::L16);
+                d.read_image(bytemuck::cast_slice_mut(&mut buf16))
+                    .expect("decode");
+            })
+        });
         // What `source::decode` does per frame (fresh output image, owned by the Frame).
         let rec = source::open(path, None).expect("open");
         group.bench_function(format!("{name}/source_decode"), |b| {
+            b.iter(|| source::decode(black_box(&rec.frames[0]), &rec).expect("decode"))
+        });
+    }
+    // A whole Redwood frame: 16-bit depth PNG plus its JPEG colour image.
+    let redwood = data.join("open3d-rgbd/RGBD");
+    if redwood.is_dir() {
+        let rec = source::open(&redwood, None).expect("open redwood");
+        if let Some(rgb) = rec.frames[0].rgb_path.clone() {
+            group.bench_function("redwood_640x480_jpeg_colour_only", |b| {
+                b.iter(|| deformstream::io::rgb_image::read_rgb(black_box(&rgb)).expect("jpeg"))
+            });
+        }
+        group.bench_function("redwood_640x480_depth_and_jpeg_colour/source_decode", |b| {
             b.iter(|| source::decode(black_box(&rec.frames[0]), &rec).expect("decode"))
         });
     }

@@ -1,10 +1,160 @@
-//! `deformstream body` (being built).
+//! `deformstream body`: build and inspect the body asset.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use deformstream::body::build::{build_asset, BuildOptions, BuildStage};
+use deformstream::body::decimate::DecimateOptions;
+use deformstream::body::{motion, BodyModel, ShapeParams};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// File name of the asset inside the output folder.
+const ASSET_FILE: &str = "body.safetensors.gz";
 
 /// Arguments of `deformstream body`.
-#[derive(clap::Args, Debug)]
-pub struct BodyArgs {}
+#[derive(Args, Debug)]
+pub struct BodyArgs {
+    #[command(subcommand)]
+    command: BodyCommand,
+}
+
+#[derive(Subcommand, Debug)]
+enum BodyCommand {
+    /// Build the body asset (mesh, rig, skin weights, shape targets, part labels, decimated
+    /// registration template) from the MakeHuman / MPFB2 data.
+    ///
+    /// Output: <OUT>/body.safetensors.gz (gzip-wrapped safetensors; the format is documented in
+    /// the `deformstream::body::asset` module). Building twice from the same data gives the
+    /// same bytes.
+    Build {
+        /// The MakeHuman data folder (base.obj, mesh_metadata/, rigs/, targets/macrodetails/).
+        #[arg(long, value_name = "DIR", default_value = "../shared/data/makehuman")]
+        makehuman: PathBuf,
+        /// Output folder.
+        #[arg(long, value_name = "DIR", default_value = "assets/body")]
+        out: PathBuf,
+        /// Vertices of the decimated registration template.
+        #[arg(long, default_value_t = DecimateOptions::default().target_vertices)]
+        template_vertices: usize,
+    },
+    /// Print an asset's contents: sizes, shape targets, parts, template, heights of the presets.
+    Info {
+        /// Asset file (default: the one embedded in this binary).
+        #[arg(long, value_name = "FILE")]
+        asset: Option<PathBuf>,
+        /// Shape to report on: a preset name or settings, e.g. "male,weight=0.7".
+        #[arg(long, default_value = "default")]
+        shape: String,
+    },
+}
 
 /// Runs `deformstream body`.
-pub fn run(_args: BodyArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`body` is being built")
+pub fn run(args: BodyArgs) -> anyhow::Result<()> {
+    match args.command {
+        BodyCommand::Build {
+            makehuman,
+            out,
+            template_vertices,
+        } => build(makehuman, out, template_vertices),
+        BodyCommand::Info { asset, shape } => info(asset, &shape),
+    }
+}
+
+fn build(makehuman: PathBuf, out: PathBuf, template_vertices: usize) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        makehuman.is_dir(),
+        "MakeHuman folder {} not found (pass --makehuman DIR)",
+        makehuman.display()
+    );
+    let opts = BuildOptions {
+        template: DecimateOptions {
+            target_vertices: template_vertices,
+            ..Default::default()
+        },
+    };
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {pos}/{len}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let asset = build_asset(&makehuman, &opts, &mut |stage| match stage {
+        BuildStage::Reading => bar.set_message("reading mesh, rig and weights"),
+        BuildStage::Target { done, total } => {
+            bar.set_message("reading shape targets");
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        }
+        BuildStage::Decimating => {
+            bar.set_position(bar.length().unwrap_or(0));
+            bar.set_message("decimating the template");
+        }
+        BuildStage::Finished => bar.finish_and_clear(),
+    })
+    .with_context(|| format!("building the body asset from {}", makehuman.display()))?;
+    let bytes = asset.encode()?;
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let path = out.join(ASSET_FILE);
+    std::fs::write(&path, &bytes).with_context(|| format!("writing {}", path.display()))?;
+    println!(
+        "wrote {} ({:.2} MB): {} vertices, {} triangles, {} shape targets ({} stored), \
+         template {} vertices / {} triangles",
+        path.display(),
+        bytes.len() as f64 / 1e6,
+        asset.base.len(),
+        asset.triangles.len(),
+        asset.info.targets.len(),
+        asset.target_offsets.len().saturating_sub(1),
+        asset.template_to_full.len(),
+        asset.template_triangles.len()
+    );
+    Ok(())
+}
+
+fn info(asset: Option<PathBuf>, shape: &str) -> anyhow::Result<()> {
+    let model = match &asset {
+        Some(p) => BodyModel::load(p)?,
+        None => BodyModel::load_default()?,
+    };
+    let params = ShapeParams::parse(shape)?;
+    let a = model.asset();
+    println!("source:      {}", a.info.source);
+    println!("licence:     {} — {}", a.info.licence, a.info.attribution);
+    println!("frame:       {}", a.info.frame);
+    println!(
+        "mesh:        {} vertices, {} triangles; {} bones; {} parts",
+        a.base.len(),
+        a.triangles.len(),
+        a.info.bones.len(),
+        a.info.parts.len()
+    );
+    println!(
+        "targets:     {} named, {} stored, {} entries",
+        a.info.targets.len(),
+        a.target_offsets.len().saturating_sub(1),
+        a.target_indices.len()
+    );
+    let t = model.template();
+    println!(
+        "template:    {} vertices, {} triangles ({})",
+        t.len(),
+        t.mesh.triangles.len(),
+        a.info.template
+    );
+    let body = model.shape(&params);
+    println!(
+        "shape {params}: height {:.3} m, {} floor-contact points",
+        body.height(),
+        body.skeleton.contacts.len()
+    );
+    for name in deformstream::body::shape::PRESET_NAMES {
+        if let Some(p) = ShapeParams::preset(name) {
+            println!(
+                "  preset {name:<9} height {:.3} m",
+                model.shape(&p).height()
+            );
+        }
+    }
+    println!("built-in motions: {}", motion::BUILTIN_NAMES.join(", "));
+    Ok(())
 }

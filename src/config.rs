@@ -237,3 +237,22 @@ mod tests {
         assert!(e.starts_with("y.toml"), "{e}");
     }
 }
+
+#[cfg(test)]
+mod default_file_tests {
+    use super::*;
+
+    /// `config/default.toml` documents the defaults: it must parse and say exactly what the
+    /// code's defaults are.
+    #[test]
+    fn default_toml_matches_the_built_in_defaults() {
+        let text = include_str!("../config/default.toml");
+        let parsed: RunConfig = toml::from_str(text).unwrap();
+        if std::env::var_os("PRINT_DEFAULT_CONFIG").is_some() {
+            println!("{}", to_toml(&RunConfig::default()));
+        }
+        assert_eq!(to_toml(&parsed), to_toml(&RunConfig::default()));
+        let typo: Result<RunConfig, _> = toml::from_str("[pipline]\nstrict = true\n");
+        assert!(typo.unwrap_err().to_string().contains("pipline"));
+    }
+}

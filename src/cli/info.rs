@@ -57,15 +57,7 @@ struct Report {
 
 /// Runs `deformstream info`.
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
-    let camera = match &args.camera {
-        // A file is read by the recording loader (TOML or Open3D JSON); anything else
-        // must be one of the shipped presets.
-        Some(spec) if std::path::Path::new(spec).is_file() => {
-            Some(source::load_camera_file(std::path::Path::new(spec)).context("reading --camera")?)
-        }
-        Some(spec) => Some(deformstream::config::resolve_camera(spec).context("--camera")?),
-        None => None,
-    };
+    let camera = args.camera.as_deref().map(super::camera_arg).transpose()?;
     let rec = source::open(&args.recording, camera.as_ref())
         .with_context(|| format!("opening recording {}", args.recording.display()))?;
 

@@ -79,6 +79,18 @@ pub fn main() -> ExitCode {
     }
 }
 
+/// Resolves a `--camera` argument the same way for every subcommand: an existing file is read
+/// by the recording loader (camera TOML or Open3D intrinsics JSON); anything else must be one
+/// of the shipped presets.
+pub fn camera_arg(spec: &str) -> anyhow::Result<deformstream::CameraConfig> {
+    use anyhow::Context;
+    let path = std::path::Path::new(spec);
+    if path.is_file() {
+        return deformstream::source::load_camera_file(path).context("reading --camera");
+    }
+    deformstream::config::resolve_camera(spec).context("--camera")
+}
+
 fn init_logging(verbose: u8, quiet: bool) {
     let level = match (quiet, verbose) {
         (true, _) => "warn",

@@ -130,11 +130,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if let Some(c) = &args.camera {
         cfg.camera = Some(c.clone());
     }
-    let camera = cfg
-        .camera
-        .as_deref()
-        .map(config::resolve_camera)
-        .transpose()?;
+    let camera = cfg.camera.as_deref().map(super::camera_arg).transpose()?;
     let live_addr = recording_path
         .to_str()
         .and_then(|s| s.strip_prefix("tcp://"))

@@ -35,11 +35,7 @@ pub struct SendArgs {
 
 /// Runs `deformstream send`.
 pub fn run(args: SendArgs) -> anyhow::Result<()> {
-    let camera = args
-        .camera
-        .as_deref()
-        .map(deformstream::config::resolve_camera)
-        .transpose()?;
+    let camera = args.camera.as_deref().map(super::camera_arg).transpose()?;
     let rec = deformstream::source::open(&args.recording, camera.as_ref())
         .with_context(|| format!("opening {}", args.recording.display()))?;
     let mut stream = std::net::TcpStream::connect(&args.to).with_context(|| {

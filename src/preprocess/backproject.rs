@@ -12,6 +12,8 @@ use rayon::prelude::*;
 
 /// Rows handed to one rayon task: enough work to amortise the scheduling.
 const ROWS_PER_TASK: usize = 16;
+/// Grids smaller than this are filled on the calling thread.
+const PARALLEL_MIN_CELLS: usize = 60_000;
 
 /// Where the per-pixel points of an organised frame come from.
 pub trait PixelSource: Sync {
@@ -118,52 +120,112 @@ impl GridCounts {
     }
 }
 
-/// Writes every pixel's point into `points` and its depth into `z`; pixels without a
-/// measurement, outside the depth range, or within `clearance` of the floor (or below it)
-/// get the zero point and z = 0, which marks them inactive for the later steps.
+/// The processing grid: every `stride`-th pixel of a `width × height` frame in both
+/// directions. A 640×480 frame of a person at 1–2 m has 10–30× more pixels than the few
+/// thousand points the scan keeps, so stride 2 loses nothing downstream and makes every
+/// per-pixel pass four times cheaper.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GridSpec {
+    /// Frame width, pixels.
+    pub width: usize,
+    /// Frame height, pixels.
+    pub height: usize,
+    /// Sampling step, pixels (≥ 1).
+    pub stride: usize,
+}
+
+impl GridSpec {
+    /// Grid columns.
+    pub fn cols(&self) -> usize {
+        self.width.div_ceil(self.stride.max(1))
+    }
+
+    /// Grid rows.
+    pub fn rows(&self) -> usize {
+        self.height.div_ceil(self.stride.max(1))
+    }
+
+    /// Frame pixel index (`v·width + u`) of grid cell `cell`.
+    #[inline]
+    pub fn pixel(&self, cell: usize) -> usize {
+        let cols = self.cols().max(1);
+        (cell / cols) * self.stride * self.width + (cell % cols) * self.stride
+    }
+}
+
+/// Writes every grid cell's point into `points` and its depth into `z` (and, with
+/// `colors`, the pixel's colour into `grid_colors`); cells without a measurement, outside
+/// the depth range, or within `clearance` of the floor (or below it) get the zero point and
+/// z = 0, which marks them inactive for the later steps. Counts are in grid cells.
+#[allow(clippy::too_many_arguments)]
 pub fn fill_grid<S: PixelSource>(
     src: &S,
-    width: usize,
-    height: usize,
+    grid: &GridSpec,
     range: (f32, f32),
     floor: Option<(Plane, f32)>,
+    colors: Option<&[[u8; 3]]>,
     points: &mut Vec<Vec3>,
     z: &mut Vec<f32>,
+    grid_colors: &mut Vec<[u8; 3]>,
 ) -> GridCounts {
-    let n = width * height;
+    let (cols, rows, s, width) = (grid.cols(), grid.rows(), grid.stride.max(1), grid.width);
+    let n = cols * rows;
     points.resize(n, Vec3::ZERO);
     z.resize(n, 0.0);
+    if colors.is_some() {
+        grid_colors.resize(n, [0; 3]);
+    }
     if n == 0 {
         return GridCounts::default();
     }
-    points
-        .par_chunks_mut(width)
-        .zip(z.par_chunks_mut(width))
-        .enumerate()
-        .with_min_len(ROWS_PER_TASK)
-        .map(|(v, (prow, zrow))| {
-            let mut c = GridCounts::default();
-            let base = v * width;
-            for u in 0..width {
-                let mut keep = Vec3::ZERO;
-                if let Some(p) = src.point(base + u, u, v) {
-                    c.valid += 1;
-                    if p.z >= range.0 && p.z <= range.1 {
-                        c.in_range += 1;
-                        match floor {
-                            Some((plane, clearance)) if plane.signed_distance(p) < clearance => {
-                                c.floor += 1
-                            }
-                            _ => keep = p,
+    let row_pass = |gv: usize, prow: &mut [Vec3], zrow: &mut [f32]| {
+        let mut c = GridCounts::default();
+        let v = gv * s;
+        let base = v * width;
+        for (gu, (pc, zc)) in prow.iter_mut().zip(zrow.iter_mut()).enumerate() {
+            let u = gu * s;
+            let mut keep = Vec3::ZERO;
+            if let Some(p) = src.point(base + u, u, v) {
+                c.valid += 1;
+                if p.z >= range.0 && p.z <= range.1 {
+                    c.in_range += 1;
+                    match floor {
+                        Some((plane, clearance)) if plane.signed_distance(p) < clearance => {
+                            c.floor += 1
                         }
+                        _ => keep = p,
                     }
                 }
-                prow[u] = keep;
-                zrow[u] = keep.z;
             }
-            c
-        })
-        .reduce(GridCounts::default, GridCounts::add)
+            *pc = keep;
+            *zc = keep.z;
+        }
+        c
+    };
+    let counts = if n >= PARALLEL_MIN_CELLS && rayon::current_num_threads() > 1 {
+        points
+            .par_chunks_mut(cols)
+            .zip(z.par_chunks_mut(cols))
+            .enumerate()
+            .with_min_len(ROWS_PER_TASK)
+            .map(|(gv, (prow, zrow))| row_pass(gv, prow, zrow))
+            .reduce(GridCounts::default, GridCounts::add)
+    } else {
+        // Handing a sub-millisecond pass to a pool thread costs a wake-up that, on a busy
+        // machine, can take longer than the pass itself.
+        points
+            .chunks_mut(cols)
+            .zip(z.chunks_mut(cols))
+            .enumerate()
+            .map(|(gv, (prow, zrow))| row_pass(gv, prow, zrow))
+            .fold(GridCounts::default(), GridCounts::add)
+    };
+    if let Some(src_colors) = colors {
+        for (cell, out) in grid_colors.iter_mut().enumerate() {
+            *out = src_colors.get(grid.pixel(cell)).copied().unwrap_or([0; 3]);
+        }
+    }
+    counts
 }
 
 #[cfg(test)]
@@ -194,7 +256,21 @@ mod tests {
             },
             0.03,
         ));
-        let c = fill_grid(&src, w, h, (0.4, 4.5), floor, &mut pts, &mut z);
+        let grid = GridSpec {
+            width: w,
+            height: h,
+            stride: 1,
+        };
+        let c = fill_grid(
+            &src,
+            &grid,
+            (0.4, 4.5),
+            floor,
+            None,
+            &mut pts,
+            &mut z,
+            &mut Vec::new(),
+        );
         assert_eq!(
             c,
             GridCounts {
@@ -210,5 +286,29 @@ mod tests {
         // floor 0.47 m down: removed.
         assert_eq!(z[479 * w + 639], 0.0);
         assert_eq!(z[200 * w + 300], 0.0);
+
+        // Stride 2: a 320×240 grid of every other pixel.
+        let grid = GridSpec {
+            width: w,
+            height: h,
+            stride: 2,
+        };
+        let c = fill_grid(
+            &src,
+            &grid,
+            (0.4, 4.5),
+            None,
+            None,
+            &mut pts,
+            &mut z,
+            &mut Vec::new(),
+        );
+        assert_eq!((grid.cols(), grid.rows(), pts.len()), (320, 240, 320 * 240));
+        assert_eq!(
+            c.valid, 2,
+            "(50, 100) and (300, 200) are on the grid, (639, 479) is not"
+        );
+        assert_eq!(grid.pixel(50 * 320 + 25), 100 * w + 50);
+        assert!((pts[50 * 320 + 25] - expected).length() < 1e-6);
     }
 }

@@ -3,8 +3,9 @@
 //! Two 4-neighbours are connected when both are active and their depths differ by less
 //! than `depth_jump_m + depth_jump_per_m2·z²`. Classic two-pass labelling: the first pass
 //! gives each pixel the label of its left or upper neighbour and records label
-//! equivalences in a union-find over labels (far fewer than pixels); the second pass
-//! resolves every pixel to its final cluster and accumulates the cluster's statistics.
+//! equivalences in a union-find over labels (far fewer than pixels) and accumulates each
+//! pixel's statistics under its provisional label; resolving the labels then merges the
+//! statistics per label, so the pixels are visited once.
 //! O(pixels), no per-pixel allocation, all buffers kept across frames.
 
 use super::config::ClusterConfig;
@@ -17,8 +18,10 @@ pub const NONE: u32 = u32::MAX;
 /// Reusable state of the grid labelling.
 #[derive(Clone, Debug, Default)]
 pub struct GridComponents {
-    /// Per pixel: provisional label after pass 1, final cluster index after pass 2.
+    /// Per pixel: provisional label.
     labels: Vec<u32>,
+    /// Statistics per provisional label, merged into the clusters afterwards.
+    partial: Vec<ClusterStats>,
     /// Union-find forest over provisional labels; a root is its own parent and every
     /// parent is smaller than its child.
     parent: Vec<u32>,
@@ -70,8 +73,10 @@ impl GridComponents {
             return;
         }
         let (jump, jump2) = (cfg.depth_jump_m, cfg.depth_jump_per_m2);
+        self.partial.clear();
         let labels = &mut self.labels;
         let parent = &mut self.parent;
+        let partial = &mut self.partial;
         for v in 0..n / width {
             let row = v * width;
             for u in 0..width {
@@ -93,10 +98,11 @@ impl GridComponents {
                 };
                 // Inactive neighbours have z = 0 and fail the test unless zi < thr, in which
                 // case their label is NONE anyway.
-                labels[i] = match (left, up) {
+                let l = match (left, up) {
                     (NONE, NONE) => {
                         let l = parent.len() as u32;
                         parent.push(l);
+                        partial.push(ClusterStats::default());
                         l
                     }
                     (l, NONE) | (NONE, l) => l,
@@ -106,6 +112,11 @@ impl GridComponents {
                         l
                     }
                 };
+                labels[i] = l;
+                // Statistics go to the provisional label, so no second pass over the
+                // pixels is needed: labels are merged below, per label.
+                let p = points[i];
+                partial[l as usize].add(p, axes.coords(p));
             }
         }
 
@@ -124,15 +135,9 @@ impl GridComponents {
             }
         }
         self.clusters.resize(next as usize, ClusterStats::default());
-        for i in 0..n {
-            let l = self.labels[i];
-            if l == NONE {
-                continue;
-            }
-            let c = self.resolved[l as usize];
-            self.labels[i] = c;
-            let p = points[i];
-            self.clusters[c as usize].add(p, axes.coords(p));
+        for (l, stats) in self.partial.iter().enumerate() {
+            let c = self.resolved[l] as usize;
+            self.clusters[c] = self.clusters[c].merged(stats);
         }
     }
 
@@ -144,14 +149,24 @@ impl GridComponents {
             self.labels
                 .iter()
                 .enumerate()
-                .filter(|(_, &l)| selected.get(l as usize).copied().unwrap_or(false))
+                .filter(|(_, &l)| {
+                    l != NONE
+                        && self
+                            .resolved
+                            .get(l as usize)
+                            .and_then(|&c| selected.get(c as usize))
+                            .copied()
+                            .unwrap_or(false)
+                })
                 .map(|(i, _)| i as u32),
         );
     }
 
-    /// Cluster index of every pixel (`NONE` for inactive ones), valid after [`label`](Self::label).
-    pub fn labels(&self) -> &[u32] {
-        &self.labels
+    /// Cluster index of pixel `i` (`None` for inactive pixels), valid after
+    /// [`label`](Self::label).
+    pub fn cluster_of(&self, i: usize) -> Option<usize> {
+        let l = *self.labels.get(i)?;
+        (l != NONE).then(|| self.resolved[l as usize] as usize)
     }
 }
 

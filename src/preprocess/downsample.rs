@@ -14,7 +14,7 @@ use glam::Vec3;
 /// Voxel-edge passes per frame before settling for the closest count.
 const MAX_PASSES: usize = 6;
 /// A pass aborts once it holds this many times the wanted count.
-const OVERFLOW_FACTOR: f32 = 3.0;
+const OVERFLOW_FACTOR: f32 = 2.0;
 /// Occupied voxels per unit of (area / edge²) on a person: surfaces are seen obliquely, so a
 /// little more than one.
 const OBLIQUE_FACTOR: f32 = 1.3;
@@ -81,12 +81,21 @@ impl VoxelDownsampler {
         self.map.reset(cap);
         self.acc.clear();
         self.member_voxel.clear();
+        // Members come in scan order, so runs of them share a voxel: skip the hash then.
+        let (mut last_key, mut last_j) = (u64::MAX, 0u32);
         for &m in input.members {
             let p = input.points[m as usize];
-            let (j, new) = self.map.get_or_insert(pack(cell_of(p, inv)))?;
-            if new {
-                self.acc.push(VoxelAcc::default());
-            }
+            let key = pack(cell_of(p, inv));
+            let j = if key == last_key {
+                last_j
+            } else {
+                let (j, new) = self.map.get_or_insert(key)?;
+                if new {
+                    self.acc.push(VoxelAcc::default());
+                }
+                (last_key, last_j) = (key, j);
+                j
+            };
             let a = &mut self.acc[j as usize];
             a.sum += p;
             a.count += 1;

@@ -1,9 +1,9 @@
 //! Per-point normals, oriented toward the camera (the origin of the camera frame).
 //!
-//! Organised input: the normal at a pixel is the area-weighted sum of the cross products
-//! of consecutive neighbours on a ring of radius r pixels (8 neighbours at offsets of r),
-//! skipping neighbours that are inactive or across a depth discontinuity. Using a ring of
-//! radius 2–3 rather than adjacent pixels averages out Kinect's depth quantisation.
+//! Organised input: the normal at a grid cell is the area-weighted sum of the cross
+//! products of consecutive neighbours on a ring of radius r cells (8 neighbours at offsets
+//! of r), skipping neighbours that are inactive or across a depth discontinuity. A ring 2 px
+//! wide rather than adjacent pixels averages out Kinect's depth quantisation.
 //!
 //! Unorganised input: the smallest principal axis of the k nearest neighbours (kiddo k-d
 //! tree), i.e. the normal of their least-squares plane.
@@ -27,45 +27,47 @@ const RING: [(i32, i32); 8] = [
     (1, -1),
 ];
 
-/// The organised grid the normals are read from.
+/// The processing grid the normals are read from (see
+/// [`fill_grid`](super::backproject::fill_grid)): per-cell points, inactive cells at z = 0.
 pub struct GridView<'a> {
-    /// Per-pixel points; inactive pixels have z = 0.
+    /// Per-cell points, row-major.
     pub points: &'a [Vec3],
-    /// Image width.
-    pub width: usize,
-    /// Image height.
-    pub height: usize,
-    /// Depth discontinuity per pixel of offset: `jump_m + jump_per_m2·z²` (as in clustering).
+    /// Grid columns.
+    pub cols: usize,
+    /// Grid rows.
+    pub rows: usize,
+    /// Depth discontinuity per cell of offset: `jump_m + jump_per_m2·z²` (as in clustering).
     pub jump_m: f32,
     /// See `jump_m`.
     pub jump_per_m2: f32,
 }
 
 impl GridView<'_> {
-    /// Normal at `pixel` from the ring of radius `radius` (falling back to radius 1 when the
-    /// ring is too broken); `None` when no two consecutive neighbours are usable.
-    pub fn normal_at(&self, pixel: usize, radius: u32) -> Option<Vec3> {
-        let n = self.ring_normal(pixel, radius as i32);
+    /// Normal at grid cell `cell` from the ring of radius `radius` cells (falling back to
+    /// radius 1 when that ring is too broken); `None` when no two consecutive neighbours
+    /// are usable.
+    pub fn normal_at(&self, cell: usize, radius: u32) -> Option<Vec3> {
+        let n = self.ring_normal(cell, radius.max(1) as i32);
         match n {
-            None if radius > 1 => self.ring_normal(pixel, 1),
+            None if radius > 1 => self.ring_normal(cell, 1),
             n => n,
         }
     }
 
-    fn ring_normal(&self, pixel: usize, r: i32) -> Option<Vec3> {
-        let c = *self.points.get(pixel)?;
-        if c.z <= 0.0 {
+    fn ring_normal(&self, cell: usize, r: i32) -> Option<Vec3> {
+        let c = *self.points.get(cell)?;
+        if c.z <= 0.0 || self.cols == 0 {
             return None;
         }
-        let (u, v) = ((pixel % self.width) as i32, (pixel / self.width) as i32);
+        let (u, v) = ((cell % self.cols) as i32, (cell / self.cols) as i32);
         let thr = (self.jump_m + self.jump_per_m2 * c.z * c.z) * r as f32;
         let mut ring = [None; 8];
         for (slot, (du, dv)) in ring.iter_mut().zip(RING) {
             let (x, y) = (u + du * r, v + dv * r);
-            if x < 0 || y < 0 || x >= self.width as i32 || y >= self.height as i32 {
+            if x < 0 || y < 0 || x >= self.cols as i32 || y >= self.rows as i32 {
                 continue;
             }
-            let p = self.points[y as usize * self.width + x as usize];
+            let p = self.points[y as usize * self.cols + x as usize];
             if p.z > 0.0 && (p.z - c.z).abs() < thr {
                 *slot = Some(p - c);
             }
@@ -154,7 +156,7 @@ impl KnnNormals {
 
 #[cfg(test)]
 mod tests {
-    use super::super::backproject::{fill_grid, ray_tables, DepthSource};
+    use super::super::backproject::{fill_grid, ray_tables, DepthSource, GridSpec, PixelSource};
     use super::*;
     use crate::camera::Intrinsics;
 
@@ -191,12 +193,26 @@ mod tests {
             ray_x: &rx,
             ray_y: &ry,
         };
-        let (mut pts, mut z) = (Vec::new(), Vec::new());
-        fill_grid(&src, 640, 480, (0.4, 4.5), None, &mut pts, &mut z);
-        let view = GridView {
-            points: &pts,
+        let grid = GridSpec {
             width: 640,
             height: 480,
+            stride: 1,
+        };
+        let (mut pts, mut z) = (Vec::new(), Vec::new());
+        fill_grid(
+            &src,
+            &grid,
+            (0.4, 4.5),
+            None,
+            None,
+            &mut pts,
+            &mut z,
+            &mut Vec::new(),
+        );
+        let view = GridView {
+            points: &pts,
+            cols: 640,
+            rows: 480,
             jump_m: 0.02,
             jump_per_m2: 0.015,
         };
@@ -205,10 +221,8 @@ mod tests {
             for u in (5..635).step_by(41) {
                 let i = v * 640 + u;
                 let got = view.normal_at(i, 2).expect("normal");
-                assert!(
-                    got.dot(pts[i]) < 0.0,
-                    "faces away from the camera at ({u},{v})"
-                );
+                let p = src.point(i, u, v).unwrap();
+                assert!(got.dot(p) < 0.0, "faces away from the camera at ({u},{v})");
                 worst = worst.max(got.dot(n).clamp(-1.0, 1.0).acos().to_degrees());
             }
         }

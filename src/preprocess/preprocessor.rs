@@ -1,11 +1,11 @@
 //! The per-frame preprocess stage: back-project → floor → person → downsample → normals.
 
 use super::backproject::{
-    fill_grid, ray_tables, sample_grid, CloudSource, DepthSource, PixelSource,
+    fill_grid, ray_tables, sample_grid, CloudSource, DepthSource, GridSpec, PixelSource,
 };
 use super::cell_clusters::CellClusters;
 use super::components::GridComponents;
-use super::config::PreprocessConfig;
+use super::config::{ClusterConfig, PreprocessConfig};
 use super::downsample::{DownsampleInput, DownsampleOutput, VoxelDownsampler};
 use super::error::PreprocessError;
 use super::floor::FloorTracker;
@@ -16,6 +16,8 @@ use super::scan::{EmptyReason, Scan};
 use crate::camera::{CameraConfig, Intrinsics};
 use crate::frame::{Frame, FrameData, PointCloud, RgbImage};
 use glam::Vec3;
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 /// Turns frames into [`Scan`]s. Owns every per-pixel buffer, so steady-state processing
@@ -25,10 +27,13 @@ pub struct Preprocessor {
     cfg: PreprocessConfig,
     floor: FloorTracker,
     previous_person: Option<Vec3>,
+    /// Frame pixels of the previous organised frame's person (0: none).
+    previous_person_pixels: usize,
     rays: Option<(Intrinsics, Vec<f32>, Vec<f32>)>,
     sample: Vec<Vec3>,
     grid_points: Vec<Vec3>,
     grid_z: Vec<f32>,
+    grid_colors: Vec<[u8; 3]>,
     components: GridComponents,
     cells: CellClusters,
     selected: Vec<bool>,
@@ -40,6 +45,13 @@ pub struct Preprocessor {
     member_points: Vec<Vec3>,
     knn: KnnNormals,
 }
+
+/// Auto stride 3 (≈ 7 mm on a person at 1.3 m) needs this many grid cells of person per
+/// target point, so the voxel centroids still average several measurements.
+const COARSE_CELLS_PER_POINT: f32 = 2.5;
+
+/// Fewer normals than this are computed on the calling thread (a pool wake-up costs more).
+const PARALLEL_MIN_NORMALS: usize = 1000;
 
 /// Milliseconds since `t`.
 fn ms(t: Instant) -> f32 {
@@ -53,10 +65,12 @@ impl Preprocessor {
             cfg,
             floor: FloorTracker::default(),
             previous_person: None,
+            previous_person_pixels: 0,
             rays: None,
             sample: Vec::new(),
             grid_points: Vec::new(),
             grid_z: Vec::new(),
+            grid_colors: Vec::new(),
             components: GridComponents::default(),
             cells: CellClusters::default(),
             selected: Vec::new(),
@@ -85,6 +99,7 @@ impl Preprocessor {
     pub fn reset(&mut self) {
         self.floor.reset();
         self.previous_person = None;
+        self.previous_person_pixels = 0;
         self.downsampler.reset();
     }
 
@@ -160,7 +175,9 @@ impl Preprocessor {
             }
         }
         scan.stats.output_points = scan.points.len();
-        if !scan.points.is_empty() {
+        if scan.points.is_empty() {
+            self.previous_person_pixels = 0;
+        } else {
             self.previous_person = scan.centroid();
         }
         scan.stats.times.total_ms = ms(t0);
@@ -197,14 +214,23 @@ impl Preprocessor {
         stats.times.floor_ms = ms(t);
 
         let t = Instant::now();
+        let stride = self.grid_stride(w);
+        let grid = GridSpec {
+            width: w,
+            height: h,
+            stride,
+        };
+        stats.pixel_stride = stride;
+        let floor_cut = floor.map(|p| (p, cfg.floor.clearance_m));
         let counts = fill_grid(
             src,
-            w,
-            h,
+            &grid,
             range,
-            floor.map(|p| (p, cfg.floor.clearance_m)),
+            floor_cut,
+            colors,
             &mut self.grid_points,
             &mut self.grid_z,
+            &mut self.grid_colors,
         );
         stats.valid = counts.valid;
         stats.in_range = counts.in_range;
@@ -216,12 +242,27 @@ impl Preprocessor {
         }
 
         let t = Instant::now();
+        // Size thresholds are in frame pixels; a grid cell stands for stride² of them.
+        let cells_per_pixel = 1.0 / (stride * stride) as f32;
+        let cluster_cfg = ClusterConfig {
+            min_points: (cfg.cluster.min_points as f32 * cells_per_pixel).ceil() as usize,
+            attach_min_points: (cfg.cluster.attach_min_points as f32 * cells_per_pixel).ceil()
+                as usize,
+            ..cfg.cluster.clone()
+        };
         let axes = Axes::from_up(floor.map_or(Vec3::from_array(cfg.floor.up_hint), |p| p.normal));
-        self.components
-            .label(&self.grid_points, &self.grid_z, w, h, &cfg.cluster, &axes);
+        let (cols, rows) = (grid.cols(), grid.rows());
+        self.components.label(
+            &self.grid_points,
+            &self.grid_z,
+            cols,
+            rows,
+            &cluster_cfg,
+            &axes,
+        );
         let choice = choose(
             &self.components.clusters,
-            &cfg.cluster,
+            &cluster_cfg,
             self.previous_person,
         );
         stats.clusters = choice.candidates;
@@ -234,18 +275,19 @@ impl Preprocessor {
         let (attached, _) = attach(
             &self.components.clusters,
             person,
-            &cfg.cluster,
+            &cluster_cfg,
             &mut self.selected,
         );
         stats.attached_clusters = attached;
         self.components.members(&self.selected, &mut self.members);
         stats.person_points = self.members.len();
+        self.previous_person_pixels = self.members.len() * stride * stride;
         stats.times.segment_ms = ms(t);
 
         let t = Instant::now();
-        // Pixel footprint at depth z is (z/fx)·(z/fy) m² for a surface facing the camera.
-        let inv_f2 = if intr.fx > 0.0 && intr.fy > 0.0 {
-            1.0 / (intr.fx * intr.fy)
+        // A cell's footprint at depth z is s²·(z/fx)·(z/fy) m² on a surface facing the camera.
+        let cell_area = if intr.fx > 0.0 && intr.fy > 0.0 {
+            (stride * stride) as f32 / (intr.fx * intr.fy)
         } else {
             0.0
         };
@@ -254,13 +296,14 @@ impl Preprocessor {
             .iter()
             .map(|&i| self.grid_z[i as usize].powi(2))
             .sum::<f32>()
-            * inv_f2;
+            * cell_area;
+        let grid_colors = colors.map(|_| &self.grid_colors[..]);
         let mut out_colors = colors.map(|_| scan.colors.take().unwrap_or_default());
         let ds = self.downsampler.run(
             &DownsampleInput {
                 points: &self.grid_points,
                 members: &self.members,
-                colors,
+                colors: grid_colors,
                 area_hint_m2: area,
             },
             cfg.target_points,
@@ -273,7 +316,11 @@ impl Preprocessor {
         );
         scan.colors = out_colors;
         scan.pixels.clear();
-        scan.pixels.extend_from_slice(&self.source);
+        scan.pixels.extend(
+            self.source
+                .iter()
+                .map(|&cell| grid.pixel(cell as usize) as u32),
+        );
         stats.voxel_m = ds.voxel_m;
         stats.voxel_passes = ds.passes;
         stats.times.downsample_ms = ms(t);
@@ -282,23 +329,53 @@ impl Preprocessor {
             let t = Instant::now();
             let view = GridView {
                 points: &self.grid_points,
-                width: w,
-                height: h,
+                cols,
+                rows,
                 jump_m: cfg.cluster.depth_jump_m,
                 jump_per_m2: cfg.cluster.depth_jump_per_m2,
             };
-            let mut fallbacks = 0;
+            // The radius is given in frame pixels.
+            let radius = (cfg.normal_radius_px as usize).div_ceil(stride).max(1) as u32;
+            let fallbacks = AtomicUsize::new(0);
+            let normal = |(&cell, &p): (&u32, &Vec3)| {
+                view.normal_at(cell as usize, radius).unwrap_or_else(|| {
+                    fallbacks.fetch_add(1, Ordering::Relaxed);
+                    super::normals::facing_camera(p)
+                })
+            };
             scan.normals.clear();
-            scan.normals
-                .extend(scan.pixels.iter().zip(&scan.points).map(|(&px, &p)| {
-                    view.normal_at(px as usize, cfg.normal_radius_px)
-                        .unwrap_or_else(|| {
-                            fallbacks += 1;
-                            super::normals::facing_camera(p)
-                        })
-                }));
+            if scan.points.len() >= PARALLEL_MIN_NORMALS && rayon::current_num_threads() > 1 {
+                self.source
+                    .par_iter()
+                    .zip(&scan.points)
+                    .map(normal)
+                    .collect_into_vec(&mut scan.normals);
+            } else {
+                scan.normals
+                    .extend(self.source.iter().zip(&scan.points).map(normal));
+            }
+            let fallbacks = fallbacks.into_inner();
             stats.normal_fallbacks = fallbacks;
             stats.times.normals_ms = ms(t);
+        }
+    }
+
+    /// The processing-grid stride for a frame `width` pixels wide (see
+    /// [`PreprocessConfig::pixel_stride`]).
+    fn grid_stride(&self, width: usize) -> usize {
+        if self.cfg.pixel_stride > 0 {
+            return self.cfg.pixel_stride as usize;
+        }
+        let target = self.cfg.target_points as f32;
+        let cells = |s: usize| (self.previous_person_pixels / (s * s)) as f32;
+        match self.previous_person_pixels {
+            0 if width >= 640 => 2,
+            0 => 1,
+            // A close person: coarse, while each output point still averages several cells.
+            _ if cells(3) >= COARSE_CELLS_PER_POINT * target => 3,
+            // Stride 2 while the person still gets its target count.
+            _ if cells(2) >= target => 2,
+            _ => 1,
         }
     }
 
@@ -308,6 +385,7 @@ impl Preprocessor {
         let cfg = &self.cfg;
         let stats = &mut scan.stats;
         stats.input = cloud.points.len();
+        stats.pixel_stride = 1;
 
         let t = Instant::now();
         self.cloud_points.clear();

@@ -111,12 +111,15 @@ pub struct StepTimes {
     pub total_ms: f32,
 }
 
-/// What preprocessing found in one frame. For organised input the counts are pixels, for
-/// unorganised clouds points.
+/// What preprocessing found in one frame. For organised input the counts are cells of the
+/// processing grid (every `pixel_stride`-th pixel in both directions, so a count times
+/// `pixel_stride²` estimates frame pixels); for unorganised clouds they are points.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct PreprocessStats {
     /// Pixels (or points) in the input.
     pub input: usize,
+    /// Step of the processing grid, pixels (1 for unorganised clouds).
+    pub pixel_stride: usize,
     /// With a measurement (depth > 0, finite point).
     pub valid: usize,
     /// Of those, within the depth range.

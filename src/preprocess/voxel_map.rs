@@ -12,10 +12,19 @@ const BITS: u32 = 21;
 const OFFSET: i32 = 1 << (BITS - 1);
 const MASK: u64 = (1 << BITS) - 1;
 
+/// ⌊x⌋ as an integer without a libm call (`f32::floor` is one on baseline x86-64, which
+/// has no SSE4.1 rounding instruction, and it dominated voxelisation).
+#[inline]
+fn floor_i32(x: f32) -> i32 {
+    let t = x as i32;
+    t - ((x < t as f32) as i32)
+}
+
 /// Integer cell of `p` for cells of edge `1 / inv_size`.
 #[inline]
 pub fn cell_of(p: Vec3, inv_size: f32) -> IVec3 {
-    (p * inv_size).floor().as_ivec3()
+    let q = p * inv_size;
+    IVec3::new(floor_i32(q.x), floor_i32(q.y), floor_i32(q.z))
 }
 
 /// Packs a cell into a key (coordinates wrap beyond ±2²⁰, which only merges cells

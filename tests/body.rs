@@ -663,3 +663,99 @@ fn corrupt_assets_are_rejected_with_a_message() {
     asset.triangles[0][1] = 60_000;
     assert!(BodyModel::from_asset(asset).is_err());
 }
+
+#[test]
+fn parts_are_connected_patches() {
+    let m = model();
+    let labels = m.part_labels();
+    let n = labels.len();
+    let mut adj = vec![Vec::new(); n];
+    for t in m.triangles() {
+        for k in 0..3 {
+            let (a, b) = (t[k] as usize, t[(k + 1) % 3] as usize);
+            adj[a].push(b);
+            adj[b].push(a);
+        }
+    }
+    let mut seen = vec![false; n];
+    let mut components: HashMap<u16, Vec<usize>> = HashMap::new();
+    for s in 0..n {
+        if seen[s] {
+            continue;
+        }
+        seen[s] = true;
+        let (mut stack, mut size) = (vec![s], 0);
+        while let Some(v) = stack.pop() {
+            size += 1;
+            for &u in &adj[v] {
+                if !seen[u] && labels[u] == labels[s] {
+                    seen[u] = true;
+                    stack.push(u);
+                }
+            }
+        }
+        components.entry(labels[s]).or_default().push(size);
+    }
+    assert_eq!(components.len(), m.part_names().len());
+    for (label, sizes) in &components {
+        let name = &m.part_names()[*label as usize];
+        // The chest is two patches (upper back, and upper front below the neck); no part has
+        // stray islands.
+        assert!(sizes.len() <= 2, "{name}: {sizes:?}");
+        assert!(sizes.iter().all(|&s| s >= 20), "{name}: {sizes:?}");
+    }
+}
+
+#[test]
+fn the_cli_builds_the_same_bytes_and_exports_meshes() {
+    let exe = env!("CARGO_BIN_EXE_deformstream");
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("squat.obj");
+    let out = std::process::Command::new(exe)
+        .args([
+            "body", "export", "--shape", "male", "--motion", "squat", "--time", "1.2",
+        ])
+        .arg("--out")
+        .arg(&obj)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&obj).unwrap();
+    assert_eq!(text.lines().filter(|l| l.starts_with("v ")).count(), 13_380);
+    assert_eq!(text.lines().filter(|l| l.starts_with("f ")).count(), 26_756);
+    let bad = std::process::Command::new(exe)
+        .args(["body", "export", "--motion", "moonwalk"])
+        .arg("--out")
+        .arg(&obj)
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("moonwalk"));
+
+    let Some(data) = shared_data() else { return };
+    let out = std::process::Command::new(exe)
+        .args(["body", "build", "--makehuman"])
+        .arg(data.join("makehuman"))
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let built = std::fs::read(dir.path().join("body.safetensors.gz")).unwrap();
+    let committed = std::fs::read(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/body/body.safetensors.gz"),
+    )
+    .unwrap();
+    assert!(
+        built == committed,
+        "`body build` output differs from the committed asset"
+    );
+}

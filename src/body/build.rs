@@ -18,7 +18,7 @@ use super::asset::{AssetInfo, BodyAsset, TargetInfo, ASSET_FORMAT};
 use super::decimate::{decimate, map_full_to_template, DecimateOptions};
 use super::makehuman::{self, PointSpec};
 use super::model::{frame_shift, shape_geometry};
-use super::parts::{part_of_bone, PART_NAMES};
+use super::parts::{merge_islands, part_of_bone, PART_NAMES};
 use super::shape::ShapeParams;
 use super::skeleton::{bone, BONE_NAMES, BONE_PARENTS, NUM_BONES};
 use super::skinning::Skin;
@@ -31,6 +31,8 @@ const DELTA_UNIT_M: f32 = 1e-4;
 /// Macro settings the asset supports (race is handled apart, as shares).
 const SETTINGS: [&str; 5] = ["gender", "age", "muscle", "weight", "height"];
 const RACES: [&str; 3] = ["african", "asian", "caucasian"];
+/// Part-label islands smaller than this many vertices join their surroundings.
+const ISLAND_SIZE: usize = 20;
 
 /// A target's content (quantised entries, joint-point displacement bits), to store it once.
 type TargetKey = (Vec<(u16, [i16; 3])>, Vec<[u32; 3]>);
@@ -272,11 +274,13 @@ pub fn build_asset(
         return Err(err(&macro_dir, "no shape targets found"));
     }
 
-    let part_labels: Vec<u8> = skin
+    let mut part_labels: Vec<u8> = skin
         .dominant_bones()
         .iter()
         .map(|&b| part_of_bone(b as usize))
         .collect();
+    // Dominant-bone labels leave a few stray vertices inside other parts; fold them in.
+    merge_islands(&mut part_labels, &triangles, ISLAND_SIZE);
     let base: Vec<Vec3> = mesh.vertices[..n]
         .iter()
         .map(|v| (*v * METRES_PER_UNIT).as_vec3())

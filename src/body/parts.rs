@@ -56,6 +56,80 @@ pub fn part_of_bone(b: usize) -> u8 {
     }
 }
 
+/// Reassigns small islands of a part label (connected components of fewer than `min_size`
+/// vertices that are not their label's largest) to the label most of their neighbours carry,
+/// so that every part is one connected patch. Returns the number of vertices relabelled.
+pub fn merge_islands(labels: &mut [u8], triangles: &[[u32; 3]], min_size: usize) -> usize {
+    let n = labels.len();
+    let mut adj: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for t in triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k] as usize, t[(k + 1) % 3] as usize);
+            if a < n && b < n {
+                adj[a].push(b as u32);
+                adj[b].push(a as u32);
+            }
+        }
+    }
+    let mut changed = 0;
+    for _ in 0..8 {
+        let mut comp = vec![u32::MAX; n];
+        let mut comps: Vec<Vec<u32>> = Vec::new();
+        for s in 0..n {
+            if comp[s] != u32::MAX {
+                continue;
+            }
+            let id = comps.len() as u32;
+            let mut members = vec![s as u32];
+            comp[s] = id;
+            let mut i = 0;
+            while i < members.len() {
+                let v = members[i] as usize;
+                i += 1;
+                for &u in &adj[v] {
+                    if comp[u as usize] == u32::MAX && labels[u as usize] == labels[s] {
+                        comp[u as usize] = id;
+                        members.push(u);
+                    }
+                }
+            }
+            comps.push(members);
+        }
+        let mut largest = [0usize; 256];
+        for c in &comps {
+            let l = labels[c[0] as usize] as usize;
+            largest[l] = largest[l].max(c.len());
+        }
+        let mut any = false;
+        for c in &comps {
+            let l = labels[c[0] as usize];
+            if c.len() >= min_size || c.len() == largest[l as usize] {
+                continue;
+            }
+            let mut votes = [0usize; 256];
+            for &v in c {
+                for &u in &adj[v as usize] {
+                    if labels[u as usize] != l {
+                        votes[labels[u as usize] as usize] += 1;
+                    }
+                }
+            }
+            let best = (0..256).max_by_key(|&k| (votes[k], std::cmp::Reverse(k)));
+            if let Some(b) = best.filter(|&b| votes[b] > 0) {
+                for &v in c {
+                    labels[v as usize] = b as u8;
+                }
+                changed += c.len();
+                any = true;
+            }
+        }
+        if !any {
+            break;
+        }
+    }
+    changed
+}
+
 /// Part labels of all bones.
 pub fn bone_parts() -> [u8; NUM_BONES] {
     std::array::from_fn(part_of_bone)
@@ -64,6 +138,30 @@ pub fn bone_parts() -> [u8; NUM_BONES] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn islands_join_their_surroundings() {
+        // A strip of quads: top row 0..=10, bottom row 11..=21.
+        let mut tris = Vec::new();
+        for i in 0..10u32 {
+            tris.push([i, i + 11, i + 12]);
+            tris.push([i, i + 12, i + 1]);
+        }
+        let mut labels = vec![0u8; 22];
+        for v in [0, 1, 11, 12] {
+            labels[v] = 1; // part 1's main patch
+        }
+        labels[5] = 1; // and a stray island of part 1 inside part 0
+        labels[16] = 1;
+        for v in [8, 9, 10, 19, 20, 21] {
+            labels[v] = 2;
+        }
+        let changed = merge_islands(&mut labels, &tris, 3);
+        assert_eq!(changed, 2);
+        assert_eq!((labels[5], labels[16]), (0, 0));
+        assert_eq!((labels[0], labels[12], labels[20]), (1, 1, 2));
+        assert_eq!(merge_islands(&mut labels, &tris, 3), 0, "stable");
+    }
 
     #[test]
     fn every_part_has_a_bone_and_sides_mirror() {

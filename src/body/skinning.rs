@@ -13,6 +13,9 @@ pub struct Skin {
     pub weights: Vec<[f32; 4]>,
 }
 
+// The 5-bit mask in `Skin::apply` relies on this.
+const _: () = assert!(NUM_BONES <= 32);
+
 /// One bone's skinning transform `x ↦ R x + t`, columns kept separate for the blend.
 #[derive(Clone, Copy)]
 struct Blend {
@@ -44,13 +47,15 @@ impl Skin {
         rest: &[Vec3],
         out: &mut Vec<Vec3>,
     ) {
+        // One spare slot so that a bone index masked to 5 bits is always in range.
         let mut blends = [Blend {
             x: Vec3A::X,
             y: Vec3A::Y,
             z: Vec3A::Z,
             t: Vec3A::ZERO,
-        }; NUM_BONES];
-        for (b, blend) in blends.iter_mut().enumerate().take(skeleton.heads.len()) {
+        }; 32];
+        let bones = skeleton.heads.len().min(NUM_BONES);
+        for (b, blend) in blends.iter_mut().enumerate().take(bones) {
             let r = Mat3A::from_quat(transforms.rotations[b]);
             let t = Vec3A::from(transforms.heads[b]) - r * Vec3A::from(skeleton.heads[b]);
             *blend = Blend {
@@ -60,20 +65,21 @@ impl Skin {
                 t,
             };
         }
-        out.clear();
-        out.reserve(rest.len());
         let n = rest.len().min(self.bones.len()).min(self.weights.len());
-        for ((v, b), w) in rest[..n].iter().zip(&self.bones).zip(&self.weights) {
-            // Bone indices were validated at load (< NUM_BONES); the mask keeps this branch-free.
-            let m0 = &blends[b[0] as usize % NUM_BONES];
-            let m1 = &blends[b[1] as usize % NUM_BONES];
-            let m2 = &blends[b[2] as usize % NUM_BONES];
-            let m3 = &blends[b[3] as usize % NUM_BONES];
+        out.clear();
+        out.resize(n, Vec3::ZERO);
+        for (((o, v), b), w) in out.iter_mut().zip(rest).zip(&self.bones).zip(&self.weights) {
+            // Bone indices were validated at load (< NUM_BONES ≤ 32); the mask keeps the
+            // lookups free of bounds checks.
+            let m0 = &blends[(b[0] & 31) as usize];
+            let m1 = &blends[(b[1] & 31) as usize];
+            let m2 = &blends[(b[2] & 31) as usize];
+            let m3 = &blends[(b[3] & 31) as usize];
             let x = m0.x * w[0] + m1.x * w[1] + m2.x * w[2] + m3.x * w[3];
             let y = m0.y * w[0] + m1.y * w[1] + m2.y * w[2] + m3.y * w[3];
             let z = m0.z * w[0] + m1.z * w[1] + m2.z * w[2] + m3.z * w[3];
             let t = m0.t * w[0] + m1.t * w[1] + m2.t * w[2] + m3.t * w[3];
-            out.push(Vec3::from(x * v.x + y * v.y + z * v.z + t));
+            *o = Vec3::from(x * v.x + y * v.y + z * v.z + t);
         }
         out.extend_from_slice(&rest[n..]);
     }

@@ -38,6 +38,26 @@ enum BodyCommand {
         #[arg(long, default_value_t = DecimateOptions::default().target_vertices)]
         template_vertices: usize,
     },
+    /// Write a shaped, posed body (or the registration template) as a Wavefront OBJ mesh, to
+    /// look at in any mesh viewer.
+    Export {
+        /// Shape: a preset name or settings, e.g. "female,weight=0.7".
+        #[arg(long, default_value = "default")]
+        shape: String,
+        /// Motion: a built-in name (arms, squat, twist, step-turn) or a BVH file; rest pose if
+        /// absent.
+        #[arg(long)]
+        motion: Option<String>,
+        /// Time in the motion, seconds.
+        #[arg(long, default_value_t = 0.0)]
+        time: f32,
+        /// Export the decimated registration template (vertices taken from the posed body).
+        #[arg(long)]
+        template: bool,
+        /// Output OBJ file.
+        #[arg(long, value_name = "FILE")]
+        out: PathBuf,
+    },
     /// Print an asset's contents: sizes, shape targets, parts, template, heights of the presets.
     Info {
         /// Asset file (default: the one embedded in this binary).
@@ -58,6 +78,13 @@ pub fn run(args: BodyArgs) -> anyhow::Result<()> {
             template_vertices,
         } => build(makehuman, out, template_vertices),
         BodyCommand::Info { asset, shape } => info(asset, &shape),
+        BodyCommand::Export {
+            shape,
+            motion,
+            time,
+            template,
+            out,
+        } => export(&shape, motion.as_deref(), time, template, &out),
     }
 }
 
@@ -156,5 +183,60 @@ fn info(asset: Option<PathBuf>, shape: &str) -> anyhow::Result<()> {
         }
     }
     println!("built-in motions: {}", motion::BUILTIN_NAMES.join(", "));
+    Ok(())
+}
+
+fn export(
+    shape: &str,
+    motion_name: Option<&str>,
+    time: f32,
+    template: bool,
+    out: &std::path::Path,
+) -> anyhow::Result<()> {
+    use std::io::Write;
+    let model = BodyModel::load_default()?;
+    let body = model.shape(&ShapeParams::parse(shape)?);
+    let pose = match motion_name {
+        None => deformstream::body::Pose::rest(),
+        Some(name) => {
+            let m = match motion::builtin(name) {
+                Some(m) => m,
+                None => deformstream::body::bvh::load(std::path::Path::new(name), &body.skeleton)
+                    .with_context(|| {
+                    format!(
+                        "{name} is neither a built-in motion ({}) nor a readable BVH file",
+                        motion::BUILTIN_NAMES.join(", ")
+                    )
+                })?,
+            };
+            m.sample(time)
+                .with_context(|| format!("motion {name} has no frames"))?
+        }
+    };
+    let posed = body.posed(&pose);
+    let mesh = if template {
+        model.template().mesh_from_full(&posed.vertices)
+    } else {
+        posed
+    };
+    let file = std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    writeln!(
+        w,
+        "# deformstream body export: shape {shape}, motion {motion_name:?} at {time} s"
+    )?;
+    for v in &mesh.vertices {
+        writeln!(w, "v {} {} {}", v.x, v.y, v.z)?;
+    }
+    for t in &mesh.triangles {
+        writeln!(w, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1)?;
+    }
+    w.flush()?;
+    println!(
+        "wrote {} ({} vertices, {} triangles)",
+        out.display(),
+        mesh.vertices.len(),
+        mesh.triangles.len()
+    );
     Ok(())
 }

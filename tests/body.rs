@@ -607,6 +607,10 @@ fn bad_bvh_files_give_clear_errors() {
     );
     assert!(e.to_string().contains("truncated"));
 
+    // A lying frame count is reported, not allocated.
+    let e = parse_err(&good.replace("Frames: 2", "Frames: 999999999999"));
+    assert!(matches!(e, BvhError::FrameCount { found: 2, .. }), "{e}");
+
     let e = parse_err(&good.replace("JOINT lShin", "JOINT lTentacle"));
     assert!(
         matches!(e, BvhError::UnknownJoint { ref joint, .. } if joint == "lTentacle"),

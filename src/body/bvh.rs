@@ -636,7 +636,8 @@ pub fn parse(text: &str, source: &str) -> Result<BvhClip, BvhError> {
             )
         })?;
     let n_channels: usize = joints.iter().map(|j| j.channels.len()).sum();
-    let mut frames = Vec::with_capacity(n_frames);
+    // `Frames:` comes from the file: never trust it for an allocation.
+    let mut frames = Vec::with_capacity(n_frames.min(lines.len()));
     for (i, l) in lines.iter().enumerate().skip(fl + 2) {
         if l.trim().is_empty() {
             continue;
@@ -784,7 +785,11 @@ impl BvhClip {
     pub fn retarget(&self, skeleton: &Skeleton, opts: &BvhOptions) -> Result<Motion, BvhError> {
         let file = || self.source.clone();
         let family = self.family;
-        if skeleton.len() != NUM_BONES {
+        if skeleton.len() != NUM_BONES
+            || skeleton.heads.len() != NUM_BONES
+            || skeleton.tails.len() != NUM_BONES
+            || skeleton.parents.len() != NUM_BONES
+        {
             return Err(BvhError::Degenerate {
                 file: file(),
                 what: format!(

@@ -79,7 +79,10 @@ pub fn read_obj(path: &Path) -> Result<BaseMesh, BodyError> {
                             ),
                         ));
                     }
-                    face.push((idx - 1) as u32);
+                    let idx = u32::try_from(idx - 1).map_err(|_| {
+                        build_err(path, format!("line {}: face index too large", ln + 1))
+                    })?;
+                    face.push(idx);
                 }
                 if face.len() < 3 {
                     return Err(build_err(
@@ -114,10 +117,10 @@ pub fn read_vertex_groups(path: &Path) -> Result<BTreeMap<String, Vec<(u32, u32)
             .ok_or_else(|| build_err(path, format!("group {name}: expected a list of ranges")))?;
         let mut rs = Vec::new();
         for r in list {
-            let pair = r
-                .as_array()
-                .filter(|a| a.len() == 2)
-                .and_then(|a| Some((a[0].as_u64()? as u32, a[1].as_u64()? as u32)));
+            let pair = r.as_array().filter(|a| a.len() == 2).and_then(|a| {
+                let f = |v: &Value| v.as_u64().and_then(|x| u32::try_from(x).ok());
+                Some((f(&a[0])?, f(&a[1])?))
+            });
             rs.push(pair.ok_or_else(|| build_err(path, format!("group {name}: bad range")))?);
         }
         out.insert(name.clone(), rs);
@@ -166,7 +169,7 @@ pub fn read_rig(path: &Path) -> Result<BTreeMap<String, RigBone>, BodyError> {
                     .and_then(Value::as_array)
                     .ok_or_else(what)?
                     .iter()
-                    .map(|i| i.as_u64().map(|i| i as u32))
+                    .map(|i| i.as_u64().and_then(|i| u32::try_from(i).ok()))
                     .collect::<Option<Vec<_>>>()
                     .filter(|v| !v.is_empty())
                     .ok_or_else(what)?;
@@ -207,7 +210,7 @@ pub fn read_weights(path: &Path) -> Result<BTreeMap<String, Vec<(u32, f64)>>, Bo
             .iter()
             .map(|p| {
                 let a = p.as_array().filter(|a| a.len() == 2)?;
-                Some((a[0].as_u64()? as u32, a[1].as_f64()?))
+                Some((u32::try_from(a[0].as_u64()?).ok()?, a[1].as_f64()?))
             })
             .collect::<Option<Vec<_>>>()
             .ok_or_else(|| build_err(path, format!("bone {bone}: bad [vertex, weight] pair")))?;

@@ -60,6 +60,9 @@ impl Motion {
     }
 }
 
+/// Longest motion [`procedural`] generates, in frames (over 9 hours at 30 fps).
+const MAX_FRAMES: f32 = 1e6;
+
 /// Names accepted by [`builtin`] and [`procedural`].
 pub const BUILTIN_NAMES: &[&str] = &["arms", "squat", "twist", "step-turn"];
 
@@ -93,7 +96,7 @@ pub fn builtin(name: &str) -> Option<Motion> {
 }
 
 /// A built-in motion with the given duration (s) and rate (fps), feet planted for `skeleton`.
-/// `None` for an unknown name or a non-positive duration or rate.
+/// `None` for an unknown name, a non-positive duration or rate, or over a million frames.
 pub fn procedural(name: &str, duration: f32, fps: f32, skeleton: &Skeleton) -> Option<Motion> {
     let (mut frames, anchors) = generate(name, duration, fps)?;
     plant(&mut frames, &anchors, skeleton);
@@ -167,7 +170,7 @@ impl Builder {
 }
 
 fn generate(name: &str, duration: f32, fps: f32) -> Option<(Vec<Pose>, Vec<Anchor>)> {
-    if !(duration > 0.0 && fps > 0.0 && duration.is_finite() && fps.is_finite()) {
+    if !(duration > 0.0 && fps > 0.0 && duration * fps <= MAX_FRAMES) {
         return None;
     }
     let n = ((duration * fps).round() as usize).max(1);
@@ -301,7 +304,7 @@ fn step_turn(s: f32, _t: f32) -> (Pose, Anchor) {
 /// Moves each frame's root so that the anchored foot (ankle) keeps its floor position and the
 /// lowest contact point touches y = 0.
 fn plant(frames: &mut [Pose], anchors: &[Anchor], skeleton: &Skeleton) {
-    if skeleton.len() != NUM_BONES {
+    if skeleton.len() != NUM_BONES || skeleton.heads.len() != NUM_BONES {
         return;
     }
     let ankle = |t: &BoneTransforms, a: Anchor| -> Vec2 {
@@ -363,6 +366,7 @@ mod tests {
         assert!(generate("moonwalk", 1.0, 30.0).is_none());
         assert!(generate("arms", 0.0, 30.0).is_none());
         assert!(generate("arms", 1.0, f32::NAN).is_none());
+        assert!(generate("arms", 1e9, 30.0).is_none());
         for name in BUILTIN_NAMES {
             let (f, a) = generate(name, 2.0, 10.0).unwrap();
             assert_eq!(f.len(), 20);

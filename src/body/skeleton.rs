@@ -193,10 +193,14 @@ impl Default for BoneTransforms {
 }
 
 impl BoneTransforms {
-    /// Maps a rest-frame point rigidly attached to `bone` to its posed position.
+    /// Maps a rest-frame point rigidly attached to `bone` to its posed position (unchanged for
+    /// a bone the skeleton does not have).
     #[inline]
     pub fn transform_point(&self, skeleton: &Skeleton, bone: usize, rest: Vec3) -> Vec3 {
-        self.rotations[bone] * (rest - skeleton.heads[bone]) + self.heads[bone]
+        match (skeleton.heads.get(bone), self.rotations.get(bone)) {
+            (Some(&h), Some(&q)) => q * (rest - h) + self.heads[bone],
+            _ => rest,
+        }
     }
 }
 
@@ -253,19 +257,31 @@ impl Skeleton {
     }
 
     /// Mean of the two legs' hip → knee → ankle lengths (metres); scales motion-capture paths.
+    /// 0 for a skeleton without the leg bones.
     pub fn leg_length(&self) -> f32 {
-        let leg = |up: usize, knee: usize, foot: usize| {
-            self.heads[up].distance(self.heads[knee]) + self.heads[knee].distance(self.heads[foot])
+        let leg = |up: usize, knee: usize, foot: usize| -> Option<f32> {
+            let (a, b, c) = (
+                self.heads.get(up)?,
+                self.heads.get(knee)?,
+                self.heads.get(foot)?,
+            );
+            Some(a.distance(*b) + b.distance(*c))
         };
-        0.5 * (leg(bone::L_UP_LEG, bone::L_LEG, bone::L_FOOT)
-            + leg(bone::R_UP_LEG, bone::R_LEG, bone::R_FOOT))
+        match (
+            leg(bone::L_UP_LEG, bone::L_LEG, bone::L_FOOT),
+            leg(bone::R_UP_LEG, bone::R_LEG, bone::R_FOOT),
+        ) {
+            (Some(l), Some(r)) => 0.5 * (l + r),
+            _ => 0.0,
+        }
     }
 
-    /// Unit rest direction (head → tail) of a bone; `Vec3::Y` for a degenerate bone.
+    /// Unit rest direction (head → tail) of a bone; `Vec3::Y` for a degenerate or missing bone.
     pub fn rest_direction(&self, b: usize) -> Vec3 {
-        (self.tails[b] - self.heads[b])
-            .try_normalize()
-            .unwrap_or(Vec3::Y)
+        match (self.heads.get(b), self.tails.get(b)) {
+            (Some(h), Some(t)) => (*t - *h).try_normalize().unwrap_or(Vec3::Y),
+            _ => Vec3::Y,
+        }
     }
 }
 

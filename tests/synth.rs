@@ -104,7 +104,7 @@ fn a_floor_plane_renders_at_its_analytic_depth() {
         let z = if dv > 0.0 { 1.2 / dv } else { f32::INFINITY };
         for u in (0..640u32).step_by(13) {
             let d = f.depth.at(u, v);
-            if z <= 4.5 - 0.01 && z >= 0.41 {
+            if (0.41..=4.49).contains(&z) {
                 assert!((d as f32 - z * 1000.0).abs() <= 0.51, "row {v}: {d} vs {z}");
                 checked += 1;
             } else if z > 4.5 + 0.01 {
@@ -407,4 +407,253 @@ fn ground_truth_round_trips_and_matches_a_direct_render() {
     std::fs::write(&frame0, b"garbage").unwrap();
     let e = read_frame_gt(dir.path(), 0).unwrap_err().to_string();
     assert!(e.contains("000000.bin.gz"), "{e}");
+}
+
+#[test]
+fn the_rgb_image_is_lit_and_registered_to_the_depth() {
+    let mut k = VirtualKinect::new(kinect_v1());
+    k.room = Room {
+        floor: true,
+        back_wall_z: Some(-3.0),
+    };
+    let w2c = look_at(Vec3::new(0.0, 1.0, 0.0), Vec3::new(0.0, 1.0, -1.0)).unwrap();
+    let s = uv_sphere(Vec3::new(0.0, 1.0, -1.5), 0.3, 48, 96);
+    let albedo = [200, 40, 40];
+    let mesh = SceneMesh {
+        vertices: &s.vertices,
+        triangles: &s.triangles,
+        albedo: Albedo::Uniform(albedo),
+    };
+    let mut f = SynthFrame::new(640, 480);
+    k.render(&mesh, &w2c, 1, &mut f).unwrap();
+    let rgb = |u: usize, v: usize| {
+        let i = 3 * (v * 640 + u);
+        [f.rgb.data[i], f.rgb.data[i + 1], f.rgb.data[i + 2]]
+    };
+    // The wall faces the camera and the light comes from beside the camera: it is lit well
+    // above the ambient share (0.35) of its colour.
+    let wall = rgb(20, 100);
+    let wall_albedo = k.wall_color;
+    assert!(wall[0] as f32 > 0.6 * wall_albedo[0] as f32, "{wall:?}");
+    // The sphere's centre pixel has the sphere's hue, and its lit upper right is brighter
+    // than its lower left (light from the upper right).
+    let centre = rgb(320, 240);
+    assert!(centre[0] > 3 * centre[1] && centre[0] > 100, "{centre:?}");
+    assert!(rgb(360, 200)[0] > rgb(280, 280)[0]);
+    // Registered: every pixel with body ground truth shows the sphere's colour.
+    for &p in f.correspondence.pixels.iter().step_by(97) {
+        let c = rgb(p as usize % 640, p as usize / 640);
+        assert!(c[0] > 2 * c[1], "pixel {p}: {c:?}");
+    }
+}
+
+fn deformstream(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_deformstream"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn stderr_of(args: &[&str]) -> String {
+    let out = deformstream(args);
+    assert!(!out.status.success(), "{args:?} should fail");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn bad_arguments_give_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rec");
+    let o = out.to_str().unwrap();
+    let e = stderr_of(&["synth", "--motion", "moonwalk", "--out", o]);
+    assert!(
+        e.contains("unknown motion \"moonwalk\"") && e.contains("arms"),
+        "{e}"
+    );
+    let e = stderr_of(&["synth", "--camera", "kinect-v9", "--out", o]);
+    assert!(
+        e.contains("unknown camera preset") && e.contains("kinect-v2"),
+        "{e}"
+    );
+    let e = stderr_of(&["synth", "--shape", "gender=2", "--out", o]);
+    assert!(e.contains("gender") && e.contains("[0, 1]"), "{e}");
+    let e = stderr_of(&["synth", "--shape", "gender:0.3", "--out", o]);
+    assert!(e.contains("unknown shape preset"), "{e}");
+    let e = stderr_of(&["synth", "--shape", "wingspan=0.3", "--out", o]);
+    assert!(e.contains("unknown shape setting"), "{e}");
+    let e = stderr_of(&["synth", "--frames", "100000", "--out", o]);
+    assert!(e.contains("asked for 100000"), "{e}");
+    let e = stderr_of(&["synth", "--motion", "missing.bvh", "--out", o]);
+    assert!(e.contains("missing.bvh"), "{e}");
+    let e = stderr_of(&["synth", "shapes", "--count", "0", "--out", o]);
+    assert!(e.contains("--count"), "{e}");
+    let e = stderr_of(&["synth"]);
+    assert!(e.contains("--out"), "{e}");
+    // Nothing was written by the failed runs.
+    assert!(!out.join("groundtruth").exists());
+}
+
+/// Renders a short body recording with the CLI (QVGA keeps the test quick).
+fn render_body(out: &Path, seed: &str, extra: &[&str]) {
+    let mut args = vec![
+        "synth",
+        "--motion",
+        "arms",
+        "--duration",
+        "2",
+        "--frames",
+        "4",
+        "--camera",
+        "kinect-v1-qvga",
+        "--seed",
+        seed,
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let o = deformstream(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn body_recordings_are_reproducible_and_their_pixels_match_the_ground_truth() {
+    let (a, b, c) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    render_body(a.path(), "5", &[]);
+    render_body(b.path(), "5", &[]);
+    render_body(c.path(), "6", &[]);
+    let (fa, fb, fc) = (
+        all_files(a.path()),
+        all_files(b.path()),
+        all_files(c.path()),
+    );
+    assert_eq!(fa, fb, "same seed, different bytes");
+    assert_ne!(fa, fc);
+    // Refuses to overwrite without --force, replaces with it.
+    let e = stderr_of(&[
+        "synth",
+        "--frames",
+        "1",
+        "--out",
+        a.path().to_str().unwrap(),
+    ]);
+    assert!(e.contains("--force"), "{e}");
+    render_body(a.path(), "5", &["--force"]);
+    assert_eq!(all_files(a.path()), fb);
+
+    let meta = read_meta(a.path()).unwrap();
+    assert_eq!(meta.frames.len(), 4);
+    assert_eq!(meta.bones.len(), deformstream::body::NUM_BONES);
+    let rest = read_rest_mesh(a.path()).unwrap();
+    assert_eq!(rest.vertices.len(), meta.vertex_count as usize);
+    let preset = SensorPreset::by_name("kinect-v1-qvga").unwrap();
+    let model = preset.model.clone();
+    let i = preset.camera.intrinsics;
+    let (mut within, mut total) = (0usize, 0usize);
+    for entry in &meta.frames {
+        let gt = read_frame_gt(a.path(), entry.index).unwrap();
+        let verts = gt.vertices.unwrap();
+        let corr = gt.correspondence.unwrap();
+        assert!(corr.len() > 2000, "{} body pixels", corr.len());
+        let png = image::open(
+            a.path()
+                .join("depth")
+                .join(format!("{:.6}.png", entry.timestamp)),
+        )
+        .unwrap()
+        .into_luma16();
+        let cam: Vec<Vec3> = verts
+            .iter()
+            .map(|&p| gt.world_to_camera.transform_point3(p))
+            .collect();
+        for k in 0..corr.len() {
+            let px = corr.pixels[k];
+            let z = preset.camera.depth_m(png.as_raw()[px as usize]);
+            let measured = i.backproject((px % i.width) as f32, (px / i.width) as f32, z);
+            let truth = corr.surface_point(k, &cam, &rest.triangles).unwrap();
+            // 3σ of the noise model at the grazing limit (the body's angles are unknown
+            // here), half a disparity step, and 3σL of lateral jitter plus half a pixel.
+            let q = truth.z * truth.z * 0.125 / (i.fx * 0.075);
+            let axial = 3.0 * model.sigma_z(truth.z, model.grazing_max_rad) + 0.5 * q + 0.0005;
+            let lateral =
+                (3.0 * model.sigma_lateral_px(model.grazing_max_rad) + 0.75) * truth.z / i.fx;
+            let dxy = (measured.truncate() * truth.z / measured.z - truth.truncate()).length();
+            total += 1;
+            if (measured.z - truth.z).abs() <= axial && dxy <= lateral {
+                within += 1;
+            }
+        }
+    }
+    assert!(
+        within as f64 > 0.99 * total as f64,
+        "{within} of {total} within 3σ"
+    );
+}
+
+#[test]
+fn the_training_set_reads_back_with_consistent_correspondences() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = deformstream(&[
+        "synth",
+        "shapes",
+        "--count",
+        "3",
+        "--points",
+        "500",
+        "--scan-points",
+        "800",
+        "--camera",
+        "kinect-v1-qvga",
+        "--seed",
+        "3",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (meta, samples) = deformstream::synth::training::read_training_set(dir.path()).unwrap();
+    assert_eq!(samples.len(), 3);
+    assert_eq!(meta.samples.len(), 3);
+    let shapes: std::collections::HashSet<&str> =
+        samples.iter().map(|s| s.shape.as_str()).collect();
+    assert_eq!(shapes.len(), 3, "every sample has its own shape");
+    for s in &samples {
+        assert_eq!(s.full.len(), 500);
+        assert!(
+            s.partial.len() > 100 && s.partial.len() <= 800,
+            "{}",
+            s.partial.len()
+        );
+        assert_eq!(
+            s.template_vertices.len(),
+            meta.template_vertex_count as usize
+        );
+        // Every point lies near the posed position of its template vertex (the template's
+        // spacing is a few centimetres; scans add the sensor noise).
+        for set in [&s.full, &s.partial] {
+            let near = set
+                .points
+                .iter()
+                .zip(&set.template_vertex)
+                .filter(|(p, &t)| (**p - s.template_vertices[t as usize]).length() < 0.06)
+                .count();
+            assert!(
+                near as f64 > 0.97 * set.len() as f64,
+                "{near} of {}",
+                set.len()
+            );
+        }
+        // The partial scan sees one side: its points face the camera.
+        let eye = s.world_to_camera.inverse().transform_point3(Vec3::ZERO);
+        let centroid = s.full.points.iter().copied().sum::<Vec3>() / s.full.len() as f32;
+        let nearer = s
+            .partial
+            .points
+            .iter()
+            .filter(|p| (**p - eye).length() < (centroid - eye).length())
+            .count();
+        assert!(nearer as f64 > 0.6 * s.partial.len() as f64);
+    }
 }

@@ -1,10 +1,407 @@
-//! `deformstream synth` (being built).
+//! `deformstream synth`: render a synthetic Kinect recording of the MakeHuman body with
+//! ground truth, or (`synth shapes`) a training set of posed bodies.
+
+use anyhow::{bail, Context, Result};
+use deformstream::body::motion::{self, BUILTIN_NAMES};
+use deformstream::body::{bvh, BodyModel, Motion, ShapeParams};
+use deformstream::synth::human::{triangle_colours, MotionSource};
+use deformstream::synth::recording::{write_recording, RecordingSpec, SceneDescription};
+use deformstream::synth::shapes::{write_training_set, PoseSource, TrainingSpec};
+use deformstream::synth::{Albedo, FrameSource, Room, SensorPreset, SENSOR_PRESET_NAMES};
+use glam::Vec3;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
 
 /// Arguments of `deformstream synth`.
+///
+/// Renders a recording in TUM RGB-D layout (`rgb/`, `depth/` 16-bit PNG in millimetres,
+/// `rgb.txt`, `depth.txt`, `associations.txt`, `camera.toml`) plus `groundtruth/` (posed
+/// vertices, pose, camera pose and, per valid depth pixel, the body triangle and barycentric
+/// point it shows; layout in `groundtruth/README.md`). The body faces the camera, which
+/// stands `--distance` metres in front of it at `--height` metres. Same arguments and seed
+/// give byte-identical files.
 #[derive(clap::Args, Debug)]
-pub struct SynthArgs {}
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct SynthArgs {
+    #[command(subcommand)]
+    command: Option<SynthCommand>,
+    #[command(flatten)]
+    recording: RecordingArgs,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum SynthCommand {
+    /// Write a training set: random body shapes in built-in and BVH poses, turned about the
+    /// vertical axis, as full surfaces and single-view partial scans with correspondences.
+    Shapes(ShapesArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct RecordingArgs {
+    /// Motion: a built-in name (arms, squat, twist, step-turn) or a BVH file (CMU `mb_`,
+    /// `max_` or `daz_` naming).
+    #[arg(long, default_value = "arms")]
+    motion: String,
+    /// Body shape: a preset (default, female, male, heavy, thin, muscular, tall, short, old),
+    /// `key=value` settings in [0, 1] (gender, age, muscle, weight, height, african, asian,
+    /// caucasian), or both: "male,weight=0.7".
+    #[arg(long, default_value = "default")]
+    shape: String,
+    /// Camera preset: kinect-v1, kinect-v1-qvga, kinect-v2, azure-nfov-unbinned,
+    /// azure-nfov-binned.
+    #[arg(long, default_value = "kinect-v1")]
+    camera: String,
+    /// Horizontal distance from the camera to the body's vertical axis, metres.
+    #[arg(long, default_value_t = 1.8)]
+    distance: f32,
+    /// Camera height above the floor, metres.
+    #[arg(long, default_value_t = 1.3)]
+    height: f32,
+    /// Height of the point on the body's axis the camera looks at (default: --height, a
+    /// level camera).
+    #[arg(long)]
+    look_at_height: Option<f32>,
+    /// Turn the body about the vertical axis, degrees (positive: to its left).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    yaw_deg: f32,
+    /// Frames to render (default: the whole motion from --start).
+    #[arg(long)]
+    frames: Option<usize>,
+    /// Frame rate of the recording; the motion is resampled to it.
+    #[arg(long, default_value_t = 30.0)]
+    fps: f32,
+    /// Duration of a built-in motion, seconds (it plays faster or slower to fit; default:
+    /// its natural length). Ignored for BVH files.
+    #[arg(long)]
+    duration: Option<f32>,
+    /// Motion time of the first frame, seconds.
+    #[arg(long, default_value_t = 0.0)]
+    start: f32,
+    /// Seed of the sensor noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// No floor (y = 0).
+    #[arg(long)]
+    no_floor: bool,
+    /// Distance of the back wall behind the body, metres.
+    #[arg(long, default_value_t = 1.5)]
+    wall: f32,
+    /// No back wall.
+    #[arg(long)]
+    no_wall: bool,
+    /// Scale of the axial and lateral noise (0 = noise-free depth, dropouts stay).
+    #[arg(long, default_value_t = 1.0)]
+    noise_scale: f32,
+    /// Store posed vertices and per-pixel correspondence every N-th frame (pose and camera
+    /// are stored on every frame); larger N keeps shipped recordings small.
+    #[arg(long, default_value_t = 1)]
+    dense_every: u32,
+    /// Replace an existing recording in --out.
+    #[arg(long)]
+    force: bool,
+    /// Output folder.
+    #[arg(long, required = true)]
+    out: Option<PathBuf>,
+}
+
+/// Arguments of `deformstream synth shapes`.
+#[derive(clap::Args, Debug)]
+struct ShapesArgs {
+    /// Number of posed bodies.
+    #[arg(long)]
+    count: usize,
+    /// Output folder (`meta.json`, `README.md`, `samples/NNNNNN.bin.gz`).
+    #[arg(long)]
+    out: PathBuf,
+    /// Seed of everything random.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Surface samples per body.
+    #[arg(long, default_value_t = 4096)]
+    points: usize,
+    /// Most partial-scan points per body (a random subset of the body's depth pixels).
+    #[arg(long, default_value_t = 4096)]
+    scan_points: usize,
+    /// Camera preset of the partial scans.
+    #[arg(long, default_value = "kinect-v1")]
+    camera: String,
+    /// BVH files or folders of them to draw poses from, besides the built-in motions
+    /// (e.g. ../shared/data/mocap).
+    #[arg(long = "bvh")]
+    bvh: Vec<PathBuf>,
+    /// Replace an existing training set in --out.
+    #[arg(long)]
+    force: bool,
+}
 
 /// Runs `deformstream synth`.
-pub fn run(_args: SynthArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`synth` is being built")
+pub fn run(args: SynthArgs) -> Result<()> {
+    match args.command {
+        Some(SynthCommand::Shapes(a)) => run_shapes(a),
+        None => run_recording(args.recording),
+    }
+}
+
+fn sensor(name: &str) -> Result<SensorPreset> {
+    SensorPreset::by_name(name).with_context(|| {
+        format!(
+            "unknown camera preset {name:?} (known: {})",
+            SENSOR_PRESET_NAMES.join(", ")
+        )
+    })
+}
+
+fn progress_bar(total: usize, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(total as u64);
+    let template = format!(
+        "{{spinner}} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {what} (eta {{eta}})"
+    );
+    bar.set_style(
+        ProgressStyle::with_template(&template).unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+/// Removes what an earlier recording or training set left in `out` (only the names these
+/// tools write), or refuses without `--force`.
+fn prepare_out(out: &Path, names: &[&str], force: bool) -> Result<()> {
+    let existing: Vec<&str> = names
+        .iter()
+        .copied()
+        .filter(|n| out.join(n).exists())
+        .collect();
+    if !existing.is_empty() {
+        if !force {
+            bail!(
+                "{} already holds output ({}); pass --force to replace it",
+                out.display(),
+                existing.join(", ")
+            );
+        }
+        for n in existing {
+            let p = out.join(n);
+            let r = if p.is_dir() {
+                std::fs::remove_dir_all(&p)
+            } else {
+                std::fs::remove_file(&p)
+            };
+            r.with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))
+}
+
+fn generator() -> String {
+    format!("deformstream {} synth", env!("CARGO_PKG_VERSION"))
+}
+
+fn run_recording(a: RecordingArgs) -> Result<()> {
+    let out = a.out.clone().context("--out DIR is required")?;
+    let mut preset = sensor(&a.camera)?;
+    if a.noise_scale.is_nan() || a.noise_scale < 0.0 {
+        bail!("--noise-scale must be ≥ 0, got {}", a.noise_scale);
+    }
+    preset.model.axial_noise_scale *= a.noise_scale;
+    preset.model.lateral_noise_scale *= a.noise_scale;
+    if a.fps.is_nan() || a.fps <= 0.0 || a.fps > 1000.0 {
+        bail!("--fps must be in (0, 1000], got {}", a.fps);
+    }
+    let positive = |x: f32| x.is_finite() && x > 0.0;
+    let geometry_ok = positive(a.distance)
+        && a.height.is_finite()
+        && positive(a.wall)
+        && a.start.is_finite()
+        && a.start >= 0.0;
+    if !geometry_ok {
+        bail!("--distance and --wall must be positive, --height finite and --start ≥ 0");
+    }
+    let params = ShapeParams::parse(&a.shape).with_context(|| format!("--shape {:?}", a.shape))?;
+    let model = BodyModel::load_default().context("loading the body asset")?;
+    let body = model.shape(&params);
+    let motion = load_motion(&a.motion, a.duration, a.fps, &body.skeleton)?;
+    let source = MotionSource {
+        body: &body,
+        motion: &motion,
+        fps: a.fps,
+        start_s: a.start,
+        yaw: a.yaw_deg.to_radians(),
+    };
+    let available = source.frame_count();
+    let frames = a.frames.unwrap_or(available);
+    if frames == 0 || frames > available {
+        bail!(
+            "motion {:?} gives {available} frames at {} fps from {} s; asked for {frames}",
+            a.motion,
+            a.fps,
+            a.start
+        );
+    }
+    prepare_out(
+        &out,
+        &[
+            "rgb",
+            "depth",
+            "groundtruth",
+            "rgb.txt",
+            "depth.txt",
+            "associations.txt",
+            "camera.toml",
+        ],
+        a.force,
+    )?;
+    let colours = triangle_colours(&model);
+    let bones = body.skeleton.names.clone();
+    let scene = SceneDescription {
+        rest: &body.rest,
+        albedo: Albedo::PerTriangle(&colours),
+        bones: &bones,
+    };
+    let spec = RecordingSpec {
+        sensor: preset,
+        room: Room {
+            floor: !a.no_floor,
+            back_wall_z: (!a.no_wall).then_some(-a.wall),
+        },
+        eye: Vec3::new(0.0, a.height, a.distance),
+        target: Vec3::new(0.0, a.look_at_height.unwrap_or(a.height), 0.0),
+        frames,
+        fps: a.fps,
+        seed: a.seed,
+        dense_every: a.dense_every.max(1),
+        motion: a.motion.clone(),
+        shape: a.shape.clone(),
+        generator: generator(),
+    };
+    let bar = progress_bar(frames, "frames");
+    let summary = write_recording(&out, &spec, &scene, &source, &|| bar.inc(1))
+        .with_context(|| format!("writing the recording to {}", out.display()))?;
+    bar.finish_and_clear();
+    println!(
+        "{}: {} frames of {:?} ({}), {} at {:.2} m; {:.0} body pixels and {:.1} % valid depth per frame",
+        out.display(),
+        summary.frames,
+        a.motion,
+        a.shape,
+        spec.sensor.name,
+        a.distance,
+        summary.mean_body_pixels,
+        100.0 * summary.mean_valid_fraction
+    );
+    Ok(())
+}
+
+/// A built-in motion (generated for this body's skeleton so its feet stay planted) or a BVH
+/// file retargeted onto it.
+fn load_motion(
+    name: &str,
+    duration: Option<f32>,
+    fps: f32,
+    skeleton: &deformstream::body::Skeleton,
+) -> Result<Motion> {
+    if BUILTIN_NAMES.contains(&name) {
+        let d = match duration {
+            Some(d) if d > 0.0 && d.is_finite() => d,
+            Some(d) => bail!("--duration must be positive, got {d}"),
+            None => motion::default_duration(name).unwrap_or(5.0),
+        };
+        return motion::procedural(name, d, fps, skeleton)
+            .with_context(|| format!("generating motion {name:?}"));
+    }
+    let path = Path::new(name);
+    let is_bvh = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("bvh"));
+    if !is_bvh {
+        bail!(
+            "unknown motion {name:?}: expected a built-in motion ({}) or a .bvh file",
+            BUILTIN_NAMES.join(", ")
+        );
+    }
+    let opts = bvh::BvhOptions {
+        target_fps: fps,
+        ..Default::default()
+    };
+    bvh::load_with(path, skeleton, &opts)
+        .with_context(|| format!("loading motion {}", path.display()))
+}
+
+fn run_shapes(a: ShapesArgs) -> Result<()> {
+    if a.count == 0 {
+        bail!("--count must be at least 1");
+    }
+    if a.points == 0 || a.scan_points == 0 {
+        bail!("--points and --scan-points must be at least 1");
+    }
+    let preset = sensor(&a.camera)?;
+    let model = BodyModel::load_default().context("loading the body asset")?;
+    let default_body = model.shape(&ShapeParams::default());
+    let mut sources = Vec::new();
+    for name in BUILTIN_NAMES {
+        let m = motion::builtin(name).with_context(|| format!("generating motion {name:?}"))?;
+        sources.push(PoseSource {
+            name: name.to_string(),
+            motion: m,
+        });
+    }
+    for p in &a.bvh {
+        for file in bvh_files(p)? {
+            let m = bvh::load(&file, &default_body.skeleton)
+                .with_context(|| format!("loading motion {}", file.display()))?;
+            let name = file.file_name().map_or_else(
+                || file.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            );
+            sources.push(PoseSource { name, motion: m });
+        }
+    }
+    if a.bvh.is_empty() {
+        eprintln!("note: poses from the built-in motions only; add --bvh DIR for motion capture");
+    }
+    prepare_out(&a.out, &["samples", "meta.json", "README.md"], a.force)?;
+    let spec = TrainingSpec {
+        sensor: preset,
+        full_points: a.points,
+        scan_points: a.scan_points,
+        generator: generator(),
+        ..TrainingSpec::new(a.count, a.seed)
+    };
+    let bar = progress_bar(a.count, "bodies");
+    let meta = write_training_set(&a.out, &spec, &model, &sources, &|| bar.inc(1))
+        .with_context(|| format!("writing the training set to {}", a.out.display()))?;
+    bar.finish_and_clear();
+    let mean_partial = meta
+        .samples
+        .iter()
+        .map(|s| s.partial_points as f64)
+        .sum::<f64>()
+        / meta.samples.len() as f64;
+    println!(
+        "{}: {} bodies from {} pose sources, {} surface points and {:.0} scan points each",
+        a.out.display(),
+        meta.samples.len(),
+        meta.pose_sources.len(),
+        meta.full_points,
+        mean_partial
+    );
+    Ok(())
+}
+
+/// A BVH file, or the `.bvh` files of a folder (sorted, so the set is reproducible).
+fn bvh_files(p: &Path) -> Result<Vec<PathBuf>> {
+    if p.is_dir() {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(p)
+            .with_context(|| format!("reading {}", p.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|f| f.extension().is_some_and(|e| e.eq_ignore_ascii_case("bvh")))
+            .collect();
+        files.sort();
+        if files.is_empty() {
+            bail!("{} holds no .bvh files", p.display());
+        }
+        Ok(files)
+    } else if p.is_file() {
+        Ok(vec![p.to_path_buf()])
+    } else {
+        bail!("--bvh {}: no such file or folder", p.display())
+    }
 }

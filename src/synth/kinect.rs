@@ -16,16 +16,19 @@
 //! it finally shows (after lateral noise), so back-projecting its depth lands within the axial
 //! noise of that surface point.
 
+use super::gaussian::QuantileNormal;
 use super::raster::{
     Culling, Rasteriser, ZBuffer, FIRST_RESERVED_SURFACE, FLOOR_SURFACE, NO_SURFACE, WALL_SURFACE,
 };
-use super::sensor::{DepthPrinciple, SensorPreset};
+use super::sensor::{DepthPrinciple, SensorModel, SensorPreset};
 use super::SynthError;
+use crate::camera::Intrinsics;
 use crate::frame::{DepthImage, RgbImage};
 use glam::{Affine3A, Vec3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Poisson, StandardNormal};
+use std::f32::consts::FRAC_PI_2;
 
 /// The static scene around the body, in the world (template) frame: Y up, the body facing +Z.
 #[derive(Clone, Debug, PartialEq)]
@@ -173,12 +176,17 @@ pub fn look_at(eye: Vec3, target: Vec3) -> Option<Affine3A> {
 }
 
 /// The virtual depth camera with its reusable buffers (one per thread).
+///
+/// The room (floor, wall) seen by a static camera is the same in every frame, so its clean
+/// render, shading, edges, shadows and per-pixel noise parameters are cached (the
+/// "backdrop") and each frame only rasterises the body over a copy and redoes the passes
+/// inside the body's screen rectangle.
 #[derive(Debug)]
 pub struct VirtualKinect {
     preset: SensorPreset,
     /// Floor and back wall.
     pub room: Room,
-    /// Colour of the floor's two checker tiles and of the wall.
+    /// Colour of the floor's two checker tiles.
     pub floor_colors: [[u8; 3]; 2],
     /// Wall colour.
     pub wall_color: [u8; 3],
@@ -189,8 +197,45 @@ pub struct VirtualKinect {
     cos_theta: Vec<f32>,
     edge: Vec<u8>,
     shadow: Vec<u8>,
-    source: Vec<u32>,
+    deferred: Vec<u32>,
+    rays: RayTable,
+    backdrop: Backdrop,
 }
+
+/// What the backdrop depends on.
+#[derive(Clone, Debug, PartialEq)]
+struct BackdropKey {
+    world_to_camera: [f32; 12],
+    room: Room,
+    intrinsics: Intrinsics,
+    model: SensorModel,
+    colours: [[u8; 3]; 3],
+}
+
+/// The cached clean render of the room alone, with its sensor terms.
+#[derive(Debug, Default)]
+struct Backdrop {
+    key: Option<BackdropKey>,
+    depth: Vec<f32>,
+    surface: Vec<u32>,
+    cos_theta: Vec<f32>,
+    rgb: Vec<u8>,
+    edge: Vec<u8>,
+    shadow: Vec<u8>,
+    /// The noisy sample is `noise_a + noise_b·g`, g ~ N(0, 1), in the quantiser's linear
+    /// domain ([`Quantiser::linearise`]).
+    noise_a: Vec<f32>,
+    /// See `noise_a`.
+    noise_b: Vec<f32>,
+    /// `f·b/z` of structured light (the pixel's disparity), for the shadow scan.
+    disparity: Vec<f32>,
+    /// Probability the pixel drops out (grazing angle); 1 or more when it never is valid
+    /// (nothing there, or out of range).
+    drop: Vec<f32>,
+}
+
+/// An inclusive pixel rectangle `[x0, y0, x1, y1]`.
+type Region = [usize; 4];
 
 /// Directional light in the camera frame (towards the light: above and right of the
 /// camera), and the ambient share, for the Lambert shading of the RGB image.
@@ -200,6 +245,8 @@ const AMBIENT: f32 = 0.35;
 const FLOOR_TILE_M: f32 = 0.5;
 /// Colour of pixels that show nothing.
 const BACKGROUND_RGB: [u8; 3] = [20, 20, 24];
+/// How far around the body's rectangle the per-frame passes reach (edges of neighbours).
+const REGION_MARGIN_PX: usize = 2;
 
 impl VirtualKinect {
     /// A virtual sensor for `preset` in the default [`Room`].
@@ -216,7 +263,9 @@ impl VirtualKinect {
             cos_theta: Vec::new(),
             edge: Vec::new(),
             shadow: Vec::new(),
-            source: Vec::new(),
+            deferred: Vec::new(),
+            rays: RayTable::default(),
+            backdrop: Backdrop::default(),
         }
     }
 
@@ -253,11 +302,19 @@ impl VirtualKinect {
             }
         }
         let intr = self.preset.camera.intrinsics;
-        let (w, h) = (intr.width, intr.height);
-        let n = intr.pixel_count();
-        self.zbuf.reset(w, h);
+        let (w, h) = (intr.width as usize, intr.height as usize);
+        let n = w * h;
+        self.rays.update(&intr);
+        self.update_backdrop(world_to_camera);
 
-        // Clean scene: body first (it is what matters on ties), then the room.
+        // The body over a copy of the room (the z-test keeps whichever is nearer).
+        self.zbuf.width = intr.width;
+        self.zbuf.height = intr.height;
+        self.zbuf.depth.clear();
+        self.zbuf.depth.extend_from_slice(&self.backdrop.depth);
+        self.zbuf.surface.clear();
+        self.zbuf.surface.extend_from_slice(&self.backdrop.surface);
+        self.zbuf.bary.resize(n, [0.0; 2]);
         self.cam_vertices.clear();
         self.cam_vertices.extend(
             mesh.vertices
@@ -271,22 +328,109 @@ impl VirtualKinect {
             Culling::BackFaces,
             &mut self.zbuf,
         )?;
+        let region = self.raster.last_bounds().map(|[x0, y0, x1, y1]| {
+            [
+                (x0 as usize).saturating_sub(REGION_MARGIN_PX),
+                (y0 as usize).saturating_sub(REGION_MARGIN_PX),
+                (x1 as usize + REGION_MARGIN_PX).min(w - 1),
+                (y1 as usize + REGION_MARGIN_PX).min(h - 1),
+            ]
+        });
+        vertex_normals_into(&self.cam_vertices, mesh.triangles, &mut self.normals);
+
+        self.cos_theta.clear();
+        self.cos_theta.extend_from_slice(&self.backdrop.cos_theta);
+        out.rgb.width = intr.width;
+        out.rgb.height = intr.height;
+        out.rgb.data.clear();
+        out.rgb.data.extend_from_slice(&self.backdrop.rgb);
+        self.edge.clear();
+        self.edge.extend_from_slice(&self.backdrop.edge);
+        self.shadow.clear();
+        self.shadow.extend_from_slice(&self.backdrop.shadow);
+        if let Some(r) = region {
+            let planes = self.room_planes(world_to_camera);
+            self.shade(mesh, world_to_camera, &planes, r, true, &mut out.rgb.data);
+            self.find_edges(r, true);
+            self.find_projector_shadow(r[1], r[3]);
+        }
+        let mut rng = StdRng::seed_from_u64(seed);
+        self.apply_sensor(&mut rng, out);
+        self.punch_holes(&mut rng, out);
+        Ok(())
+    }
+
+    /// Rebuilds the cached room render when the camera, room, sensor or colours changed.
+    fn update_backdrop(&mut self, world_to_camera: &Affine3A) {
+        let intr = self.preset.camera.intrinsics;
+        let key = BackdropKey {
+            world_to_camera: super::groundtruth::affine_to_rows(world_to_camera),
+            room: self.room.clone(),
+            intrinsics: intr,
+            model: self.preset.model.clone(),
+            colours: [self.floor_colors[0], self.floor_colors[1], self.wall_color],
+        };
+        if self.backdrop.key.as_ref() == Some(&key) {
+            return;
+        }
+        let (w, h) = (intr.width as usize, intr.height as usize);
+        let n = w * h;
+        self.backdrop.disparity.clear();
+        self.zbuf.reset(intr.width, intr.height);
         let planes = self.room_planes(world_to_camera);
         for &(normal, offset, id) in planes.iter().flatten() {
             self.raster
                 .draw_plane(&intr, normal, offset, id, &mut self.zbuf);
         }
-        vertex_normals_into(&self.cam_vertices, mesh.triangles, &mut self.normals);
-
-        self.shade(mesh, world_to_camera, &planes, out);
-        let mut rng = StdRng::seed_from_u64(seed);
-        self.find_edges();
-        self.find_projector_shadow();
-        self.apply_sensor(&mut rng, out);
-        self.punch_holes(&mut rng, out);
-        self.collect_correspondence(out);
-        debug_assert_eq!(out.depth.data.len(), n);
-        Ok(())
+        let no_mesh = SceneMesh {
+            vertices: &[],
+            triangles: &[],
+            albedo: Albedo::Uniform([0; 3]),
+        };
+        self.cos_theta.clear();
+        self.cos_theta.resize(n, 0.0);
+        self.edge.clear();
+        self.edge.resize(n, 0);
+        self.shadow.clear();
+        self.shadow.resize(n, 0);
+        let mut rgb = vec![0u8; 3 * n];
+        if n > 0 {
+            let all = [0, 0, w - 1, h - 1];
+            self.shade(&no_mesh, world_to_camera, &planes, all, false, &mut rgb);
+            self.find_edges(all, false);
+            self.find_projector_shadow(0, h - 1);
+        }
+        let angles = AngleTable::new(&self.preset.model);
+        let depths = DepthTable::new(&self.preset.model);
+        let quantiser = Quantiser::new(&self.preset.model, &self.preset.camera);
+        let mut noise_a = vec![0.0; n];
+        let mut noise_b = vec![0.0; n];
+        let mut drop = vec![2.0; n];
+        for i in 0..n {
+            let z = self.zbuf.depth[i];
+            if let Some((base, per_angle)) = depths.at(z) {
+                let a = angles.at(self.cos_theta[i]);
+                let sigma =
+                    self.preset.model.axial_noise_scale * (base + per_angle * a.axial_angle_term);
+                (noise_a[i], noise_b[i]) = quantiser.linearise(z, sigma);
+                drop[i] = a.drop_probability;
+            }
+        }
+        let fb = self.projector_fb();
+        let disparity = self.zbuf.depth.iter().map(|&z| fb / z).collect();
+        self.backdrop = Backdrop {
+            key: Some(key),
+            depth: self.zbuf.depth.clone(),
+            surface: self.zbuf.surface.clone(),
+            cos_theta: self.cos_theta.clone(),
+            rgb,
+            edge: self.edge.clone(),
+            shadow: self.shadow.clone(),
+            noise_a,
+            noise_b,
+            disparity,
+            drop,
+        };
     }
 
     /// Floor and wall planes in the camera frame as (normal, offset, id): `normal·p = offset`.
@@ -306,128 +450,180 @@ impl VirtualKinect {
         ]
     }
 
-    /// Per-pixel normal → cos θ (for the noise) and Lambert-shaded RGB.
+    /// Per-pixel cos θ (for the noise) and Lambert-shaded RGB inside `region`.
     fn shade(
         &mut self,
         mesh: &SceneMesh<'_>,
         world_to_camera: &Affine3A,
         planes: &[Option<(Vec3, f32, u32)>; 2],
-        out: &mut SynthFrame,
+        region: Region,
+        mesh_only: bool,
+        rgb: &mut [u8],
     ) {
-        let intr = self.preset.camera.intrinsics;
-        let n = intr.pixel_count();
-        let width = intr.width as usize;
+        let w = self.zbuf.width as usize;
         let light = LIGHT_CAM.normalize();
         let camera_to_world = world_to_camera.inverse();
-        let plane_normal = |id| {
-            planes
-                .iter()
-                .flatten()
-                .find(|p| p.2 == id)
-                .map_or(Vec3::NEG_Z, |p| p.0)
-        };
-        let floor_n = plane_normal(FLOOR_SURFACE);
-        let wall_n = plane_normal(WALL_SURFACE);
-        self.cos_theta.clear();
-        self.cos_theta.resize(n, 0.0);
-        out.rgb.width = intr.width;
-        out.rgb.height = intr.height;
-        out.rgb.data.clear();
-        out.rgb.data.resize(n * 3, 0);
-        for i in 0..n {
-            let s = self.zbuf.surface[i];
-            if s == NO_SURFACE {
-                out.rgb.data[3 * i..3 * i + 3].copy_from_slice(&BACKGROUND_RGB);
-                continue;
-            }
-            let (u, v) = ((i % width) as f32, (i / width) as f32);
-            let ray = Vec3::new((u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0).normalize();
-            let (normal, albedo) = if s < FIRST_RESERVED_SURFACE {
-                let t = mesh.triangles[s as usize];
-                let [b1, b2] = self.zbuf.bary[i];
-                let nn = self.normals[t[0] as usize] * (1.0 - b1 - b2)
-                    + self.normals[t[1] as usize] * b1
-                    + self.normals[t[2] as usize] * b2;
-                let albedo = match mesh.albedo {
-                    Albedo::Uniform(c) => c,
-                    Albedo::PerTriangle(c) => c[s as usize],
-                };
-                (nn.normalize_or_zero(), albedo)
-            } else if s == FLOOR_SURFACE {
-                let pw = camera_to_world.transform_point3(ray * (self.zbuf.depth[i] / ray.z));
-                let tile =
-                    (pw.x / FLOOR_TILE_M).floor() as i64 + (pw.z / FLOOR_TILE_M).floor() as i64;
-                (floor_n, self.floor_colors[tile.rem_euclid(2) as usize])
-            } else {
-                (wall_n, self.wall_color)
-            };
-            // Normals face the camera for visible front faces; abs() covers the rest.
-            let cos_t = normal.dot(ray).abs();
-            self.cos_theta[i] = cos_t;
+        let lambert = |normal: Vec3, ray: Vec3| {
+            // Normals face the camera for visible front faces; the sign flip covers the rest.
             let facing = if normal.dot(ray) > 0.0 {
                 -normal
             } else {
                 normal
             };
-            let lambert = AMBIENT + (1.0 - AMBIENT) * facing.dot(light).max(0.0);
-            for (o, &a) in out.rgb.data[3 * i..3 * i + 3].iter_mut().zip(&albedo) {
-                *o = (a as f32 * lambert).round().min(255.0) as u8;
+            AMBIENT + (1.0 - AMBIENT) * facing.dot(light).max(0.0)
+        };
+        let shaded = |albedo: [u8; 3], l: f32| albedo.map(|a| round_to_u8(a as f32 * l));
+        // A plane under a directional light has one shade; only cos θ varies over it.
+        let mut floor = (Vec3::NEG_Z, [[0u8; 3]; 2]);
+        let mut wall = (Vec3::NEG_Z, [0u8; 3]);
+        for &(normal, offset, id) in planes.iter().flatten() {
+            // The camera (the origin) sees the side of `normal·p = offset` that −offset·normal
+            // points to.
+            let l = lambert(normal, normal * offset);
+            if id == FLOOR_SURFACE {
+                floor = (normal, self.floor_colors.map(|c| shaded(c, l)));
+            } else if id == WALL_SURFACE {
+                wall = (normal, shaded(self.wall_color, l));
+            }
+        }
+        let tile_scale = 1.0 / FLOOR_TILE_M;
+        let rays = &self.rays;
+        let [x0, y0, x1, y1] = region;
+        for v in y0..=y1 {
+            let ry = rays.ry[v];
+            for u in x0..=x1 {
+                let i = v * w + u;
+                let s = self.zbuf.surface[i];
+                if mesh_only && s >= FIRST_RESERVED_SURFACE {
+                    // The room's shading and cos θ are already there (backdrop copy).
+                    continue;
+                }
+                let ray_z1 = Vec3::new(rays.rx[u], ry, 1.0);
+                let inv_len = rays.inv_len[i];
+                let (cos_t, colour) = if s == NO_SURFACE {
+                    (0.0, BACKGROUND_RGB)
+                } else if s == WALL_SURFACE {
+                    (wall.0.dot(ray_z1).abs() * inv_len, wall.1)
+                } else if s == FLOOR_SURFACE {
+                    let pw = camera_to_world.transform_point3(ray_z1 * self.zbuf.depth[i]);
+                    let tile = fast_floor(pw.x * tile_scale) + fast_floor(pw.z * tile_scale);
+                    (
+                        floor.0.dot(ray_z1).abs() * inv_len,
+                        floor.1[(tile & 1) as usize],
+                    )
+                } else if s < FIRST_RESERVED_SURFACE {
+                    let t = mesh.triangles[s as usize];
+                    let [b1, b2] = self.zbuf.bary[i];
+                    let nn = (self.normals[t[0] as usize] * (1.0 - b1 - b2)
+                        + self.normals[t[1] as usize] * b1
+                        + self.normals[t[2] as usize] * b2)
+                        .normalize_or_zero();
+                    let albedo = match mesh.albedo {
+                        Albedo::Uniform(c) => c,
+                        Albedo::PerTriangle(c) => c[s as usize],
+                    };
+                    (
+                        nn.dot(ray_z1).abs() * inv_len,
+                        shaded(albedo, lambert(nn, ray_z1)),
+                    )
+                } else {
+                    (0.0, BACKGROUND_RGB)
+                };
+                self.cos_theta[i] = cos_t;
+                rgb[3 * i..3 * i + 3].copy_from_slice(&colour);
             }
         }
     }
 
-    /// Marks pixels next to a depth discontinuity (or next to an empty pixel).
-    fn find_edges(&mut self) {
+    /// Marks the pixels of `region` that sit next to a depth discontinuity (or next to an
+    /// empty pixel). With `mesh_only`, only pairs that involve a mesh pixel are re-evaluated:
+    /// every other pair is as in the backdrop, whose flags `edge` already holds.
+    fn find_edges(&mut self, region: Region, mesh_only: bool) {
         let (w, h) = (self.zbuf.width as usize, self.zbuf.height as usize);
         let rel = self.preset.model.edge_jump_rel;
-        self.edge.clear();
-        self.edge.resize(w * h, 0);
+        // Finite vs infinite is a jump; two empty pixels are not (∞ − ∞ is NaN: false).
         let jump = |a: f32, b: f32| {
-            // Finite vs infinite counts as a jump; two empty pixels do not.
-            if a.is_finite() != b.is_finite() {
-                return true;
-            }
-            a.is_finite() && (a - b).abs() > rel * a.min(b)
+            let (fa, fb) = (a.is_finite(), b.is_finite());
+            (fa != fb) | ((a - b).abs() > rel * a.min(b))
         };
         let d = &self.zbuf.depth;
-        for y in 0..h {
-            for x in 0..w {
+        let surface = &self.zbuf.surface;
+        let [x0, y0, x1, y1] = region;
+        for y in y0..=y1 {
+            for x in x0..=x1 {
                 let i = y * w + x;
-                if x + 1 < w && jump(d[i], d[i + 1]) {
-                    self.edge[i] = 1;
-                    self.edge[i + 1] = 1;
+                if mesh_only && surface[i] >= FIRST_RESERVED_SURFACE {
+                    continue;
                 }
-                if y + 1 < h && jump(d[i], d[i + w]) {
-                    self.edge[i] = 1;
-                    self.edge[i + w] = 1;
+                let z = d[i];
+                let mut any = false;
+                let neighbours = [
+                    (x > 0).then(|| i - 1),
+                    (x + 1 < w).then_some(i + 1),
+                    (y > 0).then(|| i - w),
+                    (y + 1 < h).then_some(i + w),
+                ];
+                for j in neighbours.into_iter().flatten() {
+                    if jump(z, d[j]) {
+                        any = true;
+                        // The neighbour's other pairs keep their flags; this pair is new.
+                        if mesh_only {
+                            self.edge[j] = 1;
+                        }
+                    }
                 }
+                self.edge[i] = any as u8;
             }
         }
     }
 
-    /// Structured light: marks pixels the projector (at +baseline along x) cannot see.
-    /// A point at column u and depth z hits projector column u − f·b/z; scanning a row from
-    /// right to left, a pixel whose projector column is not left of every column seen so far
-    /// lies behind a nearer surface from the projector's point of view.
-    fn find_projector_shadow(&mut self) {
-        let (w, h) = (self.zbuf.width as usize, self.zbuf.height as usize);
-        self.shadow.clear();
-        self.shadow.resize(w * h, 0);
-        let DepthPrinciple::StructuredLight { baseline_m, .. } = self.preset.model.principle else {
+    /// `f·b` of a structured-light sensor (disparity = f·b/z), 0 for time of flight.
+    fn projector_fb(&self) -> f32 {
+        match self.preset.model.principle {
+            DepthPrinciple::StructuredLight { baseline_m, .. } => {
+                self.preset.camera.intrinsics.fx * baseline_m
+            }
+            DepthPrinciple::TimeOfFlight => 0.0,
+        }
+    }
+
+    /// Structured light: marks pixels of rows `y0..=y1` the projector (at +baseline along
+    /// x) cannot see. A point at column u and depth z hits projector column u − f·b/z;
+    /// scanning a row from right to left, a pixel whose projector column is not left of
+    /// every column seen so far lies behind a nearer surface from the projector's point of
+    /// view. Room pixels take their disparity from the backdrop (when it is built).
+    fn find_projector_shadow(&mut self, y0: usize, y1: usize) {
+        let w = self.zbuf.width as usize;
+        let fb = self.projector_fb();
+        if fb <= 0.0 {
             return;
-        };
-        let fb = self.preset.camera.intrinsics.fx * baseline_m;
-        for y in 0..h {
+        }
+        let cached = self.backdrop.disparity.len() == self.zbuf.depth.len();
+        for y in y0..=y1 {
+            let row = y * w..(y + 1) * w;
+            let depth = &self.zbuf.depth[row.clone()];
+            let surface = &self.zbuf.surface[row.clone()];
+            let shadow = &mut self.shadow[row.clone()];
+            let disparity = if cached {
+                &self.backdrop.disparity[row]
+            } else {
+                &[][..]
+            };
             let mut min_col = f32::INFINITY;
             for x in (0..w).rev() {
-                let i = y * w + x;
-                let z = self.zbuf.depth[i];
+                let z = depth[x];
+                shadow[x] = 0;
                 if !z.is_finite() {
                     continue;
                 }
-                let col = x as f32 - fb / z;
+                let d = if cached && surface[x] >= FIRST_RESERVED_SURFACE {
+                    disparity[x]
+                } else {
+                    fb / z
+                };
+                let col = x as f32 - d;
                 if col > min_col {
-                    self.shadow[i] = 1;
+                    shadow[x] = 1;
                 } else {
                     min_col = col;
                 }
@@ -435,83 +631,103 @@ impl VirtualKinect {
         }
     }
 
-    /// Lateral noise, dropouts, axial noise and quantisation, pixel by pixel.
+    /// Lateral noise, dropouts, axial noise and quantisation, pixel by pixel; lists the
+    /// valid body pixels' ground truth in `out.correspondence`.
+    ///
+    /// Two passes in a fixed order (so the RNG stream, and the output, are reproducible):
+    /// first the room pixels away from depth edges, with their cached noise terms, then, in
+    /// raster order, the body and edge pixels, which need the full model.
     fn apply_sensor(&mut self, rng: &mut StdRng, out: &mut SynthFrame) {
         let intr = self.preset.camera.intrinsics;
-        let (w, h) = (intr.width as i64, intr.height as i64);
-        let n = intr.pixel_count();
+        let (w, h) = (intr.width as usize, intr.height as usize);
+        let n = w * h;
         let m = &self.preset.model;
-        let scale = self.preset.camera.depth_scale_per_metre;
-        let cos_max = m.grazing_max_rad.cos();
-        let cos_start = m.grazing_start_rad.cos();
-        let grazing_span = (m.grazing_max_rad - m.grazing_start_rad).max(1e-6);
+        let quantiser = Quantiser::new(m, &self.preset.camera);
+        let mut normal = QuantileNormal::new();
         out.depth.width = intr.width;
         out.depth.height = intr.height;
         out.depth.data.clear();
         out.depth.data.resize(n, 0);
-        self.source.clear();
-        self.source.resize(n, u32::MAX);
+        self.deferred.clear();
+
+        // Pass 1. Equal-length slices let the compiler drop the bounds checks.
+        let edge = &self.edge[..n];
+        let surface = &self.zbuf.surface[..n];
+        let shadow = &self.shadow[..n];
+        let drop = &self.backdrop.drop[..n];
+        let noise_a = &self.backdrop.noise_a[..n];
+        let noise_b = &self.backdrop.noise_b[..n];
+        let raw_out = &mut out.depth.data[..n];
         for i in 0..n {
+            if edge[i] != 0 || surface[i] < FIRST_RESERVED_SURFACE {
+                self.deferred.push(i as u32);
+                continue;
+            }
+            let p = drop[i];
+            if shadow[i] != 0 || (p > 0.0 && (p >= 1.0 || rng.random::<f32>() < p)) {
+                continue;
+            }
+            raw_out[i] = quantiser.raw_linear(noise_a[i] + noise_b[i] * normal.sample(rng));
+        }
+
+        // Pass 2: body and edge pixels.
+        let depth = &self.zbuf.depth[..n];
+        let angles = AngleTable::new(m);
+        let depths = DepthTable::new(m);
+        let lateral = m.lateral_noise_scale > 0.0;
+        let c = &mut out.correspondence;
+        c.width = intr.width;
+        c.height = intr.height;
+        c.pixels.clear();
+        c.triangles.clear();
+        c.bary.clear();
+        for &i in &self.deferred {
+            let i = i as usize;
+            let is_edge = edge[i] != 0;
             let mut src = i;
-            if self.edge[i] != 0 && m.lateral_noise_scale > 0.0 {
-                // The published fit covers θ up to about 80°; beyond it σL would blow up
-                // (it diverges at 90°), so θ is capped at the sensor's grazing limit.
-                let theta = self.cos_theta[i]
-                    .clamp(0.0, 1.0)
-                    .acos()
-                    .min(m.grazing_max_rad);
-                let sigma = m.sigma_lateral_px(theta);
+            if is_edge && lateral {
+                let sigma = angles.at(self.cos_theta[i]).sigma_lateral_px;
                 let du: f32 = rng.sample(StandardNormal);
                 let dv: f32 = rng.sample(StandardNormal);
-                let x = (i as i64 % w + (du * sigma).round() as i64).clamp(0, w - 1);
-                let y = (i as i64 / w + (dv * sigma).round() as i64).clamp(0, h - 1);
-                src = (y * w + x) as usize;
+                let (x, y) = ((i % w) as i64, (i / w) as i64);
+                let sx = (x + round_to_i64(du * sigma)).clamp(0, w as i64 - 1);
+                let sy = (y + round_to_i64(dv * sigma)).clamp(0, h as i64 - 1);
+                src = sy as usize * w + sx as usize;
             }
-            let z = self.zbuf.depth[src];
-            if !(z >= m.min_depth_m && z <= m.max_depth_m) || self.shadow[src] != 0 {
+            let z = depth[src];
+            let Some((base, per_angle)) = depths.at(z) else {
+                continue;
+            };
+            if shadow[src] != 0 {
                 continue;
             }
-            if self.edge[i] != 0 && m.edge_dropout > 0.0 && rng.random::<f32>() < m.edge_dropout {
+            if is_edge && m.edge_dropout > 0.0 && rng.random::<f32>() < m.edge_dropout {
                 continue;
             }
-            let cos_t = self.cos_theta[src];
-            if cos_t < cos_max {
-                continue;
-            }
-            let theta = cos_t.clamp(0.0, 1.0).acos();
-            if cos_t < cos_start {
-                let p = (theta - m.grazing_start_rad) / grazing_span;
-                if rng.random::<f32>() < p {
-                    continue;
-                }
-            }
-            let mut zn = z;
-            if m.axial_noise_scale > 0.0 {
-                let g: f32 = rng.sample(StandardNormal);
-                zn += m.sigma_z(z, theta) * g;
-            }
-            if let DepthPrinciple::StructuredLight {
-                baseline_m,
-                disparity_step_px,
-            } = m.principle
+            let a = angles.at(self.cos_theta[src]);
+            if a.drop_probability > 0.0
+                && (a.drop_probability >= 1.0 || rng.random::<f32>() < a.drop_probability)
             {
-                let fb = intr.fx * baseline_m;
-                let disparity = fb / zn;
-                let q = (disparity / disparity_step_px).round() * disparity_step_px;
-                zn = if q > 0.0 { fb / q } else { f32::INFINITY };
-            }
-            if !(zn >= m.min_depth_m && zn <= m.max_depth_m) {
                 continue;
             }
-            let raw = (zn * scale).round();
-            if raw >= 1.0 && raw <= u16::MAX as f32 {
-                out.depth.data[i] = raw as u16;
-                self.source[i] = src as u32;
+            // σz(z, θ) of DESIGN §2: depth terms from the depth table, angle term from the
+            // angle table.
+            let sigma = m.axial_noise_scale * (base + per_angle * a.axial_angle_term);
+            let raw = quantiser.raw(z + sigma * normal.sample(rng));
+            if raw != 0 {
+                raw_out[i] = raw;
+                let s = surface[src];
+                if s < FIRST_RESERVED_SURFACE {
+                    c.pixels.push(i as u32);
+                    c.triangles.push(s);
+                    c.bary.push(self.zbuf.bary[src]);
+                }
             }
         }
     }
 
-    /// Random hole blobs (Poisson count, uniform position, radius up to `hole_max_radius_px`).
+    /// Random hole blobs (Poisson count, uniform position, radius up to
+    /// `hole_max_radius_px`); drops the ground truth of the pixels they cover.
     fn punch_holes(&mut self, rng: &mut StdRng, out: &mut SynthFrame) {
         let m = &self.preset.model;
         let (w, h) = (out.depth.width as i64, out.depth.height as i64);
@@ -529,33 +745,272 @@ impl VirtualKinect {
                 for x in (cx - ri).max(0)..=(cx + ri).min(w - 1) {
                     let (dx, dy) = ((x - cx) as f32, (y - cy) as f32);
                     if dx * dx + dy * dy <= r * r {
-                        let i = (y * w + x) as usize;
-                        out.depth.data[i] = 0;
-                        self.source[i] = u32::MAX;
+                        out.depth.data[(y * w + x) as usize] = 0;
                     }
                 }
             }
         }
+        let c = &mut out.correspondence;
+        let depth = &out.depth.data;
+        let mut k = 0;
+        for j in 0..c.pixels.len() {
+            if depth[c.pixels[j] as usize] != 0 {
+                c.pixels[k] = c.pixels[j];
+                c.triangles[k] = c.triangles[j];
+                c.bary[k] = c.bary[j];
+                k += 1;
+            }
+        }
+        c.pixels.truncate(k);
+        c.triangles.truncate(k);
+        c.bary.truncate(k);
+    }
+}
+
+/// `x` rounded to the nearest integer, clamped to a byte. `f32::round` is a libm call on
+/// baseline x86-64; this is one conversion instruction.
+#[inline]
+fn round_to_u8(x: f32) -> u8 {
+    (x + 0.5).clamp(0.0, 255.0) as u8
+}
+
+/// `x` rounded half away from zero (for small pixel offsets).
+#[inline]
+fn round_to_i64(x: f32) -> i64 {
+    if x >= 0.0 {
+        (x + 0.5) as i64
+    } else {
+        -((-x + 0.5) as i64)
+    }
+}
+
+/// ⌊x⌋ for |x| < 2³¹ without the libm call.
+#[inline]
+fn fast_floor(x: f32) -> i64 {
+    let t = x as i64;
+    t - ((x < t as f32) as i64)
+}
+
+/// Viewing rays of the pixel centres: `(rx[u], ry[v], 1)` and the inverse length of each,
+/// cached for the current intrinsics.
+#[derive(Debug, Default)]
+struct RayTable {
+    intrinsics: Option<Intrinsics>,
+    rx: Vec<f32>,
+    ry: Vec<f32>,
+    inv_len: Vec<f32>,
+}
+
+impl RayTable {
+    fn update(&mut self, intr: &Intrinsics) {
+        if self.intrinsics.as_ref() == Some(intr) {
+            return;
+        }
+        self.rx = (0..intr.width)
+            .map(|u| (u as f32 - intr.cx) / intr.fx)
+            .collect();
+        self.ry = (0..intr.height)
+            .map(|v| (v as f32 - intr.cy) / intr.fy)
+            .collect();
+        self.inv_len = self
+            .ry
+            .iter()
+            .flat_map(|&y| {
+                self.rx
+                    .iter()
+                    .map(move |&x| 1.0 / (x * x + y * y + 1.0).sqrt())
+            })
+            .collect();
+        self.intrinsics = Some(*intr);
+    }
+}
+
+/// Depth terms of σz, tabulated per millimetre over the valid range:
+/// `0.0012 + 0.0019·(z − 0.4)²` and `0.0001/√z` (DESIGN §2).
+struct DepthTable {
+    min_m: f32,
+    max_m: f32,
+    entries: Vec<(f32, f32)>,
+}
+
+impl DepthTable {
+    fn new(m: &SensorModel) -> Self {
+        let steps = ((m.max_depth_m - m.min_depth_m).max(0.0) * 1000.0).ceil() as usize + 1;
+        let entries = (0..=steps)
+            .map(|k| {
+                let z = (m.min_depth_m + k as f32 * 0.001).max(1e-3);
+                let dz = z - 0.4;
+                (0.0012 + 0.0019 * dz * dz, 0.0001 / z.sqrt())
+            })
+            .collect();
+        Self {
+            min_m: m.min_depth_m,
+            max_m: m.max_depth_m,
+            entries,
+        }
     }
 
-    /// Lists the valid pixels that show the mesh, with the triangle and barycentrics of the
-    /// sample they show.
-    fn collect_correspondence(&self, out: &mut SynthFrame) {
-        let c = &mut out.correspondence;
-        c.width = out.depth.width;
-        c.height = out.depth.height;
-        c.pixels.clear();
-        c.triangles.clear();
-        c.bary.clear();
-        for (i, &src) in self.source.iter().enumerate() {
-            if src == u32::MAX {
-                continue;
+    /// The terms at clean depth `z`, `None` outside the valid range (or not finite).
+    #[inline]
+    fn at(&self, z: f32) -> Option<(f32, f32)> {
+        if !(z >= self.min_m && z <= self.max_m) {
+            return None;
+        }
+        self.entries
+            .get(((z - self.min_m) * 1000.0 + 0.5) as usize)
+            .copied()
+    }
+}
+
+/// Angle-dependent terms of the sensor model, tabulated over cos θ (θ between the surface
+/// normal and the viewing ray) so the per-pixel loop needs no `acos`.
+struct AngleTable {
+    entries: Vec<AngleTerms>,
+}
+
+#[derive(Clone, Copy)]
+struct AngleTerms {
+    /// θ²/(π/2 − θ)² of σz (DESIGN §2).
+    axial_angle_term: f32,
+    /// σL(θ) in pixels, θ capped at the grazing limit (the published fit ends near 80°).
+    sigma_lateral_px: f32,
+    /// Probability that the pixel drops out: 0 below `grazing_start_rad`, rising linearly
+    /// to 1 at `grazing_max_rad`.
+    drop_probability: f32,
+}
+
+/// Table resolution: 4,096 steps of cos θ (under 0.1° near grazing angles).
+const ANGLE_STEPS: usize = 4096;
+
+impl AngleTable {
+    fn new(m: &SensorModel) -> Self {
+        let span = (m.grazing_max_rad - m.grazing_start_rad).max(1e-6);
+        let entries = (0..=ANGLE_STEPS)
+            .map(|k| {
+                let theta = (k as f32 / ANGLE_STEPS as f32).acos();
+                let tc = theta.min(FRAC_PI_2 - 1e-3);
+                let g = tc / (FRAC_PI_2 - tc);
+                let drop_probability = if theta >= m.grazing_max_rad {
+                    1.0
+                } else if theta > m.grazing_start_rad {
+                    (theta - m.grazing_start_rad) / span
+                } else {
+                    0.0
+                };
+                AngleTerms {
+                    axial_angle_term: g * g,
+                    sigma_lateral_px: m.sigma_lateral_px(theta.min(m.grazing_max_rad)),
+                    drop_probability,
+                }
+            })
+            .collect();
+        Self { entries }
+    }
+
+    /// Terms at `cos_theta` (clamped to [0, 1], rounded to the nearest step).
+    #[inline]
+    fn at(&self, cos_theta: f32) -> AngleTerms {
+        let k = (cos_theta.clamp(0.0, 1.0) * ANGLE_STEPS as f32 + 0.5) as usize;
+        self.entries[k.min(ANGLE_STEPS)]
+    }
+}
+
+/// Noisy depth → raw 16-bit sample: disparity steps for structured light (tabulated per
+/// disparity level), then the recording's depth units; 0 outside the valid range.
+struct Quantiser {
+    min_m: f32,
+    max_m: f32,
+    scale: f32,
+    /// Structured light: 8·f·b-style constant `f·b/step` (depth = it / level) and the raw
+    /// depth of each level.
+    levels: Option<(f32, Vec<u16>)>,
+}
+
+impl Quantiser {
+    fn new(m: &SensorModel, camera: &crate::camera::CameraConfig) -> Self {
+        let scale = camera.depth_scale_per_metre;
+        let to_raw = |z: f32| {
+            if z >= m.min_depth_m && z <= m.max_depth_m {
+                let r = z * scale + 0.5;
+                if (1.0..=u16::MAX as f32).contains(&r) {
+                    return r as u16;
+                }
             }
-            let s = self.zbuf.surface[src as usize];
-            if s < FIRST_RESERVED_SURFACE {
-                c.pixels.push(i as u32);
-                c.triangles.push(s);
-                c.bary.push(self.zbuf.bary[src as usize]);
+            0
+        };
+        let levels = match m.principle {
+            DepthPrinciple::StructuredLight {
+                baseline_m,
+                disparity_step_px,
+            } if baseline_m > 0.0 && disparity_step_px > 0.0 => {
+                // z = f·b/disparity and disparity = level·step, so z = (f·b/step)/level.
+                let k = camera.intrinsics.fx * baseline_m / disparity_step_px;
+                let max_level = (k / m.min_depth_m.max(0.05)).ceil() as usize + 1;
+                let table = (0..=max_level)
+                    .map(|l| if l == 0 { 0 } else { to_raw(k / l as f32) })
+                    .collect();
+                Some((k, table))
+            }
+            _ => None,
+        };
+        Self {
+            min_m: m.min_depth_m,
+            max_m: m.max_depth_m,
+            scale,
+            levels,
+        }
+    }
+
+    /// The quantiser's linear domain around clean depth `z` with axial σ `sigma`: the noisy
+    /// sample is `a + b·g`, g ~ N(0, 1). Time of flight: raw units, exact. Structured light:
+    /// disparity levels `k/z`, linearised to first order in σ/z — the second-order term,
+    /// `k·σ²/z³·g²`, is at most about 0.005·g² level over the valid range (a 3σ sample is
+    /// off by under a twentieth of a disparity step).
+    fn linearise(&self, z: f32, sigma: f32) -> (f32, f32) {
+        match &self.levels {
+            Some((k, _)) => (k / z, -k * sigma / (z * z)),
+            None => (z * self.scale, sigma * self.scale),
+        }
+    }
+
+    /// Raw sample of a value in the linear domain of [`Self::linearise`].
+    #[inline]
+    fn raw_linear(&self, v: f32) -> u16 {
+        match &self.levels {
+            // Negative values saturate to level 0, which is invalid.
+            Some((_, table)) => table.get((v + 0.5) as usize).copied().unwrap_or(0),
+            None => {
+                if v >= self.min_m * self.scale && v <= self.max_m * self.scale {
+                    let r = v + 0.5;
+                    if (1.0..=u16::MAX as f32).contains(&r) {
+                        return r as u16;
+                    }
+                }
+                0
+            }
+        }
+    }
+
+    #[inline]
+    fn raw(&self, z: f32) -> u16 {
+        if z.is_nan() || z <= 0.0 || z.is_infinite() {
+            return 0;
+        }
+        match &self.levels {
+            Some((k, table)) => {
+                let level = (k / z + 0.5) as usize;
+                table.get(level).copied().unwrap_or(0)
+            }
+            None => {
+                if z < self.min_m || z > self.max_m {
+                    return 0;
+                }
+                let r = z * self.scale + 0.5;
+                if (1.0..=u16::MAX as f32).contains(&r) {
+                    r as u16
+                } else {
+                    0
+                }
             }
         }
     }

@@ -1,22 +1,28 @@
 //! Synthetic recordings with ground truth from a virtual Kinect (DESIGN §8).
 //!
 //! - [`sensor`]: camera presets and the Kinect v1 noise model (DESIGN §2);
+//! - [`gaussian`]: fast table-based N(0, 1) samples for the per-pixel noise;
 //! - [`primitives`]: sphere, box and rectangle meshes with known geometry;
 //! - [`raster`]: the z-buffer rasteriser (triangles and planes, exact edge functions);
 //! - [`kinect`]: the virtual Kinect that turns a posed mesh into depth, RGB and per-pixel
 //!   ground truth;
+//! - [`human`]: the MakeHuman body as the subject (clothing colours, motion playback);
 //! - [`recording`]: a whole recording, rendered in parallel, in TUM layout ([`tum`]) with
 //!   ground truth;
 //! - [`groundtruth`]: the `groundtruth/` files of a recording, writers and readers;
-//! - [`training`]: the training set of posed full surfaces and partial scans.
+//! - [`training`]: the training set of posed full surfaces and partial scans, and
+//!   [`shapes`], which generates it.
 
 mod binio;
+pub mod gaussian;
 pub mod groundtruth;
+pub mod human;
 pub mod kinect;
 pub mod primitives;
 pub mod raster;
 pub mod recording;
 pub mod sensor;
+pub mod shapes;
 pub mod training;
 pub mod tum;
 

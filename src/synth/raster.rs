@@ -45,7 +45,7 @@ pub struct ZBuffer {
     /// ([`NO_SURFACE`], [`FLOOR_SURFACE`], [`WALL_SURFACE`]).
     pub surface: Vec<u32>,
     /// Perspective-correct barycentric weights `(b1, b2)` of the triangle's second and third
-    /// vertex (the first has `1 − b1 − b2`); `(0, 0)` for planes and empty pixels.
+    /// vertex (the first has `1 − b1 − b2`); meaningful only where `surface` is a triangle.
     pub bary: Vec<[f32; 2]>,
 }
 
@@ -115,12 +115,20 @@ struct ScreenVertex {
 #[derive(Debug, Default)]
 pub struct Rasteriser {
     screen: Vec<ScreenVertex>,
+    /// Pixel rectangle covered by the triangles of the last `draw_mesh` call.
+    bounds: Option<[u32; 4]>,
 }
 
 impl Rasteriser {
     /// A rasteriser with empty scratch buffers.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// The pixel rectangle `[min_x, min_y, max_x, max_y]` (inclusive) that the last
+    /// [`Self::draw_mesh`] call could have written to; `None` when it drew nothing.
+    pub fn last_bounds(&self) -> Option<[u32; 4]> {
+        self.bounds
     }
 
     /// Draws `triangles` over camera-frame `vertices` into `zbuf` (nearest surface wins;
@@ -146,6 +154,7 @@ impl Rasteriser {
             }
         }
         let limit = (triangles.len()).min(FIRST_RESERVED_SURFACE as usize);
+        self.bounds = None;
         self.screen.clear();
         self.screen.extend(vertices.iter().map(|p| {
             if !p.is_finite() || p.z < NEAR_M {
@@ -184,7 +193,7 @@ impl Rasteriser {
     /// Scan-converts one triangle; false when it was skipped (near plane, guard band,
     /// degenerate, or off screen).
     fn draw_triangle(
-        &self,
+        &mut self,
         intr: &Intrinsics,
         id: u32,
         idx: [usize; 3],
@@ -216,6 +225,16 @@ impl Rasteriser {
         if min_x > max_x || min_y > max_y {
             return false;
         }
+        let r = [min_x as u32, min_y as u32, max_x as u32, max_y as u32];
+        self.bounds = Some(match self.bounds {
+            None => r,
+            Some(b) => [
+                b[0].min(r[0]),
+                b[1].min(r[1]),
+                b[2].max(r[2]),
+                b[3].max(r[3]),
+            ],
+        });
         // Edge e_i is opposite vertex i: e0 = (b→c), e1 = (c→a), e2 = (a→b).
         // E(p) = (q−p0) × (p−p0) along the edge; positive inside for a positive triangle.
         let edge = |p0: ScreenVertex, p1: ScreenVertex| {
@@ -286,20 +305,26 @@ impl Rasteriser {
         zbuf: &mut ZBuffer,
     ) {
         let width = intr.width as usize;
-        for v in 0..intr.height as usize {
+        if width == 0 {
+            return;
+        }
+        let inv_fx = 1.0 / intr.fx;
+        let rows = zbuf
+            .depth
+            .chunks_exact_mut(width)
+            .zip(zbuf.surface.chunks_exact_mut(width))
+            .zip(zbuf.bary.chunks_exact_mut(width));
+        for (v, ((depth, surface), bary)) in rows.enumerate() {
             let ry = (v as f32 - intr.cy) / intr.fy;
             // Ray through the pixel centre with z = 1: depth along it is offset / (n·ray).
             let base = normal.y * ry + normal.z;
-            let row = v * width;
-            for u in 0..width {
-                let rx = (u as f32 - intr.cx) / intr.fx;
-                let denom = normal.x * rx + base;
+            for (u, ((d, s), b)) in depth.iter_mut().zip(surface).zip(bary).enumerate() {
+                let denom = normal.x * ((u as f32 - intr.cx) * inv_fx) + base;
                 let z = offset / denom;
-                let i = row + u;
-                if z > NEAR_M && z < zbuf.depth[i] {
-                    zbuf.depth[i] = z;
-                    zbuf.surface[i] = id;
-                    zbuf.bary[i] = [0.0; 2];
+                if z > NEAR_M && z < *d {
+                    *d = z;
+                    *s = id;
+                    *b = [0.0; 2];
                 }
             }
         }
@@ -350,6 +375,7 @@ mod tests {
         // Its edges (±131.25 px) miss every pixel centre: exactly 262 × 262 pixels.
         let outside = z.surface.iter().filter(|&&s| s == NO_SURFACE).count();
         assert_eq!(z.len() - outside, 262 * 262);
+        assert_eq!(r.last_bounds(), Some([189, 109, 450, 370]));
     }
 
     #[test]

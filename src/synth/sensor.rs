@@ -147,6 +147,20 @@ pub const SENSOR_PRESET_NAMES: &[&str] = &[
 ];
 
 impl SensorPreset {
+    /// The default sensor: Kinect v1 at 640×480 (`kinect-v1`).
+    pub fn kinect_v1() -> Self {
+        Self {
+            name: "kinect-v1",
+            description: "Kinect v1, 640×480, 525/525/319.5/239.5, structured light, 0.4–4.5 m",
+            camera: CameraConfig {
+                name: "kinect-v1".to_string(),
+                intrinsics: Intrinsics::KINECT_V1,
+                depth_scale_per_metre: DEPTH_SCALE_PER_METRE,
+            },
+            model: SensorModel::kinect_v1(),
+        }
+    }
+
     /// Looks a preset up by name (see [`SENSOR_PRESET_NAMES`]).
     pub fn by_name(name: &str) -> Option<Self> {
         let p = |name: &'static str, description: &'static str, i: Intrinsics, model| Self {
@@ -168,12 +182,7 @@ impl SensorPreset {
             cy,
         };
         Some(match name {
-            "kinect-v1" => p(
-                "kinect-v1",
-                "Kinect v1, 640×480, 525/525/319.5/239.5, structured light, 0.4–4.5 m",
-                Intrinsics::KINECT_V1,
-                SensorModel::kinect_v1(),
-            ),
+            "kinect-v1" => Self::kinect_v1(),
             "kinect-v1-qvga" => p(
                 "kinect-v1-qvga",
                 "Kinect v1 QVGA mode, 320×240, 262.5/262.5/159.5/119.5, 0.4–4.5 m",

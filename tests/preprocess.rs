@@ -162,7 +162,8 @@ fn five_people_cloud_segments_to_one_person() {
     eprintln!("five_people: {s:?}\n  floor {:?}", scan.floor);
     assert!(!scan.is_empty(), "{:?}", s.empty_reason);
     check_scan_invariants(&scan, frame);
-    assert!(s.plausible_clusters >= 2, "several people in view: {s:?}");
+    // Five people, two of them touching side by side (cut apart by the height-profile split).
+    assert!(s.plausible_clusters >= 4, "several people in view: {s:?}");
     let floor = scan.floor.expect("the corridor floor is in view");
     // Extents in the floor's frame: height along its normal, width across.
     let up = floor.normal;
@@ -177,9 +178,19 @@ fn five_people_cloud_segments_to_one_person() {
     let top = quantile(&mut hs, 0.995);
     let bottom = quantile(&mut hs, 0.005);
     let width = quantile(&mut xs, 0.995) - quantile(&mut xs, 0.005);
-    eprintln!("  person: top {top:.2} m above the floor, bottom {bottom:.2} m, width {width:.2} m");
+    let forward = right.cross(up);
+    let mut zs: Vec<f32> = scan.points.iter().map(|p| p.dot(forward)).collect();
+    let depth = quantile(&mut zs, 0.995) - quantile(&mut zs, 0.005);
+    eprintln!(
+        "  person: top {top:.2} m above the floor, bottom {bottom:.2} m, width {width:.2} m, \
+         depth {depth:.2} m, centroid {:?}",
+        scan.centroid()
+    );
+    // One body, not two people merged: the walkers are ≥ 0.4 m apart in depth.
+    assert!(depth < 0.7, "depth extent {depth}");
     assert!((1.4..=2.1).contains(&top), "head {top} m above the floor");
-    assert!((0.25..=1.2).contains(&width), "width {width}");
+    // One walker seen from behind, not two side by side (≈ 1 m together).
+    assert!((0.25..=0.8).contains(&width), "width {width}");
     assert!(bottom < 0.8, "legs reach down to {bottom} m");
 }
 

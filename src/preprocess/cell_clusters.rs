@@ -94,6 +94,11 @@ impl CellClusters {
         }
     }
 
+    /// Cluster of point `i`, valid after [`label`](Self::label).
+    pub fn cluster_of(&self, i: usize) -> Option<usize> {
+        self.point_label.get(i).map(|&c| c as usize)
+    }
+
     /// The indices (into the clustered points) of every cluster marked in `selected`
     /// (indexed by cluster), into `out` (cleared first), in input order.
     pub fn members(&self, selected: &[bool], out: &mut Vec<u32>) {

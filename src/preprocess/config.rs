@@ -152,13 +152,20 @@ pub struct ClusterConfig {
     /// Only clusters smaller than this fraction of the person are attached, so a second
     /// person standing close by is not.
     pub attach_max_fraction: f32,
+    /// Cut clusters holding several people side by side at the valleys of their height
+    /// profile (see `preprocess::split`).
+    pub split_people: bool,
+    /// Only clusters at least this wide are examined for a split, metres.
+    pub split_min_width_m: f32,
+    /// A valley between two heads must be at least this much lower than both, metres.
+    pub split_dip_m: f32,
 }
 
 impl Default for ClusterConfig {
     fn default() -> Self {
         Self {
             depth_jump_m: 0.02,
-            depth_jump_per_m2: 0.015,
+            depth_jump_per_m2: 0.008,
             cloud_link_m: 0.05,
             min_points: 1500,
             max_height_m: 2.4,
@@ -168,6 +175,9 @@ impl Default for ClusterConfig {
             attach_gap_m: 0.3,
             attach_min_points: 150,
             attach_max_fraction: 0.25,
+            split_people: true,
+            split_min_width_m: 0.7,
+            split_dip_m: 0.2,
         }
     }
 }
@@ -177,7 +187,8 @@ impl PreprocessConfig {
     pub fn validate(&self) -> Result<(), PreprocessError> {
         let bad = |what: String| Err(PreprocessError::Config { what });
         let finite_pos = |x: f32| x.is_finite() && x > 0.0;
-        if !(self.min_depth_m.is_finite() && self.min_depth_m >= 0.0)
+        let non_neg = |x: f32| x.is_finite() && x >= 0.0;
+        if !non_neg(self.min_depth_m)
             || !finite_pos(self.max_depth_m)
             || self.min_depth_m >= self.max_depth_m
         {
@@ -189,7 +200,7 @@ impl PreprocessConfig {
         if self.target_points == 0 {
             return bad("target_points must be at least 1".into());
         }
-        if !(self.target_tolerance.is_finite() && self.target_tolerance > 0.0) {
+        if !finite_pos(self.target_tolerance) {
             return bad(format!(
                 "target_tolerance must be > 0, got {}",
                 self.target_tolerance
@@ -216,28 +227,32 @@ impl PreprocessConfig {
             ));
         }
         if !finite_pos(f.inlier_m)
-            || !(f.clearance_m.is_finite() && f.clearance_m >= 0.0)
-            || !(f.below_margin_m.is_finite() && f.below_margin_m >= 0.0)
-            || !(f.below_penalty.is_finite() && f.below_penalty >= 0.0)
-            || !(f.max_tilt_deg.is_finite() && f.max_tilt_deg > 0.0 && f.max_tilt_deg < 90.0)
-            || !(f.track_max_turn_deg.is_finite() && f.track_max_turn_deg >= 0.0)
+            || !non_neg(f.clearance_m)
+            || !non_neg(f.below_margin_m)
+            || !non_neg(f.below_penalty)
+            || !finite_pos(f.max_tilt_deg)
+            || f.max_tilt_deg >= 90.0
+            || !non_neg(f.track_max_turn_deg)
             || !f.track_min_fraction.is_finite()
-            || !(f.min_extent_m.is_finite() && f.min_extent_m >= 0.0)
+            || !non_neg(f.min_extent_m)
             || f.sample_stride_px == 0
             || f.sample_points < 3
         {
             return bad(format!("floor parameters out of range: {f:?}"));
         }
         let c = &self.cluster;
-        if !(c.depth_jump_m.is_finite() && c.depth_jump_m >= 0.0)
-            || !(c.depth_jump_per_m2.is_finite() && c.depth_jump_per_m2 >= 0.0)
+        if !non_neg(c.depth_jump_m)
+            || !non_neg(c.depth_jump_per_m2)
             || !finite_pos(c.cloud_link_m)
             || !finite_pos(c.max_height_m)
-            || !(c.min_height_m.is_finite() && c.min_height_m <= c.max_height_m)
+            || !c.min_height_m.is_finite()
+            || c.min_height_m > c.max_height_m
             || !finite_pos(c.max_width_m)
-            || !(c.track_gate_m.is_finite() && c.track_gate_m >= 0.0)
-            || !(c.attach_gap_m.is_finite() && c.attach_gap_m >= 0.0)
-            || !(c.attach_max_fraction.is_finite() && c.attach_max_fraction >= 0.0)
+            || !non_neg(c.track_gate_m)
+            || !non_neg(c.attach_gap_m)
+            || !non_neg(c.attach_max_fraction)
+            || !non_neg(c.split_min_width_m)
+            || !finite_pos(c.split_dip_m)
         {
             return bad(format!("cluster parameters out of range: {c:?}"));
         }

@@ -86,7 +86,7 @@ impl Default for FloorTracker {
         Self {
             plane: None,
             support: 0,
-            rng: SmallRng::seed_from_u64(0x0f10_02),
+            rng: SmallRng::seed_from_u64(0x000f_1002),
             prescore: Vec::with_capacity(PRESCORE_POINTS),
             along: Vec::new(),
             across: Vec::new(),

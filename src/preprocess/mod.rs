@@ -8,8 +8,9 @@
 //! 2. **Back-projection** ([`backproject`]): every pixel to a camera-frame point (DESIGN §2),
 //!    keeping the working range and dropping the floor (rayon over rows).
 //! 3. **Person** ([`components`], [`person`]): connected components on the pixel grid with
-//!    a depth-discontinuity threshold, O(pixels); the plausible cluster nearest the previous
-//!    frame's person, else the largest.
+//!    a depth-discontinuity threshold, O(pixels); people side by side cut apart at the
+//!    valleys of the height profile ([`split`]); the plausible cluster nearest the previous
+//!    frame's person, else the largest, plus the body parts self-occlusion cut off.
 //! 4. **Downsampling** ([`downsample`]): voxel centroids, the voxel edge searched to hit the
 //!    target count.
 //! 5. **Normals** ([`normals`]): from the depth image's neighbours, oriented to the camera.
@@ -33,6 +34,7 @@ pub mod person;
 pub mod plane;
 pub mod preprocessor;
 pub mod scan;
+pub mod split;
 pub mod voxel_map;
 
 pub use config::{ClusterConfig, FloorConfig, PreprocessConfig};

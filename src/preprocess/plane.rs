@@ -20,7 +20,8 @@ impl Plane {
     pub fn through(a: Vec3, b: Vec3, c: Vec3) -> Option<Plane> {
         let n = (b - a).cross(c - a);
         let len = n.length();
-        if !(len > 1e-9) {
+        // Also rejects NaN input.
+        if len.is_nan() || len <= 1e-9 {
             return None;
         }
         let normal = n / len;

@@ -13,6 +13,7 @@ use super::normals::{GridView, KnnNormals};
 use super::person::{attach, choose, Axes};
 use super::plane::Plane;
 use super::scan::{EmptyReason, Scan};
+use super::split::PeopleSplitter;
 use crate::camera::{CameraConfig, Intrinsics};
 use crate::frame::{Frame, FrameData, PointCloud, RgbImage};
 use glam::Vec3;
@@ -35,6 +36,7 @@ pub struct Preprocessor {
     grid_z: Vec<f32>,
     grid_colors: Vec<[u8; 3]>,
     components: GridComponents,
+    splitter: PeopleSplitter,
     cells: CellClusters,
     selected: Vec<bool>,
     members: Vec<u32>,
@@ -72,6 +74,7 @@ impl Preprocessor {
             grid_z: Vec::new(),
             grid_colors: Vec::new(),
             components: GridComponents::default(),
+            splitter: PeopleSplitter::default(),
             cells: CellClusters::default(),
             selected: Vec::new(),
             members: Vec::new(),
@@ -260,6 +263,18 @@ impl Preprocessor {
             &cluster_cfg,
             &axes,
         );
+        let mut clusters = std::mem::take(&mut self.components.clusters);
+        let (components, points) = (&self.components, &self.grid_points);
+        stats.split_clusters = self
+            .splitter
+            .split(&mut clusters, &cluster_cfg, &axes, |f| {
+                for (i, &p) in points.iter().enumerate() {
+                    if let Some(c) = components.cluster_of(i) {
+                        f(c, p);
+                    }
+                }
+            });
+        self.components.clusters = clusters;
         let choice = choose(
             &self.components.clusters,
             &cluster_cfg,
@@ -279,7 +294,15 @@ impl Preprocessor {
             &mut self.selected,
         );
         stats.attached_clusters = attached;
-        self.components.members(&self.selected, &mut self.members);
+        gather_members(
+            self.grid_points.len(),
+            |i| self.components.cluster_of(i),
+            &self.grid_points,
+            &self.splitter,
+            &axes,
+            &self.selected,
+            &mut self.members,
+        );
         stats.person_points = self.members.len();
         self.previous_person_pixels = self.members.len() * stride * stride;
         stats.times.segment_ms = ms(t);
@@ -446,6 +469,18 @@ impl Preprocessor {
         let t = Instant::now();
         let axes = Axes::from_up(floor.map_or(Vec3::from_array(cfg.floor.up_hint), |p| p.normal));
         self.cells.label(&self.cloud_points, &cfg.cluster, &axes);
+        let mut clusters = std::mem::take(&mut self.cells.clusters);
+        let (cells, points) = (&self.cells, &self.cloud_points);
+        stats.split_clusters = self
+            .splitter
+            .split(&mut clusters, &cfg.cluster, &axes, |f| {
+                for (i, &p) in points.iter().enumerate() {
+                    if let Some(c) = cells.cluster_of(i) {
+                        f(c, p);
+                    }
+                }
+            });
+        self.cells.clusters = clusters;
         let choice = choose(&self.cells.clusters, &cfg.cluster, self.previous_person);
         stats.clusters = choice.candidates;
         stats.plausible_clusters = choice.plausible;
@@ -462,7 +497,15 @@ impl Preprocessor {
         );
         stats.attached_clusters = attached;
         let extent = union.extent();
-        self.cells.members(&self.selected, &mut self.members);
+        gather_members(
+            self.cloud_points.len(),
+            |i| self.cells.cluster_of(i),
+            &self.cloud_points,
+            &self.splitter,
+            &axes,
+            &self.selected,
+            &mut self.members,
+        );
         stats.person_points = self.members.len();
         stats.times.segment_ms = ms(t);
 
@@ -506,6 +549,29 @@ impl Preprocessor {
                 &mut scan.normals,
             );
             stats.times.normals_ms = ms(t);
+        }
+    }
+}
+
+/// Indices of the points whose (post-split) cluster is marked in `selected`, into `out`.
+fn gather_members(
+    n: usize,
+    cluster_of: impl Fn(usize) -> Option<usize>,
+    points: &[Vec3],
+    splitter: &PeopleSplitter,
+    axes: &Axes,
+    selected: &[bool],
+    out: &mut Vec<u32>,
+) {
+    out.clear();
+    let split = splitter.any();
+    for (i, &p) in points.iter().enumerate().take(n) {
+        let Some(mut c) = cluster_of(i) else { continue };
+        if split {
+            c = splitter.part_of(c, p, axes);
+        }
+        if selected.get(c).copied().unwrap_or(false) {
+            out.push(i as u32);
         }
     }
 }
@@ -642,6 +708,13 @@ mod tests {
                 rgb,
             },
         }
+    }
+
+    #[test]
+    fn preprocessor_can_run_on_its_own_thread() {
+        fn assert_send<T: Send + 'static>() {}
+        assert_send::<Preprocessor>();
+        assert_send::<Scan>();
     }
 
     #[test]

@@ -57,14 +57,12 @@ impl Scan {
         )
     }
 
-    /// Empties the per-point data, keeping the allocations.
+    /// Empties the per-point data, keeping the point, normal and pixel allocations.
     pub fn clear(&mut self) {
         self.points.clear();
         self.normals.clear();
         self.pixels.clear();
-        if let Some(c) = self.colors.as_mut() {
-            c.clear();
-        }
+        self.colors = None;
         self.floor = None;
         self.stats = PreprocessStats::default();
     }
@@ -128,7 +126,9 @@ pub struct PreprocessStats {
     pub floor_points: usize,
     /// How the floor plane was obtained.
     pub floor_status: FloorStatus,
-    /// Connected clusters with at least `cluster.min_points` points.
+    /// Clusters cut into side-by-side people.
+    pub split_clusters: usize,
+    /// Connected clusters (after splitting) with at least `cluster.min_points` points.
     pub clusters: usize,
     /// Of those, with the extents of a person.
     pub plausible_clusters: usize,

@@ -219,3 +219,93 @@ fn tum_frame_has_the_floor_plane() {
     let again = second.floor.unwrap();
     assert!(again.normal.dot(floor.normal) > 0.9998 && (again.d - floor.d).abs() < 0.01);
 }
+
+/// A body rendered by our virtual Kinect (the committed MakeHuman asset, Kinect v1 noise,
+/// floor and a back wall 1.5 m behind) has exact per-pixel ground truth: the scan must be
+/// the body, the floor plane the world floor. Needs no shared data.
+#[test]
+fn synthetic_kinect_body_segments_with_ground_truth() {
+    use deformstream::body::{motion, BodyModel, ShapeParams};
+    use deformstream::synth::{
+        human, look_at, Albedo, SceneMesh, SensorPreset, SynthFrame, VirtualKinect,
+    };
+
+    let model = BodyModel::load_default().unwrap();
+    let body = model.shape(&ShapeParams::default());
+    let arms = motion::builtin("arms").unwrap();
+    let colours = human::triangle_colours(&model);
+    let preset = SensorPreset::by_name("kinect-v1").unwrap();
+    let camera = preset.camera.clone();
+    let mut kinect = VirtualKinect::new(preset);
+    // Camera 2.6 m in front of the body at 1.3 m height, looking slightly down at it.
+    let (eye, target) = (Vec3::new(0.3, 1.3, 2.6), Vec3::new(0.0, 0.9, 0.0));
+    let world_to_camera = look_at(eye, target).unwrap();
+    let floor_normal = world_to_camera.transform_vector3(Vec3::Y);
+
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let mut vertices = Vec::new();
+    let mut out = SynthFrame::new(camera.intrinsics.width, camera.intrinsics.height);
+    for (k, t) in [0.0f32, 0.4, 0.8, 1.2].into_iter().enumerate() {
+        body.pose_into(&arms.sample(t).unwrap(), &mut vertices);
+        let mesh = SceneMesh {
+            vertices: &vertices,
+            triangles: &body.rest.triangles,
+            albedo: Albedo::PerTriangle(&colours),
+        };
+        kinect
+            .render(&mesh, &world_to_camera, 7 + k as u64, &mut out)
+            .unwrap();
+        let frame = Frame {
+            index: k,
+            timestamp: t as f64,
+            name: format!("synthetic/{k}"),
+            camera: camera.clone(),
+            data: FrameData::Rgbd {
+                depth: out.depth.clone(),
+                rgb: Some(out.rgb.clone()),
+            },
+        };
+        let scan = pre.process(&frame).unwrap();
+        let s = &scan.stats;
+        eprintln!("t = {t}: {s:?}");
+        check_scan_invariants(&scan, &frame);
+
+        let floor = scan.floor.expect("the floor is in view");
+        let angle = floor
+            .normal
+            .dot(floor_normal)
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees();
+        assert!(angle < 1.5, "floor normal off by {angle}°");
+        assert!(
+            (floor.d - eye.y).abs() < 0.03,
+            "camera height {} vs {}",
+            floor.d,
+            eye.y
+        );
+
+        // Every scan point comes from a body pixel (not floor, wall or noise)...
+        let truth = out.correspondence.dense();
+        let on_body = scan
+            .pixels
+            .iter()
+            .filter(|&&p| truth[p as usize] != u32::MAX)
+            .count();
+        let precision = on_body as f32 / scan.len() as f32;
+        // ...and the person holds (nearly) all body pixels of the processing grid.
+        let stride = s.pixel_stride;
+        let w = camera.intrinsics.width as usize;
+        let body_cells = (0..truth.len())
+            .filter(|&i| (i % w) % stride == 0 && (i / w) % stride == 0 && truth[i] != u32::MAX)
+            .count();
+        let recall = s.person_points as f32 / body_cells as f32;
+        eprintln!(
+            "  precision {precision:.4}, person {} of {body_cells} body cells",
+            s.person_points
+        );
+        assert!(precision >= 0.99, "precision {precision}");
+        assert!((0.9..=1.02).contains(&recall), "recall {recall}");
+        assert!(scan.colors.as_ref().is_some_and(|c| c.len() == scan.len()));
+    }
+}

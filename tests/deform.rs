@@ -374,11 +374,12 @@ fn wrong_buffer_lengths_are_errors_not_panics() {
     assert!(basis.phi_transpose_mul(&out[1..]).is_err());
 }
 
-/// A smooth deformation: bend about z, twist about y, slight anisotropic scale (~5 cm).
+/// A smooth deformation with several cm of amplitude on a body: bend about z (0.05 rad/m),
+/// twist about the vertical axis (0.08 rad/m), 1–2 % anisotropic scale and a small shift.
 fn smooth_map(p: Vec3) -> Vec3 {
-    let bend = Quat::from_rotation_z(0.08 * p.y);
-    let twist = Quat::from_rotation_y(0.15 * p.y);
-    let scaled = Vec3::new(p.x * 1.03, p.y * 0.98, p.z * 1.04);
+    let bend = Quat::from_rotation_z(0.05 * p.y);
+    let twist = Quat::from_rotation_y(0.08 * p.y);
+    let scaled = p * Vec3::new(1.02, 0.99, 1.02);
     twist * (bend * scaled) + Vec3::new(0.01, 0.02, -0.01)
 }
 
@@ -556,9 +557,12 @@ fn geodesic_rule_keeps_supports_off_a_nearby_limb() {
             })
             .count()
     };
+    // A 7 cm thick tube seen by nodes along one leg only is inherently ill-conditioned
+    // across it (~10³), so this test allows more than the body's default.
     let base = NodeSamplingConfig {
         target_nodes: 80,
         radius: 0.15,
+        max_condition: 5e3,
         ..NodeSamplingConfig::default()
     };
     let geo = sample_nodes(

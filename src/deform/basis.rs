@@ -10,10 +10,12 @@ use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 
 /// Default upper bound on the moment-matrix condition number (scaled local basis) that a
-/// supported point may have. Chosen by measurement on the shipped template (see
-/// `deformstream basis inspect`): a well-spread support gives 10–100, a thin limb covered
-/// only from its surface a few hundred; above 10⁴ the field's gradient is ill-determined.
-pub const DEFAULT_MAX_CONDITION: f64 = 1.0e4;
+/// supported point may have. Measured on the shipped template with K = 300, r = 0.2 m: the
+/// median vertex has ~40, the worst ~330. Supports that are one-sided (a vertex at a part
+/// boundary seen only by nodes of its own part) reach 10³–10⁴; there the field extrapolates
+/// and sparse-to-dense errors grow several-fold, so sampling adds nodes until every point is
+/// below this bound.
+pub const DEFAULT_MAX_CONDITION: f64 = 500.0;
 
 /// The mesh-free deformation basis of one template (paper §3, eq. 2–5).
 ///

@@ -297,7 +297,7 @@ pub fn densify(
         });
     }
     let k = basis.n_nodes();
-    let rows = (0..k)
+    let rows: Vec<NodeRow> = (0..k)
         .map(|i| {
             let (cols, grads) = basis.grad_phi_nodes.row(i);
             NodeRow {

@@ -5,43 +5,40 @@
 use super::basis::Basis;
 use super::csr::Csr;
 use super::error::DeformError;
-use glam::{Mat3, Vec3};
+use super::kernels::apply_rows;
+use super::scratch::with_widened;
+use glam::{Mat3, Mat3A, Vec3, Vec3A};
 use rayon::prelude::*;
 
 /// Rows per rayon task: large enough that scheduling costs little next to the ~30 products a
 /// row, small enough to balance two to sixteen cores on a 6k-vertex template.
 const ROWS_PER_TASK: usize = 512;
 
-/// `out[i] = base[i] + Σ_j m_ij u_j` over the rows of `m`.
+/// `out[i] = base[i] + Σ_j m_ij u_j` over the rows of `m`, in parallel.
 #[inline]
-fn sparse_apply(m: &Csr<f32>, base: Option<&[Vec3]>, u: &[Vec3], out: &mut [Vec3]) {
-    out.par_chunks_mut(ROWS_PER_TASK)
+fn sparse_apply(
+    m: &Csr<f32>,
+    base: Option<&[Vec3]>,
+    u: &[Vec3A],
+    out: &mut [Vec3],
+    rows_per_task: usize,
+) {
+    out.par_chunks_mut(rows_per_task)
         .enumerate()
-        .for_each(|(c, chunk)| {
-            let first = c * ROWS_PER_TASK;
-            for (k, o) in chunk.iter_mut().enumerate() {
-                let i = first + k;
-                let (cols, vals) = m.row(i);
-                let mut acc = base.map_or(Vec3::ZERO, |b| b[i]);
-                for (&j, &w) in cols.iter().zip(vals) {
-                    acc += u[j as usize] * w;
-                }
-                *o = acc;
-            }
-        });
+        .for_each(|(c, chunk)| apply_rows(m, base, u, c * rows_per_task, chunk));
 }
 
 /// `J = I + Σ_j u_j ∇Φ_jᵀ` for one row of a ∇Φ matrix (column b of J is e_b + Σ_j u_j ∂_bΦ_j).
-#[inline]
-fn jacobian_of_row(cols: &[u32], grads: &[Vec3], u: &[Vec3]) -> Mat3 {
-    let (mut c0, mut c1, mut c2) = (Vec3::X, Vec3::Y, Vec3::Z);
+#[inline(always)]
+pub(crate) fn jacobian_of_row(cols: &[u32], grads: &[Vec3], u: &[Vec3A]) -> Mat3A {
+    let (mut c0, mut c1, mut c2) = (Vec3A::X, Vec3A::Y, Vec3A::Z);
     for (&j, g) in cols.iter().zip(grads) {
         let uj = u[j as usize];
         c0 += uj * g.x;
         c1 += uj * g.y;
         c2 += uj * g.z;
     }
-    Mat3::from_cols(c0, c1, c2)
+    Mat3A::from_cols(c0, c1, c2)
 }
 
 impl Basis {
@@ -50,7 +47,9 @@ impl Basis {
     pub fn deform_into(&self, u: &[Vec3], out: &mut [Vec3]) -> Result<(), DeformError> {
         DeformError::check_len("nodal parameters U", self.n_nodes(), u.len())?;
         DeformError::check_len("deformed vertices", self.n_vertices(), out.len())?;
-        sparse_apply(&self.phi, Some(&self.rest), u, out);
+        with_widened(u, 0, |u4, _| {
+            sparse_apply(&self.phi, Some(&self.rest), u4, out, ROWS_PER_TASK)
+        });
         Ok(())
     }
 
@@ -65,7 +64,9 @@ impl Basis {
     pub fn displacement_into(&self, u: &[Vec3], out: &mut [Vec3]) -> Result<(), DeformError> {
         DeformError::check_len("nodal parameters U", self.n_nodes(), u.len())?;
         DeformError::check_len("displacements", self.n_vertices(), out.len())?;
-        sparse_apply(&self.phi, None, u, out);
+        with_widened(u, 0, |u4, _| {
+            sparse_apply(&self.phi, None, u4, out, ROWS_PER_TASK)
+        });
         Ok(())
     }
 
@@ -74,7 +75,9 @@ impl Basis {
     pub fn deform_nodes_into(&self, u: &[Vec3], out: &mut [Vec3]) -> Result<(), DeformError> {
         DeformError::check_len("nodal parameters U", self.n_nodes(), u.len())?;
         DeformError::check_len("deformed nodes", self.n_nodes(), out.len())?;
-        sparse_apply(&self.phi_nodes, Some(&self.nodes), u, out);
+        with_widened(u, 0, |u4, _| {
+            sparse_apply(&self.phi_nodes, Some(&self.nodes), u4, out, ROWS_PER_TASK)
+        });
         Ok(())
     }
 
@@ -82,10 +85,12 @@ impl Basis {
     pub fn node_jacobians_into(&self, u: &[Vec3], out: &mut [Mat3]) -> Result<(), DeformError> {
         DeformError::check_len("nodal parameters U", self.n_nodes(), u.len())?;
         DeformError::check_len("node Jacobians", self.n_nodes(), out.len())?;
-        for (i, o) in out.iter_mut().enumerate() {
-            let (cols, grads) = self.grad_phi_nodes.row(i);
-            *o = jacobian_of_row(cols, grads, u);
-        }
+        with_widened(u, 0, |u4, _| {
+            for (i, o) in out.iter_mut().enumerate() {
+                let (cols, grads) = self.grad_phi_nodes.row(i);
+                *o = Mat3::from(jacobian_of_row(cols, grads, u4));
+            }
+        });
         Ok(())
     }
 
@@ -100,14 +105,16 @@ impl Basis {
     pub fn vertex_jacobians_into(&self, u: &[Vec3], out: &mut [Mat3]) -> Result<(), DeformError> {
         DeformError::check_len("nodal parameters U", self.n_nodes(), u.len())?;
         DeformError::check_len("vertex Jacobians", self.n_vertices(), out.len())?;
-        out.par_chunks_mut(ROWS_PER_TASK)
-            .enumerate()
-            .for_each(|(c, chunk)| {
-                for (k, o) in chunk.iter_mut().enumerate() {
-                    let (cols, grads) = self.grad_phi_vertices.row(c * ROWS_PER_TASK + k);
-                    *o = jacobian_of_row(cols, grads, u);
-                }
-            });
+        with_widened(u, 0, |u4, _| {
+            out.par_chunks_mut(ROWS_PER_TASK)
+                .enumerate()
+                .for_each(|(c, chunk)| {
+                    for (k, o) in chunk.iter_mut().enumerate() {
+                        let (cols, grads) = self.grad_phi_vertices.row(c * ROWS_PER_TASK + k);
+                        *o = Mat3::from(jacobian_of_row(cols, grads, u4));
+                    }
+                });
+        });
         Ok(())
     }
 
@@ -125,13 +132,9 @@ impl Basis {
         )?;
         DeformError::check_len("per-node gradient", self.n_nodes(), out.len())?;
         // Rows of Φᵀ are nodes: a parallel gather over the transpose needs no atomics.
-        out.par_iter_mut().enumerate().for_each(|(j, o)| {
-            let (cols, vals) = self.phi_transpose.row(j);
-            let mut acc = Vec3::ZERO;
-            for (&i, &w) in cols.iter().zip(vals) {
-                acc += grad_vertices[i as usize] * w;
-            }
-            *o = acc;
+        with_widened(grad_vertices, 0, |g4, _| {
+            // Rows of Φᵀ are long (~N·25/K entries), so few rows make a task.
+            sparse_apply(&self.phi_transpose, None, g4, out, 16);
         });
         Ok(())
     }

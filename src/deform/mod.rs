@@ -25,9 +25,11 @@ pub mod error;
 pub mod field;
 mod geodesic;
 mod grid;
+mod kernels;
 mod linalg;
 pub mod nodes;
 pub mod regularisers;
+mod scratch;
 pub mod shape_functions;
 
 pub use basis::{Basis, BasisStats, DEFAULT_MAX_CONDITION};

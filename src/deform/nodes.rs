@@ -54,6 +54,10 @@ pub struct NodeSamplingConfig {
     pub rule: RejectionRule,
     /// Geodesic-spread limit as a fraction of the template diameter (bounding-box diagonal).
     pub geodesic_fraction: f32,
+    /// Part rule: the most part-graph hops two parts reached by one node may be apart
+    /// (1 = only parts that share an edge).
+    pub max_part_hops: u8,
+
     /// Inward offsets of the candidate layers below each vertex, as fractions of r
     /// (0 = on the surface).
     pub depths: Vec<f32>,
@@ -72,6 +76,7 @@ impl Default for NodeSamplingConfig {
             max_condition: super::basis::DEFAULT_MAX_CONDITION,
             rule: RejectionRule::Auto,
             geodesic_fraction: 0.2,
+            max_part_hops: 2,
             depths: vec![0.0, 0.1, 0.25, 0.5],
             candidate_spacing: 0.1,
         }
@@ -96,12 +101,17 @@ pub struct SamplingReport {
     pub rule: String,
     /// Candidates generated (after thinning).
     pub candidates: usize,
-    /// Candidates rejected by the rule.
+    /// Candidates rejected by the rule (even relaxed).
     pub rejected: usize,
+    /// Candidates that pass only the relaxed rule.
+    pub relaxed_candidates: usize,
     /// Nodes placed by farthest-point sampling.
     pub fps_nodes: usize,
     /// Nodes added by coverage repair.
     pub repair_nodes: usize,
+    /// Of those, nodes that pass only the relaxed rule (placed where no strict candidate
+    /// could cover a vertex).
+    pub relaxed_nodes: usize,
     /// Geodesic-spread limit in metres (geodesic rule only).
     pub geodesic_limit: Option<f32>,
 }
@@ -135,6 +145,11 @@ struct NodeFile {
     report: SamplingReport,
     nodes: Vec<[f32; 3]>,
 }
+
+/// Rejection levels of a candidate.
+const LEVEL_STRICT: u8 = 0;
+const LEVEL_RELAXED: u8 = 1;
+const LEVEL_REJECTED: u8 = 2;
 
 const NODE_FILE_FORMAT: &str = "deformstream-nodes";
 const NODE_FILE_VERSION: u32 = 1;
@@ -312,13 +327,11 @@ fn candidates(mesh: &TriMesh, grid: &PointGrid, cfg: &NodeSamplingConfig) -> Vec
     out
 }
 
-/// Part-adjacency: `adjacent[a * p + b]` when an edge joins parts a and b (or a == b).
-fn part_adjacency(mesh: &TriMesh, labels: &[u16]) -> (usize, Vec<bool>) {
+/// Hop distances between parts in the part-adjacency graph (two parts are adjacent when a
+/// mesh edge joins them): `hops[a * p + b]`, `u8::MAX` when unconnected.
+fn part_hops(mesh: &TriMesh, labels: &[u16]) -> (usize, Vec<u8>) {
     let p = labels.iter().map(|&l| l as usize + 1).max().unwrap_or(1);
     let mut adj = vec![false; p * p];
-    for i in 0..p {
-        adj[i * p + i] = true;
-    }
     for t in &mesh.triangles {
         for k in 0..3 {
             let a = labels[t[k] as usize] as usize;
@@ -327,7 +340,26 @@ fn part_adjacency(mesh: &TriMesh, labels: &[u16]) -> (usize, Vec<bool>) {
             adj[b * p + a] = true;
         }
     }
-    (p, adj)
+    let mut hops = vec![u8::MAX; p * p];
+    for s in 0..p {
+        hops[s * p + s] = 0;
+        let mut frontier = vec![s];
+        let mut d = 0u8;
+        while !frontier.is_empty() && d < u8::MAX - 1 {
+            d += 1;
+            let mut next = Vec::new();
+            for &a in &frontier {
+                for b in 0..p {
+                    if adj[a * p + b] && hops[s * p + b] == u8::MAX {
+                        hops[s * p + b] = d;
+                        next.push(b);
+                    }
+                }
+            }
+            frontier = next;
+        }
+    }
+    (p, hops)
 }
 
 /// The effective rule for this template.
@@ -395,28 +427,39 @@ pub fn sample_nodes(
     let vgrid = PointGrid::new(mesh.vertices.iter().map(|v| v.as_dvec3()).collect(), r);
     let cands = candidates(mesh, &vgrid, cfg);
 
-    // Rejection.
+    // Rejection, in two levels: a candidate passing the rule as configured is strict; one
+    // that passes only the relaxed rule (one more part hop, or 1.5 × the geodesic limit) may
+    // be used by coverage repair where no strict candidate can cover a vertex (the base of
+    // the neck, where head, chest and both shoulders lie within one support radius).
     let geodesic_limit =
         (rule == RejectionRule::Geodesic).then(|| cfg.geodesic_fraction * mesh.diameter());
-    let keep: Vec<bool> = match rule {
+    let level: Vec<u8> = match rule {
         RejectionRule::PartLabels => {
             let labels = t.part_labels.unwrap_or(&[]);
-            let (p, adj) = part_adjacency(mesh, labels);
+            let (p, hops) = part_hops(mesh, labels);
+            let max_hops = cfg.max_part_hops;
             cands
                 .par_iter()
                 .map_init(Vec::new, |seen: &mut Vec<u16>, &c| {
                     seen.clear();
-                    let mut ok = true;
+                    let mut worst = 0u8;
                     let mut any = false;
                     vgrid.for_each_within(c, r, |i, _| {
                         any = true;
                         let l = labels[i as usize];
                         if !seen.contains(&l) {
-                            ok &= seen.iter().all(|&s| adj[s as usize * p + l as usize]);
+                            for &s in seen.iter() {
+                                worst = worst.max(hops[s as usize * p + l as usize]);
+                            }
                             seen.push(l);
                         }
                     });
-                    ok && any
+                    match (any, worst) {
+                        (false, _) => LEVEL_REJECTED,
+                        (true, h) if h <= max_hops => LEVEL_STRICT,
+                        (true, h) if h <= max_hops.saturating_add(1) => LEVEL_RELAXED,
+                        _ => LEVEL_REJECTED,
+                    }
                 })
                 .collect()
         }
@@ -436,26 +479,42 @@ pub fn sample_nodes(
                                 nearest = (i, d2);
                             }
                         });
-                        !covered.is_empty()
-                            && spread_within(&graph, nearest.0, covered, limit, scratch)
+                        if covered.is_empty() {
+                            LEVEL_REJECTED
+                        } else if spread_within(&graph, nearest.0, covered, limit, scratch) {
+                            LEVEL_STRICT
+                        } else if spread_within(&graph, nearest.0, covered, 1.5 * limit, scratch) {
+                            LEVEL_RELAXED
+                        } else {
+                            LEVEL_REJECTED
+                        }
                     },
                 )
                 .collect()
         }
         RejectionRule::None | RejectionRule::Auto => cands
             .par_iter()
-            .map(|&c| vgrid.nearest_within(c, r).is_some())
+            .map(|&c| {
+                if vgrid.nearest_within(c, r).is_some() {
+                    LEVEL_STRICT
+                } else {
+                    LEVEL_REJECTED
+                }
+            })
             .collect(),
     };
-    let accepted: Vec<DVec3> = cands
+    let (accepted, relaxed): (Vec<DVec3>, Vec<bool>) = cands
         .iter()
-        .zip(&keep)
-        .filter_map(|(c, &k)| k.then_some(*c))
-        .collect();
+        .zip(&level)
+        .filter(|(_, &l)| l != LEVEL_REJECTED)
+        .map(|(c, &l)| (*c, l == LEVEL_RELAXED))
+        .unzip();
     let rejected = cands.len() - accepted.len();
+    let relaxed_candidates = relaxed.iter().filter(|&&r| r).count();
     tracing::debug!(
         candidates = cands.len(),
         rejected,
+        relaxed_candidates,
         rule = ?rule,
         "node candidates"
     );
@@ -467,6 +526,7 @@ pub fn sample_nodes(
     let first = accepted
         .iter()
         .enumerate()
+        .filter(|(i, _)| !relaxed[*i])
         .min_by(|a, b| {
             (*a.1 - centroid)
                 .length_squared()
@@ -485,14 +545,15 @@ pub fn sample_nodes(
             }
         });
     };
-    if !accepted.is_empty() {
+    let strict_count = accepted.len() - relaxed_candidates;
+    if strict_count > 0 {
         add(first, &mut nodes, &mut min_d2, &mut used);
     }
-    while nodes.len() < cfg.target_nodes.min(accepted.len()) {
+    while nodes.len() < cfg.target_nodes.min(strict_count) {
         let next = min_d2
             .iter()
             .enumerate()
-            .filter(|(i, _)| !used[*i])
+            .filter(|(i, _)| !used[*i] && !relaxed[*i])
             .max_by(|a, b| a.1.total_cmp(b.1))
             .map(|(i, _)| i);
         match next {
@@ -543,6 +604,7 @@ pub fn sample_nodes(
     let min_sep2 = (0.15 * r) * (0.15 * r);
     let mut hopeless = vec![false; total];
     let mut repair_nodes = 0usize;
+    let mut relaxed_nodes = 0usize;
     loop {
         let worst = (0..cov.points.len())
             .filter(|&i| !hopeless[i] && cov.is_bad(i, cfg.max_condition))
@@ -562,7 +624,8 @@ pub fn sample_nodes(
             .iter()
             .map(|&j| (j, nodes[j as usize]))
             .collect();
-        let mut best: Option<(bool, f64, f64, usize)> = None; // (too close, cond, −fps, idx)
+        // Best strict and best relaxed candidate: (too close, cond, −fps distance, index).
+        let mut best: [Option<(bool, f64, f64, usize)>; 2] = [None, None];
         cgrid.for_each_within(x, r, |ci, _| {
             let ci = ci as usize;
             if used[ci] {
@@ -573,22 +636,25 @@ pub fn sample_nodes(
             let cond = moment_condition(x, &base, r);
             base.pop();
             let key = (min_d2[ci] < min_sep2, cond, -min_d2[ci], ci);
-            let better = match &best {
-                None => true,
-                Some(b) => (key.0, key.1, key.2) < (b.0, b.1, b.2),
-            };
-            if better {
-                best = Some(key);
+            let slot = &mut best[usize::from(relaxed[ci])];
+            if slot.is_none_or(|b| (key.0, key.1, key.2) < (b.0, b.1, b.2)) {
+                *slot = Some(key);
             }
         });
-        // A candidate helps when it raises a support below 4 or lowers the condition.
-        let helps = best.is_some_and(|(_, cond, _, _)| {
-            cov.support[p].len() < MIN_SUPPORT || cond < cov.condition[p]
-        });
-        let Some((_, _, _, ci)) = best.filter(|_| helps) else {
+        // A candidate helps when it raises a support below 4 or lowers the condition; prefer
+        // a strict one.
+        let helps = |b: &(bool, f64, f64, usize)| {
+            cov.support[p].len() < MIN_SUPPORT || b.1 < cov.condition[p]
+        };
+        let choice = best[0]
+            .filter(helps)
+            .map(|b| (b.3, false))
+            .or_else(|| best[1].filter(helps).map(|b| (b.3, true)));
+        let Some((ci, is_relaxed)) = choice else {
             hopeless[p] = true;
             continue;
         };
+        relaxed_nodes += usize::from(is_relaxed);
         add(ci, &mut nodes, &mut min_d2, &mut used);
         repair_nodes += 1;
         let j = (nodes.len() - 1) as u32;
@@ -662,8 +728,10 @@ pub fn sample_nodes(
             rule: format!("{rule:?}"),
             candidates: cands.len(),
             rejected,
+            relaxed_candidates,
             fps_nodes,
             repair_nodes,
+            relaxed_nodes,
             geodesic_limit,
         },
     })

@@ -12,12 +12,21 @@
 
 use super::basis::Basis;
 use super::error::DeformError;
-use glam::{Mat3, Vec3};
+use super::field::jacobian_of_row;
+use super::scratch::with_widened;
+use glam::{Mat3, Mat3A, Vec3};
 
 /// ARAP energy of one Jacobian and its derivative ∂E/∂J.
 #[inline]
 pub fn arap_term(j: Mat3) -> (f32, Mat3) {
-    let c = j.transpose() * j - Mat3::IDENTITY;
+    let (e, g) = arap_term_a(Mat3A::from(j));
+    (e, Mat3::from(g))
+}
+
+/// [`arap_term`] on SIMD matrices (the hot path).
+#[inline(always)]
+fn arap_term_a(j: Mat3A) -> (f32, Mat3A) {
+    let c = j.transpose() * j - Mat3A::IDENTITY;
     let e = c.x_axis.length_squared() + c.y_axis.length_squared() + c.z_axis.length_squared();
     (e, j * c * 4.0)
 }
@@ -25,7 +34,12 @@ pub fn arap_term(j: Mat3) -> (f32, Mat3) {
 /// Cofactor matrix of J, ∂ det J / ∂J (columns c1×c2, c2×c0, c0×c1).
 #[inline]
 pub fn cofactor(j: Mat3) -> Mat3 {
-    Mat3::from_cols(
+    Mat3::from(cofactor_a(Mat3A::from(j)))
+}
+
+#[inline(always)]
+fn cofactor_a(j: Mat3A) -> Mat3A {
+    Mat3A::from_cols(
         j.y_axis.cross(j.z_axis),
         j.z_axis.cross(j.x_axis),
         j.x_axis.cross(j.y_axis),
@@ -35,7 +49,13 @@ pub fn cofactor(j: Mat3) -> Mat3 {
 /// Volume energy of one Jacobian and its derivative ∂E/∂J.
 #[inline]
 pub fn volume_term(j: Mat3) -> (f32, Mat3) {
-    let cof = cofactor(j);
+    let (e, g) = volume_term_a(Mat3A::from(j));
+    (e, Mat3::from(g))
+}
+
+#[inline(always)]
+fn volume_term_a(j: Mat3A) -> (f32, Mat3A) {
+    let cof = cofactor_a(j);
     let det = j.x_axis.dot(cof.x_axis);
     let d = det - 1.0;
     (d * d, cof * (2.0 * d))
@@ -51,32 +71,31 @@ pub struct RegulariserEnergy {
 }
 
 impl Basis {
-    /// Gathers J_i for every node, evaluates `term` and scatters `weight · G_i g_ij` into
-    /// `grad`; returns Σ_i E_i (unweighted).
+    /// Gathers J_i for every node, evaluates `term` and scatters `G_i g_ij` into `grad`
+    /// (added); returns Σ_i E_i (unweighted).
     #[inline]
     fn accumulate_node_term(
         &self,
         u: &[Vec3],
         grad: &mut [Vec3],
-        mut term: impl FnMut(Mat3) -> (f32, Mat3),
+        mut term: impl FnMut(Mat3A) -> (f32, Mat3A),
     ) -> f32 {
-        let mut energy = 0.0f64;
-        for i in 0..self.n_nodes() {
-            let (cols, grads) = self.grad_phi_nodes.row(i);
-            let (mut c0, mut c1, mut c2) = (Vec3::X, Vec3::Y, Vec3::Z);
-            for (&j, g) in cols.iter().zip(grads) {
-                let uj = u[j as usize];
-                c0 += uj * g.x;
-                c1 += uj * g.y;
-                c2 += uj * g.z;
+        with_widened(u, u.len(), |u4, g4| {
+            let mut energy = 0.0f64;
+            for i in 0..self.n_nodes() {
+                let (cols, grads) = self.grad_phi_nodes.row(i);
+                let j = jacobian_of_row(cols, grads, u4);
+                let (e, gm) = term(j);
+                energy += e as f64;
+                for (&j, g) in cols.iter().zip(grads) {
+                    g4[j as usize] += gm.x_axis * g.x + gm.y_axis * g.y + gm.z_axis * g.z;
+                }
             }
-            let (e, gm) = term(Mat3::from_cols(c0, c1, c2));
-            energy += e as f64;
-            for (&j, g) in cols.iter().zip(grads) {
-                grad[j as usize] += gm * *g;
+            for (o, g) in grad.iter_mut().zip(g4.iter()) {
+                *o += Vec3::from(*g);
             }
-        }
-        energy as f32
+            energy as f32
+        })
     }
 
     fn check_reg(&self, u: &[Vec3], grad: &[Vec3]) -> Result<(), DeformError> {
@@ -88,7 +107,7 @@ impl Basis {
     pub fn arap_into(&self, u: &[Vec3], grad: &mut [Vec3]) -> Result<f32, DeformError> {
         self.check_reg(u, grad)?;
         grad.fill(Vec3::ZERO);
-        Ok(self.accumulate_node_term(u, grad, arap_term))
+        Ok(self.accumulate_node_term(u, grad, arap_term_a))
     }
 
     /// ARAP energy and its gradient (allocating form of [`Basis::arap_into`]).
@@ -102,7 +121,7 @@ impl Basis {
     pub fn volume_into(&self, u: &[Vec3], grad: &mut [Vec3]) -> Result<f32, DeformError> {
         self.check_reg(u, grad)?;
         grad.fill(Vec3::ZERO);
-        Ok(self.accumulate_node_term(u, grad, volume_term))
+        Ok(self.accumulate_node_term(u, grad, volume_term_a))
     }
 
     /// Volume energy and its gradient (allocating form of [`Basis::volume_into`]).
@@ -125,8 +144,8 @@ impl Basis {
         self.check_reg(u, grad)?;
         let mut vol = 0.0f64;
         let arap = self.accumulate_node_term(u, grad, |j| {
-            let (ea, ga) = arap_term(j);
-            let (ev, gv) = volume_term(j);
+            let (ea, ga) = arap_term_a(j);
+            let (ev, gv) = volume_term_a(j);
             vol += ev as f64;
             (ea, ga * w_arap + gv * w_volume)
         });

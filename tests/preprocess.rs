@@ -297,7 +297,11 @@ fn synthetic_kinect_body_segments_with_ground_truth() {
         let stride = s.pixel_stride;
         let w = camera.intrinsics.width as usize;
         let body_cells = (0..truth.len())
-            .filter(|&i| (i % w) % stride == 0 && (i / w) % stride == 0 && truth[i] != u32::MAX)
+            .filter(|&i| {
+                (i % w).is_multiple_of(stride)
+                    && (i / w).is_multiple_of(stride)
+                    && truth[i] != u32::MAX
+            })
             .count();
         let recall = s.person_points as f32 / body_cells as f32;
         eprintln!(

@@ -31,6 +31,41 @@ pub struct GridComponents {
     pub clusters: Vec<ClusterStats>,
 }
 
+/// Statistics of a run of same-label pixels, in f32 (a run is at most one row long).
+struct RunStats {
+    label: u32,
+    count: usize,
+    sum: Vec3,
+    lo: Vec3,
+    hi: Vec3,
+}
+
+impl RunStats {
+    fn new(label: u32) -> Self {
+        Self {
+            label,
+            count: 0,
+            sum: Vec3::ZERO,
+            lo: Vec3::splat(f32::INFINITY),
+            hi: Vec3::splat(f32::NEG_INFINITY),
+        }
+    }
+
+    #[inline]
+    fn add(&mut self, p: Vec3, q: Vec3) {
+        self.count += 1;
+        self.sum += p;
+        self.lo = self.lo.min(q);
+        self.hi = self.hi.max(q);
+    }
+
+    fn flush(&self, partial: &mut [ClusterStats]) {
+        if let Some(s) = partial.get_mut(self.label as usize) {
+            s.absorb(self.count, self.sum, self.lo, self.hi);
+        }
+    }
+}
+
 #[inline]
 fn find(parent: &mut [u32], mut x: u32) -> u32 {
     while parent[x as usize] != x {
@@ -78,26 +113,38 @@ impl GridComponents {
         let parent = &mut self.parent;
         let partial = &mut self.partial;
         for v in 0..n / width {
-            let row = v * width;
+            let row = v * width..(v + 1) * width;
+            let (zrow, prow) = (&z[row.clone()], &points[row.clone()]);
+            let (above, current) = labels.split_at_mut(row.start);
+            let lrow = &mut current[..width];
+            let (lup, zup): (&[u32], &[f32]) = if v > 0 {
+                (
+                    &above[row.start - width..],
+                    &z[row.start - width..row.start],
+                )
+            } else {
+                (&[], &[])
+            };
+            let (mut left_l, mut left_z) = (NONE, 0.0f32);
+            // Consecutive pixels of a row mostly share a label: their statistics are summed
+            // in registers and flushed to the label once per run.
+            let mut run = RunStats::new(NONE);
             for u in 0..width {
-                let i = row + u;
-                let zi = z[i];
+                let zi = zrow[u];
                 if zi <= 0.0 {
+                    left_l = NONE;
                     continue;
                 }
                 let thr = jump + jump2 * zi * zi;
-                let left = if u > 0 && (z[i - 1] - zi).abs() < thr {
-                    labels[i - 1]
+                let left = if left_l != NONE && (left_z - zi).abs() < thr {
+                    left_l
                 } else {
                     NONE
                 };
-                let up = if v > 0 && (z[i - width] - zi).abs() < thr {
-                    labels[i - width]
-                } else {
-                    NONE
+                let up = match (lup.get(u), zup.get(u)) {
+                    (Some(&l), Some(&zu)) if l != NONE && (zu - zi).abs() < thr => l,
+                    _ => NONE,
                 };
-                // Inactive neighbours have z = 0 and fail the test unless zi < thr, in which
-                // case their label is NONE anyway.
                 let l = match (left, up) {
                     (NONE, NONE) => {
                         let l = parent.len() as u32;
@@ -112,12 +159,16 @@ impl GridComponents {
                         l
                     }
                 };
-                labels[i] = l;
-                // Statistics go to the provisional label, so no second pass over the
-                // pixels is needed: labels are merged below, per label.
-                let p = points[i];
-                partial[l as usize].add(p, axes.coords(p));
+                lrow[u] = l;
+                (left_l, left_z) = (l, zi);
+                if l != run.label {
+                    run.flush(partial);
+                    run = RunStats::new(l);
+                }
+                let p = prow[u];
+                run.add(p, axes.coords(p));
             }
+            run.flush(partial);
         }
 
         // Resolve provisional labels to dense cluster indices in first-seen order.

@@ -94,6 +94,15 @@ impl ClusterStats {
         (self.hi - self.lo).max(Vec3::ZERO)
     }
 
+    /// Adds `count` points with coordinate sum `sum` and measuring-frame box `lo..hi`.
+    #[inline]
+    pub fn absorb(&mut self, count: usize, sum: Vec3, lo: Vec3, hi: Vec3) {
+        self.count += count;
+        self.sum += sum.as_dvec3();
+        self.lo = self.lo.min(lo);
+        self.hi = self.hi.max(hi);
+    }
+
     /// Statistics of the union of two clusters.
     pub fn merged(&self, o: &ClusterStats) -> ClusterStats {
         ClusterStats {

@@ -264,16 +264,12 @@ impl Preprocessor {
             &axes,
         );
         let mut clusters = std::mem::take(&mut self.components.clusters);
-        let (components, points) = (&self.components, &self.grid_points);
-        stats.split_clusters = self
-            .splitter
-            .split(&mut clusters, &cluster_cfg, &axes, |f| {
-                for (i, &p) in points.iter().enumerate() {
-                    if let Some(c) = components.cluster_of(i) {
-                        f(c, p);
-                    }
-                }
-            });
+        let components = &self.components;
+        stats.split_clusters =
+            self.splitter
+                .split(&mut clusters, &cluster_cfg, &axes, &self.grid_points, |i| {
+                    components.cluster_of(i)
+                });
         self.components.clusters = clusters;
         let choice = choose(
             &self.components.clusters,
@@ -470,16 +466,14 @@ impl Preprocessor {
         let axes = Axes::from_up(floor.map_or(Vec3::from_array(cfg.floor.up_hint), |p| p.normal));
         self.cells.label(&self.cloud_points, &cfg.cluster, &axes);
         let mut clusters = std::mem::take(&mut self.cells.clusters);
-        let (cells, points) = (&self.cells, &self.cloud_points);
-        stats.split_clusters = self
-            .splitter
-            .split(&mut clusters, &cfg.cluster, &axes, |f| {
-                for (i, &p) in points.iter().enumerate() {
-                    if let Some(c) = cells.cluster_of(i) {
-                        f(c, p);
-                    }
-                }
-            });
+        let cells = &self.cells;
+        stats.split_clusters = self.splitter.split(
+            &mut clusters,
+            &cfg.cluster,
+            &axes,
+            &self.cloud_points,
+            |i| cells.cluster_of(i),
+        );
         self.cells.clusters = clusters;
         let choice = choose(&self.cells.clusters, &cfg.cluster, self.previous_person);
         stats.clusters = choice.candidates;

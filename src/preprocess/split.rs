@@ -46,16 +46,16 @@ pub struct PeopleSplitter {
 }
 
 impl PeopleSplitter {
-    /// Splits the wide clusters of `clusters` (extended in place with the new parts).
-    /// `for_each` must call its argument with (cluster, point) for every clustered point;
-    /// it is called once, and only when some cluster is wide enough to examine. Returns the
-    /// number of clusters that were split.
+    /// Splits the wide clusters of `clusters` (extended in place with the new parts);
+    /// `cluster_of(i)` is the cluster of `points[i]` (`None` for unclustered points).
+    /// Returns the number of clusters that were split.
     pub fn split(
         &mut self,
         clusters: &mut Vec<ClusterStats>,
         cfg: &ClusterConfig,
         axes: &Axes,
-        for_each: impl FnOnce(&mut dyn FnMut(usize, Vec3)),
+        points: &[Vec3],
+        cluster_of: impl Fn(usize) -> Option<usize>,
     ) -> usize {
         self.splits.clear();
         self.cuts.clear();
@@ -69,9 +69,12 @@ impl PeopleSplitter {
         let n = clusters.len();
         for c in clusters.iter() {
             let e = c.extent();
+            // Only clusters that could be people: a wide desk is not examined.
             let examine = c.count >= cfg.min_points.max(1)
                 && e.x >= cfg.split_min_width_m
-                && e.x <= cfg.max_width_m;
+                && e.x <= cfg.max_width_m
+                && e.y >= cfg.min_height_m
+                && e.y <= cfg.max_height_m;
             let cols = if examine {
                 (e.x / COLUMN_M) as usize + 1
             } else {
@@ -84,19 +87,17 @@ impl PeopleSplitter {
         if self.columns.is_empty() {
             return 0;
         }
-        {
-            let (ranges, columns, stats) = (&self.column_range, &mut self.columns, &*clusters);
-            for_each(&mut |c, p| {
-                let Some(&(start, cols)) = ranges.get(c) else {
-                    return;
-                };
-                if cols == 0 {
-                    return;
-                }
-                let q = axes.coords(p);
-                let k = ((q.x - stats[c].lo.x) / COLUMN_M).max(0.0) as usize;
-                columns[start + k.min(cols - 1)].add(p, q);
-            });
+        for (i, &p) in points.iter().enumerate() {
+            let Some(c) = cluster_of(i) else { continue };
+            let Some(&(start, cols)) = self.column_range.get(c) else {
+                continue;
+            };
+            if cols == 0 {
+                continue;
+            }
+            let q = axes.coords(p);
+            let k = ((q.x - clusters[c].lo.x) / COLUMN_M).max(0.0) as usize;
+            self.columns[start + k.min(cols - 1)].add(p, q);
         }
         self.split_of.resize(n, usize::MAX);
         for c in 0..n {
@@ -232,11 +233,13 @@ mod tests {
         }
         let mut clusters = vec![whole];
         let mut splitter = PeopleSplitter::default();
-        splitter.split(&mut clusters, &ClusterConfig::default(), &axes, |f| {
-            for &p in points {
-                f(0, p);
-            }
-        });
+        splitter.split(
+            &mut clusters,
+            &ClusterConfig::default(),
+            &axes,
+            points,
+            |_| Some(0),
+        );
         (splitter, clusters, axes)
     }
 

@@ -10,73 +10,10 @@ use deformstream::TriMesh;
 use glam::Vec3;
 use std::hint::black_box;
 
-/// The benchmark template: a closed bent tube of 100 × 60 = 6,000 vertices (+2 caps), 1.7 m
-/// long and 15 cm in radius, so a 0.2 m support holds about as many nodes as on a body.
-fn template() -> TriMesh {
-    let (rings, segs, rho) = (100usize, 60usize, 0.15f32);
-    let centre = |t: f32| Vec3::new(0.3 * (t * 3.0).sin(), 1.7 * t, 0.1 * (t * 2.0).cos());
-    let mut vertices = Vec::new();
-    for k in 0..rings {
-        let t = k as f32 / (rings - 1) as f32;
-        let tan = (centre((t + 1e-3).min(1.0)) - centre((t - 1e-3).max(0.0))).normalize();
-        let n = tan.cross(Vec3::Z).normalize();
-        let b = tan.cross(n);
-        for j in 0..segs {
-            let th = j as f32 / segs as f32 * std::f32::consts::TAU;
-            vertices.push(centre(t) + (n * th.cos() + b * th.sin()) * rho);
-        }
-    }
-    let mut triangles = Vec::new();
-    for k in 0..rings as u32 - 1 {
-        for j in 0..segs as u32 {
-            let a = k * segs as u32 + j;
-            let b = k * segs as u32 + (j + 1) % segs as u32;
-            triangles.push([a, b, b + segs as u32]);
-            triangles.push([a, b + segs as u32, a + segs as u32]);
-        }
-    }
-    let (s, e) = (vertices.len() as u32, vertices.len() as u32 + 1);
-    vertices.push(centre(0.0));
-    vertices.push(centre(1.0));
-    let last = (rings as u32 - 1) * segs as u32;
-    for j in 0..segs as u32 {
-        let jn = (j + 1) % segs as u32;
-        triangles.push([s, jn, j]);
-        triangles.push([e, last + j, last + jn]);
-    }
-    let mut mesh = TriMesh {
-        vertices,
-        triangles,
-    };
-    let n = mesh.vertex_normals();
-    if n[0].dot(mesh.vertices[0] - centre(0.0)) < 0.0 {
-        for t in &mut mesh.triangles {
-            t.swap(1, 2);
-        }
-    }
-    mesh
-}
-
-fn setup() -> (TriMesh, Basis) {
-    let mesh = template();
-    let t = SamplingTemplate {
-        mesh: &mesh,
-        part_labels: None,
-        part_names: None,
-    };
-    let cfg = NodeSamplingConfig {
-        rule: deformstream::deform::RejectionRule::None,
-        ..NodeSamplingConfig::default()
-    };
-    let nodes = sample_nodes(&t, &cfg).expect("benchmark template must be coverable");
-    let basis = Basis::build(
-        &mesh.vertices,
-        &nodes.nodes,
-        nodes.radius,
-        DEFAULT_MAX_CONDITION,
-    )
-    .expect("basis");
-    let s = basis.stats();
+/// The shipped body template (6,000 vertices) with its committed K = 300 nodes.
+fn setup() -> (deformstream::deform::ShippedBasis, TriMesh) {
+    let shipped = deformstream::deform::default_basis(None).expect("shipped basis");
+    let s = shipped.basis.stats();
     eprintln!(
         "bench template: N = {}, K = {}, r = {} m, supports/vertex min {} median {} max {} (mean {:.1}), nnz {}",
         s.vertices,
@@ -86,9 +23,10 @@ fn setup() -> (TriMesh, Basis) {
         s.support_median,
         s.support_max,
         s.support_mean,
-        basis.phi.nnz()
+        shipped.basis.phi.nnz()
     );
-    (mesh, basis)
+    let mesh = shipped.template.mesh.clone();
+    (shipped, mesh)
 }
 
 fn smooth_u(basis: &Basis) -> Vec<Vec3> {
@@ -100,8 +38,9 @@ fn smooth_u(basis: &Basis) -> Vec<Vec3> {
 }
 
 fn benches(c: &mut Criterion) {
-    let (mesh, basis) = setup();
-    let u = smooth_u(&basis);
+    let (shipped, mesh) = setup();
+    let basis = &shipped.basis;
+    let u = smooth_u(basis);
     let n = basis.n_vertices();
     let k = basis.n_nodes();
 
@@ -148,6 +87,15 @@ fn benches(c: &mut Criterion) {
 
     let mut g = c.benchmark_group("precompute");
     g.sample_size(10);
+    let t = &shipped.template;
+    let st = SamplingTemplate {
+        mesh: &t.mesh,
+        part_labels: Some(&t.part_labels),
+        part_names: Some(&t.part_names),
+    };
+    g.bench_function(BenchmarkId::new("sample_nodes", n), |b| {
+        b.iter(|| sample_nodes(&st, &NodeSamplingConfig::default()).unwrap())
+    });
     g.throughput(Throughput::Elements(n as u64));
     g.bench_function(BenchmarkId::new("basis_build", n), |b| {
         b.iter(|| {
@@ -162,7 +110,7 @@ fn benches(c: &mut Criterion) {
     });
     let dir = std::env::temp_dir().join(format!("deformstream-bench-cache-{}", std::process::id()));
     let cache = BasisCache::new(&dir);
-    cache.store(&basis, DEFAULT_MAX_CONDITION).unwrap();
+    cache.store(basis, DEFAULT_MAX_CONDITION).unwrap();
     g.bench_function(BenchmarkId::new("cache_load", n), |b| {
         b.iter(|| {
             cache

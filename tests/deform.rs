@@ -662,3 +662,258 @@ fn cache_round_trips_and_survives_corruption() {
         .unwrap()
         .is_none());
 }
+
+// ---- The shipped basis on the body template ----
+
+fn shipped() -> deform::ShippedBasis {
+    deform::default_basis(None).expect("the committed nodes must match the shipped body template")
+}
+
+#[test]
+fn shipped_basis_covers_the_body_template() {
+    let s = shipped();
+    let st = s.basis.stats();
+    println!("{st:?}");
+    assert_eq!(s.basis.n_vertices(), s.template.mesh.vertices.len());
+    assert!(st.vertices >= 5000 && st.vertices <= 7000);
+    assert!((280..=400).contains(&st.nodes), "K = {}", st.nodes);
+    assert!(st.support_min >= 4 && st.node_support_min >= 4);
+    assert!(st.worst_vertex_condition.0 as f64 <= s.nodes.config.max_condition);
+    assert!(st.worst_node_condition.0 as f64 <= s.nodes.config.max_condition);
+    // Linear reproduction on the real template, with the stored f32 Φ.
+    for i in (0..st.vertices).step_by(7) {
+        let (cols, phi) = s.basis.phi.row(i);
+        let lin: Vec3 = cols
+            .iter()
+            .zip(phi)
+            .map(|(&j, &p)| s.basis.nodes[j as usize] * p)
+            .sum();
+        assert!((lin - s.template.mesh.vertices[i]).length() < 1e-5);
+    }
+    // Part rule (2 hops on the body's part graph): no node reaches parts three or more hops
+    // apart, such as a hand and the chest or a thigh, the head and the abdomen, a foot and
+    // the pelvis, or the two shins.
+    let names = &s.template.part_names;
+    let r = s.nodes.radius;
+    for q in &s.basis.nodes {
+        let parts: std::collections::BTreeSet<&str> = s
+            .template
+            .mesh
+            .vertices
+            .iter()
+            .zip(&s.template.part_labels)
+            .filter(|(v, _)| (**v - *q).length() < r)
+            .map(|(_, &l)| names[l as usize].as_str())
+            .collect();
+        for (a, b) in [
+            ("left_hand", "chest"),
+            ("right_hand", "chest"),
+            ("left_hand", "left_thigh"),
+            ("right_hand", "right_thigh"),
+            ("head", "abdomen"),
+            ("left_foot", "pelvis"),
+            ("right_foot", "pelvis"),
+            ("left_shin", "right_shin"),
+        ] {
+            assert!(
+                !(parts.contains(a) && parts.contains(b)),
+                "node {q} reaches {a} and {b}"
+            );
+        }
+    }
+}
+
+#[test]
+fn shipped_nodes_are_reproducible_from_the_template() {
+    // `deformstream basis build` with the defaults must give exactly the committed file.
+    let s = shipped();
+    let st = SamplingTemplate {
+        mesh: &s.template.mesh,
+        part_labels: Some(&s.template.part_labels),
+        part_names: Some(&s.template.part_names),
+    };
+    let again = sample_nodes(&st, &NodeSamplingConfig::default()).unwrap();
+    assert_eq!(again.nodes, s.nodes.nodes);
+    assert_eq!(again.template_hash, s.nodes.template_hash);
+}
+
+#[test]
+fn densify_recovers_a_smooth_deformation_of_the_body() {
+    let s = shipped();
+    let mean = check_densify(&s.template.mesh, &s.basis, 30);
+    assert!(mean < 0.01, "mean dense error {mean} m");
+}
+
+fn bin() -> std::process::Command {
+    std::process::Command::new(env!("CARGO_BIN_EXE_deformstream"))
+}
+
+#[test]
+fn cli_densify_deforms_the_body_onto_a_target_cloud() {
+    let s = shipped();
+    let dir = tempfile::tempdir().unwrap();
+    let target: Vec<Vec3> = s
+        .template
+        .mesh
+        .vertices
+        .iter()
+        .map(|v| smooth_map(*v))
+        .collect();
+    let cloud = deformstream::PointCloud {
+        points: target.clone(),
+        colors: None,
+        organised: None,
+    };
+    let cloud_path = dir.path().join("target.ply");
+    deformstream::io::ply::write_cloud(&cloud_path, &cloud).unwrap();
+    // 30 keypoints spread over the body; half by index, half by explicit position.
+    let n = target.len();
+    let mut pairs = String::from("# template_vertex target\n");
+    for k in 0..30 {
+        let v = (k * 7919) % n;
+        if k % 2 == 0 {
+            pairs.push_str(&format!("{v} {v}\n"));
+        } else {
+            let p = target[v];
+            pairs.push_str(&format!("{v}, {}, {}, {}\n", p.x, p.y, p.z));
+        }
+    }
+    let pairs_path = dir.path().join("pairs.txt");
+    std::fs::write(&pairs_path, pairs).unwrap();
+    let out = dir.path().join("deformed.ply");
+    let corr = dir.path().join("corr.txt");
+    let o = bin()
+        .args(["densify", "--target"])
+        .arg(&cloud_path)
+        .arg("--pairs")
+        .arg(&pairs_path)
+        .arg("--out")
+        .arg(&out)
+        .arg("--correspondence")
+        .arg(&corr)
+        .env("DEFORMSTREAM_CACHE_DIR", dir.path().join("cache"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    println!("{stdout}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success());
+    let mesh = deformstream::io::ply::read_mesh(&out).unwrap();
+    assert_eq!(mesh.triangles, s.template.mesh.triangles);
+    let mean = mesh
+        .vertices
+        .iter()
+        .zip(&target)
+        .map(|(a, b)| (*a - *b).length())
+        .sum::<f32>()
+        / n as f32;
+    assert!(mean < 0.01, "mean error {mean} m");
+    let lines = std::fs::read_to_string(&corr)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .count();
+    assert_eq!(lines, n);
+}
+
+#[test]
+fn cli_densify_names_a_bad_pairs_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let cloud_path = dir.path().join("target.ply");
+    let cloud = deformstream::PointCloud {
+        points: vec![Vec3::ZERO; 3],
+        colors: None,
+        organised: None,
+    };
+    deformstream::io::ply::write_cloud(&cloud_path, &cloud).unwrap();
+    let pairs_path = dir.path().join("pairs.txt");
+    std::fs::write(&pairs_path, "0 1\n5 nonsense\n").unwrap();
+    let o = bin()
+        .args(["densify", "--target"])
+        .arg(&cloud_path)
+        .arg("--pairs")
+        .arg(&pairs_path)
+        .arg("--out")
+        .arg(dir.path().join("x.ply"))
+        .env("DEFORMSTREAM_CACHE_DIR", dir.path().join("cache"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("pairs.txt:2"), "{err}");
+    std::fs::write(&pairs_path, "0 7\n").unwrap();
+    let o = bin()
+        .args(["densify", "--target"])
+        .arg(&cloud_path)
+        .arg("--pairs")
+        .arg(&pairs_path)
+        .arg("--out")
+        .arg(dir.path().join("x.ply"))
+        .env("DEFORMSTREAM_CACHE_DIR", dir.path().join("cache"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("target point 7 does not exist"), "{err}");
+}
+
+#[test]
+fn cli_basis_inspect_reports_the_shipped_basis() {
+    let dir = tempfile::tempdir().unwrap();
+    let rrd = dir.path().join("basis.rrd");
+    let o = bin()
+        .args(["basis", "inspect", "--rrd"])
+        .arg(&rrd)
+        .env("DEFORMSTREAM_CACHE_DIR", dir.path().join("cache"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    println!("{stdout}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success());
+    let s = shipped();
+    assert!(
+        stdout.contains(&format!("K = {}", s.basis.n_nodes())),
+        "{stdout}"
+    );
+    assert!(stdout.contains("r = 0.2 m"));
+    let st = s.basis.stats();
+    assert!(stdout.contains(&format!(
+        "per vertex min {} / median {} / max {}",
+        st.support_min, st.support_median, st.support_max
+    )));
+    assert!(std::fs::metadata(&rrd).unwrap().len() > 10_000);
+    // A second run hits the cache the first one wrote.
+    assert!(std::fs::read_dir(dir.path().join("cache")).unwrap().count() == 1);
+}
+
+#[test]
+fn cli_basis_build_and_inspect_a_ply_template() {
+    let (mesh, _) = limb();
+    let dir = tempfile::tempdir().unwrap();
+    let ply = dir.path().join("limb.ply");
+    deformstream::io::ply::write_mesh(&ply, &mesh, None).unwrap();
+    let o = bin()
+        .args(["basis", "build", "--rule", "none", "-k", "100"])
+        .arg(&ply)
+        .output()
+        .unwrap();
+    println!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success());
+    let side = dir.path().join("limb.ply.nodes.json");
+    let nodes = NodeSet::load(&side).unwrap();
+    assert!(nodes.nodes.len() >= 100);
+    let o = bin()
+        .args(["basis", "inspect", "--no-cache"])
+        .arg(&ply)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        stdout.contains(&format!("K = {}", nodes.nodes.len())),
+        "{stdout}"
+    );
+    assert!(stdout.contains("limb.ply.nodes.json"));
+}

@@ -13,7 +13,8 @@
 //! - [`field`]: applying U — deformed vertices, Jacobians, Φᵀ·g;
 //! - [`regularisers`]: ARAP and volume energies with analytic gradients;
 //! - [`densify`]: sparse-to-dense from keypoints (paper eq. 12);
-//! - [`cache`]: the on-disk cache of precomputed bases.
+//! - [`cache`]: the on-disk cache of precomputed bases;
+//! - [`shipped`]: the body template with its committed nodes (`default_basis`).
 //!
 //! Frame: the template frame (metres, Y up, feet on y = 0).
 
@@ -31,6 +32,7 @@ pub mod nodes;
 pub mod regularisers;
 mod scratch;
 pub mod shape_functions;
+pub mod shipped;
 
 pub use basis::{Basis, BasisStats, DEFAULT_MAX_CONDITION};
 pub use cache::{load_or_build, template_hash, BasisCache};
@@ -39,3 +41,4 @@ pub use densify::{densify, DensifyConfig, DensifyResult, Keypoint};
 pub use error::DeformError;
 pub use nodes::{sample_nodes, NodeSamplingConfig, NodeSet, RejectionRule, SamplingTemplate};
 pub use regularisers::RegulariserEnergy;
+pub use shipped::{default_basis, ShippedBasis};

@@ -12,7 +12,7 @@
 
 use super::basis::Basis;
 use super::error::DeformError;
-use super::field::jacobian_of_row;
+use super::kernels::node_pass;
 use super::scratch::with_widened;
 use glam::{Mat3, Mat3A, Vec3};
 
@@ -81,16 +81,7 @@ impl Basis {
         mut term: impl FnMut(Mat3A) -> (f32, Mat3A),
     ) -> f32 {
         with_widened(u, u.len(), |u4, g4| {
-            let mut energy = 0.0f64;
-            for i in 0..self.n_nodes() {
-                let (cols, grads) = self.grad_phi_nodes.row(i);
-                let j = jacobian_of_row(cols, grads, u4);
-                let (e, gm) = term(j);
-                energy += e as f64;
-                for (&j, g) in cols.iter().zip(grads) {
-                    g4[j as usize] += gm.x_axis * g.x + gm.y_axis * g.y + gm.z_axis * g.z;
-                }
-            }
+            let energy = node_pass(&self.grad_phi_nodes, u4, g4, &mut term);
             for (o, g) in grad.iter_mut().zip(g4.iter()) {
                 *o += Vec3::from(*g);
             }

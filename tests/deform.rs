@@ -917,3 +917,62 @@ fn cli_basis_build_and_inspect_a_ply_template() {
     );
     assert!(stdout.contains("limb.ply.nodes.json"));
 }
+
+#[test]
+fn bad_templates_and_configs_are_errors() {
+    let cfg = NodeSamplingConfig::default();
+    let empty = TriMesh::default();
+    let t = SamplingTemplate {
+        mesh: &empty,
+        part_labels: None,
+        part_names: None,
+    };
+    assert!(matches!(
+        sample_nodes(&t, &cfg),
+        Err(DeformError::BadTemplate(_))
+    ));
+    let (mesh, labels) = limb();
+    let t = SamplingTemplate {
+        mesh: &mesh,
+        part_labels: Some(&labels[1..]),
+        part_names: None,
+    };
+    assert!(sample_nodes(&t, &cfg)
+        .unwrap_err()
+        .to_string()
+        .contains("part labels for"));
+    let mut broken = mesh.clone();
+    broken.triangles.push([0, 1, 1_000_000]);
+    let t = SamplingTemplate {
+        mesh: &broken,
+        part_labels: None,
+        part_names: None,
+    };
+    assert!(sample_nodes(&t, &cfg)
+        .unwrap_err()
+        .to_string()
+        .contains("names a vertex"));
+    let t = SamplingTemplate {
+        mesh: &mesh,
+        part_labels: None,
+        part_names: None,
+    };
+    let bad = NodeSamplingConfig {
+        radius: -1.0,
+        ..cfg.clone()
+    };
+    assert!(matches!(
+        sample_nodes(&t, &bad),
+        Err(DeformError::Config(_))
+    ));
+    let bad = NodeSamplingConfig {
+        rule: RejectionRule::PartLabels,
+        ..cfg
+    };
+    assert!(matches!(
+        sample_nodes(&t, &bad),
+        Err(DeformError::Config(_))
+    ));
+    assert!(Basis::build(&mesh.vertices, &[], 0.2, DEFAULT_MAX_CONDITION).is_err());
+    assert!(densify(&limb_basis().3, &[], &DensifyConfig::default()).is_err());
+}

@@ -14,6 +14,9 @@ use super::linalg::{cholesky_in_place, cholesky_solve};
 use glam::{DMat3, DVec3, Vec3};
 use rayon::prelude::*;
 
+/// Most nodes the dense solve accepts (its 3K×3K system then takes 2 × 290 MB).
+const MAX_NODES: usize = 2000;
+
 /// One correspondence: a point on the rest template and where it must go.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Keypoint {
@@ -279,6 +282,12 @@ pub fn densify(
         return Err(DeformError::Config(format!(
             "densify weights must be finite and non-negative (data > 0), got {} {} {}",
             cfg.w_data, cfg.w_arap, cfg.w_volume
+        )));
+    }
+    if basis.n_nodes() > MAX_NODES {
+        return Err(DeformError::Densify(format!(
+            "the dense Gauss-Newton solve supports up to {MAX_NODES} nodes, the basis has {}",
+            basis.n_nodes()
         )));
     }
     let mut keys = Vec::with_capacity(keypoints.len());

@@ -146,6 +146,9 @@ struct NodeFile {
     nodes: Vec<[f32; 3]>,
 }
 
+/// Largest number of distinct part labels the part rule accepts.
+const MAX_PARTS: usize = 1024;
+
 /// Rejection levels of a candidate.
 const LEVEL_STRICT: u8 = 0;
 const LEVEL_RELAXED: u8 = 1;
@@ -274,6 +277,12 @@ fn check_template(t: &SamplingTemplate<'_>) -> Result<(), DeformError> {
             return Err(DeformError::BadTemplate(format!(
                 "{} part labels for {n} vertices",
                 l.len()
+            )));
+        }
+        // The part rule keeps a parts × parts hop table.
+        if let Some(&big) = l.iter().find(|&&p| p as usize >= MAX_PARTS) {
+            return Err(DeformError::BadTemplate(format!(
+                "part label {big}: at most {MAX_PARTS} parts are supported"
             )));
         }
     }

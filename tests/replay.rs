@@ -220,3 +220,31 @@ fn frames_and_loop_limit_the_replay() {
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(s["frames_processed"], total as u64);
 }
+
+/// The README's main command on a fresh clone: no argument replays the shipped recording.
+/// Needs nothing from ../shared.
+#[test]
+fn the_default_run_replays_the_shipped_recording_and_finds_the_person() {
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("s.json");
+    let out = bin()
+        .current_dir(tmp.path())
+        .args(["run", "--viewer", "none", "--frames", "30", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    eprintln!("{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success());
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(s["frames_processed"], 30);
+    assert_eq!(s["frames_skipped"], 0);
+    assert_eq!(s["empty_scans"], 0, "the body is in every frame");
+    for rec in ["recordings/arms", "recordings/step-turn"] {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(rec);
+        let out = run(&["info", path.to_str().unwrap()]);
+        assert!(out.status.success(), "{rec}");
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("TUM") && text.contains("640×480"), "{text}");
+    }
+}

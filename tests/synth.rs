@@ -269,6 +269,7 @@ fn sphere_spec(seed: u64) -> RecordingSpec {
         motion: "bobbing-sphere".into(),
         shape: "r=0.3".into(),
         generator: "tests/synth.rs".into(),
+        rgb_format: deformstream::synth::tum::RgbFormat::Png,
     }
 }
 
@@ -524,7 +525,7 @@ fn body_recordings_are_reproducible_and_their_pixels_match_the_ground_truth() {
     );
     render_body(a.path(), "5", &[]);
     render_body(b.path(), "5", &[]);
-    render_body(c.path(), "6", &[]);
+    render_body(c.path(), "6", &["--rgb-format", "jpg"]);
     let (fa, fb, fc) = (
         all_files(a.path()),
         all_files(b.path()),
@@ -532,6 +533,18 @@ fn body_recordings_are_reproducible_and_their_pixels_match_the_ground_truth() {
     );
     assert_eq!(fa, fb, "same seed, different bytes");
     assert_ne!(fa, fc);
+    // JPEG colour images are listed in rgb.txt and decode at the depth's size.
+    let rgb_txt = std::fs::read_to_string(c.path().join("rgb.txt")).unwrap();
+    let first_jpg = rgb_txt
+        .lines()
+        .find(|l| !l.starts_with('#'))
+        .unwrap()
+        .split_whitespace()
+        .nth(1)
+        .unwrap();
+    assert!(first_jpg.ends_with(".jpg"), "{first_jpg}");
+    let img = image::open(c.path().join(first_jpg)).unwrap();
+    assert_eq!((img.width(), img.height()), (320, 240));
     // Refuses to overwrite without --force, replaces with it.
     let e = stderr_of(&[
         "synth",

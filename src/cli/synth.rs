@@ -7,6 +7,7 @@ use deformstream::body::{bvh, BodyModel, Motion, ShapeParams};
 use deformstream::synth::human::{triangle_colours, MotionSource};
 use deformstream::synth::recording::{write_recording, RecordingSpec, SceneDescription};
 use deformstream::synth::shapes::{write_training_set, PoseSource, TrainingSpec};
+use deformstream::synth::tum::RgbFormat;
 use deformstream::synth::{Albedo, FrameSource, Room, SensorPreset, SENSOR_PRESET_NAMES};
 use glam::Vec3;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -96,12 +97,27 @@ struct RecordingArgs {
     /// are stored on every frame); larger N keeps shipped recordings small.
     #[arg(long, default_value_t = 1)]
     dense_every: u32,
+    /// Colour image format: png (lossless, as TUM) or jpg (a third of the size).
+    #[arg(long, value_enum, default_value_t = RgbFileFormat::Png)]
+    rgb_format: RgbFileFormat,
+    /// JPEG quality for --rgb-format jpg, 1–100.
+    #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
+    jpeg_quality: u8,
     /// Replace an existing recording in --out.
     #[arg(long)]
     force: bool,
     /// Output folder.
     #[arg(long, required = true)]
     out: Option<PathBuf>,
+}
+
+/// Colour image file format.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum RgbFileFormat {
+    /// Lossless PNG.
+    Png,
+    /// JPEG.
+    Jpg,
 }
 
 /// Arguments of `deformstream synth shapes`.
@@ -271,6 +287,12 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
         motion: a.motion.clone(),
         shape: a.shape.clone(),
         generator: generator(),
+        rgb_format: match a.rgb_format {
+            RgbFileFormat::Png => RgbFormat::Png,
+            RgbFileFormat::Jpg => RgbFormat::Jpeg {
+                quality: a.jpeg_quality,
+            },
+        },
     };
     let bar = progress_bar(frames, "frames");
     let summary = write_recording(&out, &spec, &scene, &source, &|| bar.inc(1))

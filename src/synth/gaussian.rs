@@ -117,6 +117,87 @@ impl QuantileNormal {
     }
 }
 
+/// Spatially correlated N(0, 1) noise over a `width × height` image: independent samples on
+/// a grid with `spacing` pixels between nodes, interpolated bilinearly and rescaled so every
+/// pixel's marginal variance is exactly 1 (bilinear weights `w` shrink it by `Σw²`).
+///
+/// The field is kept interpolated along x only (one row per grid row); [`Self::row`] gives
+/// the two rows and weights that make an image row, so a caller streams through the image
+/// without materialising it.
+#[derive(Debug, Default)]
+pub struct CorrelatedField {
+    width: usize,
+    /// Grid rows interpolated along x: `grid_rows × width`.
+    x_rows: Vec<f32>,
+    /// Per image row: first grid row and the two normalised weights.
+    y_weights: Vec<(usize, f32, f32)>,
+    grid: Vec<f32>,
+}
+
+impl CorrelatedField {
+    /// An empty field (call [`Self::generate`]).
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Draws a new field from `rng` (grid nodes in raster order).
+    pub fn generate<R: RngCore>(
+        &mut self,
+        width: usize,
+        height: usize,
+        spacing: usize,
+        rng: &mut R,
+        sampler: &mut QuantileNormal,
+    ) {
+        let s = spacing.max(1);
+        let gw = width / s + 2;
+        let gh = height / s + 2;
+        // Grid index and the two weights along one axis, normalised to unit sum of squares.
+        let axis = |n: usize| -> Vec<(usize, f32, f32)> {
+            (0..n)
+                .map(|x| {
+                    let f = (x % s) as f32 / s as f32;
+                    let (w0, w1) = (1.0 - f, f);
+                    let norm = 1.0 / (w0 * w0 + w1 * w1).sqrt();
+                    (x / s, w0 * norm, w1 * norm)
+                })
+                .collect()
+        };
+        let cols = axis(width);
+        self.y_weights = axis(height);
+        self.width = width;
+        self.grid.clear();
+        self.grid.extend((0..gw * gh).map(|_| sampler.sample(rng)));
+        self.x_rows.clear();
+        for j in 0..gh {
+            let g = &self.grid[j * gw..(j + 1) * gw];
+            self.x_rows
+                .extend(cols.iter().map(|&(i0, w0, w1)| w0 * g[i0] + w1 * g[i0 + 1]));
+        }
+    }
+
+    /// Image row `y` as `w0·a[x] + w1·b[x]`.
+    #[inline]
+    pub fn row(&self, y: usize) -> (f32, &[f32], f32, &[f32]) {
+        let (j0, w0, w1) = self.y_weights[y];
+        let w = self.width;
+        (
+            w0,
+            &self.x_rows[j0 * w..(j0 + 1) * w],
+            w1,
+            &self.x_rows[(j0 + 1) * w..(j0 + 2) * w],
+        )
+    }
+
+    /// The value at pixel (x, y).
+    #[inline]
+    pub fn at(&self, x: usize, y: usize) -> f32 {
+        let (j0, w0, w1) = self.y_weights[y];
+        let w = self.width;
+        w0 * self.x_rows[j0 * w + x] + w1 * self.x_rows[(j0 + 1) * w + x]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -150,5 +231,31 @@ mod tests {
         // P(|x| > 2) = 4.55 %.
         let p = beyond2 as f64 / n as f64;
         assert!((p - 0.0455).abs() < 0.002, "{p}");
+    }
+    #[test]
+    fn the_correlated_field_has_unit_variance_and_smooth_neighbours() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+        let mut g = QuantileNormal::new();
+        let mut f = CorrelatedField::new();
+        let (mut sq, mut lag1, mut count) = (0.0f64, 0.0f64, 0usize);
+        for _ in 0..20 {
+            f.generate(160, 120, 4, &mut rng, &mut g);
+            for y in 0..120 {
+                let (w0, a, w1, b) = f.row(y);
+                for x in 0..159 {
+                    let p = (w0 * a[x] + w1 * b[x]) as f64;
+                    assert_eq!(p as f32, f.at(x, y));
+                    let q = f.at(x + 1, y) as f64;
+                    sq += p * p;
+                    lag1 += p * q;
+                    count += 1;
+                }
+            }
+        }
+        let var = sq / count as f64;
+        let corr = lag1 / sq;
+        assert!((var - 1.0).abs() < 0.03, "{var}");
+        // Neighbours one pixel apart on a 4-pixel grid are strongly correlated.
+        assert!(corr > 0.6 && corr < 0.95, "{corr}");
     }
 }

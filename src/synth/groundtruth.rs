@@ -25,15 +25,16 @@
 //!   | vertices | `V × [f32; 3]` | posed full-mesh vertices, world frame |
 //!   | width, height | `u32, u32` | image size (0, 0 when absent) |
 //!   | P | `u32` | number of listed pixels |
-//!   | pixel | `P × u32` | pixel index `v·width + u`, ascending |
+//!   | pixel | `P × u32` | pixel index `v·width + u`, delta-coded: the first value is the first index, each further value the step from the previous index (≥ 1) |
 //!   | triangle | `P × u32` | full-mesh triangle the pixel shows |
 //!   | b1 | `P × u16` | barycentric weight of the triangle's 2nd vertex, ×65535 |
 //!   | b2 | `P × u16` | weight of its 3rd vertex, ×65535 (`b0 = 1 − b1 − b2`) |
 //!
 //!   Listed pixels are exactly the valid depth pixels (non-zero) that show the body; every
 //!   other pixel is background, floor, wall or invalid (`u32::MAX` in
-//!   [`PixelCorrespondence::dense`]). The arrays are stored column by column because
-//!   that compresses about twice as well as interleaved records.
+//!   [`PixelCorrespondence::dense`]). The arrays are stored column by column, and the
+//!   pixel indices as steps (mostly 1), because that compresses several times better than
+//!   interleaved absolute records.
 
 use super::binio::{bary_from_u16, bary_to_u16, gunzip, gzip, Reader, Writer};
 use super::kinect::PixelCorrespondence;
@@ -244,7 +245,11 @@ pub fn encode_frame_gt(gt: &FrameGroundTruth) -> Vec<u8> {
             w.u32(c.width);
             w.u32(c.height);
             w.u32(c.pixels.len() as u32);
-            c.pixels.iter().for_each(|&p| w.u32(p));
+            let mut prev = 0;
+            for &p in &c.pixels {
+                w.u32(p.wrapping_sub(prev));
+                prev = p;
+            }
             c.triangles.iter().for_each(|&t| w.u32(t));
             c.bary.iter().for_each(|b| w.u16(bary_to_u16(b[0])));
             c.bary.iter().for_each(|b| w.u16(bary_to_u16(b[1])));
@@ -295,7 +300,20 @@ fn decode_frame(data: &[u8]) -> Result<FrameGroundTruth, String> {
         height,
         ..Default::default()
     };
-    c.pixels = (0..np).map(|_| r.u32("pixel")).collect::<Result<_, _>>()?;
+    let mut prev: Option<u32> = None;
+    c.pixels = Vec::with_capacity(np);
+    for _ in 0..np {
+        let step = r.u32("pixel")?;
+        let p = match prev {
+            None => step,
+            Some(q) if step >= 1 => q
+                .checked_add(step)
+                .ok_or_else(|| "pixel index overflows u32".to_string())?,
+            Some(_) => return Err("pixel indices are not strictly ascending".into()),
+        };
+        c.pixels.push(p);
+        prev = Some(p);
+    }
     c.triangles = (0..np)
         .map(|_| r.u32("triangle"))
         .collect::<Result<_, _>>()?;
@@ -475,7 +493,7 @@ space. `b\"DSGTMSH1\"`, V: u32, T: u32, V x [f32;3] vertices, T x [u32;3] triang
 | vertices | V x [f32;3] | posed full-mesh vertices, world frame |
 | width, height | u32, u32 | image size (0,0 if absent) |
 | P | u32 | listed pixels |
-| pixel | P x u32 | pixel index v*width+u, ascending |
+| pixel | P x u32 | pixel index v*width+u, delta-coded: first index, then steps (>= 1) |
 | triangle | P x u32 | full-mesh triangle shown |
 | b1 | P x u16 | barycentric weight of the triangle's 2nd vertex x 65535 |
 | b2 | P x u16 | weight of its 3rd vertex x 65535; b0 = 1 - b1 - b2 |
@@ -525,6 +543,19 @@ mod tests {
         }
     }
 
+    fn gt_with_pixels(pixels: Vec<u32>) -> FrameGroundTruth {
+        let n = pixels.len();
+        let mut gt = sample();
+        gt.correspondence = Some(PixelCorrespondence {
+            width: 4,
+            height: 3,
+            pixels,
+            triangles: vec![0; n],
+            bary: vec![[0.0; 2]; n],
+        });
+        gt
+    }
+
     #[test]
     fn frame_round_trips_and_truncation_is_reported() {
         let gt = sample();
@@ -549,6 +580,12 @@ mod tests {
         let mut bad = bytes.clone();
         bad[0] = b'X';
         assert!(decode_frame_gt(&bad, Path::new("f")).is_err());
+        // Pixel steps of 0 would list a pixel twice: rejected.
+        let mut twice = gt_with_pixels(vec![3, 3]);
+        let e = decode_frame_gt(&encode_frame_gt(&twice), Path::new("f")).unwrap_err();
+        assert!(e.to_string().contains("ascending"), "{e}");
+        twice.correspondence = None;
+        assert!(decode_frame_gt(&encode_frame_gt(&twice), Path::new("f")).is_ok());
     }
 
     #[test]

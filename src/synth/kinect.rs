@@ -1,22 +1,32 @@
 //! The virtual Kinect: renders a posed mesh (plus an optional floor and back wall) into a
 //! noisy 16-bit depth image, a shaded RGB image and per-pixel ground truth.
 //!
-//! Per frame: rasterise the clean scene ([`raster`](super::raster)), shade it, then apply
-//! the sensor model ([`SensorModel`]) in raster order with one seeded RNG stream:
+//! Per frame: rasterise the clean scene ([`raster`](super::raster)), shade it (flat Lambert
+//! shading per triangle under a light beside the camera; θ below is the angle between the
+//! face normal and the viewing ray), then apply the sensor model ([`SensorModel`]) with one
+//! seeded RNG stream:
 //! 1. lateral noise σL(θ) (DESIGN §2): pixels at a depth discontinuity take the sample of a
 //!    pixel displaced by N(0, σL²) — away from edges a sub-pixel shift changes nothing a
 //!    16-bit depth image can show;
 //! 2. dropouts: out of range, projector shadow (structured light), grazing angles (random
 //!    from `grazing_start_rad`, always past `grazing_max_rad`), depth edges
 //!    (probability `edge_dropout`), random hole blobs;
-//! 3. axial noise σz(z, θ) (DESIGN §2), then disparity steps (structured light), then
-//!    quantisation to [`DEPTH_SCALE_PER_METRE`](super::sensor::DEPTH_SCALE_PER_METRE) units.
+//! 3. axial noise σz(z, θ) (DESIGN §2) — spatially correlated over
+//!    `noise_correlation_px` for structured light, see [`SensorModel`] — then disparity
+//!    steps (structured light), then quantisation to
+//!    [`DEPTH_SCALE_PER_METRE`](super::sensor::DEPTH_SCALE_PER_METRE) units.
 //!
 //! The ground truth of a valid pixel is the mesh triangle and barycentric point of the sample
 //! it finally shows (after lateral noise), so back-projecting its depth lands within the axial
 //! noise of that surface point.
+//!
+//! Speed (one 640×480 frame with floor and wall ≤ 10 ms on one core, `benches/synth.rs`):
+//! the room seen by a static camera is cached with its noise terms (the "backdrop"), the
+//! per-frame passes only revisit the body's screen rectangle, the hot loops avoid `libm`
+//! calls (`acos`, `round`) through tables, and the noise uses 16-bit quantile samples
+//! ([`gaussian`](super::gaussian)).
 
-use super::gaussian::QuantileNormal;
+use super::gaussian::{CorrelatedField, QuantileNormal};
 use super::raster::{
     Culling, Rasteriser, ZBuffer, FIRST_RESERVED_SURFACE, FLOOR_SURFACE, NO_SURFACE, WALL_SURFACE,
 };
@@ -193,11 +203,18 @@ pub struct VirtualKinect {
     raster: Rasteriser,
     zbuf: ZBuffer,
     cam_vertices: Vec<Vec3>,
-    normals: Vec<Vec3>,
+    faces: Vec<FaceShade>,
+    stamp: u64,
     cos_theta: Vec<f32>,
     edge: Vec<u8>,
     shadow: Vec<u8>,
-    deferred: Vec<u32>,
+    /// Pixels for the full sensor model: index and, for correlated noise, its field value.
+    deferred: Vec<(u32, f32)>,
+    /// Body pixels `(x, y)` of the current frame (filled by `shade`).
+    mesh_pixels: Vec<(u32, u32)>,
+    row_values: Vec<f32>,
+    shadow_min: Vec<f32>,
+    noise: CorrelatedField,
     rays: RayTable,
     backdrop: Backdrop,
 }
@@ -222,16 +239,30 @@ struct Backdrop {
     rgb: Vec<u8>,
     edge: Vec<u8>,
     shadow: Vec<u8>,
-    /// The noisy sample is `noise_a + noise_b·g`, g ~ N(0, 1), in the quantiser's linear
-    /// domain ([`Quantiser::linearise`]).
+    /// Per pixel, the noisy room sample is `noise_a + noise_b·g`, g ~ N(0, 1), in the
+    /// quantiser's linear domain ([`Quantiser::linearise`]). Separate arrays (not records)
+    /// so the per-frame loop over them vectorises.
     noise_a: Vec<f32>,
     /// See `noise_a`.
     noise_b: Vec<f32>,
-    /// `f·b/z` of structured light (the pixel's disparity), for the shadow scan.
-    disparity: Vec<f32>,
     /// Probability the pixel drops out (grazing angle); 1 or more when it never is valid
     /// (nothing there, or out of range).
     drop: Vec<f32>,
+    /// `f·b/z` of structured light (the pixel's disparity), for the shadow scan.
+    disparity: Vec<f32>,
+    /// The shadow scan's running minimum projector column at each pixel.
+    shadow_min: Vec<f32>,
+}
+
+/// Flat shading of one triangle in the current frame, computed the first time a pixel shows
+/// it (`stamp` says in which frame).
+#[derive(Clone, Copy, Debug, Default)]
+struct FaceShade {
+    stamp: u64,
+    /// Unit face normal, camera frame.
+    normal: Vec3,
+    /// Lambert-shaded colour.
+    colour: [u8; 3],
 }
 
 /// An inclusive pixel rectangle `[x0, y0, x1, y1]`.
@@ -259,11 +290,16 @@ impl VirtualKinect {
             raster: Rasteriser::new(),
             zbuf: ZBuffer::default(),
             cam_vertices: Vec::new(),
-            normals: Vec::new(),
+            faces: Vec::new(),
+            stamp: 0,
             cos_theta: Vec::new(),
             edge: Vec::new(),
             shadow: Vec::new(),
             deferred: Vec::new(),
+            mesh_pixels: Vec::new(),
+            row_values: Vec::new(),
+            shadow_min: Vec::new(),
+            noise: CorrelatedField::new(),
             rays: RayTable::default(),
             backdrop: Backdrop::default(),
         }
@@ -336,10 +372,9 @@ impl VirtualKinect {
                 (y1 as usize + REGION_MARGIN_PX).min(h - 1),
             ]
         });
-        vertex_normals_into(&self.cam_vertices, mesh.triangles, &mut self.normals);
 
-        self.cos_theta.clear();
-        self.cos_theta.extend_from_slice(&self.backdrop.cos_theta);
+        // cos θ is only written for body pixels; room pixels read the backdrop's.
+        self.cos_theta.resize(n, 0.0);
         out.rgb.width = intr.width;
         out.rgb.height = intr.height;
         out.rgb.data.clear();
@@ -352,7 +387,7 @@ impl VirtualKinect {
             let planes = self.room_planes(world_to_camera);
             self.shade(mesh, world_to_camera, &planes, r, true, &mut out.rgb.data);
             self.find_edges(r, true);
-            self.find_projector_shadow(r[1], r[3]);
+            self.find_projector_shadow(r);
         }
         let mut rng = StdRng::seed_from_u64(seed);
         self.apply_sensor(&mut rng, out);
@@ -376,6 +411,7 @@ impl VirtualKinect {
         let (w, h) = (intr.width as usize, intr.height as usize);
         let n = w * h;
         self.backdrop.disparity.clear();
+        self.backdrop.shadow_min.clear();
         self.zbuf.reset(intr.width, intr.height);
         let planes = self.room_planes(world_to_camera);
         for &(normal, offset, id) in planes.iter().flatten() {
@@ -398,14 +434,12 @@ impl VirtualKinect {
             let all = [0, 0, w - 1, h - 1];
             self.shade(&no_mesh, world_to_camera, &planes, all, false, &mut rgb);
             self.find_edges(all, false);
-            self.find_projector_shadow(0, h - 1);
+            self.find_projector_shadow(all);
         }
         let angles = AngleTable::new(&self.preset.model);
         let depths = DepthTable::new(&self.preset.model);
         let quantiser = Quantiser::new(&self.preset.model, &self.preset.camera);
-        let mut noise_a = vec![0.0; n];
-        let mut noise_b = vec![0.0; n];
-        let mut drop = vec![2.0; n];
+        let (mut noise_a, mut noise_b, mut drop) = (vec![0.0; n], vec![0.0; n], vec![2.0; n]);
         for i in 0..n {
             let z = self.zbuf.depth[i];
             if let Some((base, per_angle)) = depths.at(z) {
@@ -428,8 +462,9 @@ impl VirtualKinect {
             shadow: self.shadow.clone(),
             noise_a,
             noise_b,
-            disparity,
             drop,
+            disparity,
+            shadow_min: std::mem::take(&mut self.shadow_min),
         };
     }
 
@@ -487,8 +522,16 @@ impl VirtualKinect {
             }
         }
         let tile_scale = 1.0 / FLOOR_TILE_M;
+        self.stamp += 1;
+        let stamp = self.stamp;
+        if self.faces.len() != mesh.triangles.len() {
+            self.faces.clear();
+            self.faces
+                .resize(mesh.triangles.len(), FaceShade::default());
+        }
         let rays = &self.rays;
         let [x0, y0, x1, y1] = region;
+        self.mesh_pixels.clear();
         for v in y0..=y1 {
             let ry = rays.ry[v];
             for u in x0..=x1 {
@@ -497,6 +540,9 @@ impl VirtualKinect {
                 if mesh_only && s >= FIRST_RESERVED_SURFACE {
                     // The room's shading and cos θ are already there (backdrop copy).
                     continue;
+                }
+                if s < FIRST_RESERVED_SURFACE {
+                    self.mesh_pixels.push((u as u32, v as u32));
                 }
                 let ray_z1 = Vec3::new(rays.rx[u], ry, 1.0);
                 let inv_len = rays.inv_len[i];
@@ -512,20 +558,22 @@ impl VirtualKinect {
                         floor.1[(tile & 1) as usize],
                     )
                 } else if s < FIRST_RESERVED_SURFACE {
-                    let t = mesh.triangles[s as usize];
-                    let [b1, b2] = self.zbuf.bary[i];
-                    let nn = (self.normals[t[0] as usize] * (1.0 - b1 - b2)
-                        + self.normals[t[1] as usize] * b1
-                        + self.normals[t[2] as usize] * b2)
-                        .normalize_or_zero();
-                    let albedo = match mesh.albedo {
-                        Albedo::Uniform(c) => c,
-                        Albedo::PerTriangle(c) => c[s as usize],
-                    };
-                    (
-                        nn.dot(ray_z1).abs() * inv_len,
-                        shaded(albedo, lambert(nn, ray_z1)),
-                    )
+                    let face = &mut self.faces[s as usize];
+                    if face.stamp != stamp {
+                        let t = mesh.triangles[s as usize];
+                        let [a, b, c] = t.map(|k| self.cam_vertices[k as usize]);
+                        let nn = (b - a).cross(c - a).normalize_or_zero();
+                        let albedo = match mesh.albedo {
+                            Albedo::Uniform(c) => c,
+                            Albedo::PerTriangle(c) => c[s as usize],
+                        };
+                        *face = FaceShade {
+                            stamp,
+                            normal: nn,
+                            colour: shaded(albedo, lambert(nn, a)),
+                        };
+                    }
+                    (face.normal.dot(ray_z1).abs() * inv_len, face.colour)
                 } else {
                     (0.0, BACKGROUND_RGB)
                 };
@@ -535,9 +583,10 @@ impl VirtualKinect {
         }
     }
 
-    /// Marks the pixels of `region` that sit next to a depth discontinuity (or next to an
-    /// empty pixel). With `mesh_only`, only pairs that involve a mesh pixel are re-evaluated:
-    /// every other pair is as in the backdrop, whose flags `edge` already holds.
+    /// Marks the pixels that sit next to a depth discontinuity (or next to an empty pixel):
+    /// every pixel of `region`, or with `mesh_only` just the pairs that involve a mesh pixel
+    /// (listed by the last [`Self::shade`]) — every other pair is as in the backdrop, whose
+    /// flags `edge` already holds — and flags the mesh pixels themselves with bit 1.
     fn find_edges(&mut self, region: Region, mesh_only: bool) {
         let (w, h) = (self.zbuf.width as usize, self.zbuf.height as usize);
         let rel = self.preset.model.edge_jump_rel;
@@ -546,33 +595,41 @@ impl VirtualKinect {
             let (fa, fb) = (a.is_finite(), b.is_finite());
             (fa != fb) | ((a - b).abs() > rel * a.min(b))
         };
-        let d = &self.zbuf.depth;
-        let surface = &self.zbuf.surface;
-        let [x0, y0, x1, y1] = region;
-        for y in y0..=y1 {
-            for x in x0..=x1 {
+        let d = &self.zbuf.depth[..w * h];
+        let edge = &mut self.edge[..w * h];
+        if mesh_only {
+            // A mesh pixel's own flag: its pairs (bit 0) and "body" (bit 1); a neighbour
+            // across a jump gains bit 0 and keeps its other pairs' flags.
+            for &(x, y) in &self.mesh_pixels {
+                let (x, y) = (x as usize, y as usize);
                 let i = y * w + x;
-                if mesh_only && surface[i] >= FIRST_RESERVED_SURFACE {
-                    continue;
-                }
                 let z = d[i];
-                let mut any = false;
-                let neighbours = [
-                    (x > 0).then(|| i - 1),
-                    (x + 1 < w).then_some(i + 1),
-                    (y > 0).then(|| i - w),
-                    (y + 1 < h).then_some(i + w),
-                ];
-                for j in neighbours.into_iter().flatten() {
-                    if jump(z, d[j]) {
-                        any = true;
-                        // The neighbour's other pairs keep their flags; this pair is new.
-                        if mesh_only {
-                            self.edge[j] = 1;
-                        }
+                let mut own = 2u8;
+                for (ok, j) in [
+                    (x > 0, i.wrapping_sub(1)),
+                    (x + 1 < w, i + 1),
+                    (y > 0, i.wrapping_sub(w)),
+                    (y + 1 < h, i + w),
+                ] {
+                    if ok && jump(z, d[j]) {
+                        own |= 1;
+                        edge[j] |= 1;
                     }
                 }
-                self.edge[i] = any as u8;
+                edge[i] = own;
+            }
+        } else {
+            let [x0, y0, x1, y1] = region;
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    let i = y * w + x;
+                    let z = d[i];
+                    let e = (x > 0 && jump(z, d[i - 1]))
+                        | (x + 1 < w && jump(z, d[i + 1]))
+                        | (y > 0 && jump(z, d[i - w]))
+                        | (y + 1 < h && jump(z, d[i + w]));
+                    edge[i] = e as u8;
+                }
             }
         }
     }
@@ -587,45 +644,66 @@ impl VirtualKinect {
         }
     }
 
-    /// Structured light: marks pixels of rows `y0..=y1` the projector (at +baseline along
-    /// x) cannot see. A point at column u and depth z hits projector column u − f·b/z;
-    /// scanning a row from right to left, a pixel whose projector column is not left of
-    /// every column seen so far lies behind a nearer surface from the projector's point of
-    /// view. Room pixels take their disparity from the backdrop (when it is built).
-    fn find_projector_shadow(&mut self, y0: usize, y1: usize) {
+    /// Structured light: marks the pixels the projector (at +baseline along x) cannot see,
+    /// in the rows of `region`. A point at column u and depth z hits projector column
+    /// u − f·b/z; scanning a row from right to left, a pixel whose projector column is not
+    /// left of every column seen so far lies behind a nearer surface from the projector's
+    /// point of view.
+    ///
+    /// With a backdrop built, the scan of a row starts at the region's right edge (from the
+    /// backdrop's running minimum there) and stops left of the region as soon as its running
+    /// minimum is the backdrop's again: from there on the row is the backdrop's.
+    fn find_projector_shadow(&mut self, region: Region) {
         let w = self.zbuf.width as usize;
         let fb = self.projector_fb();
         if fb <= 0.0 {
             return;
         }
         let cached = self.backdrop.disparity.len() == self.zbuf.depth.len();
+        let [x0, y0, x1, y1] = region;
+        let record = !cached;
+        if record {
+            self.shadow_min.clear();
+            self.shadow_min.resize(self.zbuf.depth.len(), f32::INFINITY);
+        }
         for y in y0..=y1 {
             let row = y * w..(y + 1) * w;
             let depth = &self.zbuf.depth[row.clone()];
             let surface = &self.zbuf.surface[row.clone()];
             let shadow = &mut self.shadow[row.clone()];
-            let disparity = if cached {
-                &self.backdrop.disparity[row]
+            let (disparity, bd_min) = if cached {
+                (
+                    &self.backdrop.disparity[row.clone()],
+                    &self.backdrop.shadow_min[row.clone()],
+                )
             } else {
-                &[][..]
+                (&[][..], &[][..])
             };
-            let mut min_col = f32::INFINITY;
-            for x in (0..w).rev() {
+            let mut min_col = if cached && x1 + 1 < w {
+                bd_min[x1 + 1]
+            } else {
+                f32::INFINITY
+            };
+            for x in (0..=x1).rev() {
                 let z = depth[x];
                 shadow[x] = 0;
-                if !z.is_finite() {
-                    continue;
+                if z.is_finite() {
+                    let d = if cached && surface[x] >= FIRST_RESERVED_SURFACE {
+                        disparity[x]
+                    } else {
+                        fb / z
+                    };
+                    let col = x as f32 - d;
+                    if col > min_col {
+                        shadow[x] = 1;
+                    } else {
+                        min_col = col;
+                    }
                 }
-                let d = if cached && surface[x] >= FIRST_RESERVED_SURFACE {
-                    disparity[x]
-                } else {
-                    fb / z
-                };
-                let col = x as f32 - d;
-                if col > min_col {
-                    shadow[x] = 1;
-                } else {
-                    min_col = col;
+                if record {
+                    self.shadow_min[y * w + x] = min_col;
+                } else if x < x0 && min_col == bd_min[x] {
+                    break;
                 }
             }
         }
@@ -644,6 +722,13 @@ impl VirtualKinect {
         let m = &self.preset.model;
         let quantiser = Quantiser::new(m, &self.preset.camera);
         let mut normal = QuantileNormal::new();
+        // Correlated sensors get one noise image per frame; otherwise samples are drawn per
+        // pixel as they are needed.
+        let correlated = m.noise_correlation_px > 1;
+        if correlated {
+            self.noise
+                .generate(w, h, m.noise_correlation_px as usize, rng, &mut normal);
+        }
         out.depth.width = intr.width;
         out.depth.height = intr.height;
         out.depth.data.clear();
@@ -651,42 +736,100 @@ impl VirtualKinect {
         self.deferred.clear();
 
         // Pass 1. Equal-length slices let the compiler drop the bounds checks.
-        let edge = &self.edge[..n];
-        let surface = &self.zbuf.surface[..n];
-        let shadow = &self.shadow[..n];
-        let drop = &self.backdrop.drop[..n];
-        let noise_a = &self.backdrop.noise_a[..n];
-        let noise_b = &self.backdrop.noise_b[..n];
-        let raw_out = &mut out.depth.data[..n];
-        for i in 0..n {
-            if edge[i] != 0 || surface[i] < FIRST_RESERVED_SURFACE {
-                self.deferred.push(i as u32);
-                continue;
+        // `edge` is non-zero on edge pixels (bit 0) and body pixels (bit 1).
+        let lin = quantiser.linear();
+        self.row_values.resize(w, 0.0);
+        for y in 0..h {
+            let row = y * w..(y + 1) * w;
+            // The noisy room samples of the row, in the quantiser's linear domain.
+            let values = &mut self.row_values[..w];
+            let (a, b) = (
+                &self.backdrop.noise_a[row.clone()],
+                &self.backdrop.noise_b[row.clone()],
+            );
+            if correlated {
+                let (w0, na, w1, nb) = self.noise.row(y);
+                for ((((v, &a), &b), &p), &q) in values.iter_mut().zip(a).zip(b).zip(na).zip(nb) {
+                    *v = a + b * (w0 * p + w1 * q);
+                }
+            } else {
+                for ((v, &a), &b) in values.iter_mut().zip(a).zip(b) {
+                    *v = a + b * normal.sample(rng);
+                }
             }
-            let p = drop[i];
-            if shadow[i] != 0 || (p > 0.0 && (p >= 1.0 || rng.random::<f32>() < p)) {
-                continue;
+            let rows = RoomRow {
+                edge: &self.edge[row.clone()],
+                shadow: &self.shadow[row.clone()],
+                drop: &self.backdrop.drop[row.clone()],
+                values,
+                field: correlated.then(|| self.noise.row(y)),
+                first: (y * w) as u32,
+            };
+            let out_row = &mut out.depth.data[row];
+            let deferred = &mut self.deferred;
+            match lin {
+                LinearQuantiser::Levels(table) => room_row(
+                    &rows,
+                    move |v| {
+                        let k = (v + 0.5) as i32;
+                        if k > 0 {
+                            table.get(k as usize).copied().unwrap_or(0)
+                        } else {
+                            0
+                        }
+                    },
+                    out_row,
+                    rng,
+                    deferred,
+                ),
+                LinearQuantiser::Raw { lo, hi } => room_row(
+                    &rows,
+                    move |v| {
+                        if v >= lo && v <= hi {
+                            (v + 0.5) as u16
+                        } else {
+                            0
+                        }
+                    },
+                    out_row,
+                    rng,
+                    deferred,
+                ),
             }
-            raw_out[i] = quantiser.raw_linear(noise_a[i] + noise_b[i] * normal.sample(rng));
         }
 
         // Pass 2: body and edge pixels.
         let depth = &self.zbuf.depth[..n];
+        let edge = &self.edge[..n];
+        let surface = &self.zbuf.surface[..n];
+        let shadow = &self.shadow[..n];
+        let raw_out = &mut out.depth.data[..n];
         let angles = AngleTable::new(m);
         let depths = DepthTable::new(m);
         let lateral = m.lateral_noise_scale > 0.0;
+        let (cos_body, cos_room) = (&self.cos_theta[..n], &self.backdrop.cos_theta[..n]);
+        let cos_at = |j: usize| {
+            if surface[j] < FIRST_RESERVED_SURFACE {
+                cos_body[j]
+            } else {
+                cos_room[j]
+            }
+        };
         let c = &mut out.correspondence;
         c.width = intr.width;
         c.height = intr.height;
         c.pixels.clear();
         c.triangles.clear();
         c.bary.clear();
-        for &i in &self.deferred {
+        c.pixels.reserve(self.deferred.len());
+        c.triangles.reserve(self.deferred.len());
+        c.bary.reserve(self.deferred.len());
+        for &(i, g_field) in &self.deferred {
             let i = i as usize;
-            let is_edge = edge[i] != 0;
+            let is_edge = edge[i] & 1 != 0;
             let mut src = i;
             if is_edge && lateral {
-                let sigma = angles.at(self.cos_theta[i]).sigma_lateral_px;
+                let sigma = angles.at(cos_at(i)).sigma_lateral_px;
                 let du: f32 = rng.sample(StandardNormal);
                 let dv: f32 = rng.sample(StandardNormal);
                 let (x, y) = ((i % w) as i64, (i / w) as i64);
@@ -704,7 +847,7 @@ impl VirtualKinect {
             if is_edge && m.edge_dropout > 0.0 && rng.random::<f32>() < m.edge_dropout {
                 continue;
             }
-            let a = angles.at(self.cos_theta[src]);
+            let a = angles.at(cos_at(src));
             if a.drop_probability > 0.0
                 && (a.drop_probability >= 1.0 || rng.random::<f32>() < a.drop_probability)
             {
@@ -713,7 +856,12 @@ impl VirtualKinect {
             // σz(z, θ) of DESIGN §2: depth terms from the depth table, angle term from the
             // angle table.
             let sigma = m.axial_noise_scale * (base + per_angle * a.axial_angle_term);
-            let raw = quantiser.raw(z + sigma * normal.sample(rng));
+            let g = if correlated {
+                g_field
+            } else {
+                normal.sample(rng)
+            };
+            let raw = quantiser.raw(z + sigma * g);
             if raw != 0 {
                 raw_out[i] = raw;
                 let s = surface[src];
@@ -765,6 +913,68 @@ impl VirtualKinect {
         c.triangles.truncate(k);
         c.bary.truncate(k);
     }
+}
+
+/// One image row of the room pass (see [`VirtualKinect::apply_sensor`]).
+struct RoomRow<'a> {
+    edge: &'a [u8],
+    shadow: &'a [u8],
+    drop: &'a [f32],
+    /// Noisy samples in the quantiser's linear domain.
+    values: &'a [f32],
+    /// The correlated noise field's row (`w0·a[x] + w1·b[x]`), when the sensor has one.
+    field: Option<(f32, &'a [f32], f32, &'a [f32])>,
+    /// Pixel index of the row's first pixel.
+    first: u32,
+}
+
+/// The room pixels of one row away from edges: dropouts, then quantisation of the noisy
+/// sample. Its own function (not inlined into the big `render`) so its few live values stay
+/// in registers; `quantise` is specialised per sensor principle.
+#[inline(never)]
+fn room_row(
+    row: &RoomRow<'_>,
+    quantise: impl Fn(f32) -> u16,
+    raw_out: &mut [u16],
+    rng: &mut StdRng,
+    deferred: &mut Vec<(u32, f32)>,
+) {
+    let n = raw_out.len();
+    let (edge, shadow, drop, values) = (
+        &row.edge[..n],
+        &row.shadow[..n],
+        &row.drop[..n],
+        &row.values[..n],
+    );
+    for x in 0..n {
+        if edge[x] != 0 {
+            let g = match row.field {
+                Some((w0, a, w1, b)) => w0 * a[x] + w1 * b[x],
+                None => f32::NAN,
+            };
+            deferred.push((row.first + x as u32, g));
+            continue;
+        }
+        let p = drop[x];
+        if shadow[x] != 0 || (p > 0.0 && (p >= 1.0 || rng.random::<f32>() < p)) {
+            continue;
+        }
+        raw_out[x] = quantise(values[x]);
+    }
+}
+
+/// The quantiser's linear domain, unpacked for the room pass.
+#[derive(Clone, Copy)]
+enum LinearQuantiser<'a> {
+    /// Structured light: raw depth per disparity level.
+    Levels(&'a [u16]),
+    /// Time of flight: raw units, valid in `[lo, hi]`.
+    Raw {
+        /// Smallest valid raw value.
+        lo: f32,
+        /// Largest valid raw value.
+        hi: f32,
+    },
 }
 
 /// `x` rounded to the nearest integer, clamped to a byte. `f32::round` is a libm call on
@@ -857,7 +1067,7 @@ impl DepthTable {
             return None;
         }
         self.entries
-            .get(((z - self.min_m) * 1000.0 + 0.5) as usize)
+            .get(((z - self.min_m) * 1000.0 + 0.5) as i32 as usize)
             .copied()
     }
 }
@@ -910,7 +1120,8 @@ impl AngleTable {
     /// Terms at `cos_theta` (clamped to [0, 1], rounded to the nearest step).
     #[inline]
     fn at(&self, cos_theta: f32) -> AngleTerms {
-        let k = (cos_theta.clamp(0.0, 1.0) * ANGLE_STEPS as f32 + 0.5) as usize;
+        // Through i32: one conversion instruction, where f32 → usize takes a dozen.
+        let k = (cos_theta.clamp(0.0, 1.0) * ANGLE_STEPS as f32 + 0.5) as i32 as usize;
         self.entries[k.min(ANGLE_STEPS)]
     }
 }
@@ -973,21 +1184,14 @@ impl Quantiser {
         }
     }
 
-    /// Raw sample of a value in the linear domain of [`Self::linearise`].
-    #[inline]
-    fn raw_linear(&self, v: f32) -> u16 {
+    /// The linear domain's quantisation, for the specialised room pass.
+    fn linear(&self) -> LinearQuantiser<'_> {
         match &self.levels {
-            // Negative values saturate to level 0, which is invalid.
-            Some((_, table)) => table.get((v + 0.5) as usize).copied().unwrap_or(0),
-            None => {
-                if v >= self.min_m * self.scale && v <= self.max_m * self.scale {
-                    let r = v + 0.5;
-                    if (1.0..=u16::MAX as f32).contains(&r) {
-                        return r as u16;
-                    }
-                }
-                0
-            }
+            Some((_, table)) => LinearQuantiser::Levels(table),
+            None => LinearQuantiser::Raw {
+                lo: (self.min_m * self.scale).max(0.5),
+                hi: (self.max_m * self.scale).min(u16::MAX as f32 - 0.5),
+            },
         }
     }
 
@@ -998,7 +1202,8 @@ impl Quantiser {
         }
         match &self.levels {
             Some((k, table)) => {
-                let level = (k / z + 0.5) as usize;
+                // z > 0, so the level is non-negative; huge ones saturate and miss the table.
+                let level = (k / z + 0.5) as i32 as usize;
                 table.get(level).copied().unwrap_or(0)
             }
             None => {
@@ -1013,22 +1218,6 @@ impl Quantiser {
                 }
             }
         }
-    }
-}
-
-/// Area-weighted vertex normals into a reused buffer (indices already validated).
-fn vertex_normals_into(vertices: &[Vec3], triangles: &[[u32; 3]], out: &mut Vec<Vec3>) {
-    out.clear();
-    out.resize(vertices.len(), Vec3::ZERO);
-    for t in triangles {
-        let [a, b, c] = t.map(|i| vertices[i as usize]);
-        let f = (b - a).cross(c - a);
-        for &i in t {
-            out[i as usize] += f;
-        }
-    }
-    for n in out.iter_mut() {
-        *n = n.normalize_or_zero();
     }
 }
 

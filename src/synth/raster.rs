@@ -106,6 +106,25 @@ pub struct BadTriangle {
 /// Projected vertex: fixed-point screen position and 1/z (0 marks "not drawable").
 #[derive(Clone, Copy, Debug, Default)]
 struct ScreenVertex {
+    x: i32,
+    y: i32,
+    inv_z: f32,
+}
+
+/// Rounds to the nearest integer (half away from zero) without the libm call `f32::round`
+/// compiles to on baseline x86-64. `v` is inside the guard band, far from i32's limits.
+#[inline]
+fn round_i32(v: f32) -> i32 {
+    if v >= 0.0 {
+        (v + 0.5) as i32
+    } else {
+        -((0.5 - v) as i32)
+    }
+}
+
+/// A screen vertex widened for the exact i64 edge arithmetic.
+#[derive(Clone, Copy, Debug)]
+struct Fixed {
     x: i64,
     y: i64,
     inv_z: f32,
@@ -168,22 +187,16 @@ impl Rasteriser {
                 return ScreenVertex::default();
             }
             ScreenVertex {
-                x: (x * SUB as f32).round() as i64,
-                y: (y * SUB as f32).round() as i64,
+                x: round_i32(x * SUB as f32),
+                y: round_i32(y * SUB as f32),
                 inv_z: 1.0 / p.z,
             }
         }));
         let mut drawn = 0;
+        let cull = culling == Culling::BackFaces;
         for (t, tri) in triangles[..limit].iter().enumerate() {
             let [ia, ib, ic] = tri.map(|i| i as usize);
-            if culling == Culling::BackFaces {
-                let (a, b, c) = (vertices[ia], vertices[ib], vertices[ic]);
-                // Outward normal of a CCW triangle; the camera sits at the origin.
-                if (b - a).cross(c - a).dot(a) >= 0.0 {
-                    continue;
-                }
-            }
-            if self.draw_triangle(intr, t as u32, [ia, ib, ic], zbuf) {
+            if self.draw_triangle(intr, t as u32, [ia, ib, ic], cull, zbuf) {
                 drawn += 1;
             }
         }
@@ -197,15 +210,23 @@ impl Rasteriser {
         intr: &Intrinsics,
         id: u32,
         idx: [usize; 3],
+        cull: bool,
         zbuf: &mut ZBuffer,
     ) -> bool {
         let sv = idx.map(|i| self.screen[i]);
         if sv.iter().any(|s| s.inv_z == 0.0) {
             return false;
         }
-        let [a, mut b, mut c] = sv;
+        let [a, mut b, mut c] = sv.map(|s| Fixed {
+            x: s.x as i64,
+            y: s.y as i64,
+            inv_z: s.inv_z,
+        });
         let mut area2 = (b.x - a.x) * (c.y - a.y) - (b.y - a.y) * (c.x - a.x);
-        if area2 == 0 {
+        // For vertices in front of the camera the projected area is proportional to
+        // det[a, b, c] = n·a (n the CCW normal), with the same sign in this y-down image:
+        // a front face (n·a < 0) has negative area.
+        if area2 == 0 || (cull && area2 > 0) {
             return false;
         }
         // Normalise to positive orientation so shared edges are walked in opposite
@@ -237,7 +258,7 @@ impl Rasteriser {
         });
         // Edge e_i is opposite vertex i: e0 = (b→c), e1 = (c→a), e2 = (a→b).
         // E(p) = (q−p0) × (p−p0) along the edge; positive inside for a positive triangle.
-        let edge = |p0: ScreenVertex, p1: ScreenVertex| {
+        let edge = |p0: Fixed, p1: Fixed| {
             let dx = p1.x - p0.x;
             let dy = p1.y - p0.y;
             // Tie rule: a centre exactly on the edge belongs to the triangle that walks it

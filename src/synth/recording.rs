@@ -10,7 +10,7 @@ use super::groundtruth::{
 };
 use super::kinect::{look_at, Albedo, Room, SceneMesh, SynthFrame, VirtualKinect};
 use super::sensor::SensorPreset;
-use super::tum::{self, timestamp_name};
+use super::tum::{self, timestamp_name, RgbFormat};
 use super::SynthError;
 use crate::geom::TriMesh;
 use glam::{Quat, Vec3};
@@ -73,6 +73,8 @@ pub struct RecordingSpec {
     pub shape: String,
     /// Program and version for the metadata.
     pub generator: String,
+    /// How the colour images are stored.
+    pub rgb_format: RgbFormat,
 }
 
 /// What [`write_recording`] produced.
@@ -157,12 +159,17 @@ pub fn write_recording(
                 )?;
                 let name = timestamp_name(timestamps[index]);
                 let depth_path = out.join("depth").join(format!("{name}.png"));
-                let rgb_path = out.join("rgb").join(format!("{name}.png"));
+                let rgb_path = out
+                    .join("rgb")
+                    .join(format!("{name}.{}", spec.rgb_format.extension()));
                 tum::write_bytes(
                     &depth_path,
                     &tum::encode_depth_png(&depth_path, &frame.depth)?,
                 )?;
-                tum::write_bytes(&rgb_path, &tum::encode_rgb_png(&rgb_path, &frame.rgb)?)?;
+                tum::write_bytes(
+                    &rgb_path,
+                    &tum::encode_rgb(&rgb_path, &frame.rgb, spec.rgb_format)?,
+                )?;
                 let dense = (index as u32).is_multiple_of(dense_every);
                 let gt = FrameGroundTruth {
                     index: index as u32,
@@ -198,7 +205,13 @@ pub fn write_recording(
         frames.push(entry);
     }
 
-    tum::write_indexes(out, &timestamps, &spec.sensor.camera, &spec.generator)?;
+    tum::write_indexes(
+        out,
+        &timestamps,
+        spec.rgb_format.extension(),
+        &spec.sensor.camera,
+        &spec.generator,
+    )?;
     let meta = GroundTruthMeta {
         format: "deformstream-synth-groundtruth".into(),
         version: FORMAT_VERSION,

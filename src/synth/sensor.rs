@@ -52,6 +52,11 @@ pub struct SensorModel {
     pub holes_per_100k_px: f32,
     /// Largest hole radius, pixels.
     pub hole_max_radius_px: f32,
+    /// Spacing (pixels) of the grid on which the axial noise is drawn, then interpolated
+    /// bilinearly at unit variance: structured light finds each disparity by matching a
+    /// window of about 9×9 pixels, so its errors are correlated over a few pixels.
+    /// 1 = independent per pixel (time of flight).
+    pub noise_correlation_px: u32,
     /// Measuring principle and its artefacts.
     pub principle: DepthPrinciple,
 }
@@ -65,12 +70,13 @@ impl SensorModel {
             max_depth_m: 4.5,
             axial_noise_scale: 1.0,
             lateral_noise_scale: 1.0,
-            grazing_start_rad: 70f32.to_radians(),
-            grazing_max_rad: 82f32.to_radians(),
+            grazing_start_rad: 74f32.to_radians(),
+            grazing_max_rad: 85f32.to_radians(),
             edge_dropout: 0.35,
             edge_jump_rel: 0.04,
             holes_per_100k_px: 6.0,
             hole_max_radius_px: 3.0,
+            noise_correlation_px: 4,
             principle: DepthPrinciple::StructuredLight {
                 baseline_m: 0.075,
                 disparity_step_px: 0.125,
@@ -83,6 +89,7 @@ impl SensorModel {
         Self {
             min_depth_m,
             max_depth_m,
+            noise_correlation_px: 1,
             principle: DepthPrinciple::TimeOfFlight,
             ..Self::kinect_v1()
         }
@@ -101,6 +108,7 @@ impl SensorModel {
             edge_jump_rel: 0.04,
             holes_per_100k_px: 0.0,
             hole_max_radius_px: 0.0,
+            noise_correlation_px: 1,
             principle: DepthPrinciple::TimeOfFlight,
         }
     }

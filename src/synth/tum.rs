@@ -17,8 +17,8 @@ pub enum TumWriteError {
         /// The OS error.
         source: std::io::Error,
     },
-    /// The PNG encoder failed.
-    #[error("{path}: PNG encoding failed: {message}")]
+    /// The PNG or JPEG encoder failed.
+    #[error("{path}: image encoding failed: {message}")]
     Png {
         /// The file.
         path: PathBuf,
@@ -37,6 +37,29 @@ pub enum TumWriteError {
         /// Samples present.
         len: usize,
     },
+}
+
+/// How the colour images are stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RgbFormat {
+    /// Lossless 8-bit RGB PNG (what TUM recordings use).
+    Png,
+    /// Baseline JPEG at the given quality (1–100): about a third of the PNG's size for the
+    /// shaded images of the virtual Kinect, for recordings that must stay small.
+    Jpeg {
+        /// JPEG quality, 1–100.
+        quality: u8,
+    },
+}
+
+impl RgbFormat {
+    /// File extension without the dot.
+    pub fn extension(self) -> &'static str {
+        match self {
+            RgbFormat::Png => "png",
+            RgbFormat::Jpeg { .. } => "jpg",
+        }
+    }
 }
 
 /// The timestamp string of a frame: seconds with six decimals, as TUM names its files.
@@ -113,6 +136,40 @@ pub fn encode_rgb_png(path: &Path, rgb: &RgbImage) -> Result<Vec<u8>, TumWriteEr
     )
 }
 
+/// Encodes a colour image in `format`.
+pub fn encode_rgb(
+    path: &Path,
+    rgb: &RgbImage,
+    format: RgbFormat,
+) -> Result<Vec<u8>, TumWriteError> {
+    match format {
+        RgbFormat::Png => encode_rgb_png(path, rgb),
+        RgbFormat::Jpeg { quality } => {
+            if rgb.data.len() != rgb.width as usize * rgb.height as usize * 3 {
+                return Err(TumWriteError::BadImage {
+                    path: path.to_path_buf(),
+                    width: rgb.width,
+                    height: rgb.height,
+                    len: rgb.data.len() / 3,
+                });
+            }
+            let mut out = Vec::new();
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100))
+                .encode(
+                    &rgb.data,
+                    rgb.width,
+                    rgb.height,
+                    image::ExtendedColorType::Rgb8,
+                )
+                .map_err(|e| TumWriteError::Png {
+                    path: path.to_path_buf(),
+                    message: e.to_string(),
+                })?;
+            Ok(out)
+        }
+    }
+}
+
 /// Writes `data` to `path`, creating parent folders.
 pub fn write_bytes(path: &Path, data: &[u8]) -> Result<(), TumWriteError> {
     let io = |source| TumWriteError::Io {
@@ -126,10 +183,12 @@ pub fn write_bytes(path: &Path, data: &[u8]) -> Result<(), TumWriteError> {
 }
 
 /// Writes `rgb.txt`, `depth.txt` and `associations.txt` for frames at `timestamps`
-/// (RGB and depth share each timestamp), plus `camera.toml`.
+/// (RGB and depth share each timestamp; colour files end in `rgb_extension`), plus
+/// `camera.toml`.
 pub fn write_indexes(
     root: &Path,
     timestamps: &[f64],
+    rgb_extension: &str,
     camera: &CameraConfig,
     generator: &str,
 ) -> Result<(), TumWriteError> {
@@ -144,9 +203,10 @@ pub fn write_indexes(
     ));
     for &t in timestamps {
         let s = timestamp_name(t);
-        rgb.push_str(&format!("{s} rgb/{s}.png\n"));
+        let e = rgb_extension;
+        rgb.push_str(&format!("{s} rgb/{s}.{e}\n"));
         depth.push_str(&format!("{s} depth/{s}.png\n"));
-        assoc.push_str(&format!("{s} rgb/{s}.png {s} depth/{s}.png\n"));
+        assoc.push_str(&format!("{s} rgb/{s}.{e} {s} depth/{s}.png\n"));
     }
     write_bytes(&root.join("rgb.txt"), rgb.as_bytes())?;
     write_bytes(&root.join("depth.txt"), depth.as_bytes())?;

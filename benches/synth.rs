@@ -25,20 +25,6 @@ fn bench(c: &mut Criterion) {
     let pixels = preset.camera.intrinsics.pixel_count() as u64;
     let w2c = look_at(Vec3::new(0.0, 1.3, 1.8), Vec3::new(0.0, 1.3, 0.0)).unwrap();
 
-    if let Ok(which) = std::env::var("SYNTH_FIXED") {
-        let mut kinect = VirtualKinect::new(preset.clone());
-        let mut frame = SynthFrame::new(640, 480);
-        let mesh = SceneMesh {
-            vertices: &posed,
-            triangles: &body.rest.triangles,
-            albedo: Albedo::PerTriangle(&colours),
-        };
-        let n: u64 = which.parse().unwrap_or(10);
-        for seed in 0..n {
-            kinect.render(&mesh, &w2c, seed, &mut frame).unwrap();
-        }
-        std::process::exit(0);
-    }
     let mut g = c.benchmark_group("synth");
     g.throughput(Throughput::Elements(pixels));
     let mut kinect = VirtualKinect::new(preset.clone());

@@ -48,7 +48,7 @@ enum Command {
     Body(body::BodyArgs),
     /// Render synthetic recordings (or training shapes) with ground truth from a virtual Kinect.
     Synth(synth::SynthArgs),
-    /// Inspect the deformation basis (nodes, supports, conditioning).
+    /// Build and inspect the deformation basis (nodes, supports, conditioning).
     Basis(basis::BasisArgs),
     /// Sparse-to-dense: deform the template to a target cloud from a few keypoint pairs.
     Densify(densify::DensifyArgs),

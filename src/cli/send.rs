@@ -36,8 +36,8 @@ pub struct SendArgs {
 /// Runs `deformstream send`.
 pub fn run(args: SendArgs) -> anyhow::Result<()> {
     let camera = args.camera.as_deref().map(super::camera_arg).transpose()?;
-    let rec = deformstream::source::open(&args.recording, camera.as_ref())
-        .with_context(|| format!("opening {}", args.recording.display()))?;
+    // The same opening as `run`, so the recording's warnings (dropped index entries) are logged.
+    let rec = super::run::open_recording(&args.recording, camera.as_ref())?;
     let mut stream = std::net::TcpStream::connect(&args.to).with_context(|| {
         format!(
             "connecting to {} (is `deformstream run tcp://{}` listening?)",

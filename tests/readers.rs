@@ -533,10 +533,10 @@ fn corrupt_and_truncated_clouds() {
         "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nend_header\n1\n2\n",
     );
     let err = ply::read_cloud(&p).unwrap_err();
-    assert_names(&SourceError::from(err), "junk.ply");
+    assert_names(&err, "junk.ply");
     write(&p, "plx\nnot a ply\n");
     assert!(matches!(
-        SourceError::from(ply::read_cloud(&p).unwrap_err()),
+        ply::read_cloud(&p).unwrap_err(),
         SourceError::Parse { .. }
     ));
 

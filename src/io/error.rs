@@ -1,4 +1,5 @@
-//! The error type shared by the file readers and writers in [`crate::io`].
+//! The one error type of reading sensor data: the file readers and writers in [`crate::io`]
+//! and the recording layouts in [`crate::source`] (which re-exports it as `SourceError`).
 
 use std::path::{Path, PathBuf};
 
@@ -43,6 +44,22 @@ pub enum FileError {
         /// What was missing.
         what: String,
     },
+    /// The directory is not any recording layout this crate knows.
+    #[error("{path}: not a recording: {why}")]
+    UnknownLayout {
+        /// The directory or file given.
+        path: PathBuf,
+        /// What was looked for.
+        why: String,
+    },
+    /// A file the recording lists does not exist.
+    #[error("{path}: file not found (expected the frame's {what})")]
+    Missing {
+        /// The missing file.
+        path: PathBuf,
+        /// Which file of the frame it was ("depth image", "colour image", …).
+        what: &'static str,
+    },
 }
 
 impl FileError {
@@ -80,13 +97,15 @@ impl FileError {
         }
     }
 
-    /// The file this error is about.
+    /// The file or directory this error is about.
     pub fn path(&self) -> &Path {
         match self {
             Self::Io { path, .. }
             | Self::Format { path, .. }
             | Self::Parse { path, .. }
-            | Self::Empty { path, .. } => path,
+            | Self::Empty { path, .. }
+            | Self::UnknownLayout { path, .. }
+            | Self::Missing { path, .. } => path,
         }
     }
 }

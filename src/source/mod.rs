@@ -46,104 +46,9 @@ pub fn synth_timestamp(index: usize) -> f64 {
     index as f64 / SYNTH_FPS
 }
 
-/// Everything that can go wrong reading a recording. Every variant names the file.
-#[derive(Debug, thiserror::Error)]
-pub enum SourceError {
-    /// The file or directory could not be read.
-    #[error("{path}: {source}")]
-    Io {
-        /// The offending path.
-        path: PathBuf,
-        /// The OS error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// The content is not what the layout requires.
-    #[error("{path}: expected {expected}, got {got}")]
-    Format {
-        /// The offending path.
-        path: PathBuf,
-        /// What the reader needed.
-        expected: String,
-        /// What it found.
-        got: String,
-    },
-    /// A text index (`rgb.txt`, a PLY/PCD header, `camera.toml`) could not be parsed.
-    #[error("{path}:{line}: {message}")]
-    Parse {
-        /// The offending file.
-        path: PathBuf,
-        /// 1-based line number (0 when not line-oriented).
-        line: usize,
-        /// What was wrong.
-        message: String,
-    },
-    /// The directory is not any recording layout this crate knows.
-    #[error("{path}: not a recording: {why}")]
-    UnknownLayout {
-        /// The directory or file given.
-        path: PathBuf,
-        /// What was looked for.
-        why: String,
-    },
-    /// The recording has no frames, or a frame file holds no data.
-    #[error("{path}: empty: {what}")]
-    Empty {
-        /// The offending directory or file.
-        path: PathBuf,
-        /// What was missing.
-        what: String,
-    },
-    /// A file the recording lists does not exist.
-    #[error("{path}: file not found (expected the frame's {what})")]
-    Missing {
-        /// The missing file.
-        path: PathBuf,
-        /// Which file of the frame it was ("depth image", "colour image", …).
-        what: &'static str,
-    },
-}
-
-impl SourceError {
-    /// The file or directory this error is about.
-    pub fn path(&self) -> &Path {
-        match self {
-            Self::Io { path, .. }
-            | Self::Format { path, .. }
-            | Self::Parse { path, .. }
-            | Self::UnknownLayout { path, .. }
-            | Self::Empty { path, .. }
-            | Self::Missing { path, .. } => path,
-        }
-    }
-}
-
-impl From<FileError> for SourceError {
-    fn from(e: FileError) -> Self {
-        match e {
-            FileError::Io { path, source } => Self::Io { path, source },
-            FileError::Format {
-                path,
-                expected,
-                got,
-            } => Self::Format {
-                path,
-                expected,
-                got,
-            },
-            FileError::Parse {
-                path,
-                line,
-                message,
-            } => Self::Parse {
-                path,
-                line,
-                message,
-            },
-            FileError::Empty { path, what } => Self::Empty { path, what },
-        }
-    }
-}
+/// Everything that can go wrong reading a recording: the same enum as the file readers'
+/// [`FileError`] (every variant names the file), so errors pass through without conversion.
+pub use crate::io::FileError as SourceError;
 
 /// The layout a recording was recognised as.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -551,7 +456,7 @@ pub fn decode_with_report(
             FileError::Io { path, source } if source.kind() == std::io::ErrorKind::NotFound => {
                 SourceError::Missing { path, what }
             }
-            other => other.into(),
+            other => other,
         }
     };
     let mut report = None;

@@ -11,6 +11,7 @@ pub mod body;
 pub mod camera;
 pub mod config;
 pub mod deform;
+pub mod eval;
 pub mod frame;
 pub mod geom;
 pub mod io;

@@ -16,6 +16,7 @@ pub mod frame;
 pub mod geom;
 pub mod io;
 pub mod live;
+pub mod model;
 pub mod pipeline;
 pub mod preprocess;
 pub mod source;

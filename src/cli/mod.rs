@@ -12,6 +12,7 @@ mod progress;
 mod run;
 mod send;
 mod synth;
+mod train;
 
 /// deformstream: track a deformable human template through Kinect-style RGB-D recordings
 /// and stream registration and dense correspondence to the rerun viewer.
@@ -52,6 +53,8 @@ enum Command {
     Basis(basis::BasisArgs),
     /// Sparse-to-dense: deform the template to a target cloud from a few keypoint pairs.
     Densify(densify::DensifyArgs),
+    /// Train the latent prior (PointNet auto-encoder) on a `synth shapes` set.
+    Train(train::TrainArgs),
 }
 
 /// Parses the command line, sets up logging, runs the subcommand and maps errors to exit codes.
@@ -69,6 +72,7 @@ pub fn main() -> ExitCode {
         Command::Synth(a) => synth::run(a),
         Command::Basis(a) => basis::run(a),
         Command::Densify(a) => densify::run(a),
+        Command::Train(a) => train::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,262 @@
+//! Training data for the latent prior: samples of `deformstream synth shapes`, their target
+//! nodal parameters, and the augmentation that builds one canonical-frame example.
+//!
+//! Target: for each sample, U*_w = argmin ‖Φ·U − (V − rest)‖² (least squares over the
+//! template vertices V of the posed body, world frame). The MLS basis reproduces affine fields
+//! exactly, so the target of the sample moved by a rigid map p ↦ Rᵀ(p − o) is
+//! U*_c = Rᵀ(U*_w + q − o) − q at the nodes q: augmentation needs no new solve.
+//! The supervised correspondence loss ‖Φ(U − U*_c)‖² / N (the mean squared vertex error up to
+//! the constant residual of the projection) is the quadratic form with M = ΦᵀΦ.
+
+use super::ModelError;
+use crate::deform::Basis;
+use crate::synth::training::TrainingSample;
+use glam::{Mat3, Vec3};
+use rand::Rng;
+
+/// Least-squares fitter of nodal parameters to vertex displacements.
+#[derive(Clone, Debug)]
+pub struct TargetFitter {
+    k: usize,
+    /// ΦᵀΦ (K×K, row-major), f32, for the loss.
+    pub gram: Vec<f32>,
+    chol: Vec<f64>,
+}
+
+impl TargetFitter {
+    /// Builds ΦᵀΦ and its Cholesky factor (with a tiny ridge for nodes that few vertices see).
+    pub fn new(basis: &Basis) -> Result<Self, ModelError> {
+        let k = basis.n_nodes();
+        let mut g = vec![0.0f64; k * k];
+        for i in 0..basis.n_vertices() {
+            let (cols, vals) = basis.phi.row(i);
+            for (a, &ca) in cols.iter().enumerate() {
+                for (b, &cb) in cols.iter().enumerate() {
+                    g[ca as usize * k + cb as usize] += vals[a] as f64 * vals[b] as f64;
+                }
+            }
+        }
+        let mean_diag = (0..k).map(|i| g[i * k + i]).sum::<f64>() / k as f64;
+        let mut a = g.clone();
+        for i in 0..k {
+            a[i * k + i] += 1e-6 * mean_diag;
+        }
+        let chol = cholesky(&a, k).ok_or_else(|| {
+            ModelError::Train("ΦᵀΦ is not positive definite (a node supports no vertex)".into())
+        })?;
+        Ok(Self {
+            k,
+            gram: g.iter().map(|&v| v as f32).collect(),
+            chol,
+        })
+    }
+
+    /// U minimising ‖Φ·U − (v − rest)‖² for posed template vertices `v`.
+    pub fn fit(&self, basis: &Basis, v: &[Vec3]) -> Vec<Vec3> {
+        let k = self.k;
+        let mut rhs = vec![[0.0f64; 3]; k];
+        for (i, (p, r)) in v.iter().zip(&basis.rest).enumerate() {
+            let d = *p - *r;
+            let (cols, vals) = basis.phi.row(i);
+            for (&c, &w) in cols.iter().zip(vals) {
+                let e = &mut rhs[c as usize];
+                e[0] += w as f64 * d.x as f64;
+                e[1] += w as f64 * d.y as f64;
+                e[2] += w as f64 * d.z as f64;
+            }
+        }
+        let mut out = vec![Vec3::ZERO; k];
+        for axis in 0..3 {
+            let mut b: Vec<f64> = rhs.iter().map(|r| r[axis]).collect();
+            chol_solve(&self.chol, k, &mut b);
+            for (o, x) in out.iter_mut().zip(b) {
+                o[axis] = x as f32;
+            }
+        }
+        out
+    }
+}
+
+fn cholesky(a: &[f64], n: usize) -> Option<Vec<f64>> {
+    let mut l = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let mut s = a[i * n + j];
+            for k in 0..j {
+                s -= l[i * n + k] * l[j * n + k];
+            }
+            if i == j {
+                if s <= 0.0 {
+                    return None;
+                }
+                l[i * n + i] = s.sqrt();
+            } else {
+                l[i * n + j] = s / l[j * n + j];
+            }
+        }
+    }
+    Some(l)
+}
+
+fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= l[i * n + k] * b[k];
+        }
+        b[i] = s / l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in i + 1..n {
+            s -= l[k * n + i] * b[k];
+        }
+        b[i] = s / l[i * n + i];
+    }
+}
+
+/// Heading of a posed body: the rotation about +Y that best maps the rest template's
+/// vertices onto `v` (2-D Procrustes on x, z after removing centroids), radians.
+pub fn body_heading(rest: &[Vec3], v: &[Vec3]) -> f32 {
+    let n = rest.len().min(v.len()).max(1) as f32;
+    let cr = rest.iter().copied().sum::<Vec3>() / n;
+    let cv = v.iter().copied().sum::<Vec3>() / n;
+    let (mut s, mut c) = (0.0f64, 0.0f64);
+    for (a, b) in rest.iter().zip(v) {
+        let a = *a - cr;
+        let b = *b - cv;
+        c += (a.x * b.x + a.z * b.z) as f64;
+        s += (a.z * b.x - a.x * b.z) as f64;
+    }
+    s.atan2(c) as f32
+}
+
+/// One training shape, reduced to what training needs.
+#[derive(Clone, Debug)]
+pub struct Example {
+    /// Sample index in its set.
+    pub index: u32,
+    /// Pose source (`motion#frame`).
+    pub source: String,
+    /// Single-view partial scan, world frame (floor y = 0).
+    pub partial: Vec<Vec3>,
+    /// Surface samples of the whole body.
+    pub full: Vec<Vec3>,
+    /// Posed template vertices, world frame.
+    pub vertices: Vec<Vec3>,
+    /// Target nodal parameters, world frame.
+    pub target_u: Vec<Vec3>,
+    /// Body heading (rad).
+    pub heading: f32,
+}
+
+impl Example {
+    /// Reduces a training sample; `None` when its template vertices do not match the basis.
+    pub fn from_sample(s: TrainingSample, basis: &Basis, fitter: &TargetFitter) -> Option<Self> {
+        if s.template_vertices.len() != basis.n_vertices() {
+            return None;
+        }
+        let target_u = fitter.fit(basis, &s.template_vertices);
+        let heading = body_heading(&basis.rest, &s.template_vertices);
+        Some(Self {
+            index: s.index,
+            source: s.source,
+            partial: s.partial.points,
+            full: s.full.points,
+            vertices: s.template_vertices,
+            target_u,
+            heading,
+        })
+    }
+}
+
+/// Which cloud of an example is the input.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InputKind {
+    /// The single-view scan.
+    Partial,
+    /// Samples of the whole surface.
+    Full,
+}
+
+/// A rigid canonicalisation p_c = Rᵀ(p − o) with R a rotation about +Y.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Canonical {
+    /// Heading of the frame (rad).
+    pub heading: f32,
+    /// Origin (world).
+    pub origin: Vec3,
+}
+
+impl Canonical {
+    /// R.
+    pub fn rotation(&self) -> Mat3 {
+        Mat3::from_rotation_y(self.heading)
+    }
+
+    /// World → canonical.
+    pub fn to_canonical(&self, p: Vec3) -> Vec3 {
+        self.rotation().transpose() * (p - self.origin)
+    }
+
+    /// The target nodal parameters in this frame from world-frame ones (module docs).
+    pub fn transform_u(&self, u_w: &[Vec3], nodes: &[Vec3], out: &mut Vec<Vec3>) {
+        let rt = self.rotation().transpose();
+        out.clear();
+        out.extend(
+            u_w.iter()
+                .zip(nodes)
+                .map(|(u, q)| rt * (*u + *q - self.origin) - *q),
+        );
+    }
+}
+
+/// Augmentation ranges.
+#[derive(Clone, Copy, Debug)]
+pub struct Augment {
+    /// Heading jitter about the true heading, ± radians.
+    pub heading_jitter: f32,
+    /// Horizontal origin jitter, ± metres.
+    pub shift_xz: f32,
+    /// Vertical origin jitter, ± metres.
+    pub shift_y: f32,
+    /// Probability of a partial (vs full) input.
+    pub partial_fraction: f32,
+}
+
+/// The canonical frame of `points` for a body of `heading`, with jitter.
+pub fn canonical_frame<R: Rng>(
+    points: &[Vec3],
+    heading: f32,
+    aug: &Augment,
+    rng: &mut R,
+) -> Canonical {
+    let n = points.len().max(1) as f32;
+    let c = points.iter().copied().sum::<Vec3>() / n;
+    let j = |r: &mut R, a: f32| if a > 0.0 { r.random_range(-a..a) } else { 0.0 };
+    Canonical {
+        heading: heading + j(rng, aug.heading_jitter),
+        origin: Vec3::new(
+            c.x + j(rng, aug.shift_xz),
+            j(rng, aug.shift_y),
+            c.z + j(rng, aug.shift_xz),
+        ),
+    }
+}
+
+/// `count` points drawn from `points` (without replacement when there are enough).
+pub fn draw_points<R: Rng>(points: &[Vec3], count: usize, rng: &mut R, out: &mut Vec<Vec3>) {
+    out.clear();
+    if points.len() >= count {
+        out.extend(
+            rand::seq::index::sample(rng, points.len(), count)
+                .into_iter()
+                .map(|i| points[i]),
+        );
+    } else if !points.is_empty() {
+        out.extend_from_slice(points);
+        while out.len() < count {
+            out.push(points[rng.random_range(0..points.len())]);
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! Held-out evaluation of a model (filled in below).

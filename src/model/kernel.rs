@@ -1,0 +1,198 @@
+//! The decoder as a small hand-written kernel for the per-frame hot path (DESIGN §4): at
+//! batch size 1 candle's per-op overhead costs more than the arithmetic, and registration
+//! runs the decoder forward, its vector-Jacobian product (backward to z) and, for
+//! Gauss-Newton, its full Jacobian dU/dz. The same weights train in candle
+//! ([`super::net::Net`]); a test keeps the two equal.
+
+use glam::Vec3;
+
+/// One fully connected layer, weights stored input-major (`n_in × n_out`, row-major), the
+/// layout candle trains (`y = x·W + b`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct DenseLayer {
+    /// Inputs.
+    pub n_in: usize,
+    /// Outputs.
+    pub n_out: usize,
+    /// `n_in × n_out` weights.
+    pub w: Vec<f32>,
+    /// `n_out` biases.
+    pub b: Vec<f32>,
+    /// ReLU after the layer.
+    pub relu: bool,
+}
+
+impl DenseLayer {
+    #[inline]
+    fn forward(&self, x: &[f32], y: &mut [f32]) {
+        y.copy_from_slice(&self.b);
+        for (i, &xi) in x.iter().enumerate() {
+            if xi == 0.0 {
+                continue;
+            }
+            let row = &self.w[i * self.n_out..(i + 1) * self.n_out];
+            for (yo, &w) in y.iter_mut().zip(row) {
+                *yo += xi * w;
+            }
+        }
+        if self.relu {
+            y.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+    }
+
+    /// `gx = W · gy` (the gradient with respect to the layer's input).
+    #[inline]
+    fn backward(&self, gy: &[f32], gx: &mut [f32]) {
+        for (i, g) in gx.iter_mut().enumerate() {
+            let row = &self.w[i * self.n_out..(i + 1) * self.n_out];
+            *g = row.iter().zip(gy).map(|(w, g)| w * g).sum();
+        }
+    }
+}
+
+/// The decoder Dec: z ∈ R^D → U ∈ R^{K×3} (row `3·node + axis`), ReLU hidden layers and a
+/// linear output scaled by `output_scale` metres.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Decoder {
+    /// The layers, input first.
+    pub layers: Vec<DenseLayer>,
+    /// Metres per unit of the last layer's output.
+    pub output_scale: f32,
+}
+
+/// Buffers of one decoder evaluation (reuse across iterations and frames).
+#[derive(Clone, Debug)]
+pub struct DecoderWork {
+    /// `acts[0]` = z, `acts[l + 1]` = output of layer l (after its activation).
+    acts: Vec<Vec<f32>>,
+    grads: Vec<Vec<f32>>,
+    u: Vec<Vec3>,
+    jac: [Vec<f32>; 2],
+}
+
+impl DecoderWork {
+    /// Buffers sized for `decoder`.
+    pub fn new(decoder: &Decoder) -> Self {
+        let mut acts = vec![vec![0.0; decoder.latent_dim()]];
+        acts.extend(decoder.layers.iter().map(|l| vec![0.0; l.n_out]));
+        let grads = acts.iter().map(|a| vec![0.0; a.len()]).collect();
+        Self {
+            acts,
+            grads,
+            u: vec![Vec3::ZERO; decoder.n_nodes()],
+            jac: [Vec::new(), Vec::new()],
+        }
+    }
+
+    /// U of the last [`Decoder::forward`].
+    pub fn u(&self) -> &[Vec3] {
+        &self.u
+    }
+
+    /// z of the last [`Decoder::forward`].
+    pub fn z(&self) -> &[f32] {
+        &self.acts[0]
+    }
+}
+
+impl Decoder {
+    /// Latent dimension D.
+    pub fn latent_dim(&self) -> usize {
+        self.layers.first().map_or(0, |l| l.n_in)
+    }
+
+    /// Number of nodes K.
+    pub fn n_nodes(&self) -> usize {
+        self.layers.last().map_or(0, |l| l.n_out / 3)
+    }
+
+    /// Evaluates U = Dec(z) into `ws` (read it with [`DecoderWork::u`]).
+    ///
+    /// # Panics
+    /// If `z` is not D long or `ws` was made for another decoder.
+    pub fn forward(&self, z: &[f32], ws: &mut DecoderWork) {
+        assert_eq!(z.len(), self.latent_dim(), "latent code length");
+        assert_eq!(
+            ws.acts.len(),
+            self.layers.len() + 1,
+            "work buffers of another decoder"
+        );
+        ws.acts[0].copy_from_slice(z);
+        for (l, layer) in self.layers.iter().enumerate() {
+            let (head, tail) = ws.acts.split_at_mut(l + 1);
+            layer.forward(&head[l], &mut tail[0]);
+        }
+        let out = ws.acts.last().expect("layers");
+        for (u, c) in ws.u.iter_mut().zip(out.chunks_exact(3)) {
+            *u = Vec3::new(c[0], c[1], c[2]) * self.output_scale;
+        }
+    }
+
+    /// Vector-Jacobian product: `grad_z = (dU/dz)ᵀ grad_u` at the z of the last
+    /// [`Decoder::forward`] on `ws`.
+    pub fn backward(&self, ws: &mut DecoderWork, grad_u: &[Vec3], grad_z: &mut [f32]) {
+        assert_eq!(grad_u.len(), self.n_nodes(), "gradient length");
+        assert_eq!(grad_z.len(), self.latent_dim(), "latent gradient length");
+        let n = self.layers.len();
+        {
+            let g = &mut ws.grads[n];
+            for (c, u) in g.chunks_exact_mut(3).zip(grad_u) {
+                c[0] = u.x * self.output_scale;
+                c[1] = u.y * self.output_scale;
+                c[2] = u.z * self.output_scale;
+            }
+        }
+        for l in (0..n).rev() {
+            let layer = &self.layers[l];
+            let (head, tail) = ws.grads.split_at_mut(l + 1);
+            let gy = &mut tail[0];
+            if layer.relu {
+                for (g, &a) in gy.iter_mut().zip(&ws.acts[l + 1]) {
+                    if a <= 0.0 {
+                        *g = 0.0;
+                    }
+                }
+            }
+            layer.backward(gy, &mut head[l]);
+        }
+        grad_z.copy_from_slice(&ws.grads[0]);
+    }
+
+    /// The Jacobian dU/dz at the z of the last [`Decoder::forward`], `3K × D` row-major
+    /// (row `3·node + axis`), by forward-mode products through the layers.
+    pub fn jacobian(&self, ws: &mut DecoderWork, out: &mut [f32]) {
+        let d = self.latent_dim();
+        assert_eq!(out.len(), 3 * self.n_nodes() * d, "Jacobian buffer length");
+        let [cur, next] = &mut ws.jac;
+        // J_0 = I (D × D).
+        cur.clear();
+        cur.resize(d * d, 0.0);
+        for i in 0..d {
+            cur[i * d + i] = 1.0;
+        }
+        for (l, layer) in self.layers.iter().enumerate() {
+            next.clear();
+            next.resize(layer.n_out * d, 0.0);
+            let act = &ws.acts[l + 1];
+            for i in 0..layer.n_in {
+                let src = &cur[i * d..(i + 1) * d];
+                if src.iter().all(|&v| v == 0.0) {
+                    continue;
+                }
+                let row = &layer.w[i * layer.n_out..(i + 1) * layer.n_out];
+                for (o, &w) in row.iter().enumerate() {
+                    if w == 0.0 || (layer.relu && act[o] <= 0.0) {
+                        continue;
+                    }
+                    let t = &mut next[o * d..(o + 1) * d];
+                    for (t, &s) in t.iter_mut().zip(src) {
+                        *t += w * s;
+                    }
+                }
+            }
+            std::mem::swap(cur, next);
+        }
+        out.copy_from_slice(cur);
+        out.iter_mut().for_each(|v| *v *= self.output_scale);
+    }
+}

@@ -298,10 +298,13 @@ impl Adam {
         let bc2 = 1.0 - self.beta2.powi(self.t as i32);
         for (i, (_, var)) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var) else { continue };
-            let m = ((&self.m[i] * self.beta1)? + (g * (1.0 - self.beta1))?)?;
-            let v = ((&self.v[i] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?;
+            // Detached throughout: no step may keep the previous steps' graphs alive.
+            let g = g.detach();
+            let m = ((&self.m[i] * self.beta1)? + (&g * (1.0 - self.beta1))?)?.detach();
+            let v = ((&self.v[i] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?.detach();
             let upd = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + self.eps)?)?;
-            var.set(&(var.as_tensor() - (upd * lr)?)?)?;
+            let next = (var.as_tensor().detach() - (upd * lr)?)?.detach();
+            var.set(&next)?;
             self.m[i] = m;
             self.v[i] = v;
         }

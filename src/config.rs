@@ -19,6 +19,8 @@ pub struct RunConfig {
     pub preprocess: crate::preprocess::PreprocessConfig,
     /// What is logged to the viewer.
     pub viewer: ViewerConfig,
+    /// Registration of the template to each scan (src/register/config.rs).
+    pub register: crate::register::RegisterConfig,
 }
 
 /// Threading and pacing of the pipeline.

@@ -19,6 +19,7 @@ pub mod live;
 pub mod model;
 pub mod pipeline;
 pub mod preprocess;
+pub mod register;
 pub mod source;
 pub mod synth;
 pub mod viz;

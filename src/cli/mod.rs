@@ -8,6 +8,7 @@ mod basis;
 mod body;
 mod densify;
 mod info;
+mod model;
 mod progress;
 mod run;
 mod send;
@@ -55,6 +56,8 @@ enum Command {
     Densify(densify::DensifyArgs),
     /// Train the latent prior (PointNet auto-encoder) on a `synth shapes` set.
     Train(train::TrainArgs),
+    /// Inspect and evaluate latent-prior models (held-out reconstruction error).
+    Model(model::ModelArgs),
 }
 
 /// Parses the command line, sets up logging, runs the subcommand and maps errors to exit codes.
@@ -73,6 +76,7 @@ pub fn main() -> ExitCode {
         Command::Basis(a) => basis::run(a),
         Command::Densify(a) => densify::run(a),
         Command::Train(a) => train::run(a),
+        Command::Model(a) => model::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -147,6 +147,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         strict: args.strict || cfg.pipeline.strict,
         channel_capacity: cfg.pipeline.channel_capacity,
         preprocess: cfg.preprocess.clone(),
+        register: None,
     };
     let stop = Arc::new(AtomicBool::new(false));
     {

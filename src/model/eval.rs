@@ -1,1 +1,196 @@
-//! Held-out evaluation of a model (filled in below).
+//! Held-out evaluation of a model (`deformstream model eval`): mean and 95th-percentile
+//! template-vertex error of the reconstruction, for partial and full inputs, straight out of
+//! the auto-encoder and after test-time refinement of z (paper eq. 11).
+//!
+//! Refinement minimises, over z only, the data term of the input cloud X against the decoded
+//! template V(z) = rest + Φ·Dec(z): one-sided scan→model ⟨min_v ‖x − v‖²⟩ for partial input
+//! (the camera sees one side), symmetric Chamfer for full input, plus λ·(ARAP + volume) at
+//! the nodes; Adam on z through the hand-written decoder's VJP.
+
+use super::data::{Example, InputKind};
+use super::train::{make_example, mean_p95, TrainConfig};
+use super::{DecoderWork, ModelError, Prior};
+use crate::deform::Basis;
+use glam::Vec3;
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use serde::Serialize;
+
+/// Refinement settings.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct RefineConfig {
+    /// Adam steps.
+    pub steps: usize,
+    /// Adam learning rate on z.
+    pub lr: f32,
+    /// Weight of ARAP + volume (per node mean) against the data term (m²).
+    pub lambda_reg: f32,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        Self {
+            steps: 60,
+            lr: 2e-2,
+            lambda_reg: 1e-4,
+        }
+    }
+}
+
+/// Errors of one input kind.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct KindErrors {
+    /// Examples.
+    pub examples: usize,
+    /// Mean vertex error of Dec(Enc(X)), cm.
+    pub mean_cm: f64,
+    /// Its 95th percentile, cm.
+    pub p95_cm: f64,
+    /// Mean vertex error after refinement, cm.
+    pub refined_mean_cm: f64,
+    /// Its 95th percentile, cm.
+    pub refined_p95_cm: f64,
+    /// Mean wall time of one refinement, ms.
+    pub refine_ms: f64,
+}
+
+/// The report of `model eval`.
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalReport {
+    /// Where the model came from.
+    pub model: String,
+    /// What the held-out set is.
+    pub set: String,
+    /// Partial (single-view) inputs.
+    pub partial: KindErrors,
+    /// Full-surface inputs.
+    pub full: KindErrors,
+    /// Refinement used.
+    pub refine: RefineConfig,
+}
+
+/// Refines z on `input` (canonical frame) from `z0`; returns the refined z.
+pub fn refine_z(
+    prior: &Prior,
+    basis: &Basis,
+    input: &[Vec3],
+    symmetric: bool,
+    z0: &[f32],
+    cfg: &RefineConfig,
+) -> Result<Vec<f32>, ModelError> {
+    let dec = &prior.decoder;
+    let mut ws = DecoderWork::new(dec);
+    let mut z = z0.to_vec();
+    let d = z.len();
+    let (mut m, mut v) = (vec![0.0f32; d], vec![0.0f32; d]);
+    let mut verts = vec![Vec3::ZERO; basis.n_vertices()];
+    let mut gv = vec![Vec3::ZERO; basis.n_vertices()];
+    let mut gu = vec![Vec3::ZERO; basis.n_nodes()];
+    let mut gz = vec![0.0f32; d];
+    let input_pts: Vec<[f32; 3]> = input.iter().map(|p| p.to_array()).collect();
+    let input_tree = ImmutableKdTree::<f32, 3>::new_from_slice(&input_pts)
+        .map_err(|e| ModelError::Input(format!("k-d tree over the input: {e}")))?;
+    let df = |e: crate::deform::DeformError| ModelError::Input(e.to_string());
+    for t in 1..=cfg.steps {
+        dec.forward(&z, &mut ws);
+        basis.deform_into(ws.u(), &mut verts).map_err(df)?;
+        gv.fill(Vec3::ZERO);
+        let vp: Vec<[f32; 3]> = verts.iter().map(|p| p.to_array()).collect();
+        let tree = ImmutableKdTree::<f32, 3>::new_from_slice(&vp)
+            .map_err(|e| ModelError::Input(format!("k-d tree over the template: {e}")))?;
+        let wx = 1.0 / input.len() as f32;
+        for p in input {
+            let nn = tree
+                .query(&p.to_array())
+                .nearest_one::<SquaredEuclidean<f32>>()
+                .execute();
+            let i = nn.item as usize;
+            gv[i] += (verts[i] - *p) * (2.0 * wx);
+        }
+        if symmetric {
+            let wv = 1.0 / verts.len() as f32;
+            for (i, q) in verts.iter().enumerate() {
+                let nn = input_tree
+                    .query(&q.to_array())
+                    .nearest_one::<SquaredEuclidean<f32>>()
+                    .execute();
+                gv[i] += (*q - input[nn.item as usize]) * (2.0 * wv);
+            }
+        }
+        basis.phi_transpose_mul_into(&gv, &mut gu).map_err(df)?;
+        let w = cfg.lambda_reg / basis.n_nodes() as f32;
+        basis
+            .regularisers_accumulate(ws.u(), w, w, &mut gu)
+            .map_err(df)?;
+        dec.backward(&mut ws, &gu, &mut gz);
+        let (b1, b2) = (0.9f32, 0.999f32);
+        let (c1, c2) = (1.0 - b1.powi(t as i32), 1.0 - b2.powi(t as i32));
+        for k in 0..d {
+            m[k] = b1 * m[k] + (1.0 - b1) * gz[k];
+            v[k] = b2 * v[k] + (1.0 - b2) * gz[k] * gz[k];
+            z[k] -= cfg.lr * (m[k] / c1) / ((v[k] / c2).sqrt() + 1e-8);
+        }
+    }
+    Ok(z)
+}
+
+/// Evaluates `prior` on `examples` (canonical frames drawn with the training augmentation,
+/// seeded per example).
+pub fn evaluate(
+    prior: &Prior,
+    basis: &Basis,
+    examples: &[Example],
+    set: &str,
+    refine: &RefineConfig,
+    progress: &(dyn Fn() + Sync),
+) -> Result<EvalReport, ModelError> {
+    let mut cfg = TrainConfig::default_for(basis.n_nodes());
+    cfg.points = prior.meta.sizes.encoder_points;
+    let mut out = [KindErrors::default(), KindErrors::default()];
+    let dec = &prior.decoder;
+    let df = |e: crate::deform::DeformError| ModelError::Input(e.to_string());
+    for (slot, kind) in [InputKind::Partial, InputKind::Full]
+        .into_iter()
+        .enumerate()
+    {
+        let (mut raw, mut refined) = (Vec::new(), Vec::new());
+        let mut ms = 0.0;
+        for ex in examples {
+            let mut rng = StdRng::seed_from_u64(0x6576_616c ^ ex.index as u64);
+            let (mut pts, mut tgt) = (Vec::new(), Vec::new());
+            make_example(ex, kind, &cfg, &basis.nodes, &mut rng, &mut pts, &mut tgt);
+            let truth = basis.deform(&tgt).map_err(df)?;
+            let z0 = prior.encoder.encode(&pts)?;
+            let mut ws = DecoderWork::new(dec);
+            dec.forward(&z0, &mut ws);
+            let v0 = basis.deform(ws.u()).map_err(df)?;
+            raw.extend(v0.iter().zip(&truth).map(|(a, b)| a.distance(*b) * 100.0));
+            let t0 = std::time::Instant::now();
+            let z1 = refine_z(prior, basis, &pts, kind == InputKind::Full, &z0, refine)?;
+            ms += t0.elapsed().as_secs_f64() * 1e3;
+            dec.forward(&z1, &mut ws);
+            let v1 = basis.deform(ws.u()).map_err(df)?;
+            refined.extend(v1.iter().zip(&truth).map(|(a, b)| a.distance(*b) * 100.0));
+            progress();
+        }
+        let (mean_cm, p95_cm) = mean_p95(&mut raw);
+        let (refined_mean_cm, refined_p95_cm) = mean_p95(&mut refined);
+        out[slot] = KindErrors {
+            examples: examples.len(),
+            mean_cm,
+            p95_cm,
+            refined_mean_cm,
+            refined_p95_cm,
+            refine_ms: ms / examples.len().max(1) as f64,
+        };
+    }
+    let [partial, full] = out;
+    Ok(EvalReport {
+        model: prior.origin.display().to_string(),
+        set: set.to_string(),
+        partial,
+        full,
+        refine: *refine,
+    })
+}

@@ -4,14 +4,19 @@
 //! `strict`); a stop flag (Ctrl-C) ends the source and lets the stages drain, so sinks flush.
 //!
 //! ```text
-//! source ──▶ decode ──▶ preprocess ──▶ sink (calling thread)
+//! source ──▶ decode ──▶ preprocess ──▶ register ──▶ sink (calling thread)
 //! ```
+//!
+//! The register stage runs when [`PipelineOptions::register`] is set (or a registrar is
+//! handed to [`run_with_registrar`]); it reuses its buffers from frame to frame and puts a
+//! [`RegistrationResult`] into every [`FrameOutput`].
 
 pub mod channel;
 pub mod stats;
 
 use crate::frame::Frame;
 use crate::preprocess::{PreprocessConfig, Preprocessor, Scan};
+use crate::register::{RegisterConfig, Registrar, RegistrationResult, TrackState};
 use crate::source::{self, FrameRef, Recording};
 use crossbeam_channel::{bounded, Receiver, Sender};
 use serde::Serialize;
@@ -37,6 +42,9 @@ pub struct PipelineOptions {
     pub channel_capacity: usize,
     /// Preprocessing parameters.
     pub preprocess: PreprocessConfig,
+    /// Registration parameters; `None` runs without the register stage. [`run`] builds the
+    /// registrar on the shipped template and default model.
+    pub register: Option<RegisterConfig>,
 }
 
 impl Default for PipelineOptions {
@@ -49,6 +57,7 @@ impl Default for PipelineOptions {
             strict: false,
             channel_capacity: 4,
             preprocess: PreprocessConfig::default(),
+            register: None,
         }
     }
 }
@@ -60,6 +69,8 @@ pub struct StageTimings {
     pub decode_ms: f64,
     /// Back-projection, floor removal, segmentation, downsampling, normals.
     pub preprocess_ms: f64,
+    /// Registration and dense correspondence (0 without the register stage).
+    pub register_ms: f64,
     /// From leaving the source to reaching the sink (includes queueing).
     pub end_to_end_ms: f64,
 }
@@ -80,6 +91,8 @@ pub struct FrameOutput {
     pub frame: Frame,
     /// The segmented, downsampled scan.
     pub scan: Scan,
+    /// The registration of this frame (`None` without the register stage).
+    pub registration: Option<RegistrationResult>,
     /// Per-stage timings.
     pub timings: StageTimings,
     /// When the source released this frame into the pipeline.
@@ -148,6 +161,14 @@ pub struct RunSummary {
     pub decode: LatencySummary,
     /// Preprocess latency.
     pub preprocess: LatencySummary,
+    /// Register latency (zeros without the register stage).
+    pub register: LatencySummary,
+    /// Registration iterations (energy evaluations) per frame.
+    pub register_iterations: LatencySummary,
+    /// Frames whose registration lost the track.
+    pub lost_frames: u64,
+    /// Frames registered from a cold start.
+    pub cold_starts: u64,
     /// Source-to-sink latency.
     pub end_to_end: LatencySummary,
     /// Mean number of scan points per processed frame.
@@ -175,6 +196,9 @@ pub enum PipelineError {
     /// The live source failed (e.g. the port is taken).
     #[error("live source: {0}")]
     Live(String),
+    /// The register stage could not be set up (model or basis).
+    #[error("register stage: {0}")]
+    Register(String),
     /// A stage thread panicked (a bug, reported rather than propagated).
     #[error("the {0} stage stopped unexpectedly")]
     StagePanicked(&'static str),
@@ -230,6 +254,25 @@ pub fn run(
     opts: &PipelineOptions,
     sink: &mut dyn FrameSink,
     stop: Arc<AtomicBool>,
+) -> Result<RunSummary, PipelineError> {
+    let registrar = match &opts.register {
+        Some(cfg) => Some(
+            Registrar::with_default_model(cfg.clone())
+                .map_err(|e| PipelineError::Register(e.to_string()))?,
+        ),
+        None => None,
+    };
+    run_with_registrar(input, opts, sink, stop, registrar)
+}
+
+/// [`run`] with a registrar built by the caller (another model or basis); `None` runs without
+/// the register stage whatever `opts.register` says.
+pub fn run_with_registrar(
+    input: Input<'_>,
+    opts: &PipelineOptions,
+    sink: &mut dyn FrameSink,
+    stop: Arc<AtomicBool>,
+    registrar: Option<Registrar>,
 ) -> Result<RunSummary, PipelineError> {
     if let Input::Recording(recording) = &input {
         if recording
@@ -331,13 +374,32 @@ pub fn run(
                 })
             }
         };
-        handles.push((
-            "preprocess",
-            std::thread::Builder::new()
-                .name("preprocess".into())
-                .spawn_scoped(s, || preprocess_stage(&opts.preprocess, dec_rx, out_tx))
-                .map_err(spawn_err)?,
-        ));
+        match registrar {
+            Some(registrar) => {
+                let (pre_tx, pre_rx) = bounded::<Msg<FrameOutput>>(cap);
+                handles.push((
+                    "preprocess",
+                    std::thread::Builder::new()
+                        .name("preprocess".into())
+                        .spawn_scoped(s, || preprocess_stage(&opts.preprocess, dec_rx, pre_tx))
+                        .map_err(spawn_err)?,
+                ));
+                handles.push((
+                    "register",
+                    std::thread::Builder::new()
+                        .name("register".into())
+                        .spawn_scoped(s, move || register_stage(registrar, pre_rx, out_tx))
+                        .map_err(spawn_err)?,
+                ));
+            }
+            None => handles.push((
+                "preprocess",
+                std::thread::Builder::new()
+                    .name("preprocess".into())
+                    .spawn_scoped(s, || preprocess_stage(&opts.preprocess, dec_rx, out_tx))
+                    .map_err(spawn_err)?,
+            )),
+        }
         let summary = drain(out_rx, opts, sink, &stop, started);
         let read = read_count();
         for (name, h) in handles {
@@ -448,8 +510,10 @@ fn preprocess_stage(
                         timings: StageTimings {
                             decode_ms: d.decode_ms,
                             preprocess_ms: StageTimings::ms_since(t),
+                            register_ms: 0.0,
                             end_to_end_ms: 0.0,
                         },
+                        registration: None,
                         released: d.job.sent,
                         frame: d.frame,
                         scan,
@@ -460,6 +524,32 @@ fn preprocess_stage(
                         reason: e.to_string(),
                     }),
                 }
+            }
+        };
+        if tx.send(out).is_err() {
+            break;
+        }
+    }
+}
+
+/// The register stage: one registrar for the whole run (its track state and work buffers
+/// carry over from frame to frame; each frame's result is a new value the sink receives).
+fn register_stage(
+    mut registrar: Registrar,
+    rx: Receiver<Msg<FrameOutput>>,
+    tx: Sender<Msg<FrameOutput>>,
+) {
+    for msg in rx {
+        let out = match msg {
+            Msg::Skipped(s) => Msg::Skipped(s),
+            Msg::Item(mut out) => {
+                let t = Instant::now();
+                let mut res = RegistrationResult::default();
+                let camera = out.frame.camera.intrinsics;
+                registrar.register_into(&out.scan, &camera, &mut res);
+                out.timings.register_ms = StageTimings::ms_since(t);
+                out.registration = Some(res);
+                Msg::Item(out)
             }
         };
         if tx.send(out).is_err() {
@@ -482,6 +572,7 @@ fn drain(
         LatencyRecorder::default(),
         LatencyRecorder::default(),
     );
+    let (mut reg, mut reg_it) = (LatencyRecorder::default(), LatencyRecorder::default());
     let mut live = LiveStats::default();
     let mut recent: std::collections::VecDeque<Instant> = Default::default();
     let mut points_total = 0u64;
@@ -530,6 +621,15 @@ fn drain(
                 dec.push(out.timings.decode_ms);
                 pre.push(out.timings.preprocess_ms);
                 e2e.push(out.timings.end_to_end_ms);
+                if let Some(r) = &out.registration {
+                    reg.push(out.timings.register_ms);
+                    reg_it.push(r.iterations as f64);
+                    match r.state {
+                        Some(TrackState::Lost) => summary.lost_frames += 1,
+                        Some(TrackState::Cold) => summary.cold_starts += 1,
+                        _ => {}
+                    }
+                }
                 sink.frame(&out, &live);
             }
         }
@@ -540,6 +640,8 @@ fn drain(
     summary.decode = dec.summary();
     summary.preprocess = pre.summary();
     summary.end_to_end = e2e.summary();
+    summary.register = reg.summary();
+    summary.register_iterations = reg_it.summary();
     summary.mean_scan_points = points_total as f64 / summary.frames_processed.max(1) as f64;
     summary.peak_rss_mib = stats::peak_rss_mib();
     match strict_error {

@@ -1,0 +1,131 @@
+//! Registration parameters (the `[register]` section of `config/default.toml`).
+
+use serde::{Deserialize, Serialize};
+
+/// Which optimiser refines the latent code.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Solver {
+    /// Gauss-Newton / Levenberg-Marquardt in z with the decoder linearised once per frame
+    /// (a D×D solve per iteration). The default: converges in a handful of iterations.
+    GaussNewton,
+    /// Adam on z (the paper's test-time refinement: lr 1e-3, hundreds of steps).
+    Adam,
+}
+
+/// How each frame's optimisation starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StartMode {
+    /// From the previous frame's pose and latent code.
+    Warm,
+    /// From the previous frame extrapolated with constant velocity (pose and z).
+    ConstantVelocity,
+    /// Cold start (canonicalise, encode, try headings) on every frame.
+    Cold,
+}
+
+/// Registration parameters. Weights follow DESIGN §5: `E = Λ₁·E_data + Λ₂·ARAP + Λ₃·vol
+/// (+ λ_δ‖δU‖²)`, with E_data the mean robust squared distance of each direction (m²) and the
+/// regularisers the mean over the nodes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RegisterConfig {
+    /// Latent optimiser.
+    pub solver: Solver,
+    /// Warm, constant-velocity or cold start.
+    pub start: StartMode,
+    /// Iteration cap of a warm frame (Gauss-Newton iterations; each one new correspondences).
+    pub max_iterations: usize,
+    /// Iteration cap of a cold start (after the heading search).
+    pub cold_iterations: usize,
+    /// Stop when an accepted step lowers the energy by less than this fraction.
+    pub rel_tol: f32,
+    /// Adam learning rate (paper: 1e-3).
+    pub adam_lr: f32,
+    /// Adam steps per frame (paper: hundreds); warm frames use `max_iterations` steps.
+    pub adam_steps: usize,
+    /// Initial Levenberg-Marquardt damping, relative to the mean diagonal of JᵀJ of the decoder.
+    pub lm_damping: f32,
+    /// Rebuild the Gauss-Newton matrix (Jᵀ·ΦᵀWΦ·J) every iteration; off: once per frame from
+    /// the first correspondences (the gradient is exact every iteration either way).
+    pub refresh_hessian: bool,
+    /// Frames one decoder Jacobian dU/dz is reused for (1 = relinearise every frame; cold
+    /// starts always relinearise).
+    pub relinearise_every: usize,
+    /// Λ₁ of the scan→model direction (every scan point to its nearest deformed vertex).
+    pub w_scan_to_model: f32,
+    /// Λ₁ of the model→scan direction (visible template vertices to their nearest scan point).
+    pub w_model_to_scan: f32,
+    /// Λ₂: ARAP at the nodes (mean over nodes; paper: 1e-4).
+    pub w_arap: f32,
+    /// Λ₃: volume at the nodes (mean over nodes; paper: 1e-3).
+    pub w_volume: f32,
+    /// Geman-McClure scale σ of the data term, metres.
+    pub robust_sigma_m: f32,
+    /// Pairs farther apart than this are ignored, metres.
+    pub gate_m: f32,
+    /// Optimise a scale factor of the template with the rigid pose (off: the subject has the
+    /// template's size).
+    pub scale: bool,
+    /// Polish with a nodal residual δU after the latent solve (U = Dec(z) + δU).
+    pub delta_u: bool,
+    /// Gauss-Newton steps of the δU polish.
+    pub delta_u_iterations: usize,
+    /// Prior weight λ_δ on the mean ‖δU‖² per node (m⁻² relative to the data term).
+    pub w_delta_u: f32,
+    /// The δU residual decays by this factor per frame when warm starting (1 = keep).
+    pub delta_u_decay: f32,
+    /// The z-buffer of the visibility test is the image downscaled by this factor.
+    pub zbuffer_downscale: u32,
+    /// A vertex counts as unoccluded within this depth of the z-buffer, metres.
+    pub zbuffer_tolerance_m: f32,
+    /// Headings about the up axis a cold start tries.
+    pub headings: usize,
+    /// Scans with fewer points keep the previous state and report `Empty`.
+    pub min_points: usize,
+    /// A scan point within this distance of the model is an inlier, metres.
+    pub inlier_m: f32,
+    /// A frame with a smaller inlier ratio is bad.
+    pub bad_inlier_ratio: f32,
+    /// A frame with a larger median scan→model residual is bad, metres.
+    pub bad_median_m: f32,
+    /// Bad frames in a row that mark the track lost (the next frame cold-starts).
+    pub lost_after: usize,
+}
+
+impl Default for RegisterConfig {
+    fn default() -> Self {
+        Self {
+            solver: Solver::GaussNewton,
+            start: StartMode::Warm,
+            max_iterations: 8,
+            cold_iterations: 30,
+            rel_tol: 1e-3,
+            adam_lr: 1e-3,
+            adam_steps: 300,
+            lm_damping: 1e-3,
+            refresh_hessian: false,
+            relinearise_every: 1,
+            w_scan_to_model: 1.0,
+            w_model_to_scan: 1.0,
+            w_arap: 1e-4,
+            w_volume: 1e-3,
+            robust_sigma_m: 0.03,
+            gate_m: 0.2,
+            scale: false,
+            delta_u: true,
+            delta_u_iterations: 2,
+            w_delta_u: 0.05,
+            delta_u_decay: 1.0,
+            zbuffer_downscale: 4,
+            zbuffer_tolerance_m: 0.03,
+            headings: 8,
+            min_points: 150,
+            inlier_m: 0.03,
+            bad_inlier_ratio: 0.6,
+            bad_median_m: 0.04,
+            lost_after: 2,
+        }
+    }
+}

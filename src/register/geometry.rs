@@ -1,0 +1,385 @@
+//! Small geometry and linear algebra: the rigid (similarity) pose, weighted Procrustes
+//! (Horn's quaternion method, Umeyama's scale), closest point on a triangle, vertex normals,
+//! and a dense Cholesky solve for the D×D and K×K normal equations.
+
+use glam::{DMat3, DQuat, DVec3, Mat3, Quat, Vec3};
+use serde::Serialize;
+
+/// Template/canonical → camera: `p_cam = scale·R·x + t`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct RigidPose {
+    /// Rotation R (columns: the canonical x, up and forward axes in the camera frame).
+    pub rotation: Quat,
+    /// Translation t (the canonical origin in the camera frame), metres.
+    pub translation: Vec3,
+    /// Scale s (1 unless `scale` is on).
+    pub scale: f32,
+}
+
+impl Default for RigidPose {
+    fn default() -> Self {
+        Self {
+            rotation: Quat::IDENTITY,
+            translation: Vec3::ZERO,
+            scale: 1.0,
+        }
+    }
+}
+
+impl RigidPose {
+    /// Canonical → camera.
+    #[inline]
+    pub fn apply(&self, x: Vec3) -> Vec3 {
+        self.rotation * (x * self.scale) + self.translation
+    }
+
+    /// Camera → canonical.
+    #[inline]
+    pub fn inverse_apply(&self, p: Vec3) -> Vec3 {
+        (self.rotation.inverse() * (p - self.translation)) / self.scale
+    }
+
+    /// Rotation as a matrix.
+    pub fn matrix(&self) -> Mat3 {
+        Mat3::from_quat(self.rotation)
+    }
+
+    /// `self` moved on by the step from `prev` to `self` (constant velocity).
+    pub fn extrapolate(&self, prev: &RigidPose) -> RigidPose {
+        let dr = (self.rotation * prev.rotation.inverse()).normalize();
+        RigidPose {
+            rotation: (dr * self.rotation).normalize(),
+            translation: self.translation + (self.translation - prev.translation),
+            scale: self.scale,
+        }
+    }
+}
+
+/// Accumulates weighted pairs (canonical source `x`, camera target `y`) for Procrustes.
+#[derive(Clone, Debug, Default)]
+pub struct ProcrustesAcc {
+    w: f64,
+    sx: DVec3,
+    sy: DVec3,
+    sxy: DMat3,
+    sxx: f64,
+}
+
+impl ProcrustesAcc {
+    /// Adds one pair with weight `w`.
+    #[inline]
+    pub fn add(&mut self, x: Vec3, y: Vec3, w: f32) {
+        let (x, y, w) = (x.as_dvec3(), y.as_dvec3(), w as f64);
+        self.w += w;
+        self.sx += x * w;
+        self.sy += y * w;
+        // sxy[col a][row b] = Σ w x_a y_b: store as columns of x components.
+        self.sxy += DMat3::from_cols(y * (w * x.x), y * (w * x.y), y * (w * x.z));
+        self.sxx += w * x.length_squared();
+    }
+
+    /// Merges another accumulator.
+    pub fn merge(&mut self, o: &ProcrustesAcc) {
+        self.w += o.w;
+        self.sx += o.sx;
+        self.sy += o.sy;
+        self.sxy += o.sxy;
+        self.sxx += o.sxx;
+    }
+
+    /// Total weight.
+    pub fn weight(&self) -> f64 {
+        self.w
+    }
+
+    /// The similarity (rotation, translation and, with `with_scale`, scale) minimising
+    /// Σ w ‖s·R·x + t − y‖²; `None` without enough weight or a degenerate configuration.
+    pub fn solve(&self, with_scale: bool, fixed_scale: f32) -> Option<RigidPose> {
+        if self.w <= 1e-12 {
+            return None;
+        }
+        let mx = self.sx / self.w;
+        let my = self.sy / self.w;
+        // Centred cross-covariance S_ab = Σ w (x_a − mx_a)(y_b − my_b).
+        let c = self.sxy
+            - DMat3::from_cols(
+                my * (self.w * mx.x),
+                my * (self.w * mx.y),
+                my * (self.w * mx.z),
+            );
+        // c.col(a)[b] = S_ab
+        let s = |a: usize, b: usize| c.col(a)[b];
+        let (sxx, syy, szz) = (s(0, 0), s(1, 1), s(2, 2));
+        let (sxy, sxz, syx, syz, szx, szy) = (s(0, 1), s(0, 2), s(1, 0), s(1, 2), s(2, 0), s(2, 1));
+        let n = [
+            [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+            [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+            [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+            [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
+        ];
+        let q = largest_eigenvector4(n)?;
+        let rot = DQuat::from_xyzw(q[1], q[2], q[3], q[0]).normalize();
+        if !rot.is_finite() {
+            return None;
+        }
+        let var_x = self.sxx / self.w - mx.length_squared();
+        let scale = if with_scale && var_x > 1e-12 {
+            // Umeyama: s = Σ w (y − my)·R(x − mx) / Σ w ‖x − mx‖².
+            let rm = DMat3::from_quat(rot);
+            let tr = (0..3)
+                .map(|a| (0..3).map(|b| rm.col(a)[b] * s(a, b)).sum::<f64>())
+                .sum::<f64>();
+            (tr / (var_x * self.w)).clamp(0.5, 2.0)
+        } else {
+            fixed_scale as f64
+        };
+        let t = my - rot * (mx * scale);
+        Some(RigidPose {
+            rotation: rot.as_quat().normalize(),
+            translation: t.as_vec3(),
+            scale: scale as f32,
+        })
+    }
+}
+
+/// Eigenvector of the largest eigenvalue of a symmetric 4×4 matrix (cyclic Jacobi).
+#[allow(clippy::needless_range_loop)]
+fn largest_eigenvector4(mut a: [[f64; 4]; 4]) -> Option<[f64; 4]> {
+    let mut v = [[0.0f64; 4]; 4];
+    for (i, row) in v.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    for _sweep in 0..30 {
+        let off: f64 = (0..4)
+            .flat_map(|i| (0..4).filter(move |&j| j != i).map(move |j| (i, j)))
+            .map(|(i, j)| a[i][j] * a[i][j])
+            .sum();
+        if off < 1e-24 {
+            break;
+        }
+        for p in 0..3 {
+            for q in p + 1..4 {
+                if a[p][q].abs() < 1e-300 {
+                    continue;
+                }
+                let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for k in 0..4 {
+                    let akp = a[k][p];
+                    let akq = a[k][q];
+                    a[k][p] = c * akp - s * akq;
+                    a[k][q] = s * akp + c * akq;
+                }
+                for k in 0..4 {
+                    let apk = a[p][k];
+                    let aqk = a[q][k];
+                    a[p][k] = c * apk - s * aqk;
+                    a[q][k] = s * apk + c * aqk;
+                }
+                for row in v.iter_mut() {
+                    let vkp = row[p];
+                    let vkq = row[q];
+                    row[p] = c * vkp - s * vkq;
+                    row[q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    let best = (0..4).max_by(|&i, &j| a[i][i].total_cmp(&a[j][j]))?;
+    let e = [v[0][best], v[1][best], v[2][best], v[3][best]];
+    e.iter().all(|x| x.is_finite()).then_some(e)
+}
+
+/// Barycentric coordinates of the point of triangle `abc` nearest to `p` and its squared
+/// distance (Voronoi regions, so degenerate triangles give a point on an edge).
+pub fn closest_point_on_triangle(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> ([f32; 3], f32) {
+    let ab = b - a;
+    let ac = c - a;
+    let ap = p - a;
+    let d1 = ab.dot(ap);
+    let d2 = ac.dot(ap);
+    let at = |bary: [f32; 3]| {
+        let q = a * bary[0] + b * bary[1] + c * bary[2];
+        (bary, q.distance_squared(p))
+    };
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return at([1.0, 0.0, 0.0]);
+    }
+    let bp = p - b;
+    let d3 = ab.dot(bp);
+    let d4 = ac.dot(bp);
+    if d3 >= 0.0 && d4 <= d3 {
+        return at([0.0, 1.0, 0.0]);
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let t = d1 / (d1 - d3);
+        return at([1.0 - t, t, 0.0]);
+    }
+    let cp = p - c;
+    let d5 = ab.dot(cp);
+    let d6 = ac.dot(cp);
+    if d6 >= 0.0 && d5 <= d6 {
+        return at([0.0, 0.0, 1.0]);
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let t = d2 / (d2 - d6);
+        return at([1.0 - t, 0.0, t]);
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let t = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return at([0.0, 1.0 - t, t]);
+    }
+    let denom = va + vb + vc;
+    if denom.abs() < f32::MIN_POSITIVE {
+        return at([1.0, 0.0, 0.0]);
+    }
+    let v = vb / denom;
+    let w = vc / denom;
+    at([1.0 - v - w, v, w])
+}
+
+/// Area-weighted unit vertex normals of `vertices` into `out` (resized).
+pub fn vertex_normals_into(vertices: &[Vec3], triangles: &[[u32; 3]], out: &mut Vec<Vec3>) {
+    out.clear();
+    out.resize(vertices.len(), Vec3::ZERO);
+    for t in triangles {
+        let [a, b, c] = t.map(|i| vertices[i as usize]);
+        let f = (b - a).cross(c - a);
+        for &i in t {
+            out[i as usize] += f;
+        }
+    }
+    for n in out.iter_mut() {
+        *n = n.normalize_or_zero();
+    }
+}
+
+/// Cholesky factorisation in place of a symmetric positive definite n×n row-major matrix:
+/// the lower triangle becomes L (A = L·Lᵀ). Returns false if A is not positive definite.
+pub fn cholesky_factor(a: &mut [f64], n: usize) -> bool {
+    debug_assert_eq!(a.len(), n * n);
+    for j in 0..n {
+        let (above, rest) = a.split_at_mut(j * n);
+        let _ = above;
+        let (row_j, below) = rest.split_at_mut(n);
+        let d = row_j[j] - dot(&row_j[..j], &row_j[..j]);
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        row_j[j] = d;
+        let lj = &row_j[..j];
+        for row_i in below.chunks_exact_mut(n) {
+            let s = row_i[j] - dot(&row_i[..j], lj);
+            row_i[j] = s / d;
+        }
+    }
+    true
+}
+
+/// Solves L·Lᵀ x = b in place with the factor of [`cholesky_factor`], for each n-long
+/// right-hand side stored one after the other in `b`.
+pub fn cholesky_substitute(l: &[f64], n: usize, b: &mut [f64]) {
+    for rhs in b.chunks_exact_mut(n) {
+        for i in 0..n {
+            let s = dot(&l[i * n..i * n + i], &rhs[..i]);
+            rhs[i] = (rhs[i] - s) / l[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let xi = rhs[i] / l[i * n + i];
+            rhs[i] = xi;
+            // Subtract column i of Lᵀ (row i of L) from the entries above.
+            let row = &l[i * n..i * n + i];
+            for (r, &lv) in rhs[..i].iter_mut().zip(row) {
+                *r -= lv * xi;
+            }
+        }
+    }
+}
+
+/// Solves `A x = b` in place for symmetric positive definite `A` (its lower triangle is
+/// overwritten by the factor), several right-hand sides one after the other in `b`. Returns
+/// false if A is not positive definite.
+pub fn cholesky_solve(a: &mut [f64], n: usize, b: &mut [f64]) -> bool {
+    if !cholesky_factor(a, n) {
+        return false;
+    }
+    cholesky_substitute(a, n, b);
+    true
+}
+
+/// Dot product with four independent accumulators (vectorises).
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let ca = a.chunks_exact(4);
+    let cb = b.chunks_exact(4);
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn procrustes_recovers_a_similarity() {
+        let truth = RigidPose {
+            rotation: Quat::from_axis_angle(Vec3::new(0.3, 1.0, -0.2).normalize(), 1.1),
+            translation: Vec3::new(0.2, -0.5, 2.0),
+            scale: 1.2,
+        };
+        let mut acc = ProcrustesAcc::default();
+        for i in 0..50 {
+            let x = Vec3::new(
+                (i as f32 * 0.37).sin(),
+                (i as f32 * 0.71).cos(),
+                i as f32 * 0.02,
+            );
+            acc.add(x, truth.apply(x), 1.0 + (i % 3) as f32);
+        }
+        let p = acc.solve(true, 1.0).unwrap();
+        assert!(p.rotation.angle_between(truth.rotation) < 1e-4, "{p:?}");
+        assert!((p.translation - truth.translation).length() < 1e-4);
+        assert!((p.scale - 1.2).abs() < 1e-4);
+        let p = acc.solve(false, 1.0).unwrap();
+        assert_eq!(p.scale, 1.0);
+        assert!(p.rotation.angle_between(truth.rotation) < 1e-3);
+    }
+
+    #[test]
+    fn cholesky_solves_spd_systems() {
+        let n = 5;
+        let mut a = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                a[i * n + j] =
+                    1.0 / (1.0 + (i as f64 - j as f64).abs()) + if i == j { 2.0 } else { 0.0 };
+            }
+        }
+        let x: Vec<f64> = (0..n).map(|i| i as f64 - 1.5).collect();
+        let mut b: Vec<f64> = (0..n)
+            .map(|i| (0..n).map(|j| a[i * n + j] * x[j]).sum())
+            .collect();
+        let mut f = a.clone();
+        assert!(cholesky_solve(&mut f, n, &mut b));
+        for i in 0..n {
+            assert!((b[i] - x[i]).abs() < 1e-10);
+        }
+    }
+}

@@ -1,0 +1,87 @@
+//! Online registration of the deformable template to each frame's scan (DESIGN §5) and dense
+//! correspondence (DESIGN §6).
+//!
+//! # API (stable; the eval, bench, match and viewer code build on it)
+//!
+//! ```ignore
+//! use deformstream::register::{Registrar, RegisterConfig, correspondence_colors};
+//! let mut reg = Registrar::with_default_model(RegisterConfig::default())?; // shipped basis + model
+//! // or Registrar::new(Box::new(prior), Arc::new(basis), template.mesh.triangles.clone(), cfg)
+//! let res = reg.register(&scan, &camera.intrinsics);     // one call per frame, in order
+//! res.state        // Some(Tracking | Cold | Lost | Empty)
+//! res.pose         // RigidPose: canonical → camera, p = s·R·x + t
+//! res.z, res.u     // latent code, nodal parameters U = Dec(z) + δU (canonical frame)
+//! res.vertices     // deformed template, camera frame, template vertex order
+//! res.nodes        // deformed nodes D(q_i), camera frame
+//! res.scan_to_template[j]  // SurfaceHit { triangle, bary, vertex, distance } per scan point
+//! res.template_to_scan[i]  // Option<u32>: nearest scan point of each visible vertex
+//! res.quality      // inlier_ratio, mean_mm, median_mm, p95_mm, visible_vertices, bad
+//! res.energy, res.initial_energy, res.iterations, res.timings, res.bad_streak
+//! reg.reset();     // forget the track: the next frame cold-starts
+//! let colours = correspondence_colors(&template); // per template vertex, rest xyz → RGB
+//! scan_colors(&res.scan_to_template, &template.mesh.triangles, &colours, &mut out);
+//! ```
+//!
+//! # Method
+//!
+//! State per track ([`Track`]): rigid pose (R, t, optional scale), latent z, nodal residual δU;
+//! the deformed template is `V = s·R·(rest + Φ·(Dec(z) + δU)) + t`.
+//!
+//! - **Cold start** (first frame, after a loss, or `start = "cold"`): up axis from the floor
+//!   plane (else −Y of the camera), origin = the scan centroid projected onto the floor, and
+//!   `headings` candidate headings about the up axis (0 = template facing the camera). For each,
+//!   the scan is mapped to the canonical frame, `z₀ = Enc(scan)`, and the data term evaluated;
+//!   the lowest wins, then `cold_iterations` solver iterations (`adam_steps` with Adam).
+//! - **Warm start**: the previous frame's (pose, z, δU), optionally extrapolated with constant
+//!   velocity.
+//! - **Objective**: scan→model over every scan point (nearest deformed vertex) and model→scan
+//!   over the visible template vertices (inside the image, front-facing, unoccluded in a
+//!   z-buffer of the deformed template at 1/`zbuffer_downscale` resolution) to their nearest
+//!   scan point; each direction is the mean Geman-McClure ρ(d²) = σ²d²/(σ²+d²) with pairs
+//!   beyond `gate_m` ignored (they cost ρ(gate²)). Point-to-point distances: the
+//!   Gauss-Newton matrix is then isotropic, Φᵀ W Φ ⊗ I₃, which makes the latent Hessian a
+//!   cheap K×K·(3K×D) product. Plus Λ₂·ARAP and Λ₃·volume (means over the nodes, through
+//!   `Basis::regularisers_accumulate`) and λ_δ·mean‖δU‖².
+//! - **Gauss-Newton** (default): the decoder Jacobian dU/dz is taken once per frame; every
+//!   iteration finds new correspondences, takes a weighted Procrustes pose step, and solves
+//!   `(Jᵀ(2s²ΦᵀWΦ⊗I)J + μ·JᵀJ) Δz = −∂E/∂z` (D×D; ∂E/∂z by the decoder's exact backward
+//!   pass of Φᵀ∂E/∂V + regulariser gradients). Levenberg-Marquardt: a step that does not lower
+//!   the energy (evaluated with fresh correspondences) is rejected and μ raised.
+//! - **Adam** (`solver = "adam"`): the paper's refinement, lr `adam_lr`, with the same pose step.
+//! - **δU polish** (`delta_u = true`): a few damped Gauss-Newton steps on δU directly (K×K
+//!   solve shared by the axes), smoothed by ARAP/volume and kept small by the δU prior.
+//! - Stop on a relative decrease below `rel_tol` or the iteration cap. Iteration counts are
+//!   energy evaluations, each with new correspondences.
+//! - **Quality**: point-to-surface scan→model distances (nearest vertex, then the best of its
+//!   triangles): inlier ratio, mean/median/p95. A frame is bad when the inlier ratio is below
+//!   `bad_inlier_ratio` or the median above `bad_median_m`; `lost_after` bad frames in a row
+//!   mark the track [`TrackState::Lost`] and the next frame cold-starts. A scan with fewer than
+//!   `min_points` points keeps the state and reports [`TrackState::Empty`] with the previous
+//!   result. State changes are logged with `tracing`.
+//!
+//! Frames: camera RDF (metres); canonical frame per the model (metres, +Y up, origin on the
+//! floor under the scan centroid, template facing +Z).
+
+pub mod config;
+pub mod correspond;
+pub mod fit;
+pub mod geometry;
+pub mod latent;
+pub mod model_prior;
+mod objective;
+pub mod registrar;
+mod visibility;
+
+pub use config::{RegisterConfig, Solver, StartMode};
+pub use correspond::{
+    correspondence_colors, hit_position, rest_colors, scan_colors, SurfaceHit, VertexTriangles,
+};
+pub use fit::{fit_nodal_parameters, fit_vertices, ground_truth_template_vertices};
+pub use geometry::RigidPose;
+pub use latent::{LatentPrior, LinearPrior};
+pub use model_prior::{shipped_basis, ModelPrior};
+pub use objective::EnergyTerms;
+pub use registrar::{
+    canonical_frame, heading_rotation, Quality, RegisterError, RegisterTimings, Registrar,
+    RegistrationResult, Track, TrackState,
+};

@@ -1,0 +1,1081 @@
+//! The per-track registration state machine and its solvers (DESIGN §5).
+
+use super::config::{RegisterConfig, Solver, StartMode};
+use super::correspond::{refine_hit, SurfaceHit, VertexTriangles};
+use super::geometry::{cholesky_factor, cholesky_solve, cholesky_substitute, RigidPose};
+use super::latent::LatentPrior;
+use super::objective::{DataTerm, EnergyTerms, FrameData, PointTree};
+use crate::camera::Intrinsics;
+use crate::deform::Basis;
+use crate::preprocess::{Plane, Scan};
+use glam::{Mat3, Quat, Vec3};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The state carried from frame to frame: pose, latent code and nodal residual.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Track {
+    /// Canonical → camera.
+    pub pose: RigidPose,
+    /// Latent code z (D).
+    pub z: Vec<f32>,
+    /// Nodal residual δU (K; zeros when the polish is off): U = Dec(z) + δU.
+    pub delta_u: Vec<Vec3>,
+}
+
+/// What happened to the track on a frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum TrackState {
+    /// Warm-started from the previous frame.
+    Tracking,
+    /// Registered from a cold start (first frame, after a loss, or `start = cold`).
+    Cold,
+    /// This frame completed a run of bad frames: the track is lost and the next frame
+    /// cold-starts. The result is the (bad) warm registration of this frame.
+    Lost,
+    /// Too few scan points (the person left the view): the previous state is kept and
+    /// reported unchanged.
+    Empty,
+}
+
+/// Per-frame registration quality (scan→model, point-to-surface distances).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Quality {
+    /// Fraction of scan points within `inlier_m` of the deformed template.
+    pub inlier_ratio: f32,
+    /// Mean scan→model distance, millimetres.
+    pub mean_mm: f32,
+    /// Median scan→model distance, millimetres.
+    pub median_mm: f32,
+    /// 95th percentile scan→model distance, millimetres.
+    pub p95_mm: f32,
+    /// Visible template vertices.
+    pub visible_vertices: usize,
+    /// Whether the frame counts as bad for loss detection.
+    pub bad: bool,
+}
+
+/// Wall-clock times of one `register` call, milliseconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct RegisterTimings {
+    /// The cold-start heading search (0 on warm frames).
+    pub cold_ms: f32,
+    /// The latent (and pose) solve.
+    pub solve_ms: f32,
+    /// The δU polish.
+    pub delta_u_ms: f32,
+    /// Dense correspondence and quality.
+    pub correspond_ms: f32,
+    /// The whole call.
+    pub total_ms: f32,
+}
+
+/// Everything registration produced for one frame.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RegistrationResult {
+    /// What happened to the track (`None` only in a default-constructed result).
+    pub state: Option<TrackState>,
+    /// Canonical → camera pose.
+    pub pose: RigidPose,
+    /// Latent code z.
+    pub z: Vec<f32>,
+    /// Nodal parameters U = Dec(z) + δU (canonical frame, K).
+    pub u: Vec<Vec3>,
+    /// RMS of the nodal residual δU, metres (0 when the polish is off).
+    pub delta_u_rms: f32,
+    /// Deformed template vertices, camera frame (template vertex order).
+    pub vertices: Vec<Vec3>,
+    /// Deformed node positions D(q_i), camera frame.
+    pub nodes: Vec<Vec3>,
+    /// Energy evaluations (each with new correspondences) this frame took, all solvers.
+    pub iterations: usize,
+    /// Energy at the start of the solve (after the heading search on cold starts).
+    pub initial_energy: f32,
+    /// Final energy terms.
+    pub energy: EnergyTerms,
+    /// Quality.
+    pub quality: Quality,
+    /// For every scan point: its nearest point on the deformed template.
+    #[serde(skip)]
+    pub scan_to_template: Vec<SurfaceHit>,
+    /// For every template vertex: the nearest scan point if the vertex is visible and has one
+    /// within the gate, else `None`.
+    #[serde(skip)]
+    pub template_to_scan: Vec<Option<u32>>,
+    /// Heading of the cold start (radians about the up axis, 0 = facing the camera).
+    pub cold_heading: Option<f32>,
+    /// Bad frames in a row, this one included.
+    pub bad_streak: usize,
+    /// Timings.
+    pub timings: RegisterTimings,
+}
+
+/// Errors building a registrar.
+#[derive(Debug, thiserror::Error)]
+pub enum RegisterError {
+    /// The prior and the basis disagree.
+    #[error("prior has {prior} nodes but the basis {basis}")]
+    NodeCount {
+        /// Nodes of the prior.
+        prior: usize,
+        /// Nodes of the basis.
+        basis: usize,
+    },
+    /// The triangles do not index the basis vertices.
+    #[error("template triangles reference vertex {0}, the basis has {1}")]
+    Triangles(u32, usize),
+    /// Anything else (model loading, basis).
+    #[error("{0}")]
+    Setup(String),
+}
+
+/// Buffers reused across iterations and frames.
+#[derive(Default)]
+struct Work {
+    /// `jac` holds a valid Jacobian.
+    jac_valid: bool,
+    cur: DataTerm,
+    trial: DataTerm,
+    u_dec: Vec<Vec3>,
+    u: Vec<Vec3>,
+    t_u_dec: Vec<Vec3>,
+    t_u: Vec<Vec3>,
+    grad_vc: Vec<Vec3>,
+    grad_u: Vec<Vec3>,
+    reg_scratch: Vec<Vec3>,
+    grad_z: Vec<f32>,
+    jac: Vec<f32>,
+    /// Frames since `jac` was computed (`usize::MAX`: invalid).
+    jac_age: usize,
+    jtj: Vec<f64>,
+    hz: Vec<f64>,
+    a: Vec<f64>,
+    rhs: Vec<f64>,
+    m: Vec<f32>,
+    mj: Vec<f32>,
+    canon: Vec<Vec3>,
+    dists: Vec<f32>,
+}
+
+/// The registration stage: one track, its state and all buffers.
+///
+/// See the module documentation of [`crate::register`] for the method.
+pub struct Registrar {
+    prior: Box<dyn LatentPrior>,
+    basis: Arc<Basis>,
+    triangles: Vec<[u32; 3]>,
+    adjacency: VertexTriangles,
+    cfg: RegisterConfig,
+    track: Option<Track>,
+    prev_track: Option<Track>,
+    last: Option<RegistrationResult>,
+    bad_streak: usize,
+    cold_next: bool,
+    scan_tree: PointTree,
+    w: Work,
+}
+
+/// The current solution inside a frame.
+#[derive(Clone)]
+struct Sol {
+    pose: RigidPose,
+    z: Vec<f32>,
+    du: Vec<Vec3>,
+    e: EnergyTerms,
+}
+
+impl Registrar {
+    /// A registrar for the template `triangles` over `basis` with the latent `prior`.
+    pub fn new(
+        prior: Box<dyn LatentPrior>,
+        basis: Arc<Basis>,
+        triangles: Vec<[u32; 3]>,
+        cfg: RegisterConfig,
+    ) -> Result<Self, RegisterError> {
+        if prior.n_nodes() != basis.n_nodes() {
+            return Err(RegisterError::NodeCount {
+                prior: prior.n_nodes(),
+                basis: basis.n_nodes(),
+            });
+        }
+        let n = basis.n_vertices();
+        if let Some(&bad) = triangles.iter().flatten().find(|&&i| i as usize >= n) {
+            return Err(RegisterError::Triangles(bad, n));
+        }
+        let adjacency = VertexTriangles::new(n, &triangles);
+        Ok(Self {
+            prior,
+            basis,
+            triangles,
+            adjacency,
+            cfg,
+            track: None,
+            prev_track: None,
+            last: None,
+            bad_streak: 0,
+            cold_next: true,
+            scan_tree: PointTree::default(),
+            w: Work::default(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &RegisterConfig {
+        &self.cfg
+    }
+
+    /// Replaces the configuration (takes effect on the next frame).
+    pub fn set_config(&mut self, cfg: RegisterConfig) {
+        self.cfg = cfg;
+    }
+
+    /// The basis.
+    pub fn basis(&self) -> &Basis {
+        &self.basis
+    }
+
+    /// The template triangles.
+    pub fn triangles(&self) -> &[[u32; 3]] {
+        &self.triangles
+    }
+
+    /// The current track state (`None` before the first frame or after `reset`).
+    pub fn track(&self) -> Option<&Track> {
+        self.track.as_ref()
+    }
+
+    /// Sets the track state (e.g. a ground-truth state); the next frame warm-starts from it.
+    pub fn set_track(&mut self, track: Track) {
+        self.prev_track = None;
+        self.track = Some(track);
+        self.cold_next = false;
+        self.bad_streak = 0;
+    }
+
+    /// Forgets the track: the next frame cold-starts.
+    pub fn reset(&mut self) {
+        self.track = None;
+        self.prev_track = None;
+        self.last = None;
+        self.bad_streak = 0;
+        self.cold_next = true;
+    }
+
+    /// Latent size D.
+    pub fn latent_dim(&self) -> usize {
+        self.prior.latent_dim()
+    }
+
+    /// Registers one scan (allocating form of [`Registrar::register_into`]).
+    pub fn register(&mut self, scan: &Scan, camera: &Intrinsics) -> RegistrationResult {
+        let mut out = RegistrationResult::default();
+        self.register_into(scan, camera, &mut out);
+        out
+    }
+
+    /// Registers one scan into `out` (its buffers are reused).
+    pub fn register_into(
+        &mut self,
+        scan: &Scan,
+        camera: &Intrinsics,
+        out: &mut RegistrationResult,
+    ) {
+        let t0 = Instant::now();
+        if scan.len() < self.cfg.min_points.max(1) {
+            self.report_empty(scan, out);
+            out.timings = RegisterTimings {
+                total_ms: ms(t0),
+                ..Default::default()
+            };
+            return;
+        }
+        let cold = self.track.is_none() || self.cold_next || self.cfg.start == StartMode::Cold;
+        self.scan_tree.rebuild(&scan.points);
+        let k = self.basis.n_nodes();
+        let mut timings = RegisterTimings::default();
+        let mut evals = 0;
+        let mut heading = None;
+        let mut sol = if cold {
+            let tc = Instant::now();
+            let (sol, h, n) = self.cold_start(scan, camera);
+            evals += n;
+            heading = Some(h);
+            timings.cold_ms = ms(tc);
+            sol
+        } else {
+            let tr = self.track.as_ref().expect("warm start has a track");
+            let mut st = tr.clone();
+            if self.cfg.start == StartMode::ConstantVelocity {
+                if let Some(prev) = &self.prev_track {
+                    st.pose = tr.pose.extrapolate(&prev.pose);
+                    for (z, (a, b)) in st.z.iter_mut().zip(tr.z.iter().zip(&prev.z)) {
+                        *z = a + (a - b);
+                    }
+                }
+            }
+            if st.delta_u.len() != k {
+                st.delta_u = vec![Vec3::ZERO; k];
+            }
+            let decay = self.cfg.delta_u_decay.clamp(0.0, 1.0);
+            st.delta_u.iter_mut().for_each(|d| *d *= decay);
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            let e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
+            ctx.accept();
+            evals += 1;
+            Sol {
+                pose: st.pose,
+                z: st.z,
+                du: st.delta_u,
+                e,
+            }
+        };
+        let initial_energy = sol.e.total();
+        let ts = Instant::now();
+        {
+            let cfg = self.cfg.clone();
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            let relin = cold || ctx.w.jac_age + 1 >= cfg.relinearise_every.max(1);
+            ctx.w.jac_age = ctx.w.jac_age.saturating_add(1);
+            evals += match (cfg.solver, cold) {
+                (Solver::GaussNewton, false) => {
+                    ctx.gauss_newton(&mut sol, cfg.max_iterations, relin)
+                }
+                (Solver::GaussNewton, true) => {
+                    ctx.gauss_newton(&mut sol, cfg.cold_iterations, true)
+                }
+                (Solver::Adam, false) => ctx.adam(&mut sol, cfg.max_iterations),
+                (Solver::Adam, true) => ctx.adam(&mut sol, cfg.adam_steps),
+            };
+            timings.solve_ms = ms(ts);
+            if cfg.delta_u && cfg.delta_u_iterations > 0 {
+                let td = Instant::now();
+                evals += ctx.delta_u_polish(&mut sol, cfg.delta_u_iterations);
+                timings.delta_u_ms = ms(td);
+            }
+        }
+        let tcor = Instant::now();
+        self.finish(scan, &sol, out);
+        timings.correspond_ms = ms(tcor);
+        // Tracking quality and loss.
+        let bad = out.quality.bad;
+        self.bad_streak = if bad { self.bad_streak + 1 } else { 0 };
+        let state = if cold {
+            TrackState::Cold
+        } else if self.bad_streak >= self.cfg.lost_after.max(1) {
+            TrackState::Lost
+        } else {
+            TrackState::Tracking
+        };
+        let was_cold_next = self.cold_next;
+        self.cold_next = state == TrackState::Lost || (cold && bad);
+        match state {
+            TrackState::Lost => tracing::warn!(
+                "registration: track lost after {} bad frames (inlier ratio {:.2}, median {:.1} mm); next frame cold-starts",
+                self.bad_streak,
+                out.quality.inlier_ratio,
+                out.quality.median_mm
+            ),
+            TrackState::Cold if !bad => tracing::info!(
+                "registration: cold start {} (heading {:.0}°, inlier ratio {:.2}, median {:.1} mm)",
+                if was_cold_next && self.track.is_some() { "recovered the track" } else { "acquired the subject" },
+                heading.unwrap_or(0.0).to_degrees(),
+                out.quality.inlier_ratio,
+                out.quality.median_mm
+            ),
+            TrackState::Cold => tracing::warn!(
+                "registration: cold start did not converge (inlier ratio {:.2}, median {:.1} mm); retrying next frame",
+                out.quality.inlier_ratio,
+                out.quality.median_mm
+            ),
+            _ => {}
+        }
+        out.state = Some(state);
+        out.iterations = evals;
+        out.initial_energy = initial_energy;
+        out.cold_heading = heading;
+        out.bad_streak = self.bad_streak;
+        self.prev_track = if cold { None } else { self.track.take() };
+        self.track = Some(Track {
+            pose: sol.pose,
+            z: sol.z,
+            delta_u: sol.du,
+        });
+        timings.total_ms = ms(t0);
+        out.timings = timings;
+        self.last = Some(out.clone());
+    }
+
+    /// An empty or tiny scan: keep everything, report the previous frame's result.
+    fn report_empty(&mut self, scan: &Scan, out: &mut RegistrationResult) {
+        match &self.last {
+            Some(last) => {
+                out.clone_from(last);
+                out.scan_to_template.clear();
+                out.iterations = 0;
+            }
+            None => {
+                *out = RegistrationResult::default();
+                if let Some(t) = &self.track {
+                    out.pose = t.pose;
+                    out.z = t.z.clone();
+                }
+            }
+        }
+        out.quality.inlier_ratio = 0.0;
+        out.template_to_scan.clear();
+        out.template_to_scan.resize(self.basis.n_vertices(), None);
+        out.state = Some(TrackState::Empty);
+        out.cold_heading = None;
+        tracing::debug!(
+            "registration: scan has {} points (< {}), keeping the previous state",
+            scan.len(),
+            self.cfg.min_points
+        );
+    }
+
+    /// Dense correspondence, quality and the outputs of the final solution (the current data
+    /// term holds its evaluation).
+    fn finish(&mut self, scan: &Scan, sol: &Sol, out: &mut RegistrationResult) {
+        let w = &mut self.w;
+        let cur = &w.cur;
+        let verts = &cur.verts;
+        let tris = &self.triangles;
+        let adj = &self.adjacency;
+        scan.points
+            .par_iter()
+            .zip(&cur.s2m)
+            .map(|(&p, &(vi, _))| refine_hit(p, vi, verts, tris, adj))
+            .collect_into_vec(&mut out.scan_to_template);
+        out.template_to_scan.clear();
+        out.template_to_scan.resize(verts.len(), None);
+        let gate2 = self.cfg.gate_m * self.cfg.gate_m;
+        for (&vi, &(si, d2)) in cur.visible_idx.iter().zip(&cur.m2s) {
+            if si != u32::MAX && d2 <= gate2 {
+                out.template_to_scan[vi as usize] = Some(si);
+            }
+        }
+        w.dists.clear();
+        w.dists
+            .extend(out.scan_to_template.iter().map(|h| h.distance));
+        let n = w.dists.len().max(1);
+        let inliers = w.dists.iter().filter(|&&d| d < self.cfg.inlier_m).count();
+        let mean = w.dists.iter().map(|&d| d as f64).sum::<f64>() / n as f64;
+        w.dists.sort_unstable_by(f32::total_cmp);
+        let pct = |q: f32| {
+            w.dists
+                .get(((w.dists.len() as f32 - 1.0) * q).round() as usize)
+                .copied()
+                .unwrap_or(0.0)
+        };
+        let inlier_ratio = inliers as f32 / n as f32;
+        let median = pct(0.5);
+        out.quality = Quality {
+            inlier_ratio,
+            mean_mm: mean as f32 * 1e3,
+            median_mm: median * 1e3,
+            p95_mm: pct(0.95) * 1e3,
+            visible_vertices: cur.visible_idx.len(),
+            bad: inlier_ratio < self.cfg.bad_inlier_ratio || median > self.cfg.bad_median_m,
+        };
+        out.pose = sol.pose;
+        out.z.clone_from(&sol.z);
+        out.u.clone_from(&w.u);
+        let k = sol.du.len().max(1);
+        out.delta_u_rms =
+            (sol.du.iter().map(|d| d.length_squared()).sum::<f32>() / k as f32).sqrt();
+        out.vertices.clone_from(verts);
+        out.nodes.clear();
+        out.nodes.resize(self.basis.n_nodes(), Vec3::ZERO);
+        if self.basis.deform_nodes_into(&w.u, &mut out.nodes).is_ok() {
+            for p in out.nodes.iter_mut() {
+                *p = sol.pose.apply(*p);
+            }
+        }
+        out.energy = sol.e;
+    }
+
+    /// Cold start: canonicalise (floor up axis, centroid on the floor), encode at each
+    /// heading, keep the heading with the lowest data term. Returns the solution (evaluated
+    /// into the current data term), its heading and the evaluations used.
+    fn cold_start(&mut self, scan: &Scan, camera: &Intrinsics) -> (Sol, f32, usize) {
+        let (up, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
+        let k = self.basis.n_nodes();
+        let headings = self.cfg.headings.max(1);
+        let zero = vec![Vec3::ZERO; k];
+        let mut best: Option<(Sol, f32)> = None;
+        for h in 0..headings {
+            let theta = std::f32::consts::TAU * h as f32 / headings as f32;
+            let rot = heading_rotation(up, theta);
+            let inv = rot.inverse();
+            self.w.canon.clear();
+            self.w
+                .canon
+                .extend(scan.points.iter().map(|&p| inv * (p - origin)));
+            let z = self.prior.encode(&self.w.canon);
+            let pose = RigidPose {
+                rotation: rot,
+                translation: origin,
+                scale: 1.0,
+            };
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            let e = ctx.eval_trial(&pose, &z, &zero);
+            tracing::debug!(
+                "cold start heading {:.0}°: data term {:.3e}",
+                theta.to_degrees(),
+                e.data()
+            );
+            if best.as_ref().is_none_or(|(b, _)| e.data() < b.e.data()) {
+                ctx.accept();
+                best = Some((
+                    Sol {
+                        pose,
+                        z,
+                        du: zero.clone(),
+                        e,
+                    },
+                    theta,
+                ));
+            }
+        }
+        let (sol, theta) = best.expect("at least one heading");
+        (sol, theta, headings)
+    }
+
+    /// Fits a track state to template vertices given in the camera frame (e.g. ground truth):
+    /// a canonical pose (up from `floor` or −Y, heading from a rigid fit, origin on the floor
+    /// under the vertices' centroid), U by least squares (Φ·U ≈ pose⁻¹(V) − rest), z by
+    /// Gauss-Newton on ‖Dec(z) − U‖² from Enc, and δU = U − Dec(z). Returns the track and the
+    /// RMS of Φ·U against the vertices (metres).
+    pub fn fit_track(&mut self, vertices: &[Vec3], floor: Option<&Plane>) -> (Track, f32) {
+        let basis = self.basis.clone();
+        let (pose, u, rms) = super::fit::fit_vertices(&basis, vertices, floor);
+        let canon: Vec<Vec3> = vertices.iter().map(|&p| pose.inverse_apply(p)).collect();
+        let z0 = self.prior.encode(&canon);
+        let (z, du) = self.fit_latent(&u, z0, 15);
+        (
+            Track {
+                pose,
+                z,
+                delta_u: du,
+            },
+            rms,
+        )
+    }
+
+    /// Fits z to nodal parameters: Gauss-Newton on ‖Dec(z) − U‖² from `z0`; returns z and the
+    /// residual δU = U − Dec(z).
+    pub fn fit_latent(
+        &mut self,
+        u: &[Vec3],
+        z0: Vec<f32>,
+        iterations: usize,
+    ) -> (Vec<f32>, Vec<Vec3>) {
+        let d = self.prior.latent_dim();
+        let k = self.basis.n_nodes();
+        let mut z = z0;
+        let mut dec = vec![Vec3::ZERO; k];
+        let mut jac = vec![0.0f32; 3 * k * d];
+        let mut mu = 1e-3f64;
+        let cost = |dec: &[Vec3]| {
+            dec.iter()
+                .zip(u)
+                .map(|(a, b)| (*a - *b).length_squared() as f64)
+                .sum::<f64>()
+        };
+        self.prior.decode(&z, &mut dec);
+        let mut e = cost(&dec);
+        for _ in 0..iterations {
+            self.prior.jacobian(&mut jac);
+            let r: Vec<f64> = dec
+                .iter()
+                .zip(u)
+                .flat_map(|(a, b)| (*a - *b).to_array())
+                .map(|v| v as f64)
+                .collect();
+            let mut h = vec![0.0f64; d * d];
+            let mut g = vec![0.0f64; d];
+            for (row, &rv) in jac.chunks_exact(d).zip(&r) {
+                for i in 0..d {
+                    let ji = row[i] as f64;
+                    g[i] += ji * rv;
+                    for j in 0..d {
+                        h[i * d + j] += ji * row[j] as f64;
+                    }
+                }
+            }
+            let tr = (0..d).map(|i| h[i * d + i]).sum::<f64>() / d as f64;
+            let mut improved = false;
+            for _ in 0..6 {
+                let mut a = h.clone();
+                for i in 0..d {
+                    a[i * d + i] += mu * tr + 1e-12;
+                }
+                let mut step: Vec<f64> = g.iter().map(|v| -v).collect();
+                if !cholesky_solve(&mut a, d, &mut step) {
+                    mu *= 10.0;
+                    continue;
+                }
+                let zt: Vec<f32> = z.iter().zip(&step).map(|(a, s)| a + *s as f32).collect();
+                self.prior.decode(&zt, &mut dec);
+                let et = cost(&dec);
+                if et < e {
+                    z = zt;
+                    e = et;
+                    mu = (mu / 3.0).max(1e-9);
+                    improved = true;
+                    break;
+                }
+                mu *= 4.0;
+            }
+            self.prior.decode(&z, &mut dec);
+            if !improved {
+                break;
+            }
+        }
+        let du = u.iter().zip(&dec).map(|(a, b)| *a - *b).collect();
+        (z, du)
+    }
+}
+
+fn prof(what: &str, t: Instant) {
+    if std::env::var_os("DS_PROFILE").is_some() {
+        eprintln!("  {what}: {:.3} ms", ms(t));
+    }
+}
+
+fn ms(t: Instant) -> f32 {
+    t.elapsed().as_secs_f32() * 1e3
+}
+
+/// Up axis and canonical origin of a scan: the floor normal (else −Y of the camera) and the
+/// centroid projected onto the floor (else onto the plane through the lowest point).
+pub fn canonical_frame(points: &[Vec3], floor: Option<&Plane>) -> (Vec3, Vec3) {
+    let n = points.len().max(1) as f32;
+    let c = points.iter().copied().sum::<Vec3>() / n;
+    match floor {
+        Some(f) if f.normal.is_finite() && f.normal.length_squared() > 0.5 => {
+            let up = f.normal.normalize();
+            (up, c - up * f.signed_distance(c))
+        }
+        _ => {
+            let up = Vec3::NEG_Y;
+            let low = points
+                .iter()
+                .map(|p| p.dot(up))
+                .fold(f32::INFINITY, f32::min);
+            (up, c - up * (c.dot(up) - low))
+        }
+    }
+}
+
+/// Rotation [x, up, f] (canonical → camera) whose forward axis f is the direction toward
+/// the camera (−Z projected on the floor plane) turned by `theta` about `up`.
+pub fn heading_rotation(up: Vec3, theta: f32) -> Quat {
+    let toward = Vec3::NEG_Z - up * Vec3::NEG_Z.dot(up);
+    let f0 = if toward.length_squared() > 1e-6 {
+        toward.normalize()
+    } else {
+        (Vec3::X - up * up.x).normalize()
+    };
+    let f = Quat::from_axis_angle(up, theta) * f0;
+    let x = up.cross(f).normalize();
+    let f = x.cross(up).normalize();
+    Quat::from_mat3(&Mat3::from_cols(x, up, f)).normalize()
+}
+
+/// The solver's view of a frame.
+struct Ctx<'a> {
+    prior: &'a mut dyn LatentPrior,
+    basis: &'a Basis,
+    tris: &'a [[u32; 3]],
+    cfg: &'a RegisterConfig,
+    frame: FrameData<'a>,
+    w: &'a mut Work,
+}
+
+impl<'a> Ctx<'a> {
+    fn new(r: &'a mut Registrar, points: &'a [Vec3], camera: &'a Intrinsics) -> Self {
+        let Registrar {
+            prior,
+            basis,
+            triangles,
+            cfg,
+            w,
+            scan_tree,
+            ..
+        } = r;
+        Ctx {
+            prior: prior.as_mut(),
+            basis,
+            tris: triangles,
+            cfg,
+            frame: FrameData {
+                points,
+                tree: scan_tree,
+                camera,
+            },
+            w,
+        }
+    }
+
+    /// Evaluates (pose, z, δU) into the trial buffers.
+    fn eval_trial(&mut self, pose: &RigidPose, z: &[f32], du: &[Vec3]) -> EnergyTerms {
+        let k = self.basis.n_nodes();
+        let w = &mut *self.w;
+        w.t_u_dec.resize(k, Vec3::ZERO);
+        let t0 = Instant::now();
+        self.prior.decode(z, &mut w.t_u_dec);
+        prof("decode", t0);
+        w.t_u.clear();
+        w.t_u.extend(w.t_u_dec.iter().zip(du).map(|(a, b)| *a + *b));
+        w.trial.verts_c.resize(self.basis.n_vertices(), Vec3::ZERO);
+        self.basis
+            .deform_into(&w.t_u, &mut w.trial.verts_c)
+            .expect("sizes checked at construction");
+        prof("deform", t0);
+        w.trial.evaluate(&self.frame, pose, self.tris, self.cfg);
+        prof("evaluate", t0);
+        w.reg_scratch.clear();
+        w.reg_scratch.resize(k, Vec3::ZERO);
+        let reg = self
+            .basis
+            .regularisers_accumulate(&w.t_u, 0.0, 0.0, &mut w.reg_scratch)
+            .unwrap_or_default();
+        let kf = k.max(1) as f32;
+        EnergyTerms {
+            scan_to_model: w.trial.energy.0,
+            model_to_scan: w.trial.energy.1,
+            arap: self.cfg.w_arap * reg.arap / kf,
+            volume: self.cfg.w_volume * reg.volume / kf,
+            delta_u: self.cfg.w_delta_u * du.iter().map(|d| d.length_squared()).sum::<f32>() / kf,
+        }
+    }
+
+    /// Makes the trial evaluation the current one.
+    fn accept(&mut self) {
+        let w = &mut *self.w;
+        std::mem::swap(&mut w.cur, &mut w.trial);
+        std::mem::swap(&mut w.u_dec, &mut w.t_u_dec);
+        std::mem::swap(&mut w.u, &mut w.t_u);
+    }
+
+    /// The pose step (weighted Procrustes on the current correspondences) and ∂E/∂U at the
+    /// current U for that pose (data + regularisers; δU prior not included).
+    fn pose_and_gradient(&mut self, sol: &Sol) -> RigidPose {
+        let w = &mut *self.w;
+        let pose = w
+            .cur
+            .procrustes()
+            .solve(self.cfg.scale, sol.pose.scale)
+            .filter(|p| p.translation.is_finite())
+            .unwrap_or(sol.pose);
+        w.cur.canonical_gradient(&pose, &mut w.grad_vc);
+        let k = self.basis.n_nodes();
+        w.grad_u.resize(k, Vec3::ZERO);
+        self.basis
+            .phi_transpose_mul_into(&w.grad_vc, &mut w.grad_u)
+            .expect("sizes");
+        let kf = k.max(1) as f32;
+        let _ = self.basis.regularisers_accumulate(
+            &w.u,
+            self.cfg.w_arap / kf,
+            self.cfg.w_volume / kf,
+            &mut w.grad_u,
+        );
+        pose
+    }
+
+    /// Gauss-Newton / Levenberg-Marquardt in z with the decoder linearised once per frame.
+    /// Returns the energy evaluations used.
+    fn gauss_newton(&mut self, sol: &mut Sol, max_evals: usize, relinearise: bool) -> usize {
+        let d = self.prior.latent_dim();
+        let k = self.basis.n_nodes();
+        let w = &mut *self.w;
+        if relinearise || !w.jac_valid || w.jac.len() != 3 * k * d {
+            w.jac.resize(3 * k * d, 0.0);
+            w.t_u_dec.resize(k, Vec3::ZERO);
+            let t0 = Instant::now();
+            self.prior.decode(&sol.z, &mut w.t_u_dec);
+            self.prior.jacobian(&mut w.jac);
+            prof("jacobian", t0);
+            gram(&w.jac, d, &mut w.jtj);
+            w.jac_valid = true;
+            w.jac_age = 0;
+        }
+        let jtj_tr = (0..d)
+            .map(|i| self.w.jtj[i * d + i])
+            .sum::<f64>()
+            .max(1e-12);
+        let mut mu = self.cfg.lm_damping as f64;
+        let mut evals = 0;
+        let mut e = sol.e.total();
+        let mut have_h = false;
+        let mut scale = 1.0;
+        while evals < max_evals {
+            // The last decode must be at sol.z for backward.
+            let t0 = Instant::now();
+            self.prior.decode(&sol.z, &mut self.w.t_u_dec);
+            let pose = self.pose_and_gradient(sol);
+            let w = &mut *self.w;
+            w.grad_z.resize(d, 0.0);
+            self.prior.backward(&w.grad_u, &mut w.grad_z);
+            prof("gradient", t0);
+            if !have_h || self.cfg.refresh_hessian {
+                let s2 = pose.scale * pose.scale;
+                w.cur.normal_matrix(self.basis, 2.0 * s2, &mut w.m);
+                latent_hessian(&w.m, &w.jac, k, d, &mut w.mj, &mut w.hz);
+                let h_tr = (0..d).map(|i| w.hz[i * d + i]).sum::<f64>();
+                scale = (h_tr / jtj_tr).max(1e-12);
+                have_h = true;
+                prof("hessian", t0);
+            }
+            let mut accepted = false;
+            while evals < max_evals {
+                let w = &mut *self.w;
+                w.a.clear();
+                w.a.extend(w.hz.iter().zip(&w.jtj).map(|(h, j)| h + mu * scale * j));
+                for i in 0..d {
+                    w.a[i * d + i] += 1e-9 * scale;
+                }
+                w.rhs.clear();
+                w.rhs.extend(w.grad_z.iter().map(|g| -(*g as f64)));
+                if !cholesky_solve(&mut w.a, d, &mut w.rhs) {
+                    mu *= 10.0;
+                    if mu > 1e8 {
+                        return evals;
+                    }
+                    continue;
+                }
+                let zt: Vec<f32> = sol
+                    .z
+                    .iter()
+                    .zip(&w.rhs)
+                    .map(|(z, s)| z + *s as f32)
+                    .collect();
+                let et = self.eval_trial(&pose, &zt, &sol.du);
+                evals += 1;
+                if et.total() < e {
+                    self.accept();
+                    let rel = (e - et.total()) / e.max(1e-20);
+                    e = et.total();
+                    sol.z = zt;
+                    sol.pose = pose;
+                    sol.e = et;
+                    mu = (mu / 3.0).max(1e-7);
+                    accepted = true;
+                    if rel < self.cfg.rel_tol {
+                        return evals;
+                    }
+                    break;
+                }
+                mu *= 4.0;
+                if mu > 1e8 {
+                    return evals;
+                }
+            }
+            if !accepted {
+                break;
+            }
+        }
+        evals
+    }
+
+    /// Adam on z (paper §4.3 refinement) with a Procrustes pose step each iteration; keeps the
+    /// best iterate. Returns the energy evaluations used.
+    fn adam(&mut self, sol: &mut Sol, steps: usize) -> usize {
+        let d = self.prior.latent_dim();
+        let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
+        let lr = self.cfg.adam_lr;
+        let mut m = vec![0.0f32; d];
+        let mut v = vec![0.0f32; d];
+        let mut best = sol.clone();
+        let mut cur = sol.clone();
+        let mut best_is_cur = true;
+        for t in 1..=steps {
+            self.prior.decode(&cur.z, &mut self.w.t_u_dec);
+            let pose = self.pose_and_gradient(&cur);
+            let w = &mut *self.w;
+            w.grad_z.resize(d, 0.0);
+            self.prior.backward(&w.grad_u, &mut w.grad_z);
+            let (c1, c2) = (1.0 - b1.powi(t as i32), 1.0 - b2.powi(t as i32));
+            for i in 0..d {
+                let g = w.grad_z[i];
+                m[i] = b1 * m[i] + (1.0 - b1) * g;
+                v[i] = b2 * v[i] + (1.0 - b2) * g * g;
+                cur.z[i] -= lr * (m[i] / c1) / ((v[i] / c2).sqrt() + eps);
+            }
+            cur.pose = pose;
+            let z = cur.z.clone();
+            cur.e = self.eval_trial(&pose, &z, &cur.du);
+            self.accept();
+            if cur.e.total() < best.e.total() {
+                best = cur.clone();
+                best_is_cur = true;
+            } else {
+                best_is_cur = false;
+            }
+        }
+        let mut evals = steps;
+        if !best_is_cur {
+            let e = self.eval_trial(&best.pose, &best.z, &best.du);
+            self.accept();
+            best.e = e;
+            evals += 1;
+        }
+        *sol = best;
+        evals
+    }
+
+    /// Gauss-Newton on the nodal residual δU (ARAP + volume keep it smooth, λ_δ‖δU‖² keeps it
+    /// small): one damped K×K matrix from the first correspondences, factored once and shared
+    /// by the three axes; a step that does not lower the energy is halved once, then the
+    /// polish stops. Returns the evaluations used.
+    fn delta_u_polish(&mut self, sol: &mut Sol, iterations: usize) -> usize {
+        let k = self.basis.n_nodes();
+        if sol.du.len() != k {
+            sol.du = vec![Vec3::ZERO; k];
+        }
+        let kf = k as f64;
+        let prior_w = 2.0 * self.cfg.w_delta_u as f64 / kf;
+        let mut evals = 0;
+        let mut e = sol.e.total();
+        for it in 0..iterations {
+            let pose = self.pose_and_gradient(sol);
+            let w = &mut *self.w;
+            for (g, du) in w.grad_u.iter_mut().zip(&sol.du) {
+                *g += *du * prior_w as f32;
+            }
+            if it == 0 {
+                let s2 = pose.scale * pose.scale;
+                w.cur.normal_matrix(self.basis, 2.0 * s2, &mut w.m);
+                let diag_mean = (0..k).map(|i| w.m[i * k + i] as f64).sum::<f64>() / kf;
+                w.a.clear();
+                w.a.extend(w.m.iter().map(|&v| v as f64));
+                for i in 0..k {
+                    // Damping: a fraction of the mean data curvature, so nodes without data
+                    // stay put.
+                    w.a[i * k + i] += prior_w + 0.05 * diag_mean.max(1e-12);
+                }
+                if !cholesky_factor(&mut w.a, k) {
+                    return evals;
+                }
+            }
+            w.rhs.clear();
+            w.rhs.resize(3 * k, 0.0);
+            for (i, g) in w.grad_u.iter().enumerate() {
+                w.rhs[i] = -g.x as f64;
+                w.rhs[k + i] = -g.y as f64;
+                w.rhs[2 * k + i] = -g.z as f64;
+            }
+            cholesky_substitute(&w.a, k, &mut w.rhs);
+            let step: Vec<Vec3> = (0..k)
+                .map(|i| {
+                    Vec3::new(
+                        w.rhs[i] as f32,
+                        w.rhs[k + i] as f32,
+                        w.rhs[2 * k + i] as f32,
+                    )
+                })
+                .collect();
+            let mut improved = false;
+            for frac in [1.0f32, 0.5] {
+                let dut: Vec<Vec3> = sol
+                    .du
+                    .iter()
+                    .zip(&step)
+                    .map(|(a, s)| *a + *s * frac)
+                    .collect();
+                let z = sol.z.clone();
+                let et = self.eval_trial(&pose, &z, &dut);
+                evals += 1;
+                if et.total() < e {
+                    self.accept();
+                    e = et.total();
+                    sol.du = dut;
+                    sol.pose = pose;
+                    sol.e = et;
+                    improved = true;
+                    break;
+                }
+            }
+            if !improved {
+                break;
+            }
+        }
+        evals
+    }
+}
+
+/// JᵀJ (D×D, f64) of a row-major (3K×D) Jacobian.
+fn gram(jac: &[f32], d: usize, out: &mut Vec<f64>) {
+    out.clear();
+    out.resize(d * d, 0.0);
+    let mut acc = vec![0.0f32; d * d];
+    for row in jac.chunks_exact(d) {
+        for (i, &ji) in row.iter().enumerate() {
+            if ji == 0.0 {
+                continue;
+            }
+            let a = &mut acc[i * d..(i + 1) * d];
+            for (o, &jj) in a.iter_mut().zip(row) {
+                *o += ji * jj;
+            }
+        }
+    }
+    for (o, a) in out.iter_mut().zip(&acc) {
+        *o = *a as f64;
+    }
+}
+
+/// H_z = Σ_axis J_aᵀ M J_a with M (K×K) acting on each axis: T = M·J (J rows of a node are
+/// contiguous, so M multiplies 3D-wide blocks), then H = Jᵀ T.
+fn latent_hessian(m: &[f32], jac: &[f32], k: usize, d: usize, mj: &mut Vec<f32>, h: &mut Vec<f64>) {
+    let bw = 3 * d;
+    mj.clear();
+    mj.resize(k * bw, 0.0);
+    mj.par_chunks_mut(bw).enumerate().for_each(|(r, out)| {
+        let mrow = &m[r * k..(r + 1) * k];
+        for (l, &v) in mrow.iter().enumerate() {
+            if v == 0.0 {
+                continue;
+            }
+            let src = &jac[l * bw..(l + 1) * bw];
+            for (o, &s) in out.iter_mut().zip(src) {
+                *o += v * s;
+            }
+        }
+    });
+    // H = Jᵀ T over the 3K rows, split in two halves for two threads.
+    let rows = 3 * k;
+    let half = rows / 2;
+    let part = |lo: usize, hi: usize| {
+        let mut acc = vec![0.0f32; d * d];
+        for r in lo..hi {
+            let jr = &jac[r * d..(r + 1) * d];
+            let tr = &mj[r * d..(r + 1) * d];
+            for (i, &ji) in jr.iter().enumerate() {
+                if ji == 0.0 {
+                    continue;
+                }
+                let a = &mut acc[i * d..(i + 1) * d];
+                for (o, &t) in a.iter_mut().zip(tr) {
+                    *o += ji * t;
+                }
+            }
+        }
+        acc
+    };
+    let (a, b) = rayon::join(|| part(0, half), || part(half, rows));
+    h.clear();
+    h.extend(a.iter().zip(&b).map(|(x, y)| (*x + *y) as f64));
+    // Symmetrise (rounding).
+    for i in 0..d {
+        for j in 0..i {
+            let s = 0.5 * (h[i * d + j] + h[j * d + i]);
+            h[i * d + j] = s;
+            h[j * d + i] = s;
+        }
+    }
+}

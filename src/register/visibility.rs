@@ -1,0 +1,132 @@
+//! Which deformed template vertices the camera sees (DESIGN §5): inside the image, facing the
+//! camera, and not occluded in a small z-buffer of the deformed template rasterised with the
+//! camera intrinsics at `1/downscale` resolution.
+
+use crate::camera::Intrinsics;
+use glam::Vec3;
+
+/// A reusable low-resolution z-buffer.
+#[derive(Clone, Debug, Default)]
+pub struct ZBuffer {
+    width: usize,
+    height: usize,
+    depth: Vec<f32>,
+    /// Projected (x, y) per vertex at buffer resolution, and its depth; `x = NaN` when behind
+    /// the camera.
+    proj: Vec<[f32; 3]>,
+}
+
+impl ZBuffer {
+    /// Marks in `visible` (resized to the vertex count) the vertices that are inside the
+    /// image, front-facing (`normal · v < 0`) and within `tolerance` of the nearest surface at
+    /// their pixel. Returns the number of visible vertices.
+    #[allow(clippy::too_many_arguments)]
+    pub fn visible_vertices(
+        &mut self,
+        vertices: &[Vec3],
+        normals: &[Vec3],
+        triangles: &[[u32; 3]],
+        camera: &Intrinsics,
+        downscale: u32,
+        tolerance: f32,
+        visible: &mut Vec<bool>,
+    ) -> usize {
+        let ds = downscale.max(1) as f32;
+        let w = (camera.width as f32 / ds).ceil().max(1.0) as usize;
+        let h = (camera.height as f32 / ds).ceil().max(1.0) as usize;
+        self.width = w;
+        self.height = h;
+        self.depth.clear();
+        self.depth.resize(w * h, f32::INFINITY);
+        let (fx, fy, cx, cy) = (
+            camera.fx / ds,
+            camera.fy / ds,
+            camera.cx / ds,
+            camera.cy / ds,
+        );
+        // Pixel centres of the full image map to (u + 0.5)/ds − 0.5 in the small one; the
+        // half-pixel shift does not matter at this resolution.
+        self.proj.clear();
+        self.proj.extend(vertices.iter().map(|v| {
+            if v.z > 1e-3 {
+                [fx * v.x / v.z + cx, fy * v.y / v.z + cy, v.z]
+            } else {
+                [f32::NAN, f32::NAN, v.z]
+            }
+        }));
+        for t in triangles {
+            let [a, b, c] = t.map(|i| self.proj[i as usize]);
+            if a[0].is_nan() || b[0].is_nan() || c[0].is_nan() {
+                continue;
+            }
+            raster_triangle(&mut self.depth, w, h, a, b, c);
+        }
+        visible.clear();
+        visible.resize(vertices.len(), false);
+        let mut count = 0;
+        for (i, (p, (v, n))) in self
+            .proj
+            .iter()
+            .zip(vertices.iter().zip(normals))
+            .enumerate()
+        {
+            if p[0].is_nan() || n.dot(*v) >= 0.0 {
+                continue;
+            }
+            let (x, y) = (p[0].round(), p[1].round());
+            if x < 0.0 || y < 0.0 || x >= w as f32 || y >= h as f32 {
+                continue;
+            }
+            let zmin = self.depth[y as usize * w + x as usize];
+            if p[2] <= zmin + tolerance {
+                visible[i] = true;
+                count += 1;
+            }
+        }
+        count
+    }
+}
+
+/// Rasterises one projected triangle into the depth buffer (edge functions over its bounding
+/// box, depth interpolated linearly in the image, nearest kept).
+#[inline]
+fn raster_triangle(depth: &mut [f32], w: usize, h: usize, a: [f32; 3], b: [f32; 3], c: [f32; 3]) {
+    let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+    let x0 = a[0].min(b[0]).min(c[0]).floor().max(0.0);
+    let y0 = a[1].min(b[1]).min(c[1]).floor().max(0.0);
+    let x1 = a[0].max(b[0]).max(c[0]).ceil().min(w as f32 - 1.0);
+    let y1 = a[1].max(b[1]).max(c[1]).ceil().min(h as f32 - 1.0);
+    if x0 > x1 || y0 > y1 {
+        return;
+    }
+    if area.abs() < 1e-9 {
+        // Degenerate (edge-on): splat the vertices so thin slivers still occlude.
+        for p in [a, b, c] {
+            let (x, y) = (p[0].round(), p[1].round());
+            if x >= 0.0 && y >= 0.0 && x < w as f32 && y < h as f32 {
+                let d = &mut depth[y as usize * w + x as usize];
+                *d = d.min(p[2]);
+            }
+        }
+        return;
+    }
+    let inv = 1.0 / area;
+    for y in y0 as usize..=y1 as usize {
+        let py = y as f32;
+        for x in x0 as usize..=x1 as usize {
+            let px = x as f32;
+            let w0 = ((b[0] - px) * (c[1] - py) - (b[1] - py) * (c[0] - px)) * inv;
+            let w1 = ((c[0] - px) * (a[1] - py) - (c[1] - py) * (a[0] - px)) * inv;
+            let w2 = 1.0 - w0 - w1;
+            // Slightly conservative coverage so neighbouring triangles leave no cracks.
+            if w0 < -1e-3 || w1 < -1e-3 || w2 < -1e-3 {
+                continue;
+            }
+            let z = w0 * a[2] + w1 * b[2] + w2 * c[2];
+            let d = &mut depth[y * w + x];
+            if z < *d {
+                *d = z;
+            }
+        }
+    }
+}

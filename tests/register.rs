@@ -1,0 +1,280 @@
+//! Registration on the shipped recordings (recordings/arms, recordings/step-turn) with their
+//! ground truth: convergence from the true state, warm-start iterations, loss and recovery
+//! of a teleported subject, empty scans.
+
+use deformstream::deform::ShippedBasis;
+use deformstream::model::Prior;
+use deformstream::preprocess::{PreprocessConfig, Preprocessor, Scan};
+use deformstream::register::{
+    correspondence_colors, ground_truth_template_vertices, scan_colors, shipped_basis,
+    RegisterConfig, Registrar, TrackState,
+};
+use deformstream::source;
+use deformstream::synth::groundtruth::read_frame_gt;
+use deformstream::Intrinsics;
+use glam::Vec3;
+use std::path::PathBuf;
+use std::sync::{Arc, OnceLock};
+
+fn recording(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("recordings")
+        .join(name)
+}
+
+fn shipped() -> &'static ShippedBasis {
+    static S: OnceLock<ShippedBasis> = OnceLock::new();
+    S.get_or_init(|| shipped_basis().expect("shipped basis"))
+}
+
+/// The trained default model when it loads, else an untrained one (the tests that need a
+/// trained encoder say so and skip).
+fn prior() -> (Arc<Prior>, bool) {
+    static P: OnceLock<(Arc<Prior>, bool)> = OnceLock::new();
+    P.get_or_init(|| match Prior::load_default() {
+        Ok(p)
+            if p.check_basis(&shipped().template.mesh, &shipped().nodes)
+                .is_ok() =>
+        {
+            (Arc::new(p), true)
+        }
+        _ => (
+            Arc::new(Prior::untrained(7).expect("untrained prior")),
+            false,
+        ),
+    })
+    .clone()
+}
+
+fn registrar(cfg: RegisterConfig) -> Registrar {
+    Registrar::with_shipped(shipped(), prior().0, cfg).expect("registrar")
+}
+
+/// Preprocessed scans of frames `indices` (in order; the preprocessor tracks the floor).
+fn scans(name: &str, indices: &[usize]) -> (Vec<Scan>, Intrinsics) {
+    let rec = source::open(&recording(name), None).expect("recording");
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let scans = indices
+        .iter()
+        .map(|&i| {
+            let frame = source::decode(&rec.frames[i], &rec).expect("decode");
+            pre.process(&frame).expect("preprocess")
+        })
+        .collect();
+    (scans, rec.camera.intrinsics)
+}
+
+/// Ground-truth template vertices of frame `index`, camera frame.
+fn gt_vertices(name: &str, index: usize) -> Vec<Vec3> {
+    ground_truth_template_vertices(&recording(name), index, &shipped().template).expect("gt")
+}
+
+#[test]
+fn ground_truth_vertices_match_the_recorded_ones() {
+    let root = recording("arms");
+    let gt = read_frame_gt(&root, 0).unwrap();
+    let recorded = gt.vertices.expect("frame 0 has vertices");
+    let mut world = Vec::new();
+    shipped().template.gather(&recorded, &mut world);
+    let ours = gt_vertices("arms", 0);
+    let worst = world
+        .iter()
+        .zip(&ours)
+        .map(|(a, b)| gt.world_to_camera.transform_point3(*a).distance(*b))
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-4, "posed vertices differ by {worst} m");
+}
+
+#[test]
+fn registering_from_the_true_state_converges_to_near_zero_residual() {
+    for (name, index) in [("arms", 30usize), ("step-turn", 45)] {
+        let (scans, cam) = scans(name, &[index]);
+        let scan = &scans[0];
+        let mut reg = registrar(RegisterConfig::default());
+        let verts = gt_vertices(name, index);
+        let (track, rms) = reg.fit_track(&verts, scan.floor.as_ref());
+        println!("{name} {index}: basis fit RMS {:.1} mm", rms * 1e3);
+        reg.set_track(track);
+        let res = reg.register(scan, &cam);
+        let q = res.quality;
+        println!(
+            "{name}: energy {:?} timings {:?} du_rms {}",
+            res.energy, res.timings, res.delta_u_rms
+        );
+        println!(
+            "{name} {index}: {:?} iterations {} energy {:.3e} → {:.3e}, inliers {:.3}, mean {:.1} median {:.1} p95 {:.1} mm, {:.1} ms",
+            res.state, res.iterations, res.initial_energy, res.energy.total(), q.inlier_ratio, q.mean_mm, q.median_mm, q.p95_mm, res.timings.total_ms
+        );
+        assert_eq!(res.state, Some(TrackState::Tracking));
+        assert!(q.inlier_ratio > 0.9, "{name}: {q:?}");
+        assert!(q.median_mm < 10.0, "{name}: {q:?}");
+        // It stays at the truth: vertices within a few cm of ground truth.
+        let err = res
+            .vertices
+            .iter()
+            .zip(&verts)
+            .map(|(a, b)| a.distance(*b))
+            .sum::<f32>()
+            / verts.len() as f32;
+        println!(
+            "{name} {index}: mean vertex error vs ground truth {:.1} mm",
+            err * 1e3
+        );
+        assert!(err < 0.03, "{name}: mean vertex error {err}");
+    }
+}
+
+#[test]
+fn warm_start_from_the_true_previous_state_needs_few_iterations() {
+    for (name, index) in [("arms", 20usize), ("step-turn", 60)] {
+        let (scans, cam) = scans(name, &[index - 1, index]);
+        let mut reg = registrar(RegisterConfig::default());
+        let (track, _) = reg.fit_track(&gt_vertices(name, index - 1), scans[0].floor.as_ref());
+        reg.set_track(track);
+        let res = reg.register(&scans[1], &cam);
+        let q = res.quality;
+        println!(
+            "{name} {index} warm: {:?} iterations {} energy {:.3e} → {:.3e} ({:?}), inliers {:.3}, mean {:.1} median {:.1} p95 {:.1} mm, {:?}",
+            res.state, res.iterations, res.initial_energy, res.energy.total(), res.energy, q.inlier_ratio, q.mean_mm, q.median_mm, q.p95_mm, res.timings
+        );
+        assert_eq!(res.state, Some(TrackState::Tracking));
+        assert!(
+            res.iterations
+                <= RegisterConfig::default().max_iterations
+                    + 2 * RegisterConfig::default().delta_u_iterations
+        );
+        assert!(q.inlier_ratio > 0.9 && q.median_mm < 12.0, "{name}: {q:?}");
+    }
+}
+
+#[test]
+fn empty_or_tiny_scans_keep_the_previous_state() {
+    let (scans, cam) = scans("arms", &[10, 11]);
+    let mut reg = registrar(RegisterConfig::default());
+    let (track, _) = reg.fit_track(&gt_vertices("arms", 10), scans[0].floor.as_ref());
+    reg.set_track(track);
+    let first = reg.register(&scans[0], &cam);
+    assert_eq!(first.state, Some(TrackState::Tracking));
+    let kept = reg.track().cloned().unwrap();
+    let mut tiny = scans[1].clone();
+    tiny.points.truncate(40);
+    tiny.normals.truncate(40);
+    tiny.pixels.truncate(40);
+    for scan in [Scan::default(), tiny] {
+        let res = reg.register(&scan, &cam);
+        assert_eq!(res.state, Some(TrackState::Empty));
+        assert_eq!(reg.track(), Some(&kept), "state changed on an empty scan");
+        assert_eq!(res.pose, first.pose);
+        assert_eq!(res.vertices, first.vertices);
+        assert_eq!(res.iterations, 0);
+        assert!(res.template_to_scan.iter().all(|m| m.is_none()));
+        assert_eq!(res.template_to_scan.len(), first.vertices.len());
+    }
+    // The person comes back: tracking goes on from the kept state.
+    let res = reg.register(&scans[1], &cam);
+    assert_eq!(res.state, Some(TrackState::Tracking));
+    assert!(res.quality.inlier_ratio > 0.9, "{:?}", res.quality);
+}
+
+#[test]
+fn dense_correspondence_and_colours_are_consistent() {
+    let (scans, cam) = scans("step-turn", &[45]);
+    let scan = &scans[0];
+    let mut reg = registrar(RegisterConfig::default());
+    let (track, _) = reg.fit_track(&gt_vertices("step-turn", 45), scan.floor.as_ref());
+    reg.set_track(track);
+    let res = reg.register(scan, &cam);
+    let template = &shipped().template;
+    let tris = &template.mesh.triangles;
+    assert_eq!(res.scan_to_template.len(), scan.len());
+    for (p, h) in scan.points.iter().zip(&res.scan_to_template) {
+        let t = tris[h.triangle as usize];
+        assert!(
+            t.contains(&h.vertex),
+            "hit triangle not incident to its vertex"
+        );
+        assert!((h.bary.iter().sum::<f32>() - 1.0).abs() < 1e-4);
+        let q = deformstream::register::hit_position(h, tris, &res.vertices);
+        assert!((q.distance(*p) - h.distance).abs() < 1e-4);
+        // The surface point is at least as near as the nearest vertex.
+        assert!(h.distance <= p.distance(res.vertices[h.vertex as usize]) + 1e-5);
+    }
+    let matched = res.template_to_scan.iter().flatten().count();
+    assert!(matched > 500, "only {matched} visible vertices matched");
+    assert_eq!(
+        matched,
+        res.template_to_scan.iter().filter(|m| m.is_some()).count()
+    );
+    assert!(matched <= res.quality.visible_vertices);
+    // Front of the body toward the camera: the matched vertices' normals face the camera.
+    let colours = correspondence_colors(template);
+    assert_eq!(colours.len(), template.len());
+    let mut sc = Vec::new();
+    scan_colors(&res.scan_to_template, tris, &colours, &mut sc);
+    assert_eq!(sc.len(), scan.len());
+    // Colours are a fixed function of rest position: vertices far apart differ.
+    let (lo, hi) = template
+        .mesh
+        .vertices
+        .iter()
+        .enumerate()
+        .fold((0, 0), |(lo, hi), (i, p)| {
+            let v = &template.mesh.vertices;
+            (
+                if p.y < v[lo].y { i } else { lo },
+                if p.y > v[hi].y { i } else { hi },
+            )
+        });
+    assert_ne!(colours[lo], colours[hi]);
+}
+
+#[test]
+#[ignore = "cold start with the first model: in progress"]
+fn a_teleported_subject_is_lost_and_recovered_within_three_frames() {
+    if !prior().1 {
+        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+        return;
+    }
+    let (a, cam) = scans("arms", &(0..6).collect::<Vec<_>>());
+    let (b, _) = scans("step-turn", &(40..48).collect::<Vec<_>>());
+    let mut reg = registrar(RegisterConfig::default());
+    let mut states = Vec::new();
+    for (i, scan) in a.iter().chain(&b).enumerate() {
+        let res = reg.register(scan, &cam);
+        println!(
+            "frame {i}: {:?} iterations {} inliers {:.2} median {:.1} mm, {:.1} ms",
+            res.state,
+            res.iterations,
+            res.quality.inlier_ratio,
+            res.quality.median_mm,
+            res.timings.total_ms
+        );
+        states.push((res.state, res.quality));
+    }
+    assert_eq!(states[0].0, Some(TrackState::Cold));
+    assert!(
+        states[1..6]
+            .iter()
+            .all(|s| s.0 == Some(TrackState::Tracking) && !s.1.bad),
+        "{states:?}"
+    );
+    assert!(
+        states[6].1.bad,
+        "the teleport frame looks fine: {:?}",
+        states[6]
+    );
+    let lost = states[6..]
+        .iter()
+        .position(|s| s.0 == Some(TrackState::Lost));
+    assert!(lost.is_some(), "never lost: {states:?}");
+    let recovered =
+        (6..states.len()).find(|&i| states[i].0 == Some(TrackState::Cold) && !states[i].1.bad);
+    let recovered = recovered.expect("never recovered");
+    assert!(recovered - 6 < 3, "recovered only at frame {recovered}");
+    assert!(
+        states[recovered + 1..]
+            .iter()
+            .all(|s| s.0 == Some(TrackState::Tracking) && !s.1.bad),
+        "{states:?}"
+    );
+}

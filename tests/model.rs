@@ -293,27 +293,31 @@ fn targets_reproduce_rigid_motions_of_the_template() {
     assert!(worst < 1e-3, "canonical target off by {worst} m");
 }
 
-#[test]
-fn a_few_dozen_training_steps_lower_the_loss() {
-    let b = shipped();
-    let model = BodyModel::load_default().unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let mut spec = TrainingSpec::new(24, 77);
-    spec.full_points = 600;
-    spec.scan_points = 600;
-    let sources = vec![PoseSource {
-        name: "arms".into(),
-        motion: motion::builtin("arms").unwrap(),
-    }];
-    write_training_set(dir.path(), &spec, &model, &sources, &|| {}).unwrap();
-    let (_, samples) = read_training_set(dir.path()).unwrap();
-    let fitter = TargetFitter::new(&b.basis).unwrap();
-    let examples: Vec<Example> = samples
-        .into_iter()
-        .filter_map(|s| Example::from_sample(s, &b.basis, &fitter))
-        .collect();
-    assert_eq!(examples.len(), 24);
-    let mut cfg = TrainConfig::default_for(b.basis.n_nodes());
+fn tiny_training_set() -> &'static Vec<Example> {
+    static E: OnceLock<Vec<Example>> = OnceLock::new();
+    E.get_or_init(|| {
+        let b = shipped();
+        let model = BodyModel::load_default().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let mut spec = TrainingSpec::new(24, 77);
+        spec.full_points = 600;
+        spec.scan_points = 600;
+        let sources = vec![PoseSource {
+            name: "arms".into(),
+            motion: motion::builtin("arms").unwrap(),
+        }];
+        write_training_set(dir.path(), &spec, &model, &sources, &|| {}).unwrap();
+        let (_, samples) = read_training_set(dir.path()).unwrap();
+        let fitter = TargetFitter::new(&b.basis).unwrap();
+        samples
+            .into_iter()
+            .filter_map(|s| Example::from_sample(s, &b.basis, &fitter))
+            .collect()
+    })
+}
+
+fn tiny_config(chamfer: bool) -> TrainConfig {
+    let mut cfg = TrainConfig::default_for(shipped().basis.n_nodes());
     cfg.sizes.encoder_widths = vec![16, 32];
     cfg.sizes.decoder_widths = vec![32];
     cfg.sizes.latent = 8;
@@ -322,6 +326,65 @@ fn a_few_dozen_training_steps_lower_the_loss() {
     cfg.batch = 8;
     cfg.epochs = 12;
     cfg.lr = 3e-3;
+    cfg.chamfer = chamfer;
+    cfg
+}
+
+fn record(cfg: &TrainConfig) -> TrainingRecord {
+    TrainingRecord {
+        command: "test".into(),
+        data: "tmp".into(),
+        data_seed: 77,
+        train_samples: 0,
+        val_samples: 0,
+        config: cfg.clone(),
+        epochs_done: 0,
+        steps: 0,
+        elapsed_s: 0.0,
+        parameters: 0,
+    }
+}
+
+#[test]
+fn unsupervised_chamfer_training_lowers_its_loss() {
+    let b = shipped();
+    let examples = tiny_training_set();
+    let mut cfg = tiny_config(true);
+    cfg.epochs = 8;
+    let out = tempfile::tempdir().unwrap();
+    let mut totals = Vec::new();
+    train(
+        TrainJob {
+            record: record(&cfg),
+            config: cfg,
+            train: &examples[..20],
+            val: &[],
+            basis: &b.basis,
+            basis_ref: BasisRef::of(&b.template.mesh, &b.nodes),
+            out: out.path(),
+            resume: false,
+        },
+        &mut |ev| {
+            if let TrainEvent::Step { losses, .. } = ev {
+                totals.push(losses.total);
+            }
+        },
+    )
+    .unwrap();
+    let first: f64 = totals[..3].iter().sum::<f64>() / 3.0;
+    let last: f64 = totals[totals.len() - 3..].iter().sum::<f64>() / 3.0;
+    assert!(
+        last < 0.8 * first,
+        "Chamfer loss {first:.1} → {last:.1} did not fall"
+    );
+}
+
+#[test]
+fn a_few_dozen_training_steps_lower_the_loss() {
+    let b = shipped();
+    let examples = tiny_training_set();
+    assert_eq!(examples.len(), 24);
+    let cfg = tiny_config(false);
     let out = tempfile::tempdir().unwrap();
     let record = TrainingRecord {
         command: "test".into(),

@@ -176,6 +176,11 @@ fn eval(a: EvalArgs) -> Result<()> {
             k.mean_cm, k.p95_cm, k.refined_mean_cm, k.refined_p95_cm, k.refine_ms
         );
     }
+    let l = &report.latency;
+    println!(
+        "latency (medians, one thread): encoder on 2,000 points {:.2} ms, decoder forward+backward {:.0} µs, decoder Jacobian {:.2} ms",
+        l.encoder_2000_ms, l.decoder_fwd_bwd_us, l.decoder_jacobian_ms
+    );
     if let Some(p) = &a.json {
         std::fs::write(p, serde_json::to_string_pretty(&report)? + "\n")
             .with_context(|| format!("writing {}", p.display()))?;

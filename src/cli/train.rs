@@ -59,6 +59,10 @@ pub struct TrainArgs {
     /// Weight of the latent-interpolation terms.
     #[arg(long, default_value_t = 0.1)]
     lambda_interp: f64,
+    /// Unsupervised: train with the Chamfer distance to the input cloud instead of the
+    /// template-ordered correspondences.
+    #[arg(long)]
+    chamfer: bool,
     /// Every N-th sample (by index) is held out for validation.
     #[arg(long, default_value_t = 20)]
     val_every: u32,
@@ -158,6 +162,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     config.lambda_arap = args.lambda_arap;
     config.lambda_vol = args.lambda_vol;
     config.lambda_interp = args.lambda_interp;
+    config.chamfer = args.chamfer;
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let record = TrainingRecord {
         command,

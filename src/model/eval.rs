@@ -68,6 +68,62 @@ pub struct EvalReport {
     pub full: KindErrors,
     /// Refinement used.
     pub refine: RefineConfig,
+    /// Latency medians on this machine.
+    pub latency: Latency,
+}
+
+/// Median latencies of the model's parts (one thread of the caller).
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Latency {
+    /// Encoder on a 2,000-point cloud, ms.
+    pub encoder_2000_ms: f64,
+    /// Decoder forward + backward to z, µs.
+    pub decoder_fwd_bwd_us: f64,
+    /// Decoder Jacobian dU/dz (with its forward), ms.
+    pub decoder_jacobian_ms: f64,
+}
+
+fn median_of(mut f: impl FnMut(), runs: usize) -> f64 {
+    let mut t: Vec<f64> = (0..runs)
+        .map(|_| {
+            let s = std::time::Instant::now();
+            f();
+            s.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+/// Measures [`Latency`] on `cloud` (its first 2,000 points).
+pub fn latency(prior: &Prior, cloud: &[Vec3]) -> Result<Latency, ModelError> {
+    let pts = &cloud[..cloud.len().min(2000)];
+    let z = prior.encoder.encode(pts)?;
+    let enc = median_of(|| drop(prior.encoder.encode(pts)), 30);
+    let dec = &prior.decoder;
+    let mut ws = DecoderWork::new(dec);
+    let gu = vec![Vec3::splat(0.01); dec.n_nodes()];
+    let mut gz = vec![0.0; dec.latent_dim()];
+    let fb = median_of(
+        || {
+            dec.forward(&z, &mut ws);
+            dec.backward(&mut ws, &gu, &mut gz);
+        },
+        300,
+    );
+    let mut jac = vec![0.0; 3 * dec.n_nodes() * dec.latent_dim()];
+    let jm = median_of(
+        || {
+            dec.forward(&z, &mut ws);
+            dec.jacobian(&mut ws, &mut jac);
+        },
+        20,
+    );
+    Ok(Latency {
+        encoder_2000_ms: enc * 1e3,
+        decoder_fwd_bwd_us: fb * 1e6,
+        decoder_jacobian_ms: jm * 1e3,
+    })
 }
 
 /// Refines z on `input` (canonical frame) from `z0`; returns the refined z.
@@ -186,7 +242,12 @@ pub fn evaluate(
         };
     }
     let [partial, full] = out;
+    let latency = match examples.first() {
+        Some(ex) => latency(prior, &ex.full)?,
+        None => Latency::default(),
+    };
     Ok(EvalReport {
+        latency,
         model: prior.origin.display().to_string(),
         set: set.to_string(),
         partial,

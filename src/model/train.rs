@@ -31,6 +31,9 @@ use std::time::Instant;
 /// within twice this).
 pub const HEADING_JITTER_DEG: f32 = 15.0;
 
+/// Template vertices used by the Chamfer term: every this many.
+pub const CHAMFER_VERTEX_STRIDE: usize = 6;
+
 /// Training settings.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct TrainConfig {
@@ -60,6 +63,10 @@ pub struct TrainConfig {
     pub shift_y_m: f32,
     /// Fraction of partial-scan inputs.
     pub partial_fraction: f32,
+    /// Unsupervised: Chamfer distance to the input cloud (one-sided scan→model for partial
+    /// inputs) instead of the supervised correspondence term.
+    #[serde(default)]
+    pub chamfer: bool,
 }
 
 impl TrainConfig {
@@ -79,6 +86,7 @@ impl TrainConfig {
             shift_xz_m: 0.03,
             shift_y_m: 0.01,
             partial_fraction: 0.7,
+            chamfer: false,
         }
     }
 
@@ -182,6 +190,9 @@ pub struct LossTensors {
     /// ∂Φ_j/∂x_c at node i, three K×K matrices.
     grad: [Tensor; 3],
     n_vertices: usize,
+    /// Φ at every 6th template vertex (S×K) and their rest positions (S×3), for Chamfer.
+    phi_sub: Tensor,
+    rest_sub: Tensor,
 }
 
 impl LossTensors {
@@ -203,7 +214,22 @@ impl LossTensors {
             }
         }
         let [gx, gy, gz] = g;
+        let sub: Vec<usize> = (0..basis.n_vertices())
+            .step_by(CHAMFER_VERTEX_STRIDE)
+            .collect();
+        let mut phi = vec![0.0f32; sub.len() * k];
+        for (r, &i) in sub.iter().enumerate() {
+            let (cols, vals) = basis.phi.row(i);
+            for (&c, &v) in cols.iter().zip(vals) {
+                phi[r * k + c as usize] = v;
+            }
+        }
+        let rest: Vec<f32> = sub.iter().flat_map(|&i| basis.rest[i].to_array()).collect();
+        let phi_sub = Tensor::from_vec(phi, (sub.len(), k), dev)?;
+        let rest_sub = Tensor::from_vec(rest, (sub.len(), 3), dev)?;
         Ok(Self {
+            phi_sub,
+            rest_sub,
             gram,
             grad: [
                 Tensor::from_vec(gx, (k, k), dev)?,
@@ -220,6 +246,29 @@ impl LossTensors {
         let md = self.gram.broadcast_matmul(&d)?;
         let b = u.dim(0)?;
         (d * md)?.sum_all()? * (1e4 / (b * self.n_vertices) as f64)
+    }
+
+    /// Chamfer term in cm²: mean squared distance of each input point to the nearest decoded
+    /// template vertex (subsampled), plus, for full inputs, of each vertex to the nearest
+    /// input point. `points` (B, N, 3), `full` (B, 1).
+    pub fn chamfer(
+        &self,
+        u: &Tensor,
+        points: &Tensor,
+        full: &Tensor,
+    ) -> candle_core::Result<Tensor> {
+        let v = self
+            .phi_sub
+            .broadcast_matmul(u)?
+            .broadcast_add(&self.rest_sub)?; // (B, S, 3)
+        let x2 = points.sqr()?.sum_keepdim(2)?; // (B, N, 1)
+        let v2 = v.sqr()?.sum_keepdim(2)?.transpose(1, 2)?; // (B, 1, S)
+        let xv = points.matmul(&v.transpose(1, 2)?.contiguous()?)?; // (B, N, S)
+        let d2 = (x2.broadcast_add(&v2)? - (xv * 2.0)?)?.relu()?;
+        let s2m = d2.min(2)?.mean(1)?; // (B)
+        let m2s = d2.min(1)?.mean(1)?; // (B)
+        let per = (s2m + (m2s * full.squeeze(1)?)?)?;
+        per.mean_all()? * 1e4
     }
 
     /// ARAP and volume, mean per node, of U (B, K, 3).
@@ -347,6 +396,10 @@ pub struct Batch {
     pub features: Tensor,
     /// (B, K, 3) targets.
     pub target: Tensor,
+    /// (B, N, 3) input points (canonical frame).
+    pub points: Tensor,
+    /// (B, 1): 1 for full-surface inputs, 0 for partial scans.
+    pub full: Tensor,
 }
 
 /// Builds one canonical-frame example: input points and target U.
@@ -381,7 +434,7 @@ fn batch_tensors(
     dev: &Device,
 ) -> Result<Batch, ModelError> {
     let fw = fourier::width(freqs.len());
-    let per: Vec<(Vec<f32>, Vec<f32>)> = items
+    let per: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = items
         .par_iter()
         .map(|&(i, kind, seed)| {
             let mut rng = StdRng::seed_from_u64(seed);
@@ -390,19 +443,28 @@ fn batch_tensors(
             let arr: Vec<[f32; 3]> = pts.iter().map(|p| p.to_array()).collect();
             let mut f = Vec::new();
             fourier::encode_points(&arr, freqs, &mut f);
-            (f, tgt.iter().flat_map(|v| v.to_array()).collect())
+            let flat: Vec<f32> = arr.iter().flatten().copied().collect();
+            (f, tgt.iter().flat_map(|v| v.to_array()).collect(), flat)
         })
         .collect();
     let b = items.len();
     let mut feats = Vec::with_capacity(b * cfg.points * fw);
     let mut tg = Vec::with_capacity(b * nodes.len() * 3);
-    for (f, t) in per {
+    let mut pts = Vec::with_capacity(b * cfg.points * 3);
+    for (f, t, p) in per {
         feats.extend(f);
         tg.extend(t);
+        pts.extend(p);
     }
+    let full: Vec<f32> = items
+        .iter()
+        .map(|&(_, k, _)| if k == InputKind::Full { 1.0 } else { 0.0 })
+        .collect();
     Ok(Batch {
         features: Tensor::from_vec(feats, (b, cfg.points, fw), dev)?,
         target: Tensor::from_vec(tg, (b, nodes.len(), 3), dev)?,
+        points: Tensor::from_vec(pts, (b, cfg.points, 3), dev)?,
+        full: Tensor::from_vec(full, (b, 1), dev)?,
     })
 }
 
@@ -426,7 +488,14 @@ pub fn batch_losses(
     let corr = lt.corr(&u, &batch.target)?;
     let (arap, vol) = lt.regularisers(&u)?;
     let b = z.dim(0)?;
-    let mut total = ((&corr + (&arap * cfg.lambda_arap)?)? + (&vol * cfg.lambda_vol)?)?;
+    // The data term: supervised correspondence, or Chamfer when unsupervised (the supervised
+    // error is then only reported).
+    let data = if cfg.chamfer {
+        lt.chamfer(&u, &batch.points, &batch.full)?
+    } else {
+        corr.clone()
+    };
+    let mut total = ((&data + (&arap * cfg.lambda_arap)?)? + (&vol * cfg.lambda_vol)?)?;
     let mut interp_v = 0.0;
     if cfg.lambda_interp > 0.0 && b > 1 {
         let zb = Tensor::cat(&[z.narrow(0, 1, b - 1)?, z.narrow(0, 0, 1)?], 0)?;

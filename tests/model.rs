@@ -386,29 +386,17 @@ fn a_few_dozen_training_steps_lower_the_loss() {
     assert_eq!(examples.len(), 24);
     let cfg = tiny_config(false);
     let out = tempfile::tempdir().unwrap();
-    let record = TrainingRecord {
-        command: "test".into(),
-        data: "tmp".into(),
-        data_seed: 77,
-        train_samples: 0,
-        val_samples: 0,
-        config: cfg.clone(),
-        epochs_done: 0,
-        steps: 0,
-        elapsed_s: 0.0,
-        parameters: 0,
-    };
     let mut step_losses = Vec::new();
     let meta = train(
         TrainJob {
-            config: cfg,
+            config: cfg.clone(),
             train: &examples[..20],
             val: &examples[20..],
             basis: &b.basis,
             basis_ref: BasisRef::of(&b.template.mesh, &b.nodes),
             out: out.path(),
             resume: false,
-            record,
+            record: record(&cfg),
         },
         &mut |ev| {
             if let TrainEvent::Step { losses, .. } = ev {
@@ -430,4 +418,51 @@ fn a_few_dozen_training_steps_lower_the_loss() {
     let back = Prior::load(out.path()).unwrap();
     assert_eq!(back.meta.sizes.latent, 8);
     assert!(out.path().join("checkpoint/state.json").is_file());
+    // Resuming for two more epochs continues the step count and the history.
+    let mut more = tiny_config(false);
+    more.epochs = 14;
+    let mut resumed_steps = 0;
+    let meta2 = train(
+        TrainJob {
+            record: record(&more),
+            config: more,
+            train: &examples[..20],
+            val: &examples[20..],
+            basis: &b.basis,
+            basis_ref: BasisRef::of(&b.template.mesh, &b.nodes),
+            out: out.path(),
+            resume: true,
+        },
+        &mut |ev| {
+            if let TrainEvent::Step { .. } = ev {
+                resumed_steps += 1;
+            }
+        },
+    )
+    .unwrap();
+    assert_eq!(resumed_steps, 6, "only the two new epochs run");
+    let rec = meta2.training.unwrap();
+    assert_eq!((rec.epochs_done, rec.steps), (14, 42));
+    let history: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("history.json")).unwrap())
+            .unwrap();
+    assert_eq!(history.len(), 14);
+    // Another seed cannot resume this checkpoint.
+    let mut other = tiny_config(false);
+    other.seed = 9;
+    let err = train(
+        TrainJob {
+            record: record(&other),
+            config: other,
+            train: &examples[..20],
+            val: &[],
+            basis: &b.basis,
+            basis_ref: BasisRef::of(&b.template.mesh, &b.nodes),
+            out: out.path(),
+            resume: true,
+        },
+        &mut |_| {},
+    )
+    .unwrap_err();
+    assert!(matches!(err, ModelError::Mismatch { .. }), "{err}");
 }

@@ -25,6 +25,52 @@ def fail(msg):
     sys.exit(1)
 
 
+REGISTRATION_ENTITIES = [
+    "/world/template",
+    "/world/nodes",
+    "/world/correspondences",
+    "/metrics/energy/total",
+    "/metrics/residual_mm/median",
+    "/metrics/iterations",
+    "/metrics/tracking_state",
+    "/metrics/latency_ms/register",
+]
+
+
+def check_registration(path, frames):
+    """The registration part of DESIGN §7: the template's triangles and colours logged once
+    (static), its vertex positions once per frame, nodes and correspondence lines per frame."""
+    import rerun as rr
+
+    reader = rr.experimental.RrdReader(str(path))
+    static_template = False
+    for c in reader.stream().to_chunks():
+        if c.is_static and c.entity_path == "/world/template":
+            static_template = True
+    if not static_template:
+        fail(f"{path}: the template's triangles and colours are not logged as static data at /world/template")
+    store = reader.stream().collect()
+    df = store.reader(index="frame", contents="/world/template").to_pandas()
+    col = "/world/template:Mesh3D:vertex_positions"
+    if col not in df.columns:
+        fail(f"{path}: no {col} column (columns: {list(df.columns)})")
+    sizes = [len(v) for v in df[col] if v is not None]
+    if len(sizes) != frames or min(sizes) < 1000:
+        fail(f"{path}: expected {frames} template vertex updates of >= 1000 vertices, got {sizes}")
+    tri = "/world/template:Mesh3D:triangle_indices"
+    if tri in df.columns:
+        n_tri = [len(v) for v in df[tri] if v is not None]
+        if not n_tri or min(n_tri) < 1000:
+            fail(f"{path}: template triangles missing or too few: {n_tri[:3]}")
+    nodes = store.reader(index="frame", contents="/world/nodes").to_pandas()
+    ncol = "/world/nodes:Points3D:positions"
+    nsizes = [len(v) for v in nodes[ncol] if v is not None] if ncol in nodes.columns else []
+    if len(nsizes) != frames or min(nsizes) < 10:
+        fail(f"{path}: expected {frames} node sets, got sizes {nsizes}")
+    print(f"check_rrd: registration ok: template {sizes[0]} vertices per frame (triangles and colours static), "
+          f"{nsizes[0]} nodes per frame")
+
+
 def check_layout(path, frames, require):
     import rerun as rr
 
@@ -112,13 +158,20 @@ def main():
     ap.add_argument("--frames", type=int, required=True, help="frames the replay logged")
     ap.add_argument("--require", nargs="*", default=["/world/scan", "/world/camera/depth", "/metrics/fps"],
                     help="entities that must have one row per frame")
+    ap.add_argument("--registration", action="store_true",
+                    help="also require the registration entities (template, nodes, correspondences, metrics)")
     ap.add_argument("--screenshot", type=Path, help="render with the real viewer into this PNG")
     ap.add_argument("--min-coloured", type=float, default=0.005,
                     help="minimum fraction of the 3D view covered by coloured points")
     args = ap.parse_args()
     if not args.rrd.is_file():
         fail(f"{args.rrd}: no such file")
-    check_layout(args.rrd, args.frames, args.require)
+    require = list(args.require)
+    if args.registration:
+        require += [e for e in REGISTRATION_ENTITIES if e not in require]
+    check_layout(args.rrd, args.frames, require)
+    if args.registration:
+        check_registration(args.rrd, args.frames)
     if args.screenshot:
         rerun_bin = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
         screenshot(args.rrd, args.screenshot, rerun_bin)

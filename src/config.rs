@@ -55,6 +55,10 @@ pub struct ViewerConfig {
     pub rgb_image: bool,
     /// Radius of the scan points, metres.
     pub point_radius_m: f32,
+    /// Colour registered scans by their template correspondence (false: keep RGB / normals).
+    pub correspondence_colors: bool,
+    /// Correspondence lines (scan point → template point) logged per frame, a subsample.
+    pub correspondence_lines: usize,
 }
 
 impl Default for ViewerConfig {
@@ -63,6 +67,8 @@ impl Default for ViewerConfig {
             depth_image: true,
             rgb_image: true,
             point_radius_m: 0.004,
+            correspondence_colors: true,
+            correspondence_lines: 200,
         }
     }
 }

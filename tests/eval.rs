@@ -179,3 +179,150 @@ fn geodesic_between_hands_runs_over_the_shoulders() {
     eprintln!("hand to hand: geodesic {g:.3} m, straight {e:.3} m");
     assert!(g > 1.5 * e && g < 3.0, "geodesic {g}, straight {e}");
 }
+
+/// A registered replay logs DESIGN §7's whole layout: the template's triangles and colours
+/// once (static), its vertex positions, the nodes, correspondence lines and the registration
+/// metrics every frame; read back (and rendered) by the real rerun client when .venv has it.
+#[test]
+fn registered_replay_logs_the_full_layout() {
+    use deformstream::pipeline::{self, PipelineOptions};
+    use deformstream::register::RegisterConfig;
+    use deformstream::viz::{RerunSink, ViewerTarget, VizOptions};
+    use std::sync::atomic::AtomicBool;
+    use std::sync::Arc;
+    let rec = source::open(&recording("arms"), None).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let rrd = tmp.path().join("registered.rrd");
+    let n = 6;
+    let opts = PipelineOptions {
+        max_frames: Some(n),
+        register: Some(RegisterConfig::default()),
+        ..Default::default()
+    };
+    {
+        let mut sink = RerunSink::open(
+            &ViewerTarget::Save(rrd.clone()),
+            "registered replay",
+            VizOptions::default(),
+        )
+        .unwrap();
+        let s = pipeline::run_recording(&rec, &opts, &mut sink, Arc::new(AtomicBool::new(false)))
+            .unwrap();
+        assert_eq!(s.frames_processed, n as u64);
+        assert_eq!(s.register.count, n);
+    }
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
+    if !python.is_file() {
+        assert!(
+            std::env::var_os("DEFORMSTREAM_REQUIRE_VIEWER_CHECK").is_none(),
+            "DEFORMSTREAM_REQUIRE_VIEWER_CHECK is set but {} is missing",
+            python.display()
+        );
+        eprintln!("skipping the real-client check: run scripts/setup-viewer-check.sh to enable it");
+        return;
+    }
+    let shot = tmp.path().join("registered.png");
+    let check = std::process::Command::new(&python)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_rrd.py"))
+        .arg(&rrd)
+        .args(["--frames", &n.to_string(), "--registration", "--screenshot"])
+        .arg(&shot)
+        .output()
+        .unwrap();
+    let report = String::from_utf8_lossy(&check.stdout);
+    eprintln!("{report}{}", String::from_utf8_lossy(&check.stderr));
+    assert!(check.status.success(), "real-client check failed: {report}");
+    assert!(report.contains("registration ok") && report.contains("screenshot ok"));
+    if let Some(dir) = std::env::var_os("DEFORMSTREAM_KEEP_SCREENSHOT") {
+        let _ = std::fs::copy(&shot, Path::new(&dir).join("registered-screenshot.png"));
+    }
+}
+
+/// `match` on two renders of one pose (the shipped arms frame 0, and the same pose rendered
+/// again from 20 cm farther with other sensor noise) returns a near-identity correspondence:
+/// each point of A is mapped to a point of B that shows the same body point (by both
+/// recordings' ground truth).
+#[test]
+fn match_of_two_renders_of_one_pose_is_near_identity() {
+    let tmp = tempfile::tempdir().unwrap();
+    let b_rec = tmp.path().join("arms-again");
+    let bin = env!("CARGO_BIN_EXE_deformstream");
+    let out = std::process::Command::new(bin)
+        .args([
+            "-q",
+            "synth",
+            "--motion",
+            "arms",
+            "--frames",
+            "1",
+            "--distance",
+            "2.0",
+        ])
+        .args(["--height", "1.3", "--wall", "3.0", "--seed", "7", "--out"])
+        .arg(&b_rec)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "synth: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let a_rec = recording("arms");
+    let map_path = tmp.path().join("map.csv");
+    let out = std::process::Command::new(bin)
+        .arg("match")
+        .arg(format!("{}#0", a_rec.display()))
+        .arg(format!("{}#0", b_rec.display()))
+        .arg("--out")
+        .arg(&map_path)
+        .args(["--viewer", "none"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "match: {stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    eprintln!("{stdout}");
+    let text = std::fs::read_to_string(&map_path).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("index_a,index_b,distance_m"));
+    let map: Vec<(usize, usize)> = lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].parse().unwrap(), f[1].parse().unwrap())
+        })
+        .collect();
+    let (scan_a, scan_b) = (scan_of(&a_rec, 0), scan_of(&b_rec, 0));
+    assert_eq!(map.len(), scan_a.len());
+    assert!(map
+        .iter()
+        .all(|&(i, j)| i < scan_a.len() && j < scan_b.len()));
+    let model = BodyModel::load_default().unwrap();
+    let ta = RecordingTruth::open(&a_rec, &model)
+        .unwrap()
+        .truth(0, &scan_a, TruthPolicy::Auto)
+        .unwrap();
+    let tb = RecordingTruth::open(&b_rec, &model)
+        .unwrap()
+        .truth(0, &scan_b, TruthPolicy::Auto)
+        .unwrap();
+    let errs: Vec<f32> = map
+        .iter()
+        .filter_map(|&(i, j)| Some((ta.points[i]?.rest - tb.points[j]?.rest).length()))
+        .collect();
+    let s = error_stats(&errs);
+    eprintln!(
+        "match A→B vs truth: mean {:.2} cm, median {:.2} cm, {:.1} % under 5 cm, {:.1} % under 10 cm",
+        s.mean_cm,
+        s.median_cm,
+        s.under_5cm * 100.0,
+        s.under_10cm * 100.0
+    );
+    assert!(s.count as f64 > 0.9 * map.len() as f64);
+    // Each side carries its own registration error; the bar of issue 6 is a mean error of at
+    // most 5 cm per recording, so the composed map is held to a 5 cm median.
+    assert!(s.median_cm < 5.0, "{s:?}");
+    assert!(s.under_10cm > 0.8, "{s:?}");
+}

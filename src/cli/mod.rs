@@ -5,9 +5,12 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 mod basis;
+mod bench;
 mod body;
 mod densify;
+mod eval;
 mod info;
+mod matching;
 mod model;
 mod progress;
 mod run;
@@ -54,6 +57,12 @@ enum Command {
     Basis(basis::BasisArgs),
     /// Sparse-to-dense: deform the template to a target cloud from a few keypoint pairs.
     Densify(densify::DensifyArgs),
+    /// Registration accuracy on a recording (vs its ground truth), in several modes side by side.
+    Eval(eval::EvalArgs),
+    /// Replay a recording as fast as possible and report fps, per-stage latency and memory.
+    Bench(bench::BenchArgs),
+    /// Dense correspondence between two frames through the template; writes the map.
+    Match(matching::MatchArgs),
     /// Train the latent prior (PointNet auto-encoder) on a `synth shapes` set.
     Train(train::TrainArgs),
     /// Inspect and evaluate latent-prior models (held-out reconstruction error).
@@ -75,6 +84,9 @@ pub fn main() -> ExitCode {
         Command::Synth(a) => synth::run(a),
         Command::Basis(a) => basis::run(a),
         Command::Densify(a) => densify::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Bench(a) => bench::run(a),
+        Command::Match(a) => matching::run(a),
         Command::Train(a) => train::run(a),
         Command::Model(a) => model::run(a),
     };

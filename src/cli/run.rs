@@ -172,6 +172,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         depth_image: cfg.viewer.depth_image && !args.no_images,
         rgb_image: cfg.viewer.rgb_image && !args.no_images,
         point_radius_m: cfg.viewer.point_radius_m,
+        correspondence_colors: cfg.viewer.correspondence_colors,
+        correspondence_lines: cfg.viewer.correspondence_lines,
     };
     let target = viewer_target(&args, &recording_path)?;
     let input = || match (&recording, &live_addr) {

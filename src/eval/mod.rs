@@ -10,6 +10,7 @@
 pub mod geodesic;
 pub mod metrics;
 pub mod plots;
+pub mod report;
 pub mod surface;
 pub mod truth;
 

@@ -57,6 +57,19 @@ pub enum EvalError {
         /// Why.
         source: LocatorError,
     },
+    /// A frame could not be read or processed.
+    #[error("frame {index} ({name}): {message}")]
+    Frame {
+        /// Index in the recording.
+        index: usize,
+        /// Its file.
+        name: String,
+        /// What failed.
+        message: String,
+    },
+    /// The registration could not be set up.
+    #[error("registration: {0}")]
+    Register(String),
     /// Writing an output (plot, JSON) failed.
     #[error("{}: {message}", path.display())]
     Output {

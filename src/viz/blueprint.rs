@@ -1,5 +1,6 @@
-//! The default viewer layout: the 3D scene large on the left; depth, colour and the time
-//! series stacked on the right. Sent as the application's *default* blueprint, so a user's own
+//! The default viewer layout: the 3D scene large on the left (scan, deformed template, nodes,
+//! correspondence lines); depth, colour and the time series (latency, residual, iterations and
+//! tracking state, fps) stacked on the right. Sent as the application's *default* blueprint, so a user's own
 //! layout in the viewer is kept until they reset it.
 
 use super::entities as ent;
@@ -34,6 +35,16 @@ pub fn default_blueprint() -> Blueprint {
         .with_origin(format!("/{}", ent::METRICS))
         .with_contents([format!("/{}/fps", ent::METRICS)])
         .into();
-    let side: ContainerLike = Vertical::new([depth, rgb, latency, rate]).into();
+    let residual: ContainerLike = TimeSeriesView::new("residual (mm)")
+        .with_origin(format!("/{}/residual_mm", ent::METRICS))
+        .into();
+    let tracking: ContainerLike = TimeSeriesView::new("iterations · tracking state")
+        .with_origin(format!("/{}", ent::METRICS))
+        .with_contents([
+            format!("/{}/iterations", ent::METRICS),
+            format!("/{}/tracking_state", ent::METRICS),
+        ])
+        .into();
+    let side: ContainerLike = Vertical::new([depth, rgb, latency, residual, tracking, rate]).into();
     Blueprint::new(Horizontal::new([scene, side]).with_column_shares([3.0, 1.0]))
 }

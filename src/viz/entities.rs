@@ -10,6 +10,15 @@ pub const DEPTH: &str = "world/camera/depth";
 pub const RGB: &str = "world/camera/rgb";
 /// Per-frame segmented, downsampled scan `Points3D`.
 pub const SCAN: &str = "world/scan";
+/// The deformed template `Mesh3D`: triangles and correspondence colours logged once (static),
+/// vertex positions per frame (partial updates).
+pub const TEMPLATE: &str = "world/template";
+/// Per-frame deformed node positions `Points3D`.
+pub const NODES: &str = "world/nodes";
+/// Per-frame `LineStrips3D`: a subsample of scan point → matched template point.
+pub const CORRESPONDENCES: &str = "world/correspondences";
+/// Tracking-state changes and skipped frames (`TextLog`).
+pub const LOG: &str = "log";
 /// Per-frame floor plane estimate (a flat box).
 pub const FLOOR: &str = "world/floor";
 /// Prefix of the per-frame `Scalars` metrics.

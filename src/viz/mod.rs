@@ -3,6 +3,7 @@
 
 pub mod blueprint;
 pub mod entities;
+pub mod registration;
 pub mod rerun_sink;
 
 pub use rerun_sink::{RerunSink, ViewerTarget, VizError, VizOptions};

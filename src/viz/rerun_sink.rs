@@ -3,9 +3,11 @@
 //! goes away the SDK drops data with a warning and the pipeline carries on.
 
 use super::entities as ent;
+use super::registration::TemplateViz;
 use crate::camera::CameraConfig;
 use crate::frame::FrameData;
 use crate::pipeline::{FrameOutput, FrameSink, LiveStats, SkippedFrame};
+use crate::register::{RegistrationResult, TrackState};
 use std::path::{Path, PathBuf};
 
 /// Where the rerun stream goes.
@@ -35,6 +37,10 @@ pub struct VizOptions {
     pub rgb_image: bool,
     /// Radius of scan points, metres.
     pub point_radius_m: f32,
+    /// Colour a registered scan by its template correspondence (false: RGB / normal shading).
+    pub correspondence_colors: bool,
+    /// Correspondence lines logged per registered frame (a subsample; 0: none).
+    pub correspondence_lines: usize,
 }
 
 impl Default for VizOptions {
@@ -43,6 +49,8 @@ impl Default for VizOptions {
             depth_image: true,
             rgb_image: true,
             point_radius_m: 0.004,
+            correspondence_colors: true,
+            correspondence_lines: 200,
         }
     }
 }
@@ -66,6 +74,10 @@ pub struct RerunSink {
     opts: VizOptions,
     camera_logged: Option<CameraConfig>,
     log_errors: u64,
+    /// Template triangles and colours (loaded on the first registered frame).
+    template: Option<TemplateViz>,
+    template_logged: bool,
+    last_state: Option<TrackState>,
     /// Keeps the web-viewer HTTP server alive while the sink lives.
     _web: Option<Box<dyn std::any::Any>>,
 }
@@ -158,8 +170,81 @@ impl RerunSink {
             opts,
             camera_logged: None,
             log_errors: 0,
+            template: None,
+            template_logged: false,
+            last_state: None,
             _web: web,
         })
+    }
+
+    /// Uses `template` (its triangles and correspondence colours) for registered frames instead
+    /// of the shipped body template.
+    pub fn set_template(&mut self, template: &crate::body::Template) {
+        self.template = Some(TemplateViz::new(template));
+        self.template_logged = false;
+    }
+
+    /// Logs one frame's registration (template, nodes, correspondence lines, metrics) and
+    /// returns the scan's correspondence colours when it has them.
+    fn log_registration(
+        &mut self,
+        scan: &crate::preprocess::Scan,
+        r: &RegistrationResult,
+    ) -> Option<Vec<[u8; 3]>> {
+        if self.template.is_none() {
+            self.template = TemplateViz::shipped();
+        }
+        let tv = self.template.as_ref()?;
+        if r.vertices.len() != tv.colors.len() {
+            if self.log_errors == 0 {
+                tracing::warn!(
+                    "registration has {} vertices, the viewer's template {}: not logging the template",
+                    r.vertices.len(),
+                    tv.colors.len()
+                );
+            }
+            self.log_errors += 1;
+            return None;
+        }
+        let log = super::registration::build(
+            tv,
+            scan,
+            r,
+            !self.template_logged,
+            self.opts.correspondence_lines,
+            self.opts.point_radius_m * 2.0,
+        );
+        if let Some(st) = &log.template_static {
+            let res = self.rec.log_static(ent::TEMPLATE, st);
+            self.check(res);
+            self.template_logged = true;
+        }
+        let res = self.rec.log(ent::TEMPLATE, &log.template_positions);
+        self.check(res);
+        let res = self.rec.log(ent::NODES, &log.nodes);
+        self.check(res);
+        let res = self.rec.log(ent::CORRESPONDENCES, &log.lines);
+        self.check(res);
+        for (name, v) in &log.scalars {
+            self.scalar(name, *v);
+        }
+        if r.state != self.last_state {
+            let level = match r.state {
+                Some(TrackState::Lost) => rerun::TextLogLevel::WARN,
+                _ => rerun::TextLogLevel::INFO,
+            };
+            let res = self.rec.log(
+                ent::LOG,
+                &rerun::TextLog::new(format!(
+                    "tracking state: {:?} -> {:?} (inlier ratio {:.2}, median residual {:.1} mm)",
+                    self.last_state, r.state, r.quality.inlier_ratio, r.quality.median_mm
+                ))
+                .with_level(level),
+            );
+            self.check(res);
+            self.last_state = r.state;
+        }
+        log.scan_colors
     }
 
     /// The underlying stream, for stages that log their own entities.
@@ -243,9 +328,19 @@ impl FrameSink for RerunSink {
             }
         }
         let scan = &out.scan;
+        let corr_colors = match &out.registration {
+            Some(r) => self.log_registration(scan, r),
+            None => None,
+        };
         let pts: Vec<[f32; 3]> = scan.points.iter().map(|p| p.to_array()).collect();
         let mut points = rerun::Points3D::new(pts).with_radii([self.opts.point_radius_m]);
-        if let Some(colors) = &scan.colors {
+        if let (true, Some(colors)) = (self.opts.correspondence_colors, &corr_colors) {
+            points = points.with_colors(
+                colors
+                    .iter()
+                    .map(|c| rerun::Color::from_rgb(c[0], c[1], c[2])),
+            );
+        } else if let Some(colors) = &scan.colors {
             points = points.with_colors(
                 colors
                     .iter()
@@ -275,7 +370,7 @@ impl FrameSink for RerunSink {
 
     fn skipped(&mut self, skip: &SkippedFrame) {
         let r = self.rec.log(
-            "log",
+            ent::LOG,
             &rerun::TextLog::new(format!(
                 "skipped frame {} ({}): {}",
                 skip.index, skip.name, skip.reason

@@ -1,0 +1,254 @@
+//! `deformstream bench`: replay a recording through the whole pipeline as fast as possible,
+//! without a viewer, and report throughput, latency per stage and memory (DESIGN §9).
+
+use anyhow::Context;
+use deformstream::pipeline::stats::LatencySummary;
+use deformstream::pipeline::{self, FrameOutput, FrameSink, LiveStats, PipelineOptions};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+/// Arguments of `deformstream bench`.
+#[derive(clap::Args, Debug)]
+#[command(
+    after_help = "Replays lossless and unpaced (back-pressure only) with registration and \
+correspondence on and no viewer, then prints frames per second over the whole replay, \
+p50/p95/p99 latency end to end and per stage, iterations per frame and peak resident memory. \
+The load average before and after is printed too: numbers taken on a busy machine are not \
+comparable.\n\nEXAMPLES:\n  \
+    deformstream bench                                   # recordings/arms, 3 passes\n  \
+    deformstream bench recordings/step-turn --repeat 5 --json bench.json"
+)]
+pub struct BenchArgs {
+    /// Recording to replay. Default: the shipped recording `recordings/arms`.
+    pub recording: Option<PathBuf>,
+    /// Replay the recording this many times back to back (a sustained figure; the track
+    /// carries over between passes like a looping replay).
+    #[arg(long, default_value_t = 3, value_name = "N")]
+    pub repeat: usize,
+    /// Process at most N frames in total (overrides --repeat).
+    #[arg(long, value_name = "N")]
+    pub frames: Option<usize>,
+    /// Configuration file (TOML, see config/default.toml).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Camera preset or file (overrides the recording's camera.toml).
+    #[arg(long, value_name = "NAME|FILE")]
+    pub camera: Option<String>,
+    /// Write the figures as JSON to FILE (`-` = stdout).
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+}
+
+/// Everything `bench` measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    /// The recording.
+    pub recording: String,
+    /// Frames processed.
+    pub frames: u64,
+    /// Frames skipped (bad files).
+    pub skipped: u64,
+    /// Wall-clock seconds.
+    pub wall_s: f64,
+    /// Frames per second over the whole replay.
+    pub fps: f64,
+    /// Latency per stage and end to end, in pipeline order.
+    pub latency: Vec<(String, LatencySummary)>,
+    /// Registration iterations per frame (absent when the pipeline does not register).
+    pub iterations: Option<IterationStats>,
+    /// Frames per tracking state.
+    pub states: Vec<(String, u64)>,
+    /// Frames that lost the track.
+    pub lost_frames: u64,
+    /// Cold starts.
+    pub cold_starts: u64,
+    /// Mean scan points per frame.
+    pub mean_scan_points: f64,
+    /// Peak resident memory, MiB.
+    pub peak_rss_mib: f64,
+    /// CPUs available to this process.
+    pub cpus: usize,
+    /// 1-minute load average before and after the run.
+    pub load_before: f64,
+    /// After.
+    pub load_after: f64,
+}
+
+/// Iterations per frame.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct IterationStats {
+    /// Mean.
+    pub mean: f64,
+    /// Median.
+    pub p50: f64,
+    /// 95th percentile.
+    pub p95: f64,
+    /// Maximum.
+    pub max: f64,
+}
+
+/// Counts frames per tracking state.
+#[derive(Default)]
+struct Collector {
+    states: std::collections::BTreeMap<String, u64>,
+}
+
+/// The collector behind a borrow, so the progress bar can wrap it and it survives the run.
+struct Collect<'a>(&'a mut Collector);
+
+impl FrameSink for Collect<'_> {
+    fn frame(&mut self, out: &FrameOutput, _live: &LiveStats) {
+        if let Some(r) = &out.registration {
+            let st = r.state.map_or("None".to_string(), |s| format!("{s:?}"));
+            *self.0.states.entry(st).or_default() += 1;
+        }
+    }
+}
+
+fn load_average() -> f64 {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0.0)
+}
+
+/// Runs `deformstream bench`.
+pub fn run(args: BenchArgs) -> anyhow::Result<()> {
+    let path = args
+        .recording
+        .clone()
+        .unwrap_or_else(super::run::default_recording);
+    let mut cfg = super::eval::base_config(args.config.as_deref())?;
+    if let Some(c) = &args.camera {
+        cfg.camera = Some(c.clone());
+    }
+    let camera = cfg.camera.as_deref().map(super::camera_arg).transpose()?;
+    let recording = super::run::open_recording(&path, camera.as_ref())?;
+    let total = args
+        .frames
+        .unwrap_or(recording.frames.len() * args.repeat.max(1));
+    let opts = PipelineOptions {
+        start: 0,
+        max_frames: Some(total),
+        looping: true,
+        realtime: false,
+        strict: false,
+        channel_capacity: cfg.pipeline.channel_capacity,
+        preprocess: cfg.preprocess.clone(),
+        register: Some(cfg.register.clone()),
+    };
+    let load_before = load_average();
+    let mut c = Collector::default();
+    let mut sink = super::progress::Progress::new(Collect(&mut c), total as u64);
+    let summary = pipeline::run_recording(
+        &recording,
+        &opts,
+        &mut sink,
+        Arc::new(AtomicBool::new(false)),
+    )
+    .with_context(|| format!("replaying {}", path.display()))?;
+    sink.finish();
+    drop(sink);
+    let load_after = load_average();
+    let mut latency = vec![
+        ("decode".to_string(), summary.decode),
+        ("preprocess".to_string(), summary.preprocess),
+    ];
+    if summary.register.count > 0 {
+        latency.push(("register".to_string(), summary.register));
+    }
+    latency.push(("end_to_end".to_string(), summary.end_to_end));
+    let it = summary.register_iterations;
+    let iterations = (it.count > 0).then_some(IterationStats {
+        mean: it.mean_ms,
+        p50: it.p50_ms,
+        p95: it.p95_ms,
+        max: it.max_ms,
+    });
+    let report = BenchReport {
+        recording: path.display().to_string(),
+        frames: summary.frames_processed,
+        skipped: summary.frames_skipped,
+        wall_s: summary.wall_s,
+        fps: summary.fps,
+        latency,
+        iterations,
+        states: c.states.into_iter().collect(),
+        lost_frames: summary.lost_frames,
+        cold_starts: summary.cold_starts,
+        mean_scan_points: summary.mean_scan_points,
+        peak_rss_mib: summary.peak_rss_mib,
+        cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        load_before,
+        load_after,
+    };
+    let json_stdout = args.json.as_deref().is_some_and(|p| p.as_os_str() == "-");
+    let text = format_report(&report);
+    if json_stdout {
+        eprint!("{text}");
+    } else {
+        print!("{text}");
+    }
+    if let Some(p) = &args.json {
+        let j = serde_json::to_string_pretty(&report)?;
+        if json_stdout {
+            println!("{j}");
+        } else {
+            std::fs::write(p, j).with_context(|| format!("writing {}", p.display()))?;
+            eprintln!("wrote {}", p.display());
+        }
+    }
+    Ok(())
+}
+
+fn format_report(r: &BenchReport) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{}: {} frames in {:.2} s = {:.1} fps ({} skipped), {:.0} scan points per frame",
+        r.recording, r.frames, r.wall_s, r.fps, r.skipped, r.mean_scan_points
+    );
+    let _ = writeln!(
+        s,
+        "  {:<11} {:>9} {:>9} {:>9} {:>9}",
+        "stage", "p50 ms", "p95 ms", "p99 ms", "max ms"
+    );
+    for (name, l) in &r.latency {
+        let _ = writeln!(
+            s,
+            "  {name:<11} {:>9.2} {:>9.2} {:>9.2} {:>9.2}",
+            l.p50_ms, l.p95_ms, l.p99_ms, l.max_ms
+        );
+    }
+    match &r.iterations {
+        Some(i) => {
+            let _ = writeln!(
+                s,
+                "  iterations per frame: mean {:.1}, p50 {:.0}, p95 {:.0}, max {:.0}",
+                i.mean, i.p50, i.p95, i.max
+            );
+        }
+        None => {
+            let _ = writeln!(s, "  no registration in this pipeline");
+        }
+    }
+    if !r.states.is_empty() {
+        let st: Vec<String> = r.states.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        let _ = writeln!(
+            s,
+            "  tracking states: {} ({} lost, {} cold starts)",
+            st.join(", "),
+            r.lost_frames,
+            r.cold_starts
+        );
+    }
+    let _ = writeln!(
+        s,
+        "  peak memory {:.0} MiB; {} CPUs, load average {:.2} before, {:.2} after",
+        r.peak_rss_mib, r.cpus, r.load_before, r.load_after
+    );
+    s
+}

@@ -1,0 +1,337 @@
+//! `deformstream eval`: registration accuracy and behaviour on a recording, in several modes
+//! side by side (DESIGN §9).
+
+use anyhow::Context;
+use deformstream::body::BodyModel;
+use deformstream::config::{self, RunConfig};
+use deformstream::eval::report::{self, EvalOptions, EvalReport, Mode, MODE_SWITCHES};
+use deformstream::eval::{RecordingTruth, TruthPolicy};
+use deformstream::model::Prior;
+use deformstream::register::{RegisterConfig, Registrar};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Arguments of `deformstream eval`.
+#[derive(clap::Args, Debug)]
+#[command(
+    after_help = "MODES (comma-separated; each a +-joined list of switches on the configured registration):\n  \
+    warm | cold | cv     start from the previous frame, cold-start every frame, constant velocity\n  \
+    gn | adam            Gauss-Newton in z (default) or Adam (the paper's optimiser)\n  \
+    delta-u | no-delta-u with or without the nodal residual polish\n  \
+    paper                the paper's refinement: cold start, Adam, lr 1e-3, 300 steps\n  \
+    oracle               no registration: the ground-truth posed template (the measure's floor)\n\n\
+MEASURES (DESIGN §9):\n  \
+    correspondence error = distance on the rest template between the template point a scan point\n  \
+    was matched to and the one it truly shows (Euclidean on all points, geodesic on a subsample);\n  \
+    residual = scan→model point-to-surface distance; iterations; tracking state; speed.\n  \
+    Recordings without groundtruth/ (e.g. real Kinect frames) get residuals, tracking state and a\n  \
+    hands check (deformed template hands vs the scan's extremities in raised-arm frames).\n\n\
+EXAMPLES:\n  \
+    deformstream eval recordings/arms\n  \
+    deformstream eval recordings/step-turn --modes warm,paper --json step-turn.json --plots plots/\n  \
+    deformstream eval ../shared/data/kinect/skeltrack --modes warm,cold"
+)]
+pub struct EvalArgs {
+    /// Recording to evaluate (with groundtruth/ for correspondence errors). Default: the
+    /// shipped recording `recordings/arms`.
+    pub recording: Option<PathBuf>,
+    /// Modes to compare, comma-separated (see MODES below).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "warm,cold,adam,no-delta-u"
+    )]
+    pub modes: Vec<String>,
+    /// Write the report as JSON to FILE (`-` = stdout; the table then goes to stderr).
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// Write PNG plots (error CDF, per-frame error, iterations and residual) into DIR.
+    #[arg(long, value_name = "DIR")]
+    pub plots: Option<PathBuf>,
+    /// Evaluate at most N frames.
+    #[arg(long, value_name = "N")]
+    pub frames: Option<usize>,
+    /// Skip the first N frames.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub start: usize,
+    /// Configuration file (TOML, see config/default.toml): its [preprocess] and [register]
+    /// sections are the base every mode starts from.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Camera preset or file (overrides the recording's camera.toml).
+    #[arg(long, value_name = "NAME|FILE")]
+    pub camera: Option<String>,
+    /// Ground truth to score against: auto (dense per-pixel where stored, else from the pose),
+    /// dense (only frames that store it), pose (always from the ground-truth pose).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "dense", "pose"])]
+    pub truth: String,
+    /// Geodesic errors on at most N points per frame (0: Euclidean only).
+    #[arg(long, value_name = "N", default_value_t = 200)]
+    pub geodesic_samples: usize,
+}
+
+fn bar(total: u64, what: &str) -> ProgressBar {
+    let b = ProgressBar::new(total);
+    b.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    b.set_message(what.to_string());
+    b
+}
+
+/// The base registration configuration: the config file's [register] section or the defaults.
+pub fn base_config(path: Option<&std::path::Path>) -> anyhow::Result<RunConfig> {
+    Ok(match path {
+        Some(p) => config::load_toml(p)?,
+        None => RunConfig::default(),
+    })
+}
+
+/// Builds a registrar for a configuration.
+pub type Factory =
+    dyn FnMut(&RegisterConfig) -> Result<Registrar, deformstream::register::RegisterError>;
+
+/// Loads the shipped basis and default model once and returns a registrar factory.
+pub fn registrar_factory() -> anyhow::Result<
+    impl FnMut(&RegisterConfig) -> Result<Registrar, deformstream::register::RegisterError>,
+> {
+    let shipped = deformstream::register::shipped_basis().context("loading the shipped basis")?;
+    let prior =
+        Arc::new(Prior::load_default().context("loading the default model (models/default)")?);
+    Ok(move |cfg: &RegisterConfig| Registrar::with_shipped(&shipped, prior.clone(), cfg.clone()))
+}
+
+/// Runs `deformstream eval`.
+pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    let path = args
+        .recording
+        .clone()
+        .unwrap_or_else(super::run::default_recording);
+    let mut cfg = base_config(args.config.as_deref())?;
+    if let Some(c) = &args.camera {
+        cfg.camera = Some(c.clone());
+    }
+    let camera = cfg.camera.as_deref().map(super::camera_arg).transpose()?;
+    let modes: Vec<Mode> = args
+        .modes
+        .iter()
+        .map(|m| report::parse_mode(m, &cfg.register))
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow::anyhow!("--modes: {e}"))?;
+    if modes.is_empty() {
+        anyhow::bail!("--modes: give at least one of {}", MODE_SWITCHES.join(", "));
+    }
+    let recording = super::run::open_recording(&path, camera.as_ref())?;
+    let model = BodyModel::load_default().context("loading the body asset")?;
+    let has_gt = deformstream::synth::groundtruth::groundtruth_dir(&recording.root).is_dir();
+    let truth = if has_gt {
+        Some(RecordingTruth::open(&recording.root, &model)?)
+    } else {
+        tracing::info!(
+            "{}: no groundtruth/ — reporting residuals, tracking state and the hands check only",
+            path.display()
+        );
+        None
+    };
+    if let Some(m) = modes.iter().find(|m| m.oracle && truth.is_none()) {
+        anyhow::bail!(
+            "mode '{}' needs ground truth; {} has no groundtruth/ folder",
+            m.name,
+            path.display()
+        );
+    }
+    let n_avail = recording.frames.len().saturating_sub(args.start);
+    let n = args.frames.map_or(n_avail, |f| f.min(n_avail));
+    if n == 0 {
+        anyhow::bail!(
+            "{}: --start {} leaves no frames (the recording has {})",
+            path.display(),
+            args.start,
+            recording.frames.len()
+        );
+    }
+    let b = bar(n as u64, "decode + preprocess");
+    let frames = report::load_frames(
+        &recording,
+        &cfg.preprocess,
+        args.start,
+        Some(n),
+        &mut || b.inc(1),
+    )?;
+    b.finish_and_clear();
+    let needs_registrar = modes.iter().any(|m| !m.oracle);
+    let mut factory: Box<Factory> = if needs_registrar {
+        Box::new(registrar_factory()?)
+    } else {
+        Box::new(|_: &RegisterConfig| {
+            Err(deformstream::register::RegisterError::Setup(
+                "no registrar needed".into(),
+            ))
+        })
+    };
+    let opts = EvalOptions {
+        truth: match args.truth.as_str() {
+            "dense" => TruthPolicy::Dense,
+            "pose" => TruthPolicy::Pose,
+            _ => TruthPolicy::Auto,
+        },
+        geodesic_samples: args.geodesic_samples,
+        ..Default::default()
+    };
+    let b = bar((n * modes.len()) as u64, "");
+    let name = path.display().to_string();
+    let report = report::evaluate(
+        report::EvalSubject {
+            recording: &name,
+            frames: &frames,
+            truth: truth.as_ref(),
+            template: model.template(),
+        },
+        &modes,
+        &opts,
+        &mut *factory,
+        &mut |mode, _| {
+            b.set_message(format!("mode {mode}"));
+            b.inc(1);
+        },
+    )?;
+    b.finish_and_clear();
+    let table = format_table(&report);
+    let json_stdout = args.json.as_deref().is_some_and(|p| p.as_os_str() == "-");
+    if json_stdout {
+        eprint!("{table}");
+    } else {
+        print!("{table}");
+    }
+    if let Some(dir) = &args.plots {
+        for p in report::write_plots(&report, dir)? {
+            eprintln!("wrote {}", p.display());
+        }
+    }
+    if let Some(p) = &args.json {
+        let text = serde_json::to_string_pretty(&report)?;
+        if json_stdout {
+            println!("{text}");
+        } else {
+            std::fs::write(p, text).with_context(|| format!("writing {}", p.display()))?;
+            eprintln!("wrote {}", p.display());
+        }
+    }
+    Ok(())
+}
+
+/// The side-by-side table of an evaluation.
+pub fn format_table(r: &EvalReport) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{}: {} frames, {:.0} scan points per frame, {}",
+        r.recording,
+        r.frames,
+        r.mean_scan_points,
+        if r.ground_truth {
+            format!(
+                "ground truth ({} frames dense per-pixel, the rest from the pose)",
+                r.dense_truth_frames
+            )
+        } else {
+            "no ground truth".to_string()
+        }
+    );
+    let _ = writeln!(
+        s,
+        "decode p50 {:.1} ms, preprocess p50 {:.1} ms",
+        r.decode.p50_ms, r.preprocess.p50_ms
+    );
+    if r.ground_truth {
+        let _ = writeln!(
+            s,
+            "{:<18} {:>8} {:>8} {:>6} {:>6} {:>8} {:>8} {:>6} {:>6} {:>8} {:>8} {:>6} {:>4} {:>5} {:>7} {:>7} {:>6}",
+            "mode", "geo mean", "geo med", "<5cm", "<10cm", "euc mean", "euc med", "<5cm", "<10cm",
+            "res mean", "res p95", "iters", "lost", "cold", "reg p50", "reg fps", "hands"
+        );
+        let _ = writeln!(
+            s,
+            "{:<18} {:>8} {:>8} {:>6} {:>6} {:>8} {:>8} {:>6} {:>6} {:>8} {:>8} {:>6} {:>4} {:>5} {:>7} {:>7} {:>6}",
+            "", "cm", "cm", "%", "%", "cm", "cm", "%", "%", "mm", "mm", "/frame", "", "", "ms", "", "ok"
+        );
+    } else {
+        let _ = writeln!(
+            s,
+            "{:<18} {:>8} {:>8} {:>8} {:>6} {:>4} {:>5} {:>7} {:>7} {:>8}",
+            "mode",
+            "res mean",
+            "res med",
+            "res p95",
+            "iters",
+            "lost",
+            "cold",
+            "reg p50",
+            "reg fps",
+            "hands ok"
+        );
+    }
+    for m in &r.modes {
+        let med_res = {
+            let mut v: Vec<f64> = m.per_frame.iter().map(|f| f.residual_median_mm).collect();
+            v.sort_by(f64::total_cmp);
+            deformstream::pipeline::stats::percentile_sorted(&v, 0.5)
+        };
+        let hands = format!("{}/{}", m.hands_matched_frames, m.hands_raised_frames);
+        if let (Some(g), Some(e)) = (m.geodesic, m.euclidean) {
+            let _ = writeln!(
+                s,
+                "{:<18} {:>8.2} {:>8.2} {:>6.1} {:>6.1} {:>8.2} {:>8.2} {:>6.1} {:>6.1} {:>8.1} {:>8.1} {:>6.1} {:>4} {:>5} {:>7.1} {:>7.1} {:>6}",
+                m.mode,
+                g.mean_cm,
+                g.median_cm,
+                g.under_5cm * 100.0,
+                g.under_10cm * 100.0,
+                e.mean_cm,
+                e.median_cm,
+                e.under_5cm * 100.0,
+                e.under_10cm * 100.0,
+                m.residual.mean_mm,
+                m.residual.p95_mm,
+                m.iterations_mean,
+                m.lost,
+                m.cold_starts,
+                m.register_ms.p50_ms,
+                m.register_fps,
+                hands
+            );
+        } else {
+            let _ = writeln!(
+                s,
+                "{:<18} {:>8.1} {:>8.1} {:>8.1} {:>6.1} {:>4} {:>5} {:>7.1} {:>7.1} {:>8}",
+                m.mode,
+                m.residual.mean_mm,
+                med_res,
+                m.residual.p95_mm,
+                m.iterations_mean,
+                m.lost,
+                m.cold_starts,
+                m.register_ms.p50_ms,
+                m.register_fps,
+                hands
+            );
+        }
+    }
+    if r.ground_truth {
+        let _ = writeln!(
+            s,
+            "geo/euc: correspondence error on the rest template; res: scan→model residual; hands ok: \
+             raised-arm frames with both hands within 10 cm of the truth / raised-arm frames"
+        );
+    } else {
+        let _ = writeln!(
+            s,
+            "res: scan→model residual (res med = median over frames of the per-frame median); hands ok: \
+             raised-arm frames with both scan hands within 10 cm of a deformed template hand / raised-arm frames"
+        );
+    }
+    s
+}

@@ -1,0 +1,777 @@
+//! Whole-recording evaluation (what `deformstream eval` runs): decode and preprocess the
+//! frames once, then replay them through the registration in several modes side by side
+//! (warm vs cold start, Gauss-Newton vs Adam, with and without the δU polish), scoring every
+//! frame against the ground truth when the recording has one and reporting residuals,
+//! iterations, tracking state and speed either way.
+//!
+//! A mode is a `+`-joined list of switches applied to the base [`RegisterConfig`]:
+//! `warm`, `cold`, `cv` (start), `gn`, `adam` (solver), `delta-u`, `no-delta-u` (polish),
+//! `paper` (the paper's refinement: cold start, Adam, lr 1e-3, 300 steps) and `oracle` (no
+//! registration: the ground-truth posed template, the floor of what the measure can reach).
+
+use super::geodesic::Geodesics;
+use super::metrics::{error_stats, residual_stats, score_frame, ErrorStats, ResidualStats};
+use super::surface::{SurfaceLocator, SurfacePoint};
+use super::truth::{EvalError, FrameTruth, RecordingTruth, TruthPolicy, TruthSource};
+use crate::body::Template;
+use crate::camera::Intrinsics;
+use crate::pipeline::stats::{LatencyRecorder, LatencySummary};
+use crate::preprocess::{PreprocessConfig, Preprocessor, Scan};
+use crate::register::{
+    RegisterConfig, RegisterError, Registrar, RegistrationResult, Solver, StartMode, SurfaceHit,
+    TrackState, VertexTriangles,
+};
+use crate::source::{self, Recording};
+use glam::Vec3;
+use serde::Serialize;
+use std::time::Instant;
+
+/// One decoded and preprocessed frame.
+#[derive(Clone, Debug)]
+pub struct LoadedFrame {
+    /// Index in the recording.
+    pub index: usize,
+    /// Its file.
+    pub name: String,
+    /// The segmented scan.
+    pub scan: Scan,
+    /// The camera's intrinsics.
+    pub intrinsics: Intrinsics,
+    /// Decode time, ms.
+    pub decode_ms: f64,
+    /// Preprocess time, ms.
+    pub preprocess_ms: f64,
+}
+
+/// Decodes and preprocesses frames `start..start+max` of `rec`; `tick` is called after each.
+pub fn load_frames(
+    rec: &Recording,
+    pre: &PreprocessConfig,
+    start: usize,
+    max: Option<usize>,
+    tick: &mut dyn FnMut(),
+) -> Result<Vec<LoadedFrame>, EvalError> {
+    let mut p = Preprocessor::new(pre.clone());
+    let end = max.map_or(rec.frames.len(), |m| (start + m).min(rec.frames.len()));
+    let mut out = Vec::new();
+    for fr in rec.frames.get(start..end).unwrap_or(&[]) {
+        let name = fr.path.display().to_string();
+        let err = |message: String| EvalError::Frame {
+            index: fr.index,
+            name: name.clone(),
+            message,
+        };
+        let t = Instant::now();
+        let frame = source::decode(fr, rec).map_err(|e| err(e.to_string()))?;
+        let decode_ms = t.elapsed().as_secs_f64() * 1e3;
+        let t = Instant::now();
+        let scan = p.process(&frame).map_err(|e| err(e.to_string()))?;
+        let preprocess_ms = t.elapsed().as_secs_f64() * 1e3;
+        out.push(LoadedFrame {
+            index: fr.index,
+            name,
+            scan,
+            intrinsics: frame.camera.intrinsics,
+            decode_ms,
+            preprocess_ms,
+        });
+        tick();
+    }
+    Ok(out)
+}
+
+/// A registration mode.
+#[derive(Clone, Debug)]
+pub struct Mode {
+    /// Its name as given (`warm`, `cold+adam`, …).
+    pub name: String,
+    /// The registration configuration.
+    pub config: RegisterConfig,
+    /// No registration: score the ground-truth posed template.
+    pub oracle: bool,
+}
+
+/// The mode names `eval` knows (joined with `+`).
+pub const MODE_SWITCHES: &[&str] = &[
+    "warm",
+    "cold",
+    "cv",
+    "gn",
+    "adam",
+    "delta-u",
+    "no-delta-u",
+    "paper",
+    "oracle",
+];
+
+/// Parses a mode (`warm`, `cold+adam`, `paper`, …) on top of `base`.
+pub fn parse_mode(spec: &str, base: &RegisterConfig) -> Result<Mode, String> {
+    let mut cfg = base.clone();
+    let mut oracle = false;
+    let spec = spec.trim();
+    if spec.is_empty() {
+        return Err("empty mode".into());
+    }
+    for sw in spec.split('+').map(str::trim) {
+        match sw {
+            "warm" => cfg.start = StartMode::Warm,
+            "cold" => cfg.start = StartMode::Cold,
+            "cv" => cfg.start = StartMode::ConstantVelocity,
+            "gn" => cfg.solver = Solver::GaussNewton,
+            "adam" => cfg.solver = Solver::Adam,
+            "delta-u" => cfg.delta_u = true,
+            "no-delta-u" => cfg.delta_u = false,
+            "paper" => {
+                cfg.start = StartMode::Cold;
+                cfg.solver = Solver::Adam;
+                cfg.adam_lr = 1e-3;
+                cfg.adam_steps = 300;
+            }
+            "oracle" => oracle = true,
+            other => {
+                return Err(format!(
+                    "unknown mode switch '{other}' in '{spec}' (known: {})",
+                    MODE_SWITCHES.join(", ")
+                ))
+            }
+        }
+    }
+    Ok(Mode {
+        name: spec.to_string(),
+        config: cfg,
+        oracle,
+    })
+}
+
+/// Evaluation settings.
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    /// Which ground truth scores a frame.
+    pub truth: TruthPolicy,
+    /// Geodesic errors on at most this many points per frame (0: none).
+    pub geodesic_samples: usize,
+    /// Hands check: a hand counts as matched within this distance, metres.
+    pub hand_tolerance_m: f32,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        Self {
+            truth: TruthPolicy::Auto,
+            geodesic_samples: 200,
+            hand_tolerance_m: 0.10,
+        }
+    }
+}
+
+/// Hand positions of one frame (camera frame) and their distances, metres.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct HandsFrame {
+    /// Whether the frame counts as arms-raised (a scan hand above the shoulders).
+    pub raised: bool,
+    /// Distance of the deformed template's left / right hand to the reference hand, metres
+    /// (`None` where no reference hand was found).
+    pub left_m: Option<f32>,
+    /// Right hand.
+    pub right_m: Option<f32>,
+    /// The reference: `"truth"` (ground-truth posed template) or `"scan"` (the scan's
+    /// extremities).
+    pub reference: &'static str,
+}
+
+/// What one mode did on one frame.
+#[derive(Clone, Debug, Serialize)]
+pub struct FrameRecord {
+    /// Index in the recording.
+    pub index: usize,
+    /// Tracking state (`Tracking`, `Cold`, `Lost`, `Empty`; `Oracle` for the oracle).
+    pub state: String,
+    /// Solver iterations.
+    pub iterations: usize,
+    /// Final energy.
+    pub energy: f32,
+    /// Scan points.
+    pub scan_points: usize,
+    /// Scan→model residual, mm (mean / median / p95), point to surface.
+    pub residual_mean_mm: f64,
+    /// Median residual, mm.
+    pub residual_median_mm: f64,
+    /// 95th percentile residual, mm.
+    pub residual_p95_mm: f64,
+    /// Fraction of scan points within the inlier distance.
+    pub inlier_ratio: f32,
+    /// Registration wall time, ms.
+    pub register_ms: f64,
+    /// Points scored against the truth.
+    pub scored_points: usize,
+    /// Which truth scored most points (`dense`, `pose`, or `none`).
+    pub truth: &'static str,
+    /// Mean Euclidean correspondence error, cm.
+    pub error_mean_cm: Option<f64>,
+    /// Median Euclidean correspondence error, cm.
+    pub error_median_cm: Option<f64>,
+    /// Mean geodesic correspondence error, cm (subsample).
+    pub geodesic_mean_cm: Option<f64>,
+    /// Hands check.
+    pub hands: Option<HandsFrame>,
+}
+
+/// One mode over the whole recording.
+#[derive(Clone, Debug, Serialize)]
+pub struct ModeSummary {
+    /// Mode name.
+    pub mode: String,
+    /// Frames registered.
+    pub frames: usize,
+    /// Euclidean correspondence error over all scored points (ground truth only).
+    pub euclidean: Option<ErrorStats>,
+    /// Geodesic correspondence error over the geodesic subsample (ground truth only).
+    pub geodesic: Option<ErrorStats>,
+    /// Scan→model residual over all scan points of all frames (mm).
+    pub residual: ResidualStats,
+    /// Mean iterations per frame.
+    pub iterations_mean: f64,
+    /// 95th percentile of iterations per frame.
+    pub iterations_p95: f64,
+    /// Most iterations on one frame.
+    pub iterations_max: usize,
+    /// Iterations per frame over the frames after the first (the warm frames of a warm run).
+    pub iterations_mean_after_first: f64,
+    /// Frames reported `Lost`.
+    pub lost: usize,
+    /// Cold starts.
+    pub cold_starts: usize,
+    /// Frames reported `Empty`.
+    pub empty: usize,
+    /// Registration latency per frame.
+    pub register_ms: LatencySummary,
+    /// Frames per second of the registration alone (frames / Σ registration time).
+    pub register_fps: f64,
+    /// Frames per second of decode + preprocess + registration run back to back on one thread.
+    pub serial_fps: f64,
+    /// Hands check: frames counted as arms-raised, and of those the frames with both hands
+    /// within the tolerance.
+    pub hands_raised_frames: usize,
+    /// Raised-arm frames with both hands matched.
+    pub hands_matched_frames: usize,
+    /// Worst hand distance over the raised-arm frames, metres.
+    pub hands_worst_m: Option<f32>,
+    /// Per frame.
+    pub per_frame: Vec<FrameRecord>,
+    /// Every scored Euclidean error, metres (for plots).
+    #[serde(skip)]
+    pub euclidean_errors: Vec<f32>,
+    /// Every geodesic error, metres (for plots).
+    #[serde(skip)]
+    pub geodesic_errors: Vec<f32>,
+}
+
+/// The evaluation of one recording.
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalReport {
+    /// The recording.
+    pub recording: String,
+    /// Frames evaluated.
+    pub frames: usize,
+    /// Whether it had ground truth.
+    pub ground_truth: bool,
+    /// Truth policy used.
+    pub truth_policy: TruthPolicy,
+    /// Frames scored with dense per-pixel truth.
+    pub dense_truth_frames: usize,
+    /// Mean scan points per frame.
+    pub mean_scan_points: f64,
+    /// Decode latency.
+    pub decode: LatencySummary,
+    /// Preprocess latency.
+    pub preprocess: LatencySummary,
+    /// Per mode.
+    pub modes: Vec<ModeSummary>,
+}
+
+fn hit_point(h: &SurfaceHit, adj: &VertexTriangles, tris: &[[u32; 3]]) -> Option<SurfacePoint> {
+    if (h.triangle as usize) < tris.len() {
+        return Some(SurfacePoint {
+            triangle: h.triangle,
+            bary: h.bary,
+        });
+    }
+    let t = *adj.of(h.vertex).first()?;
+    let k = tris[t as usize].iter().position(|&v| v == h.vertex)?;
+    let mut bary = [0.0; 3];
+    bary[k] = 1.0;
+    Some(SurfacePoint { triangle: t, bary })
+}
+
+/// Template vertices of the left and right hand (part names containing `hand` and the side).
+pub fn hand_vertices(template: &Template) -> [Vec<u32>; 2] {
+    let of = |side: &str| -> Vec<u32> {
+        let parts: Vec<u16> = template
+            .part_names
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| n.contains("hand") && n.contains(side))
+            .map(|(i, _)| i as u16)
+            .collect();
+        (0..template.len() as u32)
+            .filter(|&v| parts.contains(&template.part_labels[v as usize]))
+            .collect()
+    };
+    [of("left"), of("right")]
+}
+
+fn centroid(vertices: &[Vec3], idx: &[u32]) -> Option<Vec3> {
+    if idx.is_empty() {
+        return None;
+    }
+    let s: Vec3 = idx
+        .iter()
+        .filter_map(|&i| vertices.get(i as usize))
+        .copied()
+        .sum();
+    Some(s / idx.len() as f32)
+}
+
+/// The scan's hands as its extremities: with `up` the floor normal (else −Y of the camera),
+/// for each side of the body (camera +x is the subject's left when facing the camera) the
+/// mean of the 20 scan points farthest from a shoulder point (the scan's top minus 25 cm,
+/// at the centroid's x) among points more than 15 cm to that side. A hand is *raised* when
+/// it is above that shoulder point.
+fn scan_hands(scan: &Scan) -> [Option<(Vec3, bool)>; 2] {
+    let up = scan
+        .floor
+        .map_or(-Vec3::Y, |f| f.normal)
+        .normalize_or_zero();
+    let Some(c) = scan.centroid() else {
+        return [None, None];
+    };
+    let top = scan
+        .points
+        .iter()
+        .map(|p| (*p - c).dot(up))
+        .fold(f32::MIN, f32::max);
+    let shoulder = c + up * (top - 0.25);
+    let side_axis = (Vec3::X - up * Vec3::X.dot(up)).normalize_or_zero();
+    let pick = |sign: f32| -> Option<(Vec3, bool)> {
+        let mut cand: Vec<(f32, Vec3)> = scan
+            .points
+            .iter()
+            .filter(|p| (**p - c).dot(side_axis) * sign > 0.15)
+            .map(|&p| ((p - shoulder).length(), p))
+            .collect();
+        if cand.len() < 20 {
+            return None;
+        }
+        cand.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let hand: Vec3 = cand[..20].iter().map(|x| x.1).sum::<Vec3>() / 20.0;
+        Some((hand, (hand - shoulder).dot(up) > 0.0))
+    };
+    [pick(1.0), pick(-1.0)]
+}
+
+/// What is evaluated: the recording's name, its loaded frames, its ground truth (if any) and
+/// the registration template.
+#[derive(Clone, Copy)]
+pub struct EvalSubject<'a> {
+    /// Name of the recording (for the report).
+    pub recording: &'a str,
+    /// Its decoded and preprocessed frames.
+    pub frames: &'a [LoadedFrame],
+    /// Its ground truth.
+    pub truth: Option<&'a RecordingTruth>,
+    /// The registration template.
+    pub template: &'a Template,
+}
+
+/// Replays the subject's frames through each mode. `make` builds a registrar for a
+/// configuration; `tick(mode, frame)` reports progress.
+pub fn evaluate(
+    subject: EvalSubject<'_>,
+    modes: &[Mode],
+    opts: &EvalOptions,
+    make: &mut dyn FnMut(&RegisterConfig) -> Result<Registrar, RegisterError>,
+    tick: &mut dyn FnMut(&str, usize),
+) -> Result<EvalReport, EvalError> {
+    let EvalSubject {
+        recording,
+        frames,
+        truth,
+        template,
+    } = subject;
+    let tris = &template.mesh.triangles;
+    let adj = VertexTriangles::new(template.len(), tris);
+    let geo = Geodesics::new(&template.mesh);
+    let hands_idx = hand_vertices(template);
+    // Truth per frame, computed once for all modes.
+    let mut truths: Vec<Option<(FrameTruth, Vec<Vec3>)>> = Vec::with_capacity(frames.len());
+    for f in frames {
+        truths.push(match truth {
+            Some(t) => {
+                let gt = t.frame(f.index as u32)?;
+                let ft = t.truth_from(&gt, &f.scan, opts.truth)?;
+                Some((ft, t.template_in_camera(&gt)))
+            }
+            None => None,
+        });
+    }
+    let dense_truth_frames = truths
+        .iter()
+        .flatten()
+        .filter(|(ft, _)| ft.count(TruthSource::Dense) > 0)
+        .count();
+    let mut dec = LatencyRecorder::default();
+    let mut pre = LatencyRecorder::default();
+    for f in frames {
+        dec.push(f.decode_ms);
+        pre.push(f.preprocess_ms);
+    }
+    let load_ms: f64 = frames.iter().map(|f| f.decode_ms + f.preprocess_ms).sum();
+    let mut summaries = Vec::new();
+    for mode in modes {
+        if mode.oracle && truth.is_none() {
+            return Err(EvalError::Register(format!(
+                "mode '{}' needs ground truth, which {recording} does not have",
+                mode.name
+            )));
+        }
+        let mut reg = if mode.oracle {
+            None
+        } else {
+            Some(make(&mode.config).map_err(|e| EvalError::Register(e.to_string()))?)
+        };
+        let mut res = RegistrationResult::default();
+        let mut records = Vec::new();
+        let (mut all_e, mut all_g, mut all_res) = (Vec::new(), Vec::new(), Vec::new());
+        let mut reg_lat = LatencyRecorder::default();
+        let (mut lost, mut cold, mut empty) = (0, 0, 0);
+        let mut hands_worst: Option<f32> = None;
+        let (mut raised_frames, mut matched_frames) = (0, 0);
+        for (fi, f) in frames.iter().enumerate() {
+            let t = Instant::now();
+            #[allow(clippy::type_complexity)]
+            let (state, iterations, energy, inlier, pred, deformed, frame_res): (
+                String,
+                usize,
+                f32,
+                f32,
+                Vec<Option<SurfacePoint>>,
+                Vec<Vec3>,
+                Vec<f32>,
+            ) = match (&mut reg, &truths[fi]) {
+                (Some(r), _) => {
+                    r.register_into(&f.scan, &f.intrinsics, &mut res);
+                    let st = res.state.map_or("None".to_string(), |s| format!("{s:?}"));
+                    match res.state {
+                        Some(TrackState::Lost) => lost += 1,
+                        Some(TrackState::Cold) => cold += 1,
+                        Some(TrackState::Empty) => empty += 1,
+                        _ => {}
+                    }
+                    let pred = if res.scan_to_template.len() == f.scan.len() {
+                        res.scan_to_template
+                            .iter()
+                            .map(|h| hit_point(h, &adj, tris))
+                            .collect()
+                    } else {
+                        vec![None; f.scan.len()]
+                    };
+                    (
+                        st,
+                        res.iterations,
+                        res.energy.total(),
+                        res.quality.inlier_ratio,
+                        pred,
+                        res.vertices.clone(),
+                        res.scan_to_template.iter().map(|h| h.distance).collect(),
+                    )
+                }
+                (None, Some((_, gt_template))) => {
+                    let loc =
+                        SurfaceLocator::with_vertices(tris, gt_template).map_err(|source| {
+                            EvalError::Locator {
+                                what: format!("ground-truth template of frame {}", f.index),
+                                source,
+                            }
+                        })?;
+                    let near: Vec<Option<(SurfacePoint, f32)>> =
+                        f.scan.points.iter().map(|&p| loc.nearest(p)).collect();
+                    let inl = near.iter().flatten().filter(|x| x.1 < 0.03).count() as f32
+                        / f.scan.len().max(1) as f32;
+                    (
+                        "Oracle".into(),
+                        0,
+                        0.0,
+                        inl,
+                        near.iter().map(|x| x.map(|y| y.0)).collect(),
+                        gt_template.clone(),
+                        near.iter().flatten().map(|x| x.1).collect(),
+                    )
+                }
+                (None, None) => unreachable!("oracle without truth is refused above"),
+            };
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            reg_lat.push(ms);
+            let rs = residual_stats(&frame_res);
+            all_res.extend_from_slice(&frame_res);
+            let mut rec = FrameRecord {
+                index: f.index,
+                state,
+                iterations,
+                energy,
+                scan_points: f.scan.len(),
+                residual_mean_mm: rs.mean_mm,
+                residual_median_mm: rs.median_mm,
+                residual_p95_mm: rs.p95_mm,
+                inlier_ratio: inlier,
+                register_ms: ms,
+                scored_points: 0,
+                truth: "none",
+                error_mean_cm: None,
+                error_median_cm: None,
+                geodesic_mean_cm: None,
+                hands: None,
+            };
+            // Hands: the reference is the truth when there is one, else the scan.
+            let pred_hands = [
+                centroid(&deformed, &hands_idx[0]),
+                centroid(&deformed, &hands_idx[1]),
+            ];
+            if let Some((ft, gt_template)) = &truths[fi] {
+                let fe = score_frame(&pred, ft, &template.mesh, &geo, opts.geodesic_samples);
+                let (se, sg) = (error_stats(&fe.euclidean), error_stats(&fe.geodesic));
+                rec.scored_points = se.count;
+                rec.truth = if ft.count(TruthSource::Dense) > ft.count(TruthSource::Pose) {
+                    "dense"
+                } else {
+                    "pose"
+                };
+                if se.count > 0 {
+                    rec.error_mean_cm = Some(se.mean_cm);
+                    rec.error_median_cm = Some(se.median_cm);
+                }
+                if sg.count > 0 {
+                    rec.geodesic_mean_cm = Some(sg.mean_cm);
+                }
+                all_e.extend(fe.euclidean);
+                all_g.extend(fe.geodesic);
+                let true_hands = [
+                    centroid(gt_template, &hands_idx[0]),
+                    centroid(gt_template, &hands_idx[1]),
+                ];
+                let up = f.scan.floor.map_or(-Vec3::Y, |p| p.normal);
+                // Raised: a true hand above the shoulders (25 cm below the top of the head).
+                let top = gt_template
+                    .iter()
+                    .map(|v| v.dot(up))
+                    .fold(f32::MIN, f32::max);
+                let raised = true_hands.iter().flatten().any(|h| h.dot(up) > top - 0.25);
+                let d = |k: usize| match (pred_hands[k], true_hands[k]) {
+                    (Some(a), Some(b)) => Some((a - b).length()),
+                    _ => None,
+                };
+                rec.hands = Some(HandsFrame {
+                    raised,
+                    left_m: d(0),
+                    right_m: d(1),
+                    reference: "truth",
+                });
+            } else {
+                let sh = scan_hands(&f.scan);
+                // Camera +x is the subject's left when it faces the camera; match each scan hand
+                // to the nearer deformed hand so a turned subject is not penalised for it.
+                let raised = sh.iter().flatten().any(|h| h.1);
+                let mut dist = [None, None];
+                for (k, s) in sh.iter().enumerate() {
+                    if let Some((p, _)) = s {
+                        dist[k] = pred_hands
+                            .iter()
+                            .flatten()
+                            .map(|h| (*h - *p).length())
+                            .reduce(f32::min);
+                    }
+                }
+                rec.hands = Some(HandsFrame {
+                    raised,
+                    left_m: dist[0],
+                    right_m: dist[1],
+                    reference: "scan",
+                });
+            }
+            if let Some(h) = rec.hands.filter(|h| h.raised) {
+                raised_frames += 1;
+                let worst = [h.left_m, h.right_m]
+                    .iter()
+                    .flatten()
+                    .copied()
+                    .reduce(f32::max);
+                if let Some(w) = worst {
+                    hands_worst = Some(hands_worst.map_or(w, |x: f32| x.max(w)));
+                    if h.left_m.is_some() && h.right_m.is_some() && w <= opts.hand_tolerance_m {
+                        matched_frames += 1;
+                    }
+                }
+            }
+            records.push(rec);
+            tick(&mode.name, fi);
+        }
+        let mut its: Vec<f64> = records.iter().map(|r| r.iterations as f64).collect();
+        let after_first = if its.len() > 1 {
+            its[1..].iter().sum::<f64>() / (its.len() - 1) as f64
+        } else {
+            0.0
+        };
+        its.sort_by(f64::total_cmp);
+        let reg_sum: f64 = records.iter().map(|r| r.register_ms).sum();
+        let n = records.len().max(1) as f64;
+        summaries.push(ModeSummary {
+            mode: mode.name.clone(),
+            frames: records.len(),
+            euclidean: truth.map(|_| error_stats(&all_e)),
+            geodesic: truth.map(|_| error_stats(&all_g)),
+            residual: residual_stats(&all_res),
+            iterations_mean: its.iter().sum::<f64>() / n,
+            iterations_p95: crate::pipeline::stats::percentile_sorted(&its, 0.95),
+            iterations_max: its.last().copied().unwrap_or(0.0) as usize,
+            iterations_mean_after_first: after_first,
+            lost,
+            cold_starts: cold,
+            empty,
+            register_ms: reg_lat.summary(),
+            register_fps: records.len() as f64 / (reg_sum / 1e3).max(1e-9),
+            serial_fps: records.len() as f64 / ((reg_sum + load_ms) / 1e3).max(1e-9),
+            hands_raised_frames: raised_frames,
+            hands_matched_frames: matched_frames,
+            hands_worst_m: hands_worst,
+            per_frame: records,
+            euclidean_errors: all_e,
+            geodesic_errors: all_g,
+        });
+    }
+    Ok(EvalReport {
+        recording: recording.to_string(),
+        frames: frames.len(),
+        ground_truth: truth.is_some(),
+        truth_policy: opts.truth,
+        dense_truth_frames,
+        mean_scan_points: frames.iter().map(|f| f.scan.len() as f64).sum::<f64>()
+            / frames.len().max(1) as f64,
+        decode: dec.summary(),
+        preprocess: pre.summary(),
+        modes: summaries,
+    })
+}
+
+/// Writes `error_cdf.png` (geodesic and Euclidean error CDF per mode) and `per_frame.png`
+/// (mean error, iterations and median residual per frame per mode) into `dir`.
+pub fn write_plots(
+    report: &EvalReport,
+    dir: &std::path::Path,
+) -> Result<Vec<std::path::PathBuf>, EvalError> {
+    use super::plots::{line_charts_png, Series};
+    let mut written = Vec::new();
+    if report.ground_truth {
+        let cdf_geo: Vec<Vec<(f64, f64)>> = report
+            .modes
+            .iter()
+            .map(|m| super::metrics::cdf(&m.geodesic_errors, 30.0, 120))
+            .collect();
+        let cdf_euc: Vec<Vec<(f64, f64)>> = report
+            .modes
+            .iter()
+            .map(|m| super::metrics::cdf(&m.euclidean_errors, 30.0, 120))
+            .collect();
+        let p = dir.join("error_cdf.png");
+        line_charts_png(
+            &p,
+            &[
+                (
+                    "geodesic correspondence error (CDF)",
+                    "error on the rest template (cm)",
+                    "fraction of points",
+                    report
+                        .modes
+                        .iter()
+                        .zip(&cdf_geo)
+                        .map(|(m, c)| Series {
+                            label: &m.mode,
+                            points: c,
+                        })
+                        .collect(),
+                    Some((0.0, 1.0)),
+                ),
+                (
+                    "Euclidean correspondence error (CDF)",
+                    "error on the rest template (cm)",
+                    "fraction of points",
+                    report
+                        .modes
+                        .iter()
+                        .zip(&cdf_euc)
+                        .map(|(m, c)| Series {
+                            label: &m.mode,
+                            points: c,
+                        })
+                        .collect(),
+                    Some((0.0, 1.0)),
+                ),
+            ],
+            900,
+            420,
+        )?;
+        written.push(p);
+    }
+    let per = |f: &dyn Fn(&FrameRecord) -> Option<f64>| -> Vec<Vec<(f64, f64)>> {
+        report
+            .modes
+            .iter()
+            .map(|m| {
+                m.per_frame
+                    .iter()
+                    .filter_map(|r| Some((r.index as f64, f(r)?)))
+                    .collect()
+            })
+            .collect()
+    };
+    let err = per(&|r| r.error_mean_cm);
+    let its = per(&|r| Some(r.iterations as f64));
+    let resid = per(&|r| Some(r.residual_median_mm));
+    fn series<'a>(modes: &'a [ModeSummary], data: &'a [Vec<(f64, f64)>]) -> Vec<Series<'a>> {
+        modes
+            .iter()
+            .zip(data)
+            .map(|(m, d)| Series {
+                label: &m.mode,
+                points: d,
+            })
+            .collect()
+    }
+    let series = |data| series(&report.modes, data);
+    let mut panels = Vec::new();
+    if report.ground_truth {
+        panels.push((
+            "mean correspondence error per frame",
+            "frame",
+            "error (cm)",
+            series(&err),
+            None,
+        ));
+    }
+    panels.push((
+        "iterations per frame",
+        "frame",
+        "iterations",
+        series(&its),
+        None,
+    ));
+    panels.push((
+        "median scan→model residual per frame",
+        "frame",
+        "residual (mm)",
+        series(&resid),
+        None,
+    ));
+    let p = dir.join("per_frame.png");
+    line_charts_png(&p, &panels, 900, 340)?;
+    written.push(p);
+    Ok(written)
+}

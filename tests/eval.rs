@@ -326,3 +326,35 @@ fn match_of_two_renders_of_one_pose_is_near_identity() {
     assert!(s.median_cm < 5.0, "{s:?}");
     assert!(s.under_10cm > 0.8, "{s:?}");
 }
+
+/// The hands check's scan-hand estimate on the real Skeltrack frames: frames 1–3 raise an arm
+/// (one fist beside the head, both fists beside the head, both arms overhead), frames 0, 4, 5
+/// hold the hands low or forward.
+#[test]
+fn scan_hands_find_the_raised_arm_frames_of_skeltrack() {
+    let skel = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kinect/skeltrack");
+    if !skel.is_dir() {
+        eprintln!(
+            "skipping: {} is absent (a fresh clone has no shared/)",
+            skel.display()
+        );
+        return;
+    }
+    let rec = source::open(&skel, None).unwrap();
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let raised: Vec<bool> = rec
+        .frames
+        .iter()
+        .map(|f| {
+            let scan = pre.process(&source::decode(f, &rec).unwrap()).unwrap();
+            let hands = deformstream::eval::report::scan_hands(&scan);
+            assert!(
+                hands.iter().all(Option::is_some),
+                "{}: a hand is missing",
+                f.path.display()
+            );
+            hands.iter().flatten().any(|h| h.1)
+        })
+        .collect();
+    assert_eq!(raised, [false, true, true, true, false, false]);
+}

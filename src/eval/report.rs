@@ -332,12 +332,15 @@ fn centroid(vertices: &[Vec3], idx: &[u32]) -> Option<Vec3> {
     Some(s / idx.len() as f32)
 }
 
-/// The scan's hands as its extremities: with `up` the floor normal (else −Y of the camera),
-/// for each side of the body (camera +x is the subject's left when facing the camera) the
-/// mean of the 20 scan points farthest from a shoulder point (the scan's top minus 25 cm,
-/// at the centroid's x) among points more than 15 cm to that side. A hand is *raised* when
-/// it is above that shoulder point.
-fn scan_hands(scan: &Scan) -> [Option<(Vec3, bool)>; 2] {
+/// The scan's hands as its extremities. With `up` the floor normal (else −Y of the camera)
+/// and the side axis camera +x made horizontal: the head top is the highest scan point within
+/// 12 cm of the centroid sideways, the shoulder point lies 25 cm below it above the centroid,
+/// the torso axis runs from there down to the lowest central point; for each side, the hand is
+/// the mean of the 20 scan points farthest from that axis among those more than 15 cm to that
+/// side. A hand is *raised* when it is above the shoulder
+/// point. (Camera +x is the subject's left when it faces the camera; the caller matches each
+/// scan hand to the nearer template hand.)
+pub fn scan_hands(scan: &Scan) -> [Option<(Vec3, bool)>; 2] {
     let up = scan
         .floor
         .map_or(-Vec3::Y, |f| f.normal)
@@ -345,19 +348,37 @@ fn scan_hands(scan: &Scan) -> [Option<(Vec3, bool)>; 2] {
     let Some(c) = scan.centroid() else {
         return [None, None];
     };
-    let top = scan
+    let side_axis = (Vec3::X - up * Vec3::X.dot(up)).normalize_or_zero();
+    let head_top = scan
         .points
         .iter()
+        .filter(|p| (**p - c).dot(side_axis).abs() < 0.12)
         .map(|p| (*p - c).dot(up))
         .fold(f32::MIN, f32::max);
-    let shoulder = c + up * (top - 0.25);
-    let side_axis = (Vec3::X - up * Vec3::X.dot(up)).normalize_or_zero();
+    if head_top == f32::MIN {
+        return [None, None];
+    }
+    let bottom = scan
+        .points
+        .iter()
+        .filter(|p| (**p - c).dot(side_axis).abs() < 0.12)
+        .map(|p| (*p - c).dot(up))
+        .fold(f32::MAX, f32::min);
+    let shoulder = c + up * (head_top - 0.25);
+    let hip = c + up * bottom.min(head_top - 0.25);
+    // Distance to the torso's axis (shoulder point down to the lowest central point): the
+    // waist's corners stay near it, hands held out, up or forward do not.
+    let from_axis = |p: Vec3| -> f32 {
+        let ax = shoulder - hip;
+        let t = ((p - hip).dot(ax) / ax.length_squared().max(1e-9)).clamp(0.0, 1.0);
+        (p - (hip + ax * t)).length()
+    };
     let pick = |sign: f32| -> Option<(Vec3, bool)> {
         let mut cand: Vec<(f32, Vec3)> = scan
             .points
             .iter()
             .filter(|p| (**p - c).dot(side_axis) * sign > 0.15)
-            .map(|&p| ((p - shoulder).length(), p))
+            .map(|&p| (from_axis(p), p))
             .collect();
         if cand.len() < 20 {
             return None;

@@ -279,7 +279,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<()> {
 }
 
 /// Logs A in its correspondence colours and B in the colours transferred from A through the
-/// map, side by side (B shifted along +x), with both deformed templates.
+/// map, side by side (B shifted along +x), with both deformed templates 1 m behind them.
 fn log_transfer(
     target: &ViewerTarget,
     template: &deformstream::body::Template,
@@ -325,6 +325,9 @@ fn log_transfer(
             .with_radii([0.004]),
     )?;
     for (name, side, off) in [("a", a, Vec3::ZERO), ("b", b, shift)] {
+        // The deformed templates stand 1 m behind their scans, so they do not hide the
+        // transferred colours in the camera's view.
+        let off = off + Vec3::Z;
         let v: Vec<[f32; 3]> = side
             .reg
             .vertices

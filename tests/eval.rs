@@ -358,3 +358,135 @@ fn scan_hands_find_the_raised_arm_frames_of_skeltrack() {
         .collect();
     assert_eq!(raised, [false, true, true, true, false, false]);
 }
+
+fn cli(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_deformstream"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// `eval` end to end on a few frames: the table, the JSON report and both plots; the oracle
+/// (ground-truth posed template) scores near zero and finds the raised arms of the arms clip.
+#[test]
+fn eval_cli_writes_table_json_and_plots() {
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = recording("arms");
+    let json = tmp.path().join("eval.json");
+    let plots = tmp.path().join("plots");
+    let out = cli(&[
+        "-q",
+        "eval",
+        rec.to_str().unwrap(),
+        "--modes",
+        "oracle",
+        "--start",
+        "26",
+        "--frames",
+        "20",
+        "--json",
+        json.to_str().unwrap(),
+        "--plots",
+        plots.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("geo mean") && stdout.contains("oracle"),
+        "{stdout}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(r["frames"], 20);
+    assert_eq!(r["ground_truth"], true);
+    assert_eq!(r["dense_truth_frames"], 1, "frame 45 stores dense truth");
+    let m = &r["modes"][0];
+    assert_eq!(m["mode"], "oracle");
+    assert!(m["euclidean"]["mean_cm"].as_f64().unwrap() < 1.0, "{m}");
+    assert!(m["geodesic"]["count"].as_u64().unwrap() > 20 * 150);
+    assert_eq!(m["per_frame"].as_array().unwrap().len(), 20);
+    assert_eq!(m["per_frame"][19]["truth"], "dense");
+    assert_eq!(m["per_frame"][0]["truth"], "pose");
+    // The arms clip holds the arms overhead until frame 32, then lowers them; the oracle's
+    // hands are exact.
+    assert_eq!(m["hands_raised_frames"], 7, "{m}");
+    assert_eq!(m["hands_raised_frames"], m["hands_matched_frames"]);
+    for f in ["error_cdf.png", "per_frame.png"] {
+        let bytes = std::fs::read(plots.join(f)).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG", "{f}");
+    }
+}
+
+/// Bad input to eval, bench and match is a clear error that names what was wrong.
+#[test]
+fn eval_bench_match_errors_name_the_input() {
+    let out = cli(&["eval", "/nonexistent/rec"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/rec"));
+    let rec = recording("arms");
+    let out = cli(&["eval", rec.to_str().unwrap(), "--modes", "warm+bogus"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("bogus") && err.contains("known:"),
+        "{err}"
+    );
+    let out = cli(&["eval", rec.to_str().unwrap(), "--start", "500"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--start 500"),
+        "{err}"
+    );
+    let out = cli(&["bench", "/nonexistent/rec"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/rec"));
+    let spec = format!("{}#999", rec.display());
+    let out = cli(&["match", &spec, &spec, "--viewer", "none"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("no frame 999"),
+        "{err}"
+    );
+}
+
+/// `bench` on a few frames reports fps, every stage's latency including registration,
+/// iterations and memory, as JSON.
+#[test]
+fn bench_cli_reports_stages_iterations_and_memory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("bench.json");
+    let out = cli(&[
+        "-q",
+        "bench",
+        "--frames",
+        "4",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("fps") && stdout.contains("register"),
+        "{stdout}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(r["frames"], 4);
+    assert!(r["fps"].as_f64().unwrap() > 0.0);
+    let stages: Vec<&str> = r["latency"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s[0].as_str().unwrap())
+        .collect();
+    assert_eq!(stages, ["decode", "preprocess", "register", "end_to_end"]);
+    assert!(r["iterations"]["mean"].as_f64().unwrap() >= 1.0);
+    assert!(r["peak_rss_mib"].as_f64().unwrap() > 10.0);
+}

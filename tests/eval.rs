@@ -485,8 +485,14 @@ fn bench_cli_reports_stages_iterations_and_memory() {
         .unwrap()
         .iter()
         .map(|s| s[0].as_str().unwrap())
+        .filter(|s| !s.contains('.'))
         .collect();
     assert_eq!(stages, ["decode", "preprocess", "register", "end_to_end"]);
+    assert!(r["latency"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|s| s[0] == "register.solve"));
     assert!(r["iterations"]["mean"].as_f64().unwrap() >= 1.0);
     assert!(r["peak_rss_mib"].as_f64().unwrap() > 10.0);
 }

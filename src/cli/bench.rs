@@ -2,7 +2,7 @@
 //! without a viewer, and report throughput, latency per stage and memory (DESIGN §9).
 
 use anyhow::Context;
-use deformstream::pipeline::stats::LatencySummary;
+use deformstream::pipeline::stats::{LatencyRecorder, LatencySummary};
 use deformstream::pipeline::{self, FrameOutput, FrameSink, LiveStats, PipelineOptions};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -89,10 +89,14 @@ pub struct IterationStats {
     pub max: f64,
 }
 
-/// Counts frames per tracking state.
+/// Counts frames per tracking state and times the parts of the register stage.
 #[derive(Default)]
 struct Collector {
     states: std::collections::BTreeMap<String, u64>,
+    cold: LatencyRecorder,
+    solve: LatencyRecorder,
+    delta_u: LatencyRecorder,
+    correspond: LatencyRecorder,
 }
 
 /// The collector behind a borrow, so the progress bar can wrap it and it survives the run.
@@ -103,6 +107,13 @@ impl FrameSink for Collect<'_> {
         if let Some(r) = &out.registration {
             let st = r.state.map_or("None".to_string(), |s| format!("{s:?}"));
             *self.0.states.entry(st).or_default() += 1;
+            let t = &r.timings;
+            if t.cold_ms > 0.0 {
+                self.0.cold.push(t.cold_ms as f64);
+            }
+            self.0.solve.push(t.solve_ms as f64);
+            self.0.delta_u.push(t.delta_u_ms as f64);
+            self.0.correspond.push(t.correspond_ms as f64);
         }
     }
 }
@@ -158,6 +169,18 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     ];
     if summary.register.count > 0 {
         latency.push(("register".to_string(), summary.register));
+        // Its parts: the cold-start heading search (cold frames only), the latent and pose
+        // solve, the δU polish, dense correspondence and quality.
+        for (name, rec) in [
+            ("register.cold_start", &c.cold),
+            ("register.solve", &c.solve),
+            ("register.delta_u", &c.delta_u),
+            ("register.correspond", &c.correspond),
+        ] {
+            if rec.summary().count > 0 {
+                latency.push((name.to_string(), rec.summary()));
+            }
+        }
     }
     latency.push(("end_to_end".to_string(), summary.end_to_end));
     let it = summary.register_iterations;
@@ -175,7 +198,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         fps: summary.fps,
         latency,
         iterations,
-        states: c.states.into_iter().collect(),
+        states: std::mem::take(&mut c.states).into_iter().collect(),
         lost_frames: summary.lost_frames,
         cold_starts: summary.cold_starts,
         mean_scan_points: summary.mean_scan_points,
@@ -213,13 +236,18 @@ fn format_report(r: &BenchReport) -> String {
     );
     let _ = writeln!(
         s,
-        "  {:<11} {:>9} {:>9} {:>9} {:>9}",
+        "  {:<13} {:>9} {:>9} {:>9} {:>9}",
         "stage", "p50 ms", "p95 ms", "p99 ms", "max ms"
     );
     for (name, l) in &r.latency {
+        // Parts of a stage (`register.solve`) are indented under it.
+        let name = match name.split_once('.') {
+            Some((_, part)) => format!("  {part}"),
+            None => name.clone(),
+        };
         let _ = writeln!(
             s,
-            "  {name:<11} {:>9.2} {:>9.2} {:>9.2} {:>9.2}",
+            "  {name:<13} {:>9.2} {:>9.2} {:>9.2} {:>9.2}",
             l.p50_ms, l.p95_ms, l.p99_ms, l.max_ms
         );
     }

@@ -208,6 +208,14 @@ fn save_then_load_gives_identical_outputs() {
     let za = prior.encoder.encode(&pts).unwrap();
     let zb = back.encoder.encode(&pts).unwrap();
     assert_eq!(za, zb);
+    // The encoder kernel computes what candle computes.
+    let zc = prior.encoder.encode_candle(&pts).unwrap();
+    for (a, c) in za.iter().zip(&zc) {
+        assert!(
+            (a - c).abs() < 1e-4 * (1.0 + c.abs()),
+            "kernel {a} vs candle {c}"
+        );
+    }
     let (mut wa, mut wb) = (
         DecoderWork::new(&prior.decoder),
         DecoderWork::new(&back.decoder),

@@ -30,7 +30,7 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 32)]
     batch: usize,
     /// Initial learning rate (cosine decay to a tenth).
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 2e-3)]
     lr: f64,
     /// Points per input cloud.
     #[arg(long, default_value_t = 512)]

@@ -23,8 +23,9 @@ pub struct DenseLayer {
 }
 
 impl DenseLayer {
+    /// `y = act(x·W + b)`.
     #[inline]
-    fn forward(&self, x: &[f32], y: &mut [f32]) {
+    pub fn forward(&self, x: &[f32], y: &mut [f32]) {
         y.copy_from_slice(&self.b);
         for (i, &xi) in x.iter().enumerate() {
             if xi == 0.0 {
@@ -194,5 +195,57 @@ impl Decoder {
         }
         out.copy_from_slice(cur);
         out.iter_mut().for_each(|v| *v *= self.output_scale);
+    }
+}
+
+/// The encoder's point-wise MLP and max-pool as a kernel (candle's matmul pays thread
+/// start-up on every call at these sizes, and loses more when the cores are busy).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PointEncoder {
+    /// Point-wise layers (ReLU).
+    pub layers: Vec<DenseLayer>,
+    /// Pooled features → z (linear).
+    pub out: DenseLayer,
+    /// Fourier frequencies.
+    pub freqs: Vec<f32>,
+}
+
+impl PointEncoder {
+    /// z of the cloud `points` (canonical frame, already subsampled).
+    pub fn encode(&self, points: &[[f32; 3]]) -> Vec<f32> {
+        use rayon::prelude::*;
+        let width = self.layers.last().map_or(0, |l| l.n_out);
+        let fw = super::fourier::width(self.freqs.len());
+        let chunk = points
+            .len()
+            .div_ceil(rayon::current_num_threads().max(1))
+            .max(64);
+        let pooled = points
+            .par_chunks(chunk)
+            .map(|pts| {
+                let mut bufs: Vec<Vec<f32>> = std::iter::once(fw)
+                    .chain(self.layers.iter().map(|l| l.n_out))
+                    .map(|n| vec![0.0; n])
+                    .collect();
+                let mut best = vec![f32::NEG_INFINITY; width];
+                for p in pts {
+                    super::fourier::encode_point(*p, &self.freqs, &mut bufs[0]);
+                    for (l, layer) in self.layers.iter().enumerate() {
+                        let (head, tail) = bufs.split_at_mut(l + 1);
+                        layer.forward(&head[l], &mut tail[0]);
+                    }
+                    for (b, &v) in best.iter_mut().zip(bufs.last().expect("layers")) {
+                        *b = b.max(v);
+                    }
+                }
+                best
+            })
+            .reduce(
+                || vec![f32::NEG_INFINITY; width],
+                |a, b| a.iter().zip(&b).map(|(x, y)| x.max(*y)).collect(),
+            );
+        let mut z = vec![0.0; self.out.n_out];
+        self.out.forward(&pooled, &mut z);
+        z
     }
 }

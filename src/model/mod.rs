@@ -155,7 +155,7 @@ pub struct ModelMeta {
 #[derive(Clone, Debug)]
 pub struct Encoder {
     net: Net,
-    freqs: Vec<f32>,
+    kernel: kernel::PointEncoder,
 }
 
 impl Encoder {
@@ -169,11 +169,22 @@ impl Encoder {
         }
         let p = self.net.sizes.encoder_points;
         let pts = subsample_even(canonical_points, p);
+        Ok(self.kernel.encode(&pts))
+    }
+
+    /// The same through candle (what training computes; tests compare the two).
+    pub fn encode_candle(&self, canonical_points: &[Vec3]) -> Result<Vec<f32>, ModelError> {
+        if canonical_points.is_empty() {
+            return Err(ModelError::Input(
+                "cannot encode an empty point cloud".into(),
+            ));
+        }
+        let pts = subsample_even(canonical_points, self.net.sizes.encoder_points);
         let mut feats = Vec::new();
-        fourier::encode_points(&pts, &self.freqs, &mut feats);
+        fourier::encode_points(&pts, &self.net.sizes.frequencies(), &mut feats);
         let t = Tensor::from_vec(
             feats,
-            (1, pts.len(), fourier::width(self.freqs.len())),
+            (1, pts.len(), self.net.sizes.feature_width()),
             &Device::Cpu,
         )?;
         Ok(self.net.encode(&t)?.flatten_all()?.to_vec1()?)
@@ -281,9 +292,9 @@ impl Prior {
     /// Wraps a candle net (e.g. straight out of training).
     pub fn from_net(net: Net, meta: ModelMeta, origin: &Path) -> Result<Self, ModelError> {
         let decoder = net.decoder_kernel()?;
-        let freqs = net.sizes.frequencies();
+        let kernel = net.encoder_kernel()?;
         Ok(Self {
-            encoder: Encoder { net, freqs },
+            encoder: Encoder { net, kernel },
             decoder,
             meta,
             origin: origin.to_path_buf(),

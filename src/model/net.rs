@@ -161,6 +161,29 @@ impl Net {
         Ok(net)
     }
 
+    /// The encoder as the hand-written kernel.
+    pub fn encoder_kernel(&self) -> Result<super::kernel::PointEncoder> {
+        let dense = |l: &Layer, relu: bool| -> Result<DenseLayer> {
+            let (n_in, n_out) = l.w.dims2()?;
+            Ok(DenseLayer {
+                n_in,
+                n_out,
+                w: l.w.as_tensor().flatten_all()?.to_vec1()?,
+                b: l.b.as_tensor().to_vec1()?,
+                relu,
+            })
+        };
+        Ok(super::kernel::PointEncoder {
+            layers: self
+                .enc
+                .iter()
+                .map(|l| dense(l, true))
+                .collect::<Result<Vec<_>>>()?,
+            out: dense(&self.enc_out, false)?,
+            freqs: self.sizes.frequencies(),
+        })
+    }
+
     /// The decoder as the hand-written kernel.
     pub fn decoder_kernel(&self) -> Result<Decoder> {
         let last = self.dec.len() - 1;

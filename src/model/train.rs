@@ -76,7 +76,7 @@ impl TrainConfig {
             sizes: ModelSizes::default_for(nodes),
             epochs: 20,
             batch: 32,
-            lr: 1e-3,
+            lr: 2e-3,
             points: 512,
             seed: 0,
             lambda_arap: 0.1,

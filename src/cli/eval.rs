@@ -20,6 +20,7 @@ use std::sync::Arc;
     gn | adam            Gauss-Newton in z (default) or Adam (the paper's optimiser)\n  \
     delta-u | no-delta-u with or without the nodal residual polish\n  \
     paper                the paper's refinement: cold start, Adam, lr 1e-3, 300 steps\n  \
+    gt-init              start the track from the first frame's ground truth (no cold start)\n  \
     oracle               no registration: the ground-truth posed template (the measure's floor)\n\n\
 MEASURES (DESIGN §9):\n  \
     correspondence error = distance on the rest template between the template point a scan point\n  \
@@ -135,7 +136,10 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         );
         None
     };
-    if let Some(m) = modes.iter().find(|m| m.oracle && truth.is_none()) {
+    if let Some(m) = modes
+        .iter()
+        .find(|m| (m.oracle || m.gt_init) && truth.is_none())
+    {
         anyhow::bail!(
             "mode '{}' needs ground truth; {} has no groundtruth/ folder",
             m.name,

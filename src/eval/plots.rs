@@ -127,9 +127,15 @@ where
         chart
             .configure_series_labels()
             .label_font((FONT_NAME, 13))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.6))
+            .border_style(BLACK.mix(0.4))
+            // CDFs (fixed 0..1 range) rise to the upper left: legend at the lower right; per-frame
+            // series start at the left: legend at the upper right.
+            .position(if y_range.is_some() {
+                SeriesLabelPosition::LowerRight
+            } else {
+                SeriesLabelPosition::UpperRight
+            })
             .draw()?;
     }
     Ok(())

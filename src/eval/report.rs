@@ -6,7 +6,8 @@
 //!
 //! A mode is a `+`-joined list of switches applied to the base [`RegisterConfig`]:
 //! `warm`, `cold`, `cv` (start), `gn`, `adam` (solver), `delta-u`, `no-delta-u` (polish),
-//! `paper` (the paper's refinement: cold start, Adam, lr 1e-3, 300 steps) and `oracle` (no
+//! `paper` (the paper's refinement: cold start, Adam, lr 1e-3, 300 steps), `gt-init` (the track
+//! starts from the first frame's ground truth instead of a cold start) and `oracle` (no
 //! registration: the ground-truth posed template, the floor of what the measure can reach).
 
 use super::geodesic::Geodesics;
@@ -89,6 +90,9 @@ pub struct Mode {
     pub config: RegisterConfig,
     /// No registration: score the ground-truth posed template.
     pub oracle: bool,
+    /// Start the track from the ground truth of the first frame (fitted to the ground-truth
+    /// posed template) instead of a cold start.
+    pub gt_init: bool,
 }
 
 /// The mode names `eval` knows (joined with `+`).
@@ -101,6 +105,7 @@ pub const MODE_SWITCHES: &[&str] = &[
     "delta-u",
     "no-delta-u",
     "paper",
+    "gt-init",
     "oracle",
 ];
 
@@ -108,6 +113,7 @@ pub const MODE_SWITCHES: &[&str] = &[
 pub fn parse_mode(spec: &str, base: &RegisterConfig) -> Result<Mode, String> {
     let mut cfg = base.clone();
     let mut oracle = false;
+    let mut gt_init = false;
     let spec = spec.trim();
     if spec.is_empty() {
         return Err("empty mode".into());
@@ -128,6 +134,7 @@ pub fn parse_mode(spec: &str, base: &RegisterConfig) -> Result<Mode, String> {
                 cfg.adam_steps = 300;
             }
             "oracle" => oracle = true,
+            "gt-init" => gt_init = true,
             other => {
                 return Err(format!(
                     "unknown mode switch '{other}' in '{spec}' (known: {})",
@@ -140,6 +147,7 @@ pub fn parse_mode(spec: &str, base: &RegisterConfig) -> Result<Mode, String> {
         name: spec.to_string(),
         config: cfg,
         oracle,
+        gt_init,
     })
 }
 
@@ -449,7 +457,7 @@ pub fn evaluate(
     let load_ms: f64 = frames.iter().map(|f| f.decode_ms + f.preprocess_ms).sum();
     let mut summaries = Vec::new();
     for mode in modes {
-        if mode.oracle && truth.is_none() {
+        if (mode.oracle || mode.gt_init) && truth.is_none() {
             return Err(EvalError::Register(format!(
                 "mode '{}' needs ground truth, which {recording} does not have",
                 mode.name
@@ -460,6 +468,18 @@ pub fn evaluate(
         } else {
             Some(make(&mode.config).map_err(|e| EvalError::Register(e.to_string()))?)
         };
+        if let (true, Some(r), Some(Some((_, gt_template)))) =
+            (mode.gt_init, reg.as_mut(), truths.first())
+        {
+            let floor = frames.first().and_then(|f| f.scan.floor);
+            let (track, rms) = r.fit_track(gt_template, floor.as_ref());
+            tracing::info!(
+                "mode {}: track initialised from the ground truth of the first frame (fit rms {:.1} mm)",
+                mode.name,
+                rms * 1e3
+            );
+            r.set_track(track);
+        }
         let mut res = RegistrationResult::default();
         let mut records = Vec::new();
         let (mut all_e, mut all_g, mut all_res) = (Vec::new(), Vec::new(), Vec::new());

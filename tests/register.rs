@@ -138,10 +138,14 @@ fn warm_start_from_the_true_previous_state_needs_few_iterations() {
             res.state, res.iterations, res.initial_energy, res.energy.total(), res.energy, q.inlier_ratio, q.mean_mm, q.median_mm, q.p95_mm, res.timings
         );
         assert_eq!(res.state, Some(TrackState::Tracking));
+        // Few iterations: within the cap of a warm frame, far below a cold start's.
+        let cfg = RegisterConfig::default();
+        let cap = 1 + cfg.max_iterations + 2 * cfg.delta_u_iterations;
+        assert!(res.iterations <= cap, "{} iterations", res.iterations);
         assert!(
+            res.iterations * 10 <= cfg.adam_steps,
+            "{} iterations",
             res.iterations
-                <= RegisterConfig::default().max_iterations
-                    + 2 * RegisterConfig::default().delta_u_iterations
         );
         assert!(q.inlier_ratio > 0.9 && q.median_mm < 12.0, "{name}: {q:?}");
     }
@@ -276,5 +280,103 @@ fn a_teleported_subject_is_lost_and_recovered_within_three_frames() {
             .iter()
             .all(|s| s.0 == Some(TrackState::Tracking) && !s.1.bad),
         "{states:?}"
+    );
+}
+
+#[test]
+#[ignore = "exploration: prints cold-start diagnostics"]
+fn explore_cold_start() {
+    for (name, index) in [("arms", 0usize), ("arms", 30), ("step-turn", 45)] {
+        let (scans, cam) = scans(name, &[index]);
+        let scan = &scans[0];
+        let mut cfg = RegisterConfig::default();
+        if let Ok(v) = std::env::var("COLD_IT") {
+            cfg.cold_iterations = v.parse().unwrap();
+        }
+        if let Ok(v) = std::env::var("SOLVER") {
+            cfg.solver = if v == "adam" {
+                deformstream::register::Solver::Adam
+            } else {
+                cfg.solver
+            };
+        }
+        let mut reg = registrar(cfg);
+        let verts = gt_vertices(name, index);
+        let (gt, rms) = reg.fit_track(&verts, scan.floor.as_ref());
+        let du = (gt.delta_u.iter().map(|d| d.length_squared()).sum::<f32>()
+            / gt.delta_u.len() as f32)
+            .sqrt();
+        println!(
+            "{name} {index}: GT fit rms {:.1} mm, GT δU rms after z fit {:.1} mm",
+            rms * 1e3,
+            du * 1e3
+        );
+        let res = reg.register(scan, &cam);
+        let err = res
+            .vertices
+            .iter()
+            .zip(&verts)
+            .map(|(a, b)| a.distance(*b))
+            .sum::<f32>()
+            / verts.len() as f32;
+        println!(
+            "  cold: heading {:?} rot err {:.1}° t err {:.1} mm, it {}, E {:.3e} → {:.3e} {:?}, q {:?}, vertex err {:.1} mm, {:?}",
+            res.cold_heading.map(f32::to_degrees),
+            res.pose.rotation.angle_between(gt.pose.rotation).to_degrees(),
+            (res.pose.translation - gt.pose.translation).length() * 1e3,
+            res.iterations, res.initial_energy, res.energy.total(), res.energy, res.quality, err * 1e3, res.timings
+        );
+        // From the true pose with z = Enc(scan) (isolates the encoder).
+        let canon: Vec<Vec3> = scan
+            .points
+            .iter()
+            .map(|&p| gt.pose.inverse_apply(p))
+            .collect();
+        let _ = canon;
+    }
+}
+
+#[test]
+#[ignore = "exploration: tracks a whole recording and prints per-frame numbers"]
+fn explore_track_recording() {
+    let name = std::env::var("REC").unwrap_or_else(|_| "arms".into());
+    let n = std::env::var("FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(90usize);
+    let (scans, cam) = scans(&name, &(0..n).collect::<Vec<_>>());
+    let mut reg = registrar(RegisterConfig::default());
+    let mut errs = Vec::new();
+    let mut times = Vec::new();
+    let mut its = Vec::new();
+    for (i, scan) in scans.iter().enumerate() {
+        let res = reg.register(scan, &cam);
+        let gt = gt_vertices(&name, i);
+        let err = res
+            .vertices
+            .iter()
+            .zip(&gt)
+            .map(|(a, b)| a.distance(*b))
+            .sum::<f32>()
+            / gt.len() as f32;
+        if i % 10 == 0 || res.state != Some(TrackState::Tracking) {
+            println!(
+                "frame {i}: {:?} it {} inl {:.2} med {:.1} p95 {:.1} mm, vertex err {:.1} mm, {:.1} ms (solve {:.1} δU {:.1} corr {:.1})",
+                res.state, res.iterations, res.quality.inlier_ratio, res.quality.median_mm, res.quality.p95_mm, err * 1e3,
+                res.timings.total_ms, res.timings.solve_ms, res.timings.delta_u_ms, res.timings.correspond_ms
+            );
+        }
+        errs.push(err);
+        if i > 0 {
+            times.push(res.timings.total_ms);
+            its.push(res.iterations as f32);
+        }
+    }
+    times.sort_by(f32::total_cmp);
+    println!(
+        "{name}: mean vertex err {:.1} mm, median warm time {:.1} ms, mean iterations {:.1}",
+        errs.iter().sum::<f32>() / errs.len() as f32 * 1e3,
+        times[times.len() / 2],
+        its.iter().sum::<f32>() / its.len() as f32
     );
 }

@@ -47,6 +47,8 @@ pub struct RegisterConfig {
     pub adam_steps: usize,
     /// Initial Levenberg-Marquardt damping, relative to the mean diagonal of JᵀJ of the decoder.
     pub lm_damping: f32,
+    /// The damping never drops below this (a trust region in U for the nonlinear decoder).
+    pub lm_damping_min: f32,
     /// Rebuild the Gauss-Newton matrix (Jᵀ·ΦᵀWΦ·J) every iteration; off: once per frame from
     /// the first correspondences (the gradient is exact every iteration either way).
     pub refresh_hessian: bool,
@@ -80,8 +82,21 @@ pub struct RegisterConfig {
     pub zbuffer_downscale: u32,
     /// A vertex counts as unoccluded within this depth of the z-buffer, metres.
     pub zbuffer_tolerance_m: f32,
+    /// Scan points of the scan→model term at most (an even subsample; the dense
+    /// correspondence and the quality always use every point).
+    pub solve_points: usize,
+    /// Visible template vertices of the model→scan term at most (an even subsample).
+    pub max_visible: usize,
+    /// Redo the visibility test at every iteration of a warm frame (off: once per frame, at
+    /// the warm start; cold starts always redo it).
+    pub visibility_every_iteration: bool,
     /// Headings about the up axis a cold start tries.
     pub headings: usize,
+    /// Of those, the ones with the lowest data term that get a short refinement before the
+    /// cold start picks one (1: pick by the initial data term alone).
+    pub cold_candidates: usize,
+    /// Gauss-Newton iterations of each candidate's refinement.
+    pub cold_candidate_iterations: usize,
     /// Scans with fewer points keep the previous state and report `Empty`.
     pub min_points: usize,
     /// A scan point within this distance of the model is an inlier, metres.
@@ -104,7 +119,8 @@ impl Default for RegisterConfig {
             rel_tol: 1e-3,
             adam_lr: 1e-3,
             adam_steps: 300,
-            lm_damping: 1e-3,
+            lm_damping: 1.0,
+            lm_damping_min: 0.3,
             refresh_hessian: false,
             relinearise_every: 1,
             w_scan_to_model: 1.0,
@@ -120,7 +136,12 @@ impl Default for RegisterConfig {
             delta_u_decay: 1.0,
             zbuffer_downscale: 4,
             zbuffer_tolerance_m: 0.03,
+            solve_points: 1500,
+            max_visible: 1500,
+            visibility_every_iteration: false,
             headings: 8,
+            cold_candidates: 3,
+            cold_candidate_iterations: 5,
             min_points: 150,
             inlier_m: 0.03,
             bad_inlier_ratio: 0.6,

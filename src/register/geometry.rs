@@ -44,6 +44,18 @@ impl RigidPose {
         Mat3::from_quat(self.rotation)
     }
 
+    /// The pose a fraction `t` of the way from `self` to `other` (slerp, lerp).
+    pub fn interpolate(&self, other: &RigidPose, t: f32) -> RigidPose {
+        if t >= 1.0 {
+            return *other;
+        }
+        RigidPose {
+            rotation: self.rotation.slerp(other.rotation, t).normalize(),
+            translation: self.translation.lerp(other.translation, t),
+            scale: self.scale + (other.scale - self.scale) * t,
+        }
+    }
+
     /// `self` moved on by the step from `prev` to `self` (constant velocity).
     pub fn extrapolate(&self, prev: &RigidPose) -> RigidPose {
         let dr = (self.rotation * prev.rotation.inverse()).normalize();
@@ -56,13 +68,26 @@ impl RigidPose {
 }
 
 /// Accumulates weighted pairs (canonical source `x`, camera target `y`) for Procrustes.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct ProcrustesAcc {
     w: f64,
     sx: DVec3,
     sy: DVec3,
     sxy: DMat3,
     sxx: f64,
+}
+
+impl Default for ProcrustesAcc {
+    fn default() -> Self {
+        // Not derived: glam's matrices default to the identity.
+        Self {
+            w: 0.0,
+            sx: DVec3::ZERO,
+            sy: DVec3::ZERO,
+            sxy: DMat3::ZERO,
+            sxx: 0.0,
+        }
+    }
 }
 
 impl ProcrustesAcc {
@@ -107,7 +132,8 @@ impl ProcrustesAcc {
                 my * (self.w * mx.y),
                 my * (self.w * mx.z),
             );
-        // c.col(a)[b] = S_ab
+        // c.col(a)[b] = S_ab. Horn's quaternion method: the best rotation is the eigenvector of
+        // the largest eigenvalue of N (always a proper rotation, even for degenerate pairs).
         let s = |a: usize, b: usize| c.col(a)[b];
         let (sxx, syy, szz) = (s(0, 0), s(1, 1), s(2, 2));
         let (sxy, sxz, syx, syz, szx, szy) = (s(0, 1), s(0, 2), s(1, 0), s(1, 2), s(2, 0), s(2, 1));
@@ -380,6 +406,43 @@ mod tests {
         assert!(cholesky_solve(&mut f, n, &mut b));
         for i in 0..n {
             assert!((b[i] - x[i]).abs() < 1e-10);
+        }
+    }
+}
+#[cfg(test)]
+#[allow(clippy::needless_range_loop)]
+mod eig_tests {
+    use super::*;
+    #[test]
+    fn jacobi_finds_the_largest_eigenvector() {
+        for seed in 0..20u32 {
+            let f = |i: u32| ((seed * 31 + i * 17) as f64 * 0.618).sin();
+            let mut a = [[0.0; 4]; 4];
+            for i in 0..4 {
+                for j in i..4 {
+                    a[i][j] = f((i * 4 + j) as u32);
+                    a[j][i] = a[i][j];
+                }
+            }
+            let v = largest_eigenvector4(a).unwrap();
+            let av: Vec<f64> = (0..4)
+                .map(|i| (0..4).map(|j| a[i][j] * v[j]).sum())
+                .collect();
+            let lam: f64 = (0..4).map(|i| av[i] * v[i]).sum();
+            for i in 0..4 {
+                assert!(
+                    (av[i] - lam * v[i]).abs() < 1e-8,
+                    "seed {seed}: not an eigenvector"
+                );
+            }
+            // Largest: Rayleigh quotient of any unit vector is ≤ λ.
+            for k in 0..4 {
+                assert!(
+                    a[k][k] <= lam + 1e-9,
+                    "seed {seed}: λ {lam} < a[{k}][{k}] {}",
+                    a[k][k]
+                );
+            }
         }
     }
 }

@@ -113,7 +113,10 @@ pub(crate) struct DataTerm {
 
 /// The inputs of one frame the data term refers to.
 pub(crate) struct FrameData<'a> {
+    /// The scan points of the scan→model term (all of them, or an even subsample).
     pub points: &'a [Vec3],
+    /// Every scan point (what `tree` indexes).
+    pub all_points: &'a [Vec3],
     pub tree: &'a PointTree,
     pub camera: &'a Intrinsics,
 }
@@ -127,6 +130,7 @@ impl DataTerm {
         pose: &RigidPose,
         triangles: &[[u32; 3]],
         cfg: &RegisterConfig,
+        reuse_visibility: Option<&[u32]>,
     ) {
         let n = self.verts_c.len();
         let t0 = std::time::Instant::now();
@@ -138,20 +142,38 @@ impl DataTerm {
         self.verts.clear();
         self.verts
             .extend(self.verts_c.iter().map(|&v| pose.apply(v)));
-        vertex_normals_into(&self.verts, triangles, &mut self.normals);
-        self.zbuffer.visible_vertices(
-            &self.verts,
-            &self.normals,
-            triangles,
-            frame.camera,
-            cfg.zbuffer_downscale,
-            cfg.zbuffer_tolerance_m,
-            &mut self.visible,
-        );
+        match reuse_visibility {
+            Some(idx) => {
+                self.visible_idx.clear();
+                self.visible_idx.extend_from_slice(idx);
+            }
+            None => {
+                vertex_normals_into(&self.verts, triangles, &mut self.normals);
+                self.zbuffer.visible_vertices(
+                    &self.verts,
+                    &self.normals,
+                    triangles,
+                    frame.camera,
+                    cfg.zbuffer_downscale,
+                    cfg.zbuffer_tolerance_m,
+                    &mut self.visible,
+                );
+                self.visible_idx.clear();
+                let stride = self
+                    .visible
+                    .iter()
+                    .filter(|&&v| v)
+                    .count()
+                    .div_ceil(cfg.max_visible.max(1))
+                    .max(1);
+                self.visible_idx.extend(
+                    (0..n as u32)
+                        .filter(|&i| self.visible[i as usize])
+                        .step_by(stride),
+                );
+            }
+        }
         p("visibility");
-        self.visible_idx.clear();
-        self.visible_idx
-            .extend((0..n as u32).filter(|&i| self.visible[i as usize]));
         self.template_tree.rebuild(&self.verts);
         p("tree");
         let tt = &self.template_tree;
@@ -198,7 +220,7 @@ impl DataTerm {
             let (rho, w) = geman_mcclure(d2, sigma2);
             e_m2s += rho as f64;
             self.weight[vi as usize] += wm * w;
-            self.target[vi as usize] += frame.points[si as usize] * (wm * w);
+            self.target[vi as usize] += frame.all_points[si as usize] * (wm * w);
         }
         self.active.clear();
         self.active

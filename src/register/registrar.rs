@@ -2,7 +2,9 @@
 
 use super::config::{RegisterConfig, Solver, StartMode};
 use super::correspond::{refine_hit, SurfaceHit, VertexTriangles};
-use super::geometry::{cholesky_factor, cholesky_solve, cholesky_substitute, RigidPose};
+use super::geometry::{
+    cholesky_factor, cholesky_solve, cholesky_substitute, vertex_normals_into, RigidPose,
+};
 use super::latent::LatentPrior;
 use super::objective::{DataTerm, EnergyTerms, FrameData, PointTree};
 use crate::camera::Intrinsics;
@@ -136,6 +138,8 @@ pub enum RegisterError {
 struct Work {
     /// `jac` holds a valid Jacobian.
     jac_valid: bool,
+    /// Evaluations reuse the visible vertices of the current data term.
+    fixed_visibility: bool,
     cur: DataTerm,
     trial: DataTerm,
     u_dec: Vec<Vec3>,
@@ -174,6 +178,7 @@ pub struct Registrar {
     bad_streak: usize,
     cold_next: bool,
     scan_tree: PointTree,
+    solve_points: Vec<Vec3>,
     w: Work,
 }
 
@@ -217,6 +222,7 @@ impl Registrar {
             bad_streak: 0,
             cold_next: true,
             scan_tree: PointTree::default(),
+            solve_points: Vec::new(),
             w: Work::default(),
         })
     }
@@ -293,6 +299,11 @@ impl Registrar {
         }
         let cold = self.track.is_none() || self.cold_next || self.cfg.start == StartMode::Cold;
         self.scan_tree.rebuild(&scan.points);
+        let stride = scan.len().div_ceil(self.cfg.solve_points.max(1)).max(1);
+        self.solve_points.clear();
+        self.solve_points
+            .extend(scan.points.iter().step_by(stride).copied());
+        self.w.fixed_visibility = false;
         let k = self.basis.n_nodes();
         let mut timings = RegisterTimings::default();
         let mut evals = 0;
@@ -323,6 +334,7 @@ impl Registrar {
             let mut ctx = Ctx::new(self, &scan.points, camera);
             let e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
             ctx.accept();
+            ctx.w.fixed_visibility = !ctx.cfg.visibility_every_iteration;
             evals += 1;
             Sol {
                 pose: st.pose,
@@ -356,7 +368,7 @@ impl Registrar {
             }
         }
         let tcor = Instant::now();
-        self.finish(scan, &sol, out);
+        self.finish(scan, camera, &sol, out);
         timings.correspond_ms = ms(tcor);
         // Tracking quality and loss.
         let bad = out.quality.bad;
@@ -437,25 +449,48 @@ impl Registrar {
 
     /// Dense correspondence, quality and the outputs of the final solution (the current data
     /// term holds its evaluation).
-    fn finish(&mut self, scan: &Scan, sol: &Sol, out: &mut RegistrationResult) {
+    fn finish(
+        &mut self,
+        scan: &Scan,
+        camera: &Intrinsics,
+        sol: &Sol,
+        out: &mut RegistrationResult,
+    ) {
         let w = &mut self.w;
-        let cur = &w.cur;
-        let verts = &cur.verts;
+        let cur = &mut w.cur;
         let tris = &self.triangles;
         let adj = &self.adjacency;
+        // Full visibility of the final pose (the solve may have reused or subsampled it).
+        vertex_normals_into(&cur.verts, tris, &mut cur.normals);
+        let visible_count = cur.zbuffer.visible_vertices(
+            &cur.verts,
+            &cur.normals,
+            tris,
+            camera,
+            self.cfg.zbuffer_downscale,
+            self.cfg.zbuffer_tolerance_m,
+            &mut cur.visible,
+        );
+        let cur = &w.cur;
+        let verts = &cur.verts;
+        let tt = &cur.template_tree;
         scan.points
             .par_iter()
-            .zip(&cur.s2m)
-            .map(|(&p, &(vi, _))| refine_hit(p, vi, verts, tris, adj))
+            .map(|&p| refine_hit(p, tt.nearest(p).0, verts, tris, adj))
             .collect_into_vec(&mut out.scan_to_template);
-        out.template_to_scan.clear();
-        out.template_to_scan.resize(verts.len(), None);
         let gate2 = self.cfg.gate_m * self.cfg.gate_m;
-        for (&vi, &(si, d2)) in cur.visible_idx.iter().zip(&cur.m2s) {
-            if si != u32::MAX && d2 <= gate2 {
-                out.template_to_scan[vi as usize] = Some(si);
-            }
-        }
+        let st = &self.scan_tree;
+        verts
+            .par_iter()
+            .zip(&cur.visible)
+            .map(|(&v, &vis)| {
+                if !vis {
+                    return None;
+                }
+                let (si, d2) = st.nearest(v);
+                (si != u32::MAX && d2 <= gate2).then_some(si)
+            })
+            .collect_into_vec(&mut out.template_to_scan);
         w.dists.clear();
         w.dists
             .extend(out.scan_to_template.iter().map(|h| h.distance));
@@ -476,7 +511,7 @@ impl Registrar {
             mean_mm: mean as f32 * 1e3,
             median_mm: median * 1e3,
             p95_mm: pct(0.95) * 1e3,
-            visible_vertices: cur.visible_idx.len(),
+            visible_vertices: visible_count,
             bad: inlier_ratio < self.cfg.bad_inlier_ratio || median > self.cfg.bad_median_m,
         };
         out.pose = sol.pose;
@@ -504,7 +539,7 @@ impl Registrar {
         let k = self.basis.n_nodes();
         let headings = self.cfg.headings.max(1);
         let zero = vec![Vec3::ZERO; k];
-        let mut best: Option<(Sol, f32)> = None;
+        let mut candidates: Vec<(Sol, f32)> = Vec::with_capacity(headings);
         for h in 0..headings {
             let theta = std::f32::consts::TAU * h as f32 / headings as f32;
             let rot = heading_rotation(up, theta);
@@ -526,21 +561,65 @@ impl Registrar {
                 theta.to_degrees(),
                 e.data()
             );
-            if best.as_ref().is_none_or(|(b, _)| e.data() < b.e.data()) {
+            if std::env::var_os("DS_COLD").is_some() {
+                eprintln!("heading {:.0} initial {:?}", theta.to_degrees(), e);
+            }
+            candidates.push((
+                Sol {
+                    pose,
+                    z,
+                    du: zero.clone(),
+                    e,
+                },
+                theta,
+            ));
+        }
+        let mut evals = headings;
+        candidates.sort_by(|a, b| a.0.e.data().total_cmp(&b.0.e.data()));
+        // Refine the most promising headings a little before choosing: front and back views of
+        // a body have similar data terms before the latent code has adapted.
+        let n_refine = self.cfg.cold_candidates.clamp(1, candidates.len());
+        let iters = self.cfg.cold_candidate_iterations;
+        let mut best: Option<(Sol, f32)> = None;
+        let mut best_is_cur = false;
+        for (mut sol, theta) in candidates.into_iter().take(n_refine) {
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            if n_refine > 1 && iters > 0 {
+                sol.e = ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
                 ctx.accept();
-                best = Some((
-                    Sol {
-                        pose,
-                        z,
-                        du: zero.clone(),
-                        e,
-                    },
-                    theta,
-                ));
+                evals += 1 + ctx.gauss_newton(&mut sol, iters, true);
+            }
+            tracing::debug!(
+                "cold start heading {:.0}° refined: energy {:.3e}",
+                theta.to_degrees(),
+                sol.e.total()
+            );
+            if std::env::var_os("DS_COLD").is_some() {
+                eprintln!(
+                    "heading {:.0} refined {:?} total {:.4e}",
+                    theta.to_degrees(),
+                    sol.e,
+                    sol.e.total()
+                );
+            }
+            if best
+                .as_ref()
+                .is_none_or(|(b, _)| sol.e.total() < b.e.total())
+            {
+                best = Some((sol, theta));
+                best_is_cur = n_refine > 1 && iters > 0;
+            } else {
+                best_is_cur = false;
             }
         }
-        let (sol, theta) = best.expect("at least one heading");
-        (sol, theta, headings)
+        let (mut sol, theta) = best.expect("at least one heading");
+        if !best_is_cur {
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            sol.e = ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
+            ctx.accept();
+            evals += 1;
+        }
+        (sol, theta, evals)
     }
 
     /// Fits a track state to template vertices given in the camera frame (e.g. ground truth):
@@ -696,7 +775,7 @@ struct Ctx<'a> {
 }
 
 impl<'a> Ctx<'a> {
-    fn new(r: &'a mut Registrar, points: &'a [Vec3], camera: &'a Intrinsics) -> Self {
+    fn new(r: &'a mut Registrar, all_points: &'a [Vec3], camera: &'a Intrinsics) -> Self {
         let Registrar {
             prior,
             basis,
@@ -704,6 +783,7 @@ impl<'a> Ctx<'a> {
             cfg,
             w,
             scan_tree,
+            solve_points,
             ..
         } = r;
         Ctx {
@@ -712,7 +792,8 @@ impl<'a> Ctx<'a> {
             tris: triangles,
             cfg,
             frame: FrameData {
-                points,
+                points: solve_points,
+                all_points,
                 tree: scan_tree,
                 camera,
             },
@@ -735,7 +816,9 @@ impl<'a> Ctx<'a> {
             .deform_into(&w.t_u, &mut w.trial.verts_c)
             .expect("sizes checked at construction");
         prof("deform", t0);
-        w.trial.evaluate(&self.frame, pose, self.tris, self.cfg);
+        let reuse = w.fixed_visibility.then_some(&w.cur.visible_idx[..]);
+        w.trial
+            .evaluate(&self.frame, pose, self.tris, self.cfg, reuse);
         prof("evaluate", t0);
         w.reg_scratch.clear();
         w.reg_scratch.resize(k, Vec3::ZERO);
@@ -761,16 +844,44 @@ impl<'a> Ctx<'a> {
         std::mem::swap(&mut w.u, &mut w.t_u);
     }
 
-    /// The pose step (weighted Procrustes on the current correspondences) and ∂E/∂U at the
-    /// current U for that pose (data + regularisers; δU prior not included).
-    fn pose_and_gradient(&mut self, sol: &Sol) -> RigidPose {
+    /// The pose step (weighted Procrustes on the current correspondences, a fraction `alpha`
+    /// of the way from the current pose) and ∂E/∂U at the current U for that pose (data +
+    /// regularisers; δU prior not included).
+    fn pose_and_gradient(&mut self, sol: &Sol, alpha: f32) -> RigidPose {
         let w = &mut *self.w;
-        let pose = w
+        let target = w
             .cur
             .procrustes()
             .solve(self.cfg.scale, sol.pose.scale)
-            .filter(|p| p.translation.is_finite())
+            .filter(|p| p.translation.is_finite() && p.rotation.is_finite())
             .unwrap_or(sol.pose);
+        let pose = sol.pose.interpolate(&target, alpha);
+        if std::env::var_os("DS_DEBUG").is_some() {
+            let sur = |p: &RigidPose| {
+                w.cur
+                    .active
+                    .iter()
+                    .map(|&i| {
+                        let i = i as usize;
+                        let wt = w.cur.weight[i];
+                        (wt * p
+                            .apply(w.cur.verts_c[i])
+                            .distance_squared(w.cur.target[i] / wt)) as f64
+                    })
+                    .sum::<f64>()
+            };
+            eprintln!(
+                "procrustes: surrogate {:.4e} -> {:.4e}, active {}, weight {:.3e}, rot {:.1}°",
+                sur(&sol.pose),
+                sur(&target),
+                w.cur.active.len(),
+                w.cur.procrustes().weight(),
+                sol.pose
+                    .rotation
+                    .angle_between(target.rotation)
+                    .to_degrees()
+            );
+        }
         w.cur.canonical_gradient(&pose, &mut w.grad_vc);
         let k = self.basis.n_nodes();
         w.grad_u.resize(k, Vec3::ZERO);
@@ -809,6 +920,9 @@ impl<'a> Ctx<'a> {
             .sum::<f64>()
             .max(1e-12);
         let mut mu = self.cfg.lm_damping as f64;
+        // Fraction of the Procrustes pose step taken: shrinks with rejected steps like the
+        // latent step does (a joint Levenberg-Marquardt), grows back on accepted ones.
+        let mut alpha = 1.0f32;
         let mut evals = 0;
         let mut e = sol.e.total();
         let mut have_h = false;
@@ -817,7 +931,7 @@ impl<'a> Ctx<'a> {
             // The last decode must be at sol.z for backward.
             let t0 = Instant::now();
             self.prior.decode(&sol.z, &mut self.w.t_u_dec);
-            let pose = self.pose_and_gradient(sol);
+            let pose = self.pose_and_gradient(sol, alpha);
             let w = &mut *self.w;
             w.grad_z.resize(d, 0.0);
             self.prior.backward(&w.grad_u, &mut w.grad_z);
@@ -831,52 +945,61 @@ impl<'a> Ctx<'a> {
                 have_h = true;
                 prof("hessian", t0);
             }
-            let mut accepted = false;
-            while evals < max_evals {
-                let w = &mut *self.w;
-                w.a.clear();
-                w.a.extend(w.hz.iter().zip(&w.jtj).map(|(h, j)| h + mu * scale * j));
-                for i in 0..d {
-                    w.a[i * d + i] += 1e-9 * scale;
+            w.a.clear();
+            w.a.extend(w.hz.iter().zip(&w.jtj).map(|(h, j)| h + mu * scale * j));
+            // Latent directions the decoder ignores (dead units) make JᵀJ singular: a floor on
+            // the damping's diagonal keeps the system definite and those directions still.
+            let floor = 1e-3 * jtj_tr / d as f64;
+            for i in 0..d {
+                w.a[i * d + i] += (mu * scale * floor).max(1e-12 * scale);
+            }
+            w.rhs.clear();
+            w.rhs.extend(w.grad_z.iter().map(|g| -(*g as f64)));
+            if !cholesky_solve(&mut w.a, d, &mut w.rhs) {
+                if std::env::var_os("DS_DEBUG").is_some() {
+                    eprintln!("GN cholesky failed: mu {mu:.2e} scale {scale:.3e} jtj_tr {jtj_tr:.3e} hz nan {}", w.hz.iter().any(|v| !v.is_finite()));
                 }
-                w.rhs.clear();
-                w.rhs.extend(w.grad_z.iter().map(|g| -(*g as f64)));
-                if !cholesky_solve(&mut w.a, d, &mut w.rhs) {
-                    mu *= 10.0;
-                    if mu > 1e8 {
-                        return evals;
-                    }
-                    continue;
-                }
-                let zt: Vec<f32> = sol
-                    .z
-                    .iter()
-                    .zip(&w.rhs)
-                    .map(|(z, s)| z + *s as f32)
-                    .collect();
-                let et = self.eval_trial(&pose, &zt, &sol.du);
-                evals += 1;
-                if et.total() < e {
-                    self.accept();
-                    let rel = (e - et.total()) / e.max(1e-20);
-                    e = et.total();
-                    sol.z = zt;
-                    sol.pose = pose;
-                    sol.e = et;
-                    mu = (mu / 3.0).max(1e-7);
-                    accepted = true;
-                    if rel < self.cfg.rel_tol {
-                        return evals;
-                    }
+                mu *= 10.0;
+                if mu > 1e8 {
                     break;
                 }
-                mu *= 4.0;
-                if mu > 1e8 {
-                    return evals;
-                }
+                continue;
             }
-            if !accepted {
-                break;
+            let zt: Vec<f32> = sol
+                .z
+                .iter()
+                .zip(&w.rhs)
+                .map(|(z, s)| z + *s as f32)
+                .collect();
+            let et = self.eval_trial(&pose, &zt, &sol.du);
+            evals += 1;
+            if std::env::var_os("DS_DEBUG").is_some() {
+                let gn: f32 = self.w.grad_z.iter().map(|g| g * g).sum::<f32>().sqrt();
+                let sn: f64 = self.w.rhs.iter().map(|g| g * g).sum::<f64>().sqrt();
+                eprintln!(
+                    "GN e {e:.4e} et {:.4e} mu {mu:.2e} alpha {alpha:.3} |g| {gn:.3e} |dz| {sn:.3e} dpose {:.2} mm",
+                    et.total(),
+                    (pose.translation - sol.pose.translation).length() * 1e3
+                );
+            }
+            if et.total() < e {
+                self.accept();
+                let rel = (e - et.total()) / e.max(1e-20);
+                e = et.total();
+                sol.z = zt;
+                sol.pose = pose;
+                sol.e = et;
+                mu = (mu / 3.0).max(self.cfg.lm_damping_min as f64);
+                alpha = 1.0;
+                if rel < self.cfg.rel_tol {
+                    break;
+                }
+            } else {
+                mu *= 4.0;
+                alpha *= 0.25;
+                if mu > 1e8 {
+                    break;
+                }
             }
         }
         evals
@@ -895,7 +1018,7 @@ impl<'a> Ctx<'a> {
         let mut best_is_cur = true;
         for t in 1..=steps {
             self.prior.decode(&cur.z, &mut self.w.t_u_dec);
-            let pose = self.pose_and_gradient(&cur);
+            let pose = self.pose_and_gradient(&cur, 1.0);
             let w = &mut *self.w;
             w.grad_z.resize(d, 0.0);
             self.prior.backward(&w.grad_u, &mut w.grad_z);
@@ -942,7 +1065,7 @@ impl<'a> Ctx<'a> {
         let mut evals = 0;
         let mut e = sol.e.total();
         for it in 0..iterations {
-            let pose = self.pose_and_gradient(sol);
+            let pose = self.pose_and_gradient(sol, 1.0);
             let w = &mut *self.w;
             for (g, du) in w.grad_u.iter_mut().zip(&sol.du) {
                 *g += *du * prior_w as f32;

@@ -147,7 +147,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         strict: args.strict || cfg.pipeline.strict,
         channel_capacity: cfg.pipeline.channel_capacity,
         preprocess: cfg.preprocess.clone(),
-        register: None,
+        register: Some(cfg.register.clone()),
     };
     let stop = Arc::new(AtomicBool::new(false));
     {
@@ -251,11 +251,21 @@ fn print_summary(s: &RunSummary) {
     for (name, l) in [
         ("decode", &s.decode),
         ("preprocess", &s.preprocess),
+        ("register", &s.register),
         ("end-to-end", &s.end_to_end),
     ] {
+        if l.count == 0 {
+            continue;
+        }
         eprintln!(
             "  {name:<11} p50 {:7.2} ms  p95 {:7.2} ms  p99 {:7.2} ms",
             l.p50_ms, l.p95_ms, l.p99_ms
+        );
+    }
+    if s.register.count > 0 {
+        eprintln!(
+            "  registration: {:.1} iterations per frame (p50), {} cold starts, {} frames lost the track",
+            s.register_iterations.p50_ms, s.cold_starts, s.lost_frames
         );
     }
     eprintln!("  peak memory {:.0} MiB", s.peak_rss_mib);

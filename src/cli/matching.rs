@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 #[command(after_help = "FRAMES:\n  \
     RECORDING#INDEX    frame INDEX (0-based) of a recording (any layout `run` reads)\n  \
     RECORDING          its first frame\n  \
-    FILE.ply | FILE.pcd  a point-cloud file\n\n\
+    FILE.ply|FILE.pcd  a point-cloud file\n\n\
 OUTPUT (--out): CSV (index_a,index_b,distance_m) or, for a .json name, JSON\n  \
     {\"a\":…, \"b\":…, \"map\": [[index_a, index_b, distance_m], …]}; distance = template-space\n  \
     distance between the two matched points' template positions.\n\n\
@@ -125,10 +125,32 @@ fn load_side(
                 .map_or("empty".to_string(), |r| r.to_string())
         );
     }
-    let mut registrar = factory(reg_cfg).context("setting up the registration")?;
+    // Offline, so it can afford a second, wider cold start when the first one is poor (bad, or
+    // under 90 % inliers): twice the headings and cold iterations; the attempt with the higher
+    // inlier ratio is kept.
+    let mut wide = reg_cfg.clone();
+    wide.headings = (reg_cfg.headings * 2).max(16);
+    wide.cold_iterations = reg_cfg.cold_iterations * 2;
     let mut reg = RegistrationResult::default();
-    for _ in 0..=refine {
-        registrar.register_into(&scan, &frame.camera.intrinsics, &mut reg);
+    for (attempt, cfg) in [reg_cfg, &wide].into_iter().enumerate() {
+        let mut registrar = factory(cfg).context("setting up the registration")?;
+        let mut this = RegistrationResult::default();
+        for _ in 0..=refine {
+            registrar.register_into(&scan, &frame.camera.intrinsics, &mut this);
+        }
+        if attempt == 0 || this.quality.inlier_ratio > reg.quality.inlier_ratio {
+            reg = this;
+        }
+        // A wrong heading can fit well enough not to count as lost (inlier ratio above the
+        // loss threshold) while most of the body is off: retry below 90 % inliers.
+        if attempt == 1 || (!reg.quality.bad && reg.quality.inlier_ratio >= 0.9) {
+            break;
+        }
+        tracing::info!(
+            "{spec}: registration poor (inlier ratio {:.2}, median {:.1} mm); trying a wider cold start",
+            reg.quality.inlier_ratio,
+            reg.quality.median_mm
+        );
     }
     if reg.scan_to_template.len() != scan.len() {
         bail!(

@@ -15,8 +15,9 @@ use std::sync::Arc;
     after_help = "Replays lossless and unpaced (back-pressure only) with registration and \
 correspondence on and no viewer, then prints frames per second over the whole replay, \
 p50/p95/p99 latency end to end and per stage, iterations per frame and peak resident memory. \
-The load average before and after is printed too: numbers taken on a busy machine are not \
-comparable.\n\nEXAMPLES:\n  \
+Unpaced, frames queue in front of the slowest stage, so end-to-end latency includes that \
+queueing; --realtime paces frames like the sensor and measures latency without it. The load \
+average before and after is printed too: numbers taken on a busy machine are not comparable.\n\nEXAMPLES:\n  \
     deformstream bench                                   # recordings/arms, 3 passes\n  \
     deformstream bench recordings/step-turn --repeat 5 --json bench.json"
 )]
@@ -36,6 +37,10 @@ pub struct BenchArgs {
     /// Camera preset or file (overrides the recording's camera.toml).
     #[arg(long, value_name = "NAME|FILE")]
     pub camera: Option<String>,
+    /// Pace frames like the sensor instead of as fast as possible: end-to-end latency without
+    /// the queueing an unpaced replay builds up in front of the slowest stage.
+    #[arg(long)]
+    pub realtime: bool,
     /// Write the figures as JSON to FILE (`-` = stdout).
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
@@ -54,6 +59,8 @@ pub struct BenchReport {
     pub wall_s: f64,
     /// Frames per second over the whole replay.
     pub fps: f64,
+    /// Whether frames were paced like the sensor (`--realtime`).
+    pub realtime: bool,
     /// Latency per stage and end to end, in pipeline order.
     pub latency: Vec<(String, LatencySummary)>,
     /// Registration iterations per frame (absent when the pipeline does not register).
@@ -144,7 +151,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         start: 0,
         max_frames: Some(total),
         looping: true,
-        realtime: false,
+        realtime: args.realtime,
         strict: false,
         channel_capacity: cfg.pipeline.channel_capacity,
         preprocess: cfg.preprocess.clone(),
@@ -196,6 +203,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         skipped: summary.frames_skipped,
         wall_s: summary.wall_s,
         fps: summary.fps,
+        realtime: args.realtime,
         latency,
         iterations,
         states: std::mem::take(&mut c.states).into_iter().collect(),
@@ -231,8 +239,18 @@ fn format_report(r: &BenchReport) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{}: {} frames in {:.2} s = {:.1} fps ({} skipped), {:.0} scan points per frame",
-        r.recording, r.frames, r.wall_s, r.fps, r.skipped, r.mean_scan_points
+        "{}: {} frames in {:.2} s = {:.1} fps{} ({} skipped), {:.0} scan points per frame",
+        r.recording,
+        r.frames,
+        r.wall_s,
+        r.fps,
+        if r.realtime {
+            ", paced like the sensor"
+        } else {
+            ""
+        },
+        r.skipped,
+        r.mean_scan_points
     );
     let _ = writeln!(
         s,

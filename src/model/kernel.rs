@@ -6,6 +6,129 @@
 
 use glam::Vec3;
 
+/// `y += a·x` and `x·y`, with an AVX2+FMA path picked at run time (the portable loops are
+/// the reference; a test keeps them equal).
+mod simd {
+    #[inline]
+    pub fn axpy(a: f32, x: &[f32], y: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if has_fma() {
+            // SAFETY: the CPU supports AVX2 and FMA (checked above).
+            return unsafe { axpy_fma(a, x, y) };
+        }
+        axpy_portable(a, x, y)
+    }
+
+    #[inline]
+    pub fn dot(x: &[f32], y: &[f32]) -> f32 {
+        #[cfg(target_arch = "x86_64")]
+        if has_fma() {
+            // SAFETY: as above.
+            return unsafe { dot_fma(x, y) };
+        }
+        dot_portable(x, y)
+    }
+
+    pub fn axpy_portable(a: f32, x: &[f32], y: &mut [f32]) {
+        for (y, &x) in y.iter_mut().zip(x) {
+            *y += a * x;
+        }
+    }
+
+    pub fn dot_portable(x: &[f32], y: &[f32]) -> f32 {
+        x.iter().zip(y).map(|(a, b)| a * b).sum()
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[inline]
+    fn has_fma() -> bool {
+        use std::sync::OnceLock;
+        static HAS: OnceLock<bool> = OnceLock::new();
+        *HAS.get_or_init(|| {
+            std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+        })
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn axpy_fma(a: f32, x: &[f32], y: &mut [f32]) {
+        use std::arch::x86_64::*;
+        let n = x.len().min(y.len());
+        let va = _mm256_set1_ps(a);
+        let mut i = 0;
+        while i + 8 <= n {
+            let px = x.as_ptr().add(i);
+            let py = y.as_mut_ptr().add(i);
+            _mm256_storeu_ps(
+                py,
+                _mm256_fmadd_ps(va, _mm256_loadu_ps(px), _mm256_loadu_ps(py)),
+            );
+            i += 8;
+        }
+        while i < n {
+            y[i] += a * x[i];
+            i += 1;
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn dot_fma(x: &[f32], y: &[f32]) -> f32 {
+        use std::arch::x86_64::*;
+        let n = x.len().min(y.len());
+        let (mut s0, mut s1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+        let mut i = 0;
+        while i + 16 <= n {
+            s0 = _mm256_fmadd_ps(
+                _mm256_loadu_ps(x.as_ptr().add(i)),
+                _mm256_loadu_ps(y.as_ptr().add(i)),
+                s0,
+            );
+            s1 = _mm256_fmadd_ps(
+                _mm256_loadu_ps(x.as_ptr().add(i + 8)),
+                _mm256_loadu_ps(y.as_ptr().add(i + 8)),
+                s1,
+            );
+            i += 16;
+        }
+        while i + 8 <= n {
+            s0 = _mm256_fmadd_ps(
+                _mm256_loadu_ps(x.as_ptr().add(i)),
+                _mm256_loadu_ps(y.as_ptr().add(i)),
+                s0,
+            );
+            i += 8;
+        }
+        let s = _mm256_add_ps(s0, s1);
+        let mut lanes = [0.0f32; 8];
+        _mm256_storeu_ps(lanes.as_mut_ptr(), s);
+        let mut total: f32 = lanes.iter().sum();
+        while i < n {
+            total += x[i] * y[i];
+            i += 1;
+        }
+        total
+    }
+
+    #[cfg(test)]
+    mod tests {
+        #[test]
+        fn simd_paths_match_portable() {
+            let x: Vec<f32> = (0..37).map(|i| (i as f32 * 0.37).sin()).collect();
+            let y0: Vec<f32> = (0..37).map(|i| (i as f32 * 0.11).cos()).collect();
+            let (mut a, mut b) = (y0.clone(), y0.clone());
+            super::axpy(0.7, &x, &mut a);
+            super::axpy_portable(0.7, &x, &mut b);
+            for (p, q) in a.iter().zip(&b) {
+                assert!((p - q).abs() < 1e-6);
+            }
+            let (d1, d2) = (super::dot(&x, &y0), super::dot_portable(&x, &y0));
+            assert!((d1 - d2).abs() < 1e-5, "{d1} vs {d2}");
+        }
+    }
+}
+
 /// One fully connected layer, weights stored input-major (`n_in × n_out`, row-major), the
 /// layout candle trains (`y = x·W + b`).
 #[derive(Clone, Debug, PartialEq)]
@@ -31,10 +154,7 @@ impl DenseLayer {
             if xi == 0.0 {
                 continue;
             }
-            let row = &self.w[i * self.n_out..(i + 1) * self.n_out];
-            for (yo, &w) in y.iter_mut().zip(row) {
-                *yo += xi * w;
-            }
+            simd::axpy(xi, &self.w[i * self.n_out..(i + 1) * self.n_out], y);
         }
         if self.relu {
             y.iter_mut().for_each(|v| *v = v.max(0.0));
@@ -45,8 +165,7 @@ impl DenseLayer {
     #[inline]
     fn backward(&self, gy: &[f32], gx: &mut [f32]) {
         for (i, g) in gx.iter_mut().enumerate() {
-            let row = &self.w[i * self.n_out..(i + 1) * self.n_out];
-            *g = row.iter().zip(gy).map(|(w, g)| w * g).sum();
+            *g = simd::dot(&self.w[i * self.n_out..(i + 1) * self.n_out], gy);
         }
     }
 }
@@ -185,10 +304,7 @@ impl Decoder {
                     if w == 0.0 || (layer.relu && act[o] <= 0.0) {
                         continue;
                     }
-                    let t = &mut next[o * d..(o + 1) * d];
-                    for (t, &s) in t.iter_mut().zip(src) {
-                        *t += w * s;
-                    }
+                    simd::axpy(w, src, &mut next[o * d..(o + 1) * d]);
                 }
             }
             std::mem::swap(cur, next);

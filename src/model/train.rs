@@ -470,7 +470,7 @@ fn batch_tensors(
 
 fn item_seed(seed: u64, epoch: usize, index: usize) -> u64 {
     crate::synth::recording::frame_seed(
-        seed ^ 0x7472_6169_6e,
+        seed ^ 0x0074_7261_696e,
         ((epoch as u64) << 32) | index as u64,
     )
 }

@@ -233,14 +233,14 @@ fn dense_correspondence_and_colours_are_consistent() {
 }
 
 #[test]
-#[ignore = "cold start with the first model: in progress"]
 fn a_teleported_subject_is_lost_and_recovered_within_three_frames() {
     if !prior().1 {
         eprintln!("skipped: needs the trained default model (models/default) for cold starts");
         return;
     }
-    let (a, cam) = scans("arms", &(0..6).collect::<Vec<_>>());
-    let (b, _) = scans("step-turn", &(40..48).collect::<Vec<_>>());
+    // Standing in front of the camera 3 m away, then suddenly 1.8 m away with the arms moving.
+    let (a, cam) = scans("step-turn", &(0..6).collect::<Vec<_>>());
+    let (b, _) = scans("arms", &(10..18).collect::<Vec<_>>());
     let mut reg = registrar(RegisterConfig::default());
     let mut states = Vec::new();
     for (i, scan) in a.iter().chain(&b).enumerate() {
@@ -345,7 +345,27 @@ fn explore_track_recording() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(90usize);
     let (scans, cam) = scans(&name, &(0..n).collect::<Vec<_>>());
-    let mut reg = registrar(RegisterConfig::default());
+    let mut cfg = RegisterConfig::default();
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f32>().ok());
+    if let Some(v) = env("MAXIT") {
+        cfg.max_iterations = v as usize;
+    }
+    if let Some(v) = env("DUIT") {
+        cfg.delta_u_iterations = v as usize;
+    }
+    if let Some(v) = env("RELIN") {
+        cfg.relinearise_every = v as usize;
+    }
+    if let Some(v) = env("WDU") {
+        cfg.w_delta_u = v;
+    }
+    if let Some(v) = env("ARAP") {
+        cfg.w_arap = v;
+    }
+    if let Some(v) = env("SIGMA") {
+        cfg.robust_sigma_m = v;
+    }
+    let mut reg = registrar(cfg);
     let mut errs = Vec::new();
     let mut times = Vec::new();
     let mut its = Vec::new();

@@ -49,6 +49,9 @@ pub struct RegisterConfig {
     pub lm_damping: f32,
     /// The damping never drops below this (a trust region in U for the nonlinear decoder).
     pub lm_damping_min: f32,
+    /// Scale of the regularisers' curvature proxy in the Gauss-Newton matrices (0: data term
+    /// only; 1: the small-strain bound (8Λ₂ + 6Λ₃)/K · Σ_i ‖∇δu(q_i)‖²).
+    pub reg_curvature: f32,
     /// Rebuild the Gauss-Newton matrix (Jᵀ·ΦᵀWΦ·J) every iteration; off: once per frame from
     /// the first correspondences (the gradient is exact every iteration either way).
     pub refresh_hessian: bool,
@@ -63,6 +66,10 @@ pub struct RegisterConfig {
     pub w_arap: f32,
     /// Λ₃: volume at the nodes (mean over nodes; paper: 1e-3).
     pub w_volume: f32,
+    /// Weight of the tangential part of each pair's distance: 1 = point-to-point, 0 =
+    /// point-to-plane along the deformed template's vertex normal (the tangential part lets
+    /// the template slide along the surface, which the correspondence then inherits).
+    pub tangent_weight: f32,
     /// Geman-McClure scale σ of the data term, metres.
     pub robust_sigma_m: f32,
     /// Pairs farther apart than this are ignored, metres.
@@ -107,6 +114,11 @@ pub struct RegisterConfig {
     pub bad_median_m: f32,
     /// Bad frames in a row that mark the track lost (the next frame cold-starts).
     pub lost_after: usize,
+    /// A frame with an inlier ratio below this loses the track at once (the subject jumped).
+    pub lost_inlier_ratio: f32,
+    /// A cold start is kept only with at least this inlier ratio (else the next frame
+    /// cold-starts again).
+    pub cold_accept_inlier_ratio: f32,
 }
 
 impl Default for RegisterConfig {
@@ -121,16 +133,18 @@ impl Default for RegisterConfig {
             adam_steps: 300,
             lm_damping: 1.0,
             lm_damping_min: 0.3,
+            reg_curvature: 1.0,
             refresh_hessian: false,
-            relinearise_every: 1,
+            relinearise_every: 3,
             w_scan_to_model: 1.0,
             w_model_to_scan: 1.0,
             w_arap: 1e-4,
             w_volume: 1e-3,
-            robust_sigma_m: 0.03,
+            tangent_weight: 1.0,
+            robust_sigma_m: 0.06,
             gate_m: 0.2,
             scale: false,
-            delta_u: true,
+            delta_u: false,
             delta_u_iterations: 2,
             w_delta_u: 0.05,
             delta_u_decay: 1.0,
@@ -147,6 +161,8 @@ impl Default for RegisterConfig {
             bad_inlier_ratio: 0.6,
             bad_median_m: 0.04,
             lost_after: 2,
+            lost_inlier_ratio: 0.25,
+            cold_accept_inlier_ratio: 0.75,
         }
     }
 }

@@ -109,6 +109,10 @@ pub(crate) struct DataTerm {
     pub energy: (f32, f32),
     /// Inliers of the scan→model direction (nearest-vertex distance within the gate).
     pub gated_s2m: usize,
+    /// Rotation of the pose the last evaluation used (normals are in its camera frame).
+    pub eval_rotation: glam::Quat,
+    /// β of the last evaluation (1: point-to-point).
+    pub tangent_weight: f32,
 }
 
 /// The inputs of one frame the data term refers to.
@@ -133,19 +137,17 @@ impl DataTerm {
         reuse_visibility: Option<&[u32]>,
     ) {
         let n = self.verts_c.len();
-        let t0 = std::time::Instant::now();
-        let p = |w: &str| {
-            if std::env::var_os("DS_PROFILE").is_some() {
-                eprintln!("    {w}: {:.3} ms", t0.elapsed().as_secs_f32() * 1e3)
-            }
-        };
         self.verts.clear();
         self.verts
             .extend(self.verts_c.iter().map(|&v| pose.apply(v)));
+        self.eval_rotation = pose.rotation;
         match reuse_visibility {
             Some(idx) => {
                 self.visible_idx.clear();
                 self.visible_idx.extend_from_slice(idx);
+                if cfg.tangent_weight < 1.0 {
+                    vertex_normals_into(&self.verts, triangles, &mut self.normals);
+                }
             }
             None => {
                 vertex_normals_into(&self.verts, triangles, &mut self.normals);
@@ -173,9 +175,7 @@ impl DataTerm {
                 );
             }
         }
-        p("visibility");
         self.template_tree.rebuild(&self.verts);
-        p("tree");
         let tt = &self.template_tree;
         self.s2m.clear();
         frame
@@ -188,7 +188,6 @@ impl DataTerm {
             .par_iter()
             .map(|&i| frame.tree.nearest(verts[i as usize]))
             .collect_into_vec(&mut self.m2s);
-        p("queries");
         self.weight.clear();
         self.weight.resize(n, 0.0);
         self.target.clear();
@@ -196,6 +195,18 @@ impl DataTerm {
         let sigma2 = cfg.robust_sigma_m * cfg.robust_sigma_m;
         let gate2 = cfg.gate_m * cfg.gate_m;
         let rho_gate = geman_mcclure(gate2, sigma2).0;
+        let beta = cfg.tangent_weight.clamp(0.0, 1.0);
+        let normals = &self.normals;
+        let verts = &self.verts;
+        // Squared distance of a pair for the kernel: normal part plus β times the tangential
+        // part (β = 1: point-to-point).
+        let dist2 = |vi: u32, p: Vec3, d2: f32| {
+            if beta >= 1.0 {
+                return d2;
+            }
+            let dn = normals[vi as usize].dot(p - verts[vi as usize]);
+            dn * dn + beta * (d2 - dn * dn).max(0.0)
+        };
         let mut e_s2m = 0.0f64;
         let ws = cfg.w_scan_to_model / frame.points.len().max(1) as f32;
         let mut gated = 0;
@@ -205,7 +216,7 @@ impl DataTerm {
                 continue;
             }
             gated += 1;
-            let (rho, w) = geman_mcclure(d2, sigma2);
+            let (rho, w) = geman_mcclure(dist2(vi, *p, d2), sigma2);
             e_s2m += rho as f64;
             self.weight[vi as usize] += ws * w;
             self.target[vi as usize] += *p * (ws * w);
@@ -217,7 +228,7 @@ impl DataTerm {
                 e_m2s += rho_gate as f64;
                 continue;
             }
-            let (rho, w) = geman_mcclure(d2, sigma2);
+            let (rho, w) = geman_mcclure(dist2(vi, frame.all_points[si as usize], d2), sigma2);
             e_m2s += rho as f64;
             self.weight[vi as usize] += wm * w;
             self.target[vi as usize] += frame.all_points[si as usize] * (wm * w);
@@ -226,6 +237,7 @@ impl DataTerm {
         self.active
             .extend((0..n as u32).filter(|&i| self.weight[i as usize] > 0.0));
         self.gated_s2m = gated;
+        self.tangent_weight = beta;
         self.energy = (ws * e_s2m as f32, wm * e_m2s as f32);
     }
 
@@ -248,11 +260,19 @@ impl DataTerm {
         grad.resize(self.verts_c.len(), Vec3::ZERO);
         let s2 = pose.scale * pose.scale;
         let mut e = 0.0f64;
+        let beta = self.tangent_weight;
+        let to_canonical = self.eval_rotation.inverse();
         for &i in &self.active {
             let i = i as usize;
             let w = self.weight[i];
             let a = pose.inverse_apply(self.target[i] / w);
-            let r = self.verts_c[i] - a;
+            let mut r = self.verts_c[i] - a;
+            if beta < 1.0 {
+                // (nnᵀ + β(I − nnᵀ)) r with the vertex normal in the canonical frame.
+                let n = to_canonical * self.normals[i];
+                let rn = n * n.dot(r);
+                r = rn + (r - rn) * beta;
+            }
             grad[i] = r * (2.0 * s2 * w);
             e += (s2 * w * r.length_squared()) as f64;
         }

@@ -171,6 +171,9 @@ pub struct Registrar {
     basis: Arc<Basis>,
     triangles: Vec<[u32; 3]>,
     adjacency: VertexTriangles,
+    /// L = Σ_i G_iᵀ G_i over the nodes (G_i: the ∇Φ_j(q_i)), K×K: the curvature proxy of
+    /// the regularisers, ARAP + volume ≲ c·Σ_i ‖∇δu(q_i)‖² near a rigid state.
+    smooth: Vec<f32>,
     cfg: RegisterConfig,
     track: Option<Track>,
     prev_track: Option<Track>,
@@ -210,11 +213,13 @@ impl Registrar {
             return Err(RegisterError::Triangles(bad, n));
         }
         let adjacency = VertexTriangles::new(n, &triangles);
+        let smooth = smoothness_matrix(&basis);
         Ok(Self {
             prior,
             basis,
             triangles,
             adjacency,
+            smooth,
             cfg,
             track: None,
             prev_track: None,
@@ -371,11 +376,16 @@ impl Registrar {
         self.finish(scan, camera, &sol, out);
         timings.correspond_ms = ms(tcor);
         // Tracking quality and loss.
+        // A cold start must fit better than a tracked frame to be kept.
+        if cold && out.quality.inlier_ratio < self.cfg.cold_accept_inlier_ratio {
+            out.quality.bad = true;
+        }
         let bad = out.quality.bad;
         self.bad_streak = if bad { self.bad_streak + 1 } else { 0 };
+        let catastrophic = out.quality.inlier_ratio < self.cfg.lost_inlier_ratio;
         let state = if cold {
             TrackState::Cold
-        } else if self.bad_streak >= self.cfg.lost_after.max(1) {
+        } else if self.bad_streak >= self.cfg.lost_after.max(1) || catastrophic {
             TrackState::Lost
         } else {
             TrackState::Tracking
@@ -561,9 +571,6 @@ impl Registrar {
                 theta.to_degrees(),
                 e.data()
             );
-            if std::env::var_os("DS_COLD").is_some() {
-                eprintln!("heading {:.0} initial {:?}", theta.to_degrees(), e);
-            }
             candidates.push((
                 Sol {
                     pose,
@@ -594,14 +601,6 @@ impl Registrar {
                 theta.to_degrees(),
                 sol.e.total()
             );
-            if std::env::var_os("DS_COLD").is_some() {
-                eprintln!(
-                    "heading {:.0} refined {:?} total {:.4e}",
-                    theta.to_degrees(),
-                    sol.e,
-                    sol.e.total()
-                );
-            }
             if best
                 .as_ref()
                 .is_none_or(|(b, _)| sol.e.total() < b.e.total())
@@ -718,12 +717,6 @@ impl Registrar {
     }
 }
 
-fn prof(what: &str, t: Instant) {
-    if std::env::var_os("DS_PROFILE").is_some() {
-        eprintln!("  {what}: {:.3} ms", ms(t));
-    }
-}
-
 fn ms(t: Instant) -> f32 {
     t.elapsed().as_secs_f32() * 1e3
 }
@@ -768,6 +761,7 @@ pub fn heading_rotation(up: Vec3, theta: f32) -> Quat {
 struct Ctx<'a> {
     prior: &'a mut dyn LatentPrior,
     basis: &'a Basis,
+    smooth: &'a [f32],
     tris: &'a [[u32; 3]],
     cfg: &'a RegisterConfig,
     frame: FrameData<'a>,
@@ -784,11 +778,13 @@ impl<'a> Ctx<'a> {
             w,
             scan_tree,
             solve_points,
+            smooth,
             ..
         } = r;
         Ctx {
             prior: prior.as_mut(),
             basis,
+            smooth,
             tris: triangles,
             cfg,
             frame: FrameData {
@@ -806,20 +802,16 @@ impl<'a> Ctx<'a> {
         let k = self.basis.n_nodes();
         let w = &mut *self.w;
         w.t_u_dec.resize(k, Vec3::ZERO);
-        let t0 = Instant::now();
         self.prior.decode(z, &mut w.t_u_dec);
-        prof("decode", t0);
         w.t_u.clear();
         w.t_u.extend(w.t_u_dec.iter().zip(du).map(|(a, b)| *a + *b));
         w.trial.verts_c.resize(self.basis.n_vertices(), Vec3::ZERO);
         self.basis
             .deform_into(&w.t_u, &mut w.trial.verts_c)
             .expect("sizes checked at construction");
-        prof("deform", t0);
         let reuse = w.fixed_visibility.then_some(&w.cur.visible_idx[..]);
         w.trial
             .evaluate(&self.frame, pose, self.tris, self.cfg, reuse);
-        prof("evaluate", t0);
         w.reg_scratch.clear();
         w.reg_scratch.resize(k, Vec3::ZERO);
         let reg = self
@@ -834,6 +826,14 @@ impl<'a> Ctx<'a> {
             volume: self.cfg.w_volume * reg.volume / kf,
             delta_u: self.cfg.w_delta_u * du.iter().map(|d| d.length_squared()).sum::<f32>() / kf,
         }
+    }
+
+    /// Weight of the regulariser curvature proxy: near J = I, ARAP ≈ ‖dJ + dJᵀ‖² ≤ 4‖dJ‖²
+    /// and volume ≈ (tr dJ)² ≤ 3‖dJ‖², so their Hessian in each axis of U is at most
+    /// (8 Λ₂ + 6 Λ₃)/K · L, scaled by `reg_curvature`.
+    fn reg_curvature(&self) -> f32 {
+        let k = self.basis.n_nodes().max(1) as f32;
+        self.cfg.reg_curvature * (8.0 * self.cfg.w_arap + 6.0 * self.cfg.w_volume) / k
     }
 
     /// Makes the trial evaluation the current one.
@@ -856,32 +856,6 @@ impl<'a> Ctx<'a> {
             .filter(|p| p.translation.is_finite() && p.rotation.is_finite())
             .unwrap_or(sol.pose);
         let pose = sol.pose.interpolate(&target, alpha);
-        if std::env::var_os("DS_DEBUG").is_some() {
-            let sur = |p: &RigidPose| {
-                w.cur
-                    .active
-                    .iter()
-                    .map(|&i| {
-                        let i = i as usize;
-                        let wt = w.cur.weight[i];
-                        (wt * p
-                            .apply(w.cur.verts_c[i])
-                            .distance_squared(w.cur.target[i] / wt)) as f64
-                    })
-                    .sum::<f64>()
-            };
-            eprintln!(
-                "procrustes: surrogate {:.4e} -> {:.4e}, active {}, weight {:.3e}, rot {:.1}°",
-                sur(&sol.pose),
-                sur(&target),
-                w.cur.active.len(),
-                w.cur.procrustes().weight(),
-                sol.pose
-                    .rotation
-                    .angle_between(target.rotation)
-                    .to_degrees()
-            );
-        }
         w.cur.canonical_gradient(&pose, &mut w.grad_vc);
         let k = self.basis.n_nodes();
         w.grad_u.resize(k, Vec3::ZERO);
@@ -907,10 +881,8 @@ impl<'a> Ctx<'a> {
         if relinearise || !w.jac_valid || w.jac.len() != 3 * k * d {
             w.jac.resize(3 * k * d, 0.0);
             w.t_u_dec.resize(k, Vec3::ZERO);
-            let t0 = Instant::now();
             self.prior.decode(&sol.z, &mut w.t_u_dec);
             self.prior.jacobian(&mut w.jac);
-            prof("jacobian", t0);
             gram(&w.jac, d, &mut w.jtj);
             w.jac_valid = true;
             w.jac_age = 0;
@@ -929,21 +901,22 @@ impl<'a> Ctx<'a> {
         let mut scale = 1.0;
         while evals < max_evals {
             // The last decode must be at sol.z for backward.
-            let t0 = Instant::now();
             self.prior.decode(&sol.z, &mut self.w.t_u_dec);
             let pose = self.pose_and_gradient(sol, alpha);
+            // The decoder keeps the latent step smooth; the curvature proxy only stiffens it
+            // (measured: worse correspondence), so the latent Hessian is the data term's.
+            let reg_c = 0.0;
             let w = &mut *self.w;
             w.grad_z.resize(d, 0.0);
             self.prior.backward(&w.grad_u, &mut w.grad_z);
-            prof("gradient", t0);
             if !have_h || self.cfg.refresh_hessian {
                 let s2 = pose.scale * pose.scale;
                 w.cur.normal_matrix(self.basis, 2.0 * s2, &mut w.m);
+                add_scaled(&mut w.m, self.smooth, reg_c);
                 latent_hessian(&w.m, &w.jac, k, d, &mut w.mj, &mut w.hz);
                 let h_tr = (0..d).map(|i| w.hz[i * d + i]).sum::<f64>();
                 scale = (h_tr / jtj_tr).max(1e-12);
                 have_h = true;
-                prof("hessian", t0);
             }
             w.a.clear();
             w.a.extend(w.hz.iter().zip(&w.jtj).map(|(h, j)| h + mu * scale * j));
@@ -956,9 +929,6 @@ impl<'a> Ctx<'a> {
             w.rhs.clear();
             w.rhs.extend(w.grad_z.iter().map(|g| -(*g as f64)));
             if !cholesky_solve(&mut w.a, d, &mut w.rhs) {
-                if std::env::var_os("DS_DEBUG").is_some() {
-                    eprintln!("GN cholesky failed: mu {mu:.2e} scale {scale:.3e} jtj_tr {jtj_tr:.3e} hz nan {}", w.hz.iter().any(|v| !v.is_finite()));
-                }
                 mu *= 10.0;
                 if mu > 1e8 {
                     break;
@@ -973,15 +943,10 @@ impl<'a> Ctx<'a> {
                 .collect();
             let et = self.eval_trial(&pose, &zt, &sol.du);
             evals += 1;
-            if std::env::var_os("DS_DEBUG").is_some() {
-                let gn: f32 = self.w.grad_z.iter().map(|g| g * g).sum::<f32>().sqrt();
-                let sn: f64 = self.w.rhs.iter().map(|g| g * g).sum::<f64>().sqrt();
-                eprintln!(
-                    "GN e {e:.4e} et {:.4e} mu {mu:.2e} alpha {alpha:.3} |g| {gn:.3e} |dz| {sn:.3e} dpose {:.2} mm",
-                    et.total(),
-                    (pose.translation - sol.pose.translation).length() * 1e3
-                );
-            }
+            tracing::trace!(
+                "GN: energy {e:.4e} → trial {:.4e}, μ {mu:.2e}, pose step {alpha:.3}",
+                et.total()
+            );
             if et.total() < e {
                 self.accept();
                 let rel = (e - et.total()) / e.max(1e-20);
@@ -1066,6 +1031,7 @@ impl<'a> Ctx<'a> {
         let mut e = sol.e.total();
         for it in 0..iterations {
             let pose = self.pose_and_gradient(sol, 1.0);
+            let reg_c = self.reg_curvature();
             let w = &mut *self.w;
             for (g, du) in w.grad_u.iter_mut().zip(&sol.du) {
                 *g += *du * prior_w as f32;
@@ -1073,6 +1039,7 @@ impl<'a> Ctx<'a> {
             if it == 0 {
                 let s2 = pose.scale * pose.scale;
                 w.cur.normal_matrix(self.basis, 2.0 * s2, &mut w.m);
+                add_scaled(&mut w.m, self.smooth, reg_c);
                 let diag_mean = (0..k).map(|i| w.m[i * k + i] as f64).sum::<f64>() / kf;
                 w.a.clear();
                 w.a.extend(w.m.iter().map(|&v| v as f64));
@@ -1113,6 +1080,10 @@ impl<'a> Ctx<'a> {
                 let z = sol.z.clone();
                 let et = self.eval_trial(&pose, &z, &dut);
                 evals += 1;
+                tracing::trace!(
+                    "δU: energy {e:.4e} → trial {:.4e} (step ×{frac})",
+                    et.total()
+                );
                 if et.total() < e {
                     self.accept();
                     e = et.total();
@@ -1129,6 +1100,31 @@ impl<'a> Ctx<'a> {
         }
         evals
     }
+}
+
+/// `m += c·l` (same-size row-major matrices).
+fn add_scaled(m: &mut [f32], l: &[f32], c: f32) {
+    if c != 0.0 {
+        for (a, b) in m.iter_mut().zip(l) {
+            *a += c * b;
+        }
+    }
+}
+
+/// L = Σ_i G_iᵀ G_i (K×K) with G_i the row of ∇Φ_j(q_i) of node i: Σ_i ‖∇u(q_i)‖²_F for each
+/// axis of U is uᵀ L u.
+fn smoothness_matrix(basis: &Basis) -> Vec<f32> {
+    let k = basis.n_nodes();
+    let mut l = vec![0.0f64; k * k];
+    for i in 0..basis.grad_phi_nodes.n_rows {
+        let (cols, grads) = basis.grad_phi_nodes.row(i);
+        for (&a, ga) in cols.iter().zip(grads) {
+            for (&b, gb) in cols.iter().zip(grads) {
+                l[a as usize * k + b as usize] += ga.dot(*gb) as f64;
+            }
+        }
+    }
+    l.into_iter().map(|v| v as f32).collect()
 }
 
 /// JᵀJ (D×D, f64) of a row-major (3K×D) Jacobian.

@@ -97,6 +97,9 @@ pub struct RegisterConfig {
     /// Redo the visibility test at every iteration of a warm frame (off: once per frame, at
     /// the warm start; cold starts always redo it).
     pub visibility_every_iteration: bool,
+    /// New nearest neighbours every this many evaluations of a warm frame (in between, the
+    /// pairs are kept and only their distances updated: no tree build, no queries).
+    pub correspondence_every: usize,
     /// Headings about the up axis a cold start tries.
     pub headings: usize,
     /// Of those, the ones with the lowest data term that get a short refinement before the
@@ -153,6 +156,7 @@ impl Default for RegisterConfig {
             solve_points: 1500,
             max_visible: 1500,
             visibility_every_iteration: false,
+            correspondence_every: 2,
             headings: 8,
             cold_candidates: 3,
             cold_candidate_iterations: 5,

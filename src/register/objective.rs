@@ -113,6 +113,8 @@ pub(crate) struct DataTerm {
     pub eval_rotation: glam::Quat,
     /// β of the last evaluation (1: point-to-point).
     pub tangent_weight: f32,
+    /// `template_tree` was built over this evaluation's vertices.
+    pub tree_fresh: bool,
 }
 
 /// The inputs of one frame the data term refers to.
@@ -135,6 +137,7 @@ impl DataTerm {
         triangles: &[[u32; 3]],
         cfg: &RegisterConfig,
         reuse_visibility: Option<&[u32]>,
+        reuse_pairs: Option<(&[(u32, f32)], &[(u32, f32)])>,
     ) {
         let n = self.verts_c.len();
         self.verts.clear();
@@ -175,19 +178,48 @@ impl DataTerm {
                 );
             }
         }
-        self.template_tree.rebuild(&self.verts);
-        let tt = &self.template_tree;
-        self.s2m.clear();
-        frame
-            .points
-            .par_iter()
-            .map(|&p| tt.nearest(p))
-            .collect_into_vec(&mut self.s2m);
-        let verts = &self.verts;
-        self.visible_idx
-            .par_iter()
-            .map(|&i| frame.tree.nearest(verts[i as usize]))
-            .collect_into_vec(&mut self.m2s);
+        match reuse_pairs {
+            Some((s2m, m2s))
+                if s2m.len() == frame.points.len() && m2s.len() == self.visible_idx.len() =>
+            {
+                // The previous evaluation's pairs, distances updated (an upper bound of the
+                // nearest-neighbour energy, so a step accepted on it lowers the true energy).
+                let verts = &self.verts;
+                self.s2m.clear();
+                self.s2m
+                    .extend(frame.points.iter().zip(s2m).map(|(p, &(vi, _))| {
+                        match verts.get(vi as usize) {
+                            Some(v) => (vi, p.distance_squared(*v)),
+                            None => (u32::MAX, f32::INFINITY),
+                        }
+                    }));
+                self.m2s.clear();
+                self.m2s
+                    .extend(self.visible_idx.iter().zip(m2s).map(|(&vi, &(si, _))| {
+                        match frame.all_points.get(si as usize) {
+                            Some(q) => (si, q.distance_squared(verts[vi as usize])),
+                            None => (u32::MAX, f32::INFINITY),
+                        }
+                    }));
+                self.tree_fresh = false;
+            }
+            _ => {
+                self.template_tree.rebuild(&self.verts);
+                self.tree_fresh = true;
+                let tt = &self.template_tree;
+                self.s2m.clear();
+                frame
+                    .points
+                    .par_iter()
+                    .map(|&p| tt.nearest(p))
+                    .collect_into_vec(&mut self.s2m);
+                let verts = &self.verts;
+                self.visible_idx
+                    .par_iter()
+                    .map(|&i| frame.tree.nearest(verts[i as usize]))
+                    .collect_into_vec(&mut self.m2s);
+            }
+        }
         self.weight.clear();
         self.weight.resize(n, 0.0);
         self.target.clear();

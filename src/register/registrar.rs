@@ -140,6 +140,8 @@ struct Work {
     jac_valid: bool,
     /// Evaluations reuse the visible vertices of the current data term.
     fixed_visibility: bool,
+    /// Evaluations since the last one with new nearest neighbours.
+    stale_evals: usize,
     cur: DataTerm,
     trial: DataTerm,
     u_dec: Vec<Vec3>,
@@ -309,6 +311,7 @@ impl Registrar {
         self.solve_points
             .extend(scan.points.iter().step_by(stride).copied());
         self.w.fixed_visibility = false;
+        self.w.stale_evals = 0;
         let k = self.basis.n_nodes();
         let mut timings = RegisterTimings::default();
         let mut evals = 0;
@@ -470,7 +473,12 @@ impl Registrar {
         let cur = &mut w.cur;
         let tris = &self.triangles;
         let adj = &self.adjacency;
-        // Full visibility of the final pose (the solve may have reused or subsampled it).
+        // Full visibility of the final pose (the solve may have reused or subsampled it), and
+        // a tree over the final vertices (the last evaluation may have reused its pairs).
+        if !cur.tree_fresh {
+            cur.template_tree.rebuild(&cur.verts);
+            cur.tree_fresh = true;
+        }
         vertex_normals_into(&cur.verts, tris, &mut cur.normals);
         let visible_count = cur.zbuffer.visible_vertices(
             &cur.verts,
@@ -810,8 +818,16 @@ impl<'a> Ctx<'a> {
             .deform_into(&w.t_u, &mut w.trial.verts_c)
             .expect("sizes checked at construction");
         let reuse = w.fixed_visibility.then_some(&w.cur.visible_idx[..]);
+        let every = self.cfg.correspondence_every.max(1);
+        let reuse_pairs = (reuse.is_some() && w.stale_evals + 1 < every)
+            .then_some((&w.cur.s2m[..], &w.cur.m2s[..]));
+        w.stale_evals = if reuse_pairs.is_some() {
+            w.stale_evals + 1
+        } else {
+            0
+        };
         w.trial
-            .evaluate(&self.frame, pose, self.tris, self.cfg, reuse);
+            .evaluate(&self.frame, pose, self.tris, self.cfg, reuse, reuse_pairs);
         w.reg_scratch.clear();
         w.reg_scratch.resize(k, Vec3::ZERO);
         let reg = self

@@ -117,6 +117,10 @@ pub(crate) struct DataTerm {
     pub tree_fresh: bool,
 }
 
+/// Nearest-neighbour pairs of both directions: (vertex, d²) per scan point and (scan point,
+/// d²) per visible vertex.
+pub(crate) type Pairs<'a> = (&'a [(u32, f32)], &'a [(u32, f32)]);
+
 /// The inputs of one frame the data term refers to.
 pub(crate) struct FrameData<'a> {
     /// The scan points of the scan→model term (all of them, or an even subsample).
@@ -137,7 +141,7 @@ impl DataTerm {
         triangles: &[[u32; 3]],
         cfg: &RegisterConfig,
         reuse_visibility: Option<&[u32]>,
-        reuse_pairs: Option<(&[(u32, f32)], &[(u32, f32)])>,
+        reuse_pairs: Option<Pairs<'_>>,
     ) {
         let n = self.verts_c.len();
         self.verts.clear();

@@ -2,7 +2,7 @@
 //! z to nodal parameters U, the vector-Jacobian product and the Jacobian dU/dz.
 //!
 //! [`LatentPrior`] is implemented for the trained model (`crate::model::Prior`, see
-//! [`ModelPrior`]) and for [`LinearPrior`], a closed-form linear decoder used where no trained
+//! [`ModelPrior`](super::ModelPrior)) and for [`LinearPrior`], a closed-form linear decoder used where no trained
 //! model is wanted (tests of the solver, a "no prior" baseline). Each implementation owns its
 //! scratch buffers, so the methods take `&mut self`.
 

@@ -18,6 +18,11 @@
 //! res.quality      // inlier_ratio, mean_mm, median_mm, p95_mm, visible_vertices, bad
 //! res.energy, res.initial_energy, res.iterations, res.timings, res.bad_streak
 //! reg.reset();     // forget the track: the next frame cold-starts
+//! reg.track(), reg.set_track(track) // the carried state (pose, z, δU)
+//! let (track, rms) = reg.fit_track(&gt_vertices_camera, scan.floor.as_ref()); // state from
+//! // known vertices, e.g. ground_truth_template_vertices(recording, frame, &template)
+//! // The pipeline: PipelineOptions { register: Some(cfg), .. } builds it on the shipped model,
+//! // pipeline::run_with_registrar takes your own; FrameOutput::registration holds the result.
 //! let colours = correspondence_colors(&template); // per template vertex, rest xyz → RGB
 //! scan_colors(&res.scan_to_template, &template.mesh.triangles, &colours, &mut out);
 //! ```
@@ -51,7 +56,21 @@
 //! - **δU polish** (`delta_u = true`): a few damped Gauss-Newton steps on δU directly (K×K
 //!   solve shared by the axes), smoothed by ARAP/volume and kept small by the δU prior.
 //! - Stop on a relative decrease below `rel_tol` or the iteration cap. Iteration counts are
-//!   energy evaluations, each with new correspondences.
+//!   energy evaluations.
+//! - **Cost per warm frame**: the solve uses an even subsample of the scan (`solve_points`)
+//!   and of the visible vertices (`max_visible`), the visibility of the warm start for the
+//!   whole frame (`visibility_every_iteration`), and new nearest neighbours every
+//!   `correspondence_every`-th evaluation (in between the pairs are kept and their distances
+//!   updated: an upper bound of the energy, so an accepted step is still a descent step); the
+//!   decoder Jacobian is reused for `relinearise_every` frames (the gradient is always the
+//!   decoder's exact backward pass). The dense correspondence and the quality at the end use
+//!   every scan point, a fresh visibility test and fresh trees.
+//! - **Measured defaults** (`deformstream eval`, shipped recordings, first trained models):
+//!   point-to-point pairs (`tangent_weight = 1`; point-to-plane weighting lowered the
+//!   residual but raised the correspondence error), σ = 6 cm, δU polish off (it fits the
+//!   surface to ~5 mm and matches raised hands, but the template slides along the surface and
+//!   the correspondence error grows by 1–4 cm; turn it on with `delta_u = true` where the
+//!   surface fit matters more than the correspondence).
 //! - **Quality**: point-to-surface scan→model distances (nearest vertex, then the best of its
 //!   triangles): inlier ratio, mean/median/p95. A frame is bad when the inlier ratio is below
 //!   `bad_inlier_ratio` or the median above `bad_median_m`; `lost_after` bad frames in a row

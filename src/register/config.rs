@@ -7,9 +7,13 @@ use serde::{Deserialize, Serialize};
 #[serde(rename_all = "kebab-case")]
 pub enum Solver {
     /// Gauss-Newton / Levenberg-Marquardt in z with the decoder linearised once per frame
-    /// (a D×D solve per iteration). The default: converges in a handful of iterations.
+    /// (a D×D solve per iteration).
     GaussNewton,
-    /// Adam on z (the paper's test-time refinement: lr 1e-3, hundreds of steps).
+    /// Adam on z (the paper's test-time refinement: lr 1e-3, hundreds of steps; here lr 3e-3,
+    /// `max_iterations` steps a warm frame). The default: with the shipped models its small
+    /// latent steps gave 2.5 cm mean correspondence error on both recordings against 4–8 cm
+    /// for Gauss-Newton, whose larger latent steps fit the partial view but drift in
+    /// correspondence.
     Adam,
 }
 
@@ -31,8 +35,13 @@ pub enum StartMode {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RegisterConfig {
-    /// Latent optimiser.
+    /// Latent optimiser of warm frames (and of cold starts unless `cold_solver` is set).
     pub solver: Solver,
+    /// Latent optimiser after a cold start's heading search (unset: `solver`). Adam from the
+    /// encoder's code (`adam_steps` small steps) measured a better first frame than
+    /// Gauss-Newton, whose large latent steps on the first, far-off correspondences settle in
+    /// poorer states.
+    pub cold_solver: Option<Solver>,
     /// Warm, constant-velocity or cold start.
     pub start: StartMode,
     /// Iteration cap of a warm frame (Gauss-Newton iterations; each one new correspondences).
@@ -41,7 +50,7 @@ pub struct RegisterConfig {
     pub cold_iterations: usize,
     /// Stop when an accepted step lowers the energy by less than this fraction.
     pub rel_tol: f32,
-    /// Adam learning rate (paper: 1e-3).
+    /// Adam learning rate (paper: 1e-3; 3e-3 measured best here).
     pub adam_lr: f32,
     /// Adam steps per frame (paper: hundreds); warm frames use `max_iterations` steps.
     pub adam_steps: usize,
@@ -127,12 +136,13 @@ pub struct RegisterConfig {
 impl Default for RegisterConfig {
     fn default() -> Self {
         Self {
-            solver: Solver::GaussNewton,
+            solver: Solver::Adam,
+            cold_solver: None,
             start: StartMode::Warm,
             max_iterations: 8,
             cold_iterations: 30,
             rel_tol: 1e-3,
-            adam_lr: 1e-3,
+            adam_lr: 3e-3,
             adam_steps: 300,
             lm_damping: 1.0,
             lm_damping_min: 0.3,

@@ -47,12 +47,14 @@
 //!   Gauss-Newton matrix is then isotropic, Φᵀ W Φ ⊗ I₃, which makes the latent Hessian a
 //!   cheap K×K·(3K×D) product. Plus Λ₂·ARAP and Λ₃·volume (means over the nodes, through
 //!   `Basis::regularisers_accumulate`) and λ_δ·mean‖δU‖².
-//! - **Gauss-Newton** (default): the decoder Jacobian dU/dz is taken once per frame; every
+//! - **Adam** (`solver = "adam"`, the default): the paper's refinement with the same pose step
+//!   every iteration; lr `adam_lr` (3e-3), `max_iterations` steps a warm frame, `adam_steps`
+//!   (300) after a cold start. Measured best (see `Solver::Adam`).
+//! - **Gauss-Newton** (`solver = "gauss-newton"`): the decoder Jacobian dU/dz is taken once per frame; every
 //!   iteration finds new correspondences, takes a weighted Procrustes pose step, and solves
 //!   `(Jᵀ(2s²ΦᵀWΦ⊗I)J + μ·JᵀJ) Δz = −∂E/∂z` (D×D; ∂E/∂z by the decoder's exact backward
 //!   pass of Φᵀ∂E/∂V + regulariser gradients). Levenberg-Marquardt: a step that does not lower
 //!   the energy (evaluated with fresh correspondences) is rejected and μ raised.
-//! - **Adam** (`solver = "adam"`): the paper's refinement, lr `adam_lr`, with the same pose step.
 //! - **δU polish** (`delta_u = true`): a few damped Gauss-Newton steps on δU directly (K×K
 //!   solve shared by the axes), smoothed by ARAP/volume and kept small by the δU prior.
 //! - Stop on a relative decrease below `rel_tol` or the iteration cap. Iteration counts are

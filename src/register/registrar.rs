@@ -358,7 +358,12 @@ impl Registrar {
             let mut ctx = Ctx::new(self, &scan.points, camera);
             let relin = cold || ctx.w.jac_age + 1 >= cfg.relinearise_every.max(1);
             ctx.w.jac_age = ctx.w.jac_age.saturating_add(1);
-            evals += match (cfg.solver, cold) {
+            let solver = if cold {
+                cfg.cold_solver.unwrap_or(cfg.solver)
+            } else {
+                cfg.solver
+            };
+            evals += match (solver, cold) {
                 (Solver::GaussNewton, false) => {
                     ctx.gauss_newton(&mut sol, cfg.max_iterations, relin)
                 }
@@ -917,6 +922,7 @@ impl<'a> Ctx<'a> {
         let mut scale = 1.0;
         while evals < max_evals {
             // The last decode must be at sol.z for backward.
+            self.w.t_u_dec.resize(k, Vec3::ZERO);
             self.prior.decode(&sol.z, &mut self.w.t_u_dec);
             let pose = self.pose_and_gradient(sol, alpha);
             // The decoder keeps the latent step smooth; the curvature proxy only stiffens it
@@ -997,7 +1003,9 @@ impl<'a> Ctx<'a> {
         let mut best = sol.clone();
         let mut cur = sol.clone();
         let mut best_is_cur = true;
+        let k = self.basis.n_nodes();
         for t in 1..=steps {
+            self.w.t_u_dec.resize(k, Vec3::ZERO);
             self.prior.decode(&cur.z, &mut self.w.t_u_dec);
             let pose = self.pose_and_gradient(&cur, 1.0);
             let w = &mut *self.w;

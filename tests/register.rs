@@ -400,3 +400,26 @@ fn explore_track_recording() {
         its.iter().sum::<f32>() / its.len() as f32
     );
 }
+
+#[test]
+fn gauss_newton_and_the_delta_u_polish_also_hold_the_true_state() {
+    let (scans, cam) = scans("step-turn", &[59, 60]);
+    let cfg = RegisterConfig {
+        solver: deformstream::register::Solver::GaussNewton,
+        delta_u: true,
+        ..RegisterConfig::default()
+    };
+    let mut reg = registrar(cfg);
+    let (track, _) = reg.fit_track(&gt_vertices("step-turn", 59), scans[0].floor.as_ref());
+    reg.set_track(track);
+    for scan in &scans {
+        let res = reg.register(scan, &cam);
+        assert_eq!(res.state, Some(TrackState::Tracking));
+        assert!(res.energy.total() <= res.initial_energy, "energy rose");
+        assert!(
+            res.quality.inlier_ratio > 0.9 && res.quality.median_mm < 12.0,
+            "{:?}",
+            res.quality
+        );
+    }
+}

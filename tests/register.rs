@@ -284,124 +284,6 @@ fn a_teleported_subject_is_lost_and_recovered_within_three_frames() {
 }
 
 #[test]
-#[ignore = "exploration: prints cold-start diagnostics"]
-fn explore_cold_start() {
-    for (name, index) in [("arms", 0usize), ("arms", 30), ("step-turn", 45)] {
-        let (scans, cam) = scans(name, &[index]);
-        let scan = &scans[0];
-        let mut cfg = RegisterConfig::default();
-        if let Ok(v) = std::env::var("COLD_IT") {
-            cfg.cold_iterations = v.parse().unwrap();
-        }
-        if let Ok(v) = std::env::var("SOLVER") {
-            cfg.solver = if v == "adam" {
-                deformstream::register::Solver::Adam
-            } else {
-                cfg.solver
-            };
-        }
-        let mut reg = registrar(cfg);
-        let verts = gt_vertices(name, index);
-        let (gt, rms) = reg.fit_track(&verts, scan.floor.as_ref());
-        let du = (gt.delta_u.iter().map(|d| d.length_squared()).sum::<f32>()
-            / gt.delta_u.len() as f32)
-            .sqrt();
-        println!(
-            "{name} {index}: GT fit rms {:.1} mm, GT δU rms after z fit {:.1} mm",
-            rms * 1e3,
-            du * 1e3
-        );
-        let res = reg.register(scan, &cam);
-        let err = res
-            .vertices
-            .iter()
-            .zip(&verts)
-            .map(|(a, b)| a.distance(*b))
-            .sum::<f32>()
-            / verts.len() as f32;
-        println!(
-            "  cold: heading {:?} rot err {:.1}° t err {:.1} mm, it {}, E {:.3e} → {:.3e} {:?}, q {:?}, vertex err {:.1} mm, {:?}",
-            res.cold_heading.map(f32::to_degrees),
-            res.pose.rotation.angle_between(gt.pose.rotation).to_degrees(),
-            (res.pose.translation - gt.pose.translation).length() * 1e3,
-            res.iterations, res.initial_energy, res.energy.total(), res.energy, res.quality, err * 1e3, res.timings
-        );
-        // From the true pose with z = Enc(scan) (isolates the encoder).
-        let canon: Vec<Vec3> = scan
-            .points
-            .iter()
-            .map(|&p| gt.pose.inverse_apply(p))
-            .collect();
-        let _ = canon;
-    }
-}
-
-#[test]
-#[ignore = "exploration: tracks a whole recording and prints per-frame numbers"]
-fn explore_track_recording() {
-    let name = std::env::var("REC").unwrap_or_else(|_| "arms".into());
-    let n = std::env::var("FRAMES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(90usize);
-    let (scans, cam) = scans(&name, &(0..n).collect::<Vec<_>>());
-    let mut cfg = RegisterConfig::default();
-    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f32>().ok());
-    if let Some(v) = env("MAXIT") {
-        cfg.max_iterations = v as usize;
-    }
-    if let Some(v) = env("DUIT") {
-        cfg.delta_u_iterations = v as usize;
-    }
-    if let Some(v) = env("RELIN") {
-        cfg.relinearise_every = v as usize;
-    }
-    if let Some(v) = env("WDU") {
-        cfg.w_delta_u = v;
-    }
-    if let Some(v) = env("ARAP") {
-        cfg.w_arap = v;
-    }
-    if let Some(v) = env("SIGMA") {
-        cfg.robust_sigma_m = v;
-    }
-    let mut reg = registrar(cfg);
-    let mut errs = Vec::new();
-    let mut times = Vec::new();
-    let mut its = Vec::new();
-    for (i, scan) in scans.iter().enumerate() {
-        let res = reg.register(scan, &cam);
-        let gt = gt_vertices(&name, i);
-        let err = res
-            .vertices
-            .iter()
-            .zip(&gt)
-            .map(|(a, b)| a.distance(*b))
-            .sum::<f32>()
-            / gt.len() as f32;
-        if i % 10 == 0 || res.state != Some(TrackState::Tracking) {
-            println!(
-                "frame {i}: {:?} it {} inl {:.2} med {:.1} p95 {:.1} mm, vertex err {:.1} mm, {:.1} ms (solve {:.1} δU {:.1} corr {:.1})",
-                res.state, res.iterations, res.quality.inlier_ratio, res.quality.median_mm, res.quality.p95_mm, err * 1e3,
-                res.timings.total_ms, res.timings.solve_ms, res.timings.delta_u_ms, res.timings.correspond_ms
-            );
-        }
-        errs.push(err);
-        if i > 0 {
-            times.push(res.timings.total_ms);
-            its.push(res.iterations as f32);
-        }
-    }
-    times.sort_by(f32::total_cmp);
-    println!(
-        "{name}: mean vertex err {:.1} mm, median warm time {:.1} ms, mean iterations {:.1}",
-        errs.iter().sum::<f32>() / errs.len() as f32 * 1e3,
-        times[times.len() / 2],
-        its.iter().sum::<f32>() / its.len() as f32
-    );
-}
-
-#[test]
 fn gauss_newton_and_the_delta_u_polish_also_hold_the_true_state() {
     let (scans, cam) = scans("step-turn", &[59, 60]);
     let cfg = RegisterConfig {
@@ -422,4 +304,34 @@ fn gauss_newton_and_the_delta_u_polish_also_hold_the_true_state() {
             res.quality
         );
     }
+}
+
+#[test]
+fn real_skeltrack_upper_bodies_register_with_a_median_residual_under_2_cm() {
+    let dir =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kinect/skeltrack");
+    if !dir.is_dir() {
+        eprintln!("skipping: {} is absent", dir.display());
+        return;
+    }
+    let rec = source::open(&dir, None).expect("skeltrack frames");
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let mut reg = registrar(RegisterConfig::default());
+    let mut medians = Vec::new();
+    for f in &rec.frames {
+        let frame = source::decode(f, &rec).expect("decode");
+        let scan = pre.process(&frame).expect("preprocess");
+        // Upper bodies close to the camera: no floor in view, so the template hangs from the
+        // top of the cloud instead of standing on its lowest point.
+        assert!(scan.floor.is_none());
+        let res = reg.register(&scan, &rec.camera.intrinsics);
+        assert_ne!(res.state, Some(TrackState::Lost));
+        medians.push(res.quality.median_mm);
+    }
+    medians.sort_by(f32::total_cmp);
+    let median = medians[medians.len() / 2];
+    assert!(
+        median <= 20.0,
+        "median scan→model residual {median:.1} mm over frames {medians:?}"
+    );
 }

@@ -90,6 +90,11 @@ pub struct RegisterConfig {
     pub delta_u: bool,
     /// Gauss-Newton steps of the δU polish.
     pub delta_u_iterations: usize,
+    /// With `delta_u` off, polish anyway on a frame whose latent fit leaves a median
+    /// scan→model residual above this (mm; 0 = never): a subject the latent space cannot
+    /// explain (a real person, unusual clothing) gets the nodal residual, well-explained
+    /// frames keep the correspondence of the latent fit.
+    pub delta_u_above_median_mm: f32,
     /// Prior weight λ_δ on the mean ‖δU‖² per node (m⁻² relative to the data term).
     pub w_delta_u: f32,
     /// The δU residual decays by this factor per frame when warm starting (1 = keep).
@@ -159,6 +164,7 @@ impl Default for RegisterConfig {
             scale: false,
             delta_u: false,
             delta_u_iterations: 2,
+            delta_u_above_median_mm: 15.0,
             w_delta_u: 0.05,
             delta_u_decay: 1.0,
             zbuffer_downscale: 4,

@@ -383,6 +383,22 @@ impl Registrar {
         let tcor = Instant::now();
         self.finish(scan, camera, &sol, out);
         timings.correspond_ms = ms(tcor);
+        // A fit the latent space cannot explain gets the nodal residual after all.
+        let limit = self.cfg.delta_u_above_median_mm;
+        if !self.cfg.delta_u
+            && limit > 0.0
+            && self.cfg.delta_u_iterations > 0
+            && out.quality.median_mm > limit
+        {
+            let td = Instant::now();
+            let iterations = self.cfg.delta_u_iterations;
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            evals += ctx.delta_u_polish(&mut sol, iterations);
+            timings.delta_u_ms = ms(td);
+            let tcor = Instant::now();
+            self.finish(scan, camera, &sol, out);
+            timings.correspond_ms += ms(tcor);
+        }
         // Tracking quality and loss.
         // A cold start must fit better than a tracked frame to be kept.
         if cold && out.quality.inlier_ratio < self.cfg.cold_accept_inlier_ratio {
@@ -745,15 +761,31 @@ pub fn canonical_frame(points: &[Vec3], floor: Option<&Plane>) -> (Vec3, Vec3) {
             (up, c - up * f.signed_distance(c))
         }
         _ => {
+            // No floor in view: up is the camera's −Y. A cloud as tall as a person stands on
+            // its lowest point; a shorter one is taken as cut off below (an upper body close
+            // to the camera, as in Skeltrack's frames) and hangs from its top, a template
+            // height above the floor.
             let up = Vec3::NEG_Y;
-            let low = points
+            let (low, high) = points
                 .iter()
                 .map(|p| p.dot(up))
-                .fold(f32::INFINITY, f32::min);
-            (up, c - up * (c.dot(up) - low))
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), h| {
+                    (lo.min(h), hi.max(h))
+                });
+            let floor = if high - low < CUT_OFF_FRACTION * TEMPLATE_HEIGHT_M {
+                high - TEMPLATE_HEIGHT_M
+            } else {
+                low
+            };
+            (up, c - up * (c.dot(up) - floor))
         }
     }
 }
+
+/// Standing height of the shipped template (metres), used to place a cut-off cloud.
+pub const TEMPLATE_HEIGHT_M: f32 = 1.70;
+/// A floorless cloud shorter than this fraction of the template height is taken as cut off.
+pub const CUT_OFF_FRACTION: f32 = 0.7;
 
 /// Rotation [x, up, f] (canonical → camera) whose forward axis f is the direction toward
 /// the camera (−Z projected on the floor plane) turned by `theta` about `up`.

@@ -17,7 +17,7 @@
 pub mod asset;
 pub mod build;
 pub mod bvh;
-mod closest_point;
+pub mod closest_point;
 pub mod decimate;
 pub mod makehuman;
 mod model;

@@ -7,7 +7,7 @@
 //! distances that matter (a scan point within a few centimetres of the surface).
 
 use crate::geom::TriMesh;
-use glam::{DVec3, Vec3};
+use glam::Vec3;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use std::num::NonZeroUsize;
 
@@ -185,57 +185,9 @@ impl SurfaceLocator {
     }
 }
 
-/// Barycentric coordinates of the point of triangle `abc` nearest to `p`, and the squared
-/// distance (Voronoi regions of vertices, edges and face; degenerate triangles give a point on
-/// an edge).
-pub fn closest_point_on_triangle(p: DVec3, a: DVec3, b: DVec3, c: DVec3) -> ([f64; 3], f64) {
-    let ab = b - a;
-    let ac = c - a;
-    let ap = p - a;
-    let d1 = ab.dot(ap);
-    let d2 = ac.dot(ap);
-    let at = |bary: [f64; 3]| {
-        let q = a * bary[0] + b * bary[1] + c * bary[2];
-        (bary, q.distance_squared(p))
-    };
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return at([1.0, 0.0, 0.0]);
-    }
-    let bp = p - b;
-    let d3 = ab.dot(bp);
-    let d4 = ac.dot(bp);
-    if d3 >= 0.0 && d4 <= d3 {
-        return at([0.0, 1.0, 0.0]);
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        let t = d1 / (d1 - d3);
-        return at([1.0 - t, t, 0.0]);
-    }
-    let cp = p - c;
-    let d5 = ab.dot(cp);
-    let d6 = ac.dot(cp);
-    if d6 >= 0.0 && d5 <= d6 {
-        return at([0.0, 0.0, 1.0]);
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        let t = d2 / (d2 - d6);
-        return at([1.0 - t, 0.0, t]);
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        let t = (d4 - d3) / ((d4 - d3) + (d5 - d6));
-        return at([0.0, 1.0 - t, t]);
-    }
-    let denom = va + vb + vc;
-    if denom.abs() < f64::MIN_POSITIVE {
-        return at([1.0, 0.0, 0.0]);
-    }
-    let v = vb / denom;
-    let w = vc / denom;
-    at([1.0 - v - w, v, w])
-}
+/// Closest point on a triangle (barycentric coordinates and squared distance): the body
+/// module's, shared.
+pub use crate::body::closest_point::closest_point_on_triangle;
 
 #[cfg(test)]
 mod tests {

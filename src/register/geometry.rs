@@ -220,54 +220,15 @@ fn largest_eigenvector4(mut a: [[f64; 4]; 4]) -> Option<[f64; 4]> {
 }
 
 /// Barycentric coordinates of the point of triangle `abc` nearest to `p` and its squared
-/// distance (Voronoi regions, so degenerate triangles give a point on an edge).
+/// distance: [`crate::body::closest_point::closest_point_on_triangle`] in f32.
 pub fn closest_point_on_triangle(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> ([f32; 3], f32) {
-    let ab = b - a;
-    let ac = c - a;
-    let ap = p - a;
-    let d1 = ab.dot(ap);
-    let d2 = ac.dot(ap);
-    let at = |bary: [f32; 3]| {
-        let q = a * bary[0] + b * bary[1] + c * bary[2];
-        (bary, q.distance_squared(p))
-    };
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return at([1.0, 0.0, 0.0]);
-    }
-    let bp = p - b;
-    let d3 = ab.dot(bp);
-    let d4 = ac.dot(bp);
-    if d3 >= 0.0 && d4 <= d3 {
-        return at([0.0, 1.0, 0.0]);
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        let t = d1 / (d1 - d3);
-        return at([1.0 - t, t, 0.0]);
-    }
-    let cp = p - c;
-    let d5 = ab.dot(cp);
-    let d6 = ac.dot(cp);
-    if d6 >= 0.0 && d5 <= d6 {
-        return at([0.0, 0.0, 1.0]);
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        let t = d2 / (d2 - d6);
-        return at([1.0 - t, 0.0, t]);
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        let t = (d4 - d3) / ((d4 - d3) + (d5 - d6));
-        return at([0.0, 1.0 - t, t]);
-    }
-    let denom = va + vb + vc;
-    if denom.abs() < f32::MIN_POSITIVE {
-        return at([1.0, 0.0, 0.0]);
-    }
-    let v = vb / denom;
-    let w = vc / denom;
-    at([1.0 - v - w, v, w])
+    let (bary, d2) = crate::body::closest_point::closest_point_on_triangle(
+        p.as_dvec3(),
+        a.as_dvec3(),
+        b.as_dvec3(),
+        c.as_dvec3(),
+    );
+    (bary.map(|x| x as f32), d2 as f32)
 }
 
 /// Area-weighted unit vertex normals of `vertices` into `out` (resized).

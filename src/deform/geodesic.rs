@@ -9,16 +9,16 @@ use crate::geom::TriMesh;
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-/// Vertex adjacency with edge lengths, CSR layout.
+/// Vertex adjacency with edge lengths, CSR layout (shared with `eval::geodesic`).
 #[derive(Clone, Debug)]
-pub(crate) struct EdgeGraph {
+pub struct EdgeGraph {
     offsets: Vec<u32>,
     neighbours: Vec<(u32, f32)>,
 }
 
 impl EdgeGraph {
     /// Builds the graph from the triangles (indices already validated).
-    pub(crate) fn new(mesh: &TriMesh) -> Self {
+    pub fn new(mesh: &TriMesh) -> Self {
         let n = mesh.vertices.len();
         let mut edges: Vec<(u32, u32)> = Vec::with_capacity(mesh.triangles.len() * 6);
         for t in &mesh.triangles {
@@ -52,19 +52,27 @@ impl EdgeGraph {
         }
     }
 
-    fn len(&self) -> usize {
+    /// Vertex count.
+    pub fn len(&self) -> usize {
         self.offsets.len() - 1
     }
 
-    fn neighbours_of(&self, v: u32) -> &[(u32, f32)] {
+    /// True without vertices.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Neighbours of `v` with edge lengths.
+    pub fn neighbours_of(&self, v: u32) -> &[(u32, f32)] {
         let a = self.offsets[v as usize] as usize;
         let b = self.offsets[v as usize + 1] as usize;
         &self.neighbours[a..b]
     }
 }
 
-#[derive(Clone, Copy, PartialEq)]
-struct Entry(f32, u32);
+/// A Dijkstra heap entry (distance, vertex), ordered as a min-heap on distance.
+#[derive(Clone, Copy, PartialEq, Debug)]
+pub struct Entry(pub f32, pub u32);
 
 impl Eq for Entry {}
 

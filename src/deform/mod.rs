@@ -24,7 +24,7 @@ pub mod csr;
 pub mod densify;
 pub mod error;
 pub mod field;
-mod geodesic;
+pub mod geodesic;
 mod grid;
 mod kernels;
 mod linalg;

@@ -9,9 +9,9 @@
 //! well under a millimetre; the result is never below the Euclidean distance.
 
 use super::surface::SurfacePoint;
+use crate::deform::geodesic::{EdgeGraph, Entry};
 use crate::geom::TriMesh;
 use glam::Vec3;
-use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
 /// The template's edge graph (CSR) for geodesic queries.
@@ -19,8 +19,7 @@ use std::collections::BinaryHeap;
 pub struct Geodesics {
     vertices: Vec<Vec3>,
     triangles: Vec<[u32; 3]>,
-    offsets: Vec<u32>,
-    neighbours: Vec<(u32, f32)>,
+    graph: EdgeGraph,
 }
 
 /// Reusable buffers of one Dijkstra run (one per thread).
@@ -31,61 +30,13 @@ pub struct DijkstraScratch {
     heap: BinaryHeap<Entry>,
 }
 
-#[derive(Clone, Copy, PartialEq, Debug)]
-struct Entry(f32, u32);
-
-impl Eq for Entry {}
-
-impl PartialOrd for Entry {
-    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
-        Some(self.cmp(other))
-    }
-}
-
-impl Ord for Entry {
-    // Min-heap on distance.
-    fn cmp(&self, other: &Self) -> Ordering {
-        other.0.total_cmp(&self.0).then(other.1.cmp(&self.1))
-    }
-}
-
 impl Geodesics {
     /// Builds the edge graph of `mesh` (triangle indices must be valid).
     pub fn new(mesh: &TriMesh) -> Self {
-        let n = mesh.vertices.len();
-        let mut edges: Vec<(u32, u32)> = Vec::with_capacity(mesh.triangles.len() * 6);
-        for t in &mesh.triangles {
-            for k in 0..3 {
-                let (a, b) = (t[k], t[(k + 1) % 3]);
-                if a != b && (a as usize) < n && (b as usize) < n {
-                    edges.push((a, b));
-                    edges.push((b, a));
-                }
-            }
-        }
-        edges.sort_unstable();
-        edges.dedup();
-        let mut offsets = vec![0u32; n + 1];
-        for &(a, _) in &edges {
-            offsets[a as usize + 1] += 1;
-        }
-        for i in 0..n {
-            offsets[i + 1] += offsets[i];
-        }
-        let neighbours = edges
-            .iter()
-            .map(|&(a, b)| {
-                (
-                    b,
-                    (mesh.vertices[a as usize] - mesh.vertices[b as usize]).length(),
-                )
-            })
-            .collect();
         Self {
             vertices: mesh.vertices.clone(),
             triangles: mesh.triangles.clone(),
-            offsets,
-            neighbours,
+            graph: EdgeGraph::new(mesh),
         }
     }
 
@@ -142,11 +93,7 @@ impl Geodesics {
             if let Some(k) = tb.iter().position(|&c| c == v) {
                 best = best.min(d + extra[k]);
             }
-            let (lo, hi) = (
-                self.offsets[v as usize] as usize,
-                self.offsets[v as usize + 1] as usize,
-            );
-            for &(w, len) in &self.neighbours[lo..hi] {
+            for &(w, len) in self.graph.neighbours_of(v) {
                 let nd = d + len;
                 if nd < s.dist[w as usize] && nd < best {
                     if s.dist[w as usize].is_infinite() {

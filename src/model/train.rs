@@ -16,7 +16,7 @@ use super::data::{
 use super::net::Net;
 use super::{fourier, save_model, BasisRef, ModelError, ModelMeta, ModelSizes, MODEL_FORMAT};
 use crate::deform::Basis;
-use candle_core::{DType, Device, Tensor, Var, D};
+use candle_core::{DType, Device, Tensor, Var};
 use glam::Vec3;
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
@@ -823,9 +823,4 @@ pub fn train(
     };
     save_model(&net, &meta, job.out)?;
     Ok(meta)
-}
-
-/// Mean over the last axis helper kept for tests of shapes.
-pub fn row_norms(t: &Tensor) -> candle_core::Result<Tensor> {
-    t.sqr()?.sum(D::Minus1)?.sqrt()
 }

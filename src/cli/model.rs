@@ -1,5 +1,6 @@
 //! `deformstream model`: inspect and evaluate latent-prior models.
 
+use super::progress::counter;
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use deformstream::body::{bvh, BodyModel};
@@ -7,7 +8,6 @@ use deformstream::deform::{default_basis, BasisCache};
 use deformstream::model::eval::{evaluate, RefineConfig};
 use deformstream::model::Prior;
 use deformstream::synth::shapes::{write_training_set, PoseSource, TrainingSpec};
-use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
 /// Arguments of `deformstream model`.
@@ -127,23 +127,12 @@ fn held_out_set(count: usize, mocap: &Path) -> Result<(PathBuf, String)> {
             env!("CARGO_PKG_VERSION")
         );
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let bar = bar(count as u64, "held-out shapes rendered");
+        let bar = counter(count as u64, "held-out shapes rendered");
         write_training_set(&dir, &spec, &body, &sources, &|| bar.inc(1))
             .with_context(|| format!("writing the held-out set into {}", dir.display()))?;
         bar.finish_and_clear();
     }
     Ok((dir, what))
-}
-
-fn bar(n: u64, what: &str) -> ProgressBar {
-    let b = ProgressBar::new(n);
-    b.set_style(
-        ProgressStyle::with_template(&format!(
-            "{{spinner}} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {what} (eta {{eta}})"
-        ))
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    b
 }
 
 fn eval(a: EvalArgs) -> Result<()> {
@@ -160,7 +149,7 @@ fn eval(a: EvalArgs) -> Result<()> {
         steps: a.steps,
         ..RefineConfig::default()
     };
-    let b = bar(2 * examples.len() as u64, "reconstructions");
+    let b = counter(2 * examples.len() as u64, "reconstructions");
     let report = evaluate(&prior, &shipped.basis, &examples, &what, &refine, &|| {
         b.inc(1)
     })?;

@@ -49,3 +49,16 @@ impl<S: FrameSink> FrameSink for Progress<S> {
         self.inner.skipped(skip);
     }
 }
+
+/// A bar counting `total` items of `what` with elapsed time and ETA (shared by the commands
+/// that render, load or evaluate many items).
+pub fn counter(total: u64, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(total);
+    let template = format!(
+        "{{spinner}} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {what} (eta {{eta}})"
+    );
+    bar.set_style(
+        ProgressStyle::with_template(&template).unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}

@@ -10,7 +10,6 @@ use deformstream::synth::shapes::{write_training_set, PoseSource, TrainingSpec};
 use deformstream::synth::tum::RgbFormat;
 use deformstream::synth::{Albedo, FrameSource, Room, SensorPreset, SENSOR_PRESET_NAMES};
 use glam::Vec3;
-use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
 /// Arguments of `deformstream synth`.
@@ -167,17 +166,6 @@ fn sensor(name: &str) -> Result<SensorPreset> {
     })
 }
 
-fn progress_bar(total: usize, what: &str) -> ProgressBar {
-    let bar = ProgressBar::new(total as u64);
-    let template = format!(
-        "{{spinner}} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {what} (eta {{eta}})"
-    );
-    bar.set_style(
-        ProgressStyle::with_template(&template).unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar
-}
-
 /// Removes what an earlier recording or training set left in `out` (only the names these
 /// tools write), or refuses without `--force`.
 fn prepare_out(out: &Path, names: &[&str], force: bool) -> Result<()> {
@@ -294,7 +282,7 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
             },
         },
     };
-    let bar = progress_bar(frames, "frames");
+    let bar = super::progress::counter(frames as u64, "frames");
     let summary = write_recording(&out, &spec, &scene, &source, &|| bar.inc(1))
         .with_context(|| format!("writing the recording to {}", out.display()))?;
     bar.finish_and_clear();
@@ -387,7 +375,7 @@ fn run_shapes(a: ShapesArgs) -> Result<()> {
         generator: generator(),
         ..TrainingSpec::new(a.count, a.seed)
     };
-    let bar = progress_bar(a.count, "bodies");
+    let bar = super::progress::counter(a.count as u64, "bodies");
     let meta = write_training_set(&a.out, &spec, &model, &sources, &|| bar.inc(1))
         .with_context(|| format!("writing the training set to {}", a.out.display()))?;
     bar.finish_and_clear();

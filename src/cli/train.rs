@@ -90,13 +90,7 @@ pub fn load_examples(
     if let Some(n) = limit {
         indices.truncate(n);
     }
-    let bar = ProgressBar::new(indices.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} samples loaded (eta {eta})",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = super::progress::counter(indices.len() as u64, "samples loaded");
     let loaded: Vec<Result<Option<Example>>> = indices
         .par_iter()
         .map(|&i| {

@@ -144,6 +144,7 @@ pub fn refine_z(
     let mut gv = vec![Vec3::ZERO; basis.n_vertices()];
     let mut gu = vec![Vec3::ZERO; basis.n_nodes()];
     let mut gz = vec![0.0f32; d];
+    let mut vp: Vec<[f32; 3]> = Vec::with_capacity(basis.n_vertices());
     let input_pts: Vec<[f32; 3]> = input.iter().map(|p| p.to_array()).collect();
     let input_tree = ImmutableKdTree::<f32, 3>::new_from_slice(&input_pts)
         .map_err(|e| ModelError::Input(format!("k-d tree over the input: {e}")))?;
@@ -152,7 +153,8 @@ pub fn refine_z(
         dec.forward(&z, &mut ws);
         basis.deform_into(ws.u(), &mut verts).map_err(df)?;
         gv.fill(Vec3::ZERO);
-        let vp: Vec<[f32; 3]> = verts.iter().map(|p| p.to_array()).collect();
+        vp.clear();
+        vp.extend(verts.iter().map(|p| p.to_array()));
         let tree = ImmutableKdTree::<f32, 3>::new_from_slice(&vp)
             .map_err(|e| ModelError::Input(format!("k-d tree over the template: {e}")))?;
         let wx = 1.0 / input.len() as f32;

@@ -27,8 +27,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
-/// Heading jitter of the augmentation, ± degrees (the cold start's heading spacing must stay
-/// within twice this).
+/// Heading jitter of the augmentation, ± degrees. A cold start whose heading candidates are
+/// at most twice this apart always has one inside the trained range; the registrar's default
+/// 8 headings (45°) rely on refining the best candidates for the last few degrees.
 pub const HEADING_JITTER_DEG: f32 = 15.0;
 
 /// Template vertices used by the Chamfer term: every this many.

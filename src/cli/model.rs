@@ -26,7 +26,7 @@ enum ModelCommand {
         model: Option<PathBuf>,
     },
     /// Reconstruction error on held-out synthetic shapes, without and with test-time
-    /// refinement of z (paper eq. 11), for partial and full inputs.
+    /// refinement of z (paper eq. 11), for partial, full and cropped (upper-body) inputs.
     Eval(EvalArgs),
 }
 
@@ -159,7 +159,11 @@ fn eval(a: EvalArgs) -> Result<()> {
         "{:<9} {:>9} {:>9} {:>11} {:>11} {:>10}",
         "input", "mean cm", "p95 cm", "refined", "refined p95", "refine ms"
     );
-    for (name, k) in [("partial", &report.partial), ("full", &report.full)] {
+    for (name, k) in [
+        ("partial", &report.partial),
+        ("full", &report.full),
+        ("cropped", &report.cropped),
+    ] {
         println!(
             "{name:<9} {:>9.2} {:>9.2} {:>11.2} {:>11.2} {:>10.1}",
             k.mean_cm, k.p95_cm, k.refined_mean_cm, k.refined_p95_cm, k.refine_ms

@@ -63,6 +63,11 @@ pub struct TrainArgs {
     /// template-ordered correspondences.
     #[arg(long)]
     chamfer: bool,
+    /// Fraction of the partial-scan inputs cut off 0.7–1.15 m below their top (upper bodies
+    /// close to the camera, as in the Skeltrack frames), placed as the registrar places a
+    /// floorless cut-off scan.
+    #[arg(long, default_value_t = 0.4)]
+    crop_fraction: f32,
     /// Every N-th sample (by index) is held out for validation.
     #[arg(long, default_value_t = 20)]
     val_every: u32,
@@ -157,6 +162,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     config.lambda_vol = args.lambda_vol;
     config.lambda_interp = args.lambda_interp;
     config.chamfer = args.chamfer;
+    config.crop_fraction = args.crop_fraction;
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let record = TrainingRecord {
         command,
@@ -214,18 +220,20 @@ pub fn run(args: TrainArgs) -> Result<()> {
             }
             TrainEvent::Epoch(m) => {
                 last_val = format!(
-                    " | val {:.2}/{:.2} cm",
-                    m.val_partial_mean_cm, m.val_full_mean_cm
+                    " | val {:.2}/{:.2}/{:.2} cm",
+                    m.val_partial_mean_cm, m.val_full_mean_cm, m.val_cropped_mean_cm
                 );
                 bar.suspend(|| {
                     tracing::info!(
-                        "epoch {}: train corr {:.2} cm², val mean vertex error partial {:.2} cm (p95 {:.2}), full {:.2} cm (p95 {:.2}), lr {:.2e}",
+                        "epoch {}: train corr {:.2} cm², val mean vertex error partial {:.2} cm (p95 {:.2}), full {:.2} cm (p95 {:.2}), cropped {:.2} cm (p95 {:.2}), lr {:.2e}",
                         m.epoch,
                         m.train.corr,
                         m.val_partial_mean_cm,
                         m.val_partial_p95_cm,
                         m.val_full_mean_cm,
                         m.val_full_p95_cm,
+                        m.val_cropped_mean_cm,
+                        m.val_cropped_p95_cm,
                         m.lr
                     )
                 });
@@ -235,11 +243,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
     bar.finish_and_clear();
     if let Some(m) = meta.metrics {
         println!(
-            "wrote {}: {} epochs, val mean vertex error partial {:.2} cm, full {:.2} cm",
+            "wrote {}: {} epochs, val mean vertex error partial {:.2} cm, full {:.2} cm, cropped {:.2} cm",
             args.out.display(),
             m.epoch,
             m.val_partial_mean_cm,
-            m.val_full_mean_cm
+            m.val_full_mean_cm,
+            m.val_cropped_mean_cm
         );
     }
     Ok(())

@@ -175,8 +175,35 @@ impl Example {
 pub enum InputKind {
     /// The single-view scan.
     Partial,
+    /// The single-view scan cut off below a height: an upper body close to the camera (as in
+    /// Skeltrack's frames), placed the way the registrar places a floorless cut-off cloud.
+    Cropped,
     /// Samples of the whole surface.
     Full,
+}
+
+/// Standing height of the shipped template (metres). A floorless cloud shorter than
+/// [`CUT_OFF_FRACTION`] of it is taken as cut off below and hangs from its top, this height
+/// above the floor: the registrar canonicalises such scans so, and training places its
+/// cropped inputs the same way.
+pub const TEMPLATE_HEIGHT_M: f32 = 1.70;
+/// A floorless cloud shorter than this fraction of the template height is taken as cut off.
+pub const CUT_OFF_FRACTION: f32 = 0.7;
+/// How far below the top of a scan a cropped input keeps points, metres (drawn uniformly):
+/// a Kinect 1.2–1.4 m from a person sees 0.85–1.13 m of it (the Skeltrack frames). The
+/// upper end stays under `CUT_OFF_FRACTION × TEMPLATE_HEIGHT_M`, so the cut is recognised.
+pub const CROP_KEEP_M: (f32, f32) = (0.7, 1.15);
+/// Fewest points a cropped input keeps (else the scan is used whole).
+pub const CROP_MIN_POINTS: usize = 64;
+
+/// The points of a world-frame scan (floor y = 0, +Y up) at most `keep` below its top, into
+/// `out`. Returns the height the floor is taken at for the kept cloud: its top minus
+/// [`TEMPLATE_HEIGHT_M`].
+pub fn crop_below_top(points: &[Vec3], keep: f32, out: &mut Vec<Vec3>) -> f32 {
+    let top = points.iter().map(|p| p.y).fold(f32::NEG_INFINITY, f32::max);
+    out.clear();
+    out.extend(points.iter().copied().filter(|p| p.y >= top - keep));
+    top - TEMPLATE_HEIGHT_M
 }
 
 /// A rigid canonicalisation p_c = Rᵀ(p − o) with R a rotation about +Y.
@@ -224,9 +251,11 @@ pub struct Augment {
     pub partial_fraction: f32,
 }
 
-/// The canonical frame of `points` for a body of `heading`, with jitter.
+/// The canonical frame of `points` for a body of `heading` whose floor is at height
+/// `floor_y`, with jitter.
 pub fn canonical_frame<R: Rng>(
     points: &[Vec3],
+    floor_y: f32,
     heading: f32,
     aug: &Augment,
     rng: &mut R,
@@ -238,7 +267,7 @@ pub fn canonical_frame<R: Rng>(
         heading: heading + j(rng, aug.heading_jitter),
         origin: Vec3::new(
             c.x + j(rng, aug.shift_xz),
-            j(rng, aug.shift_y),
+            floor_y + j(rng, aug.shift_y),
             c.z + j(rng, aug.shift_xz),
         ),
     }

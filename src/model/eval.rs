@@ -1,5 +1,5 @@
 //! Held-out evaluation of a model (`deformstream model eval`): mean and 95th-percentile
-//! template-vertex error of the reconstruction, for partial and full inputs, straight out of
+//! template-vertex error of the reconstruction, for partial, full and cropped (upper-body) inputs, straight out of
 //! the auto-encoder and after test-time refinement of z (paper eq. 11).
 //!
 //! Refinement minimises, over z only, the data term of the input cloud X against the decoded
@@ -66,6 +66,8 @@ pub struct EvalReport {
     pub partial: KindErrors,
     /// Full-surface inputs.
     pub full: KindErrors,
+    /// Single-view inputs cut off below a height (upper bodies close to the camera).
+    pub cropped: KindErrors,
     /// Refinement used.
     pub refine: RefineConfig,
     /// Latency medians on this machine.
@@ -205,10 +207,14 @@ pub fn evaluate(
 ) -> Result<EvalReport, ModelError> {
     let mut cfg = TrainConfig::default_for(basis.n_nodes());
     cfg.points = prior.meta.sizes.encoder_points;
-    let mut out = [KindErrors::default(), KindErrors::default()];
+    let mut out = [
+        KindErrors::default(),
+        KindErrors::default(),
+        KindErrors::default(),
+    ];
     let dec = &prior.decoder;
     let df = |e: crate::deform::DeformError| ModelError::Input(e.to_string());
-    for (slot, kind) in [InputKind::Partial, InputKind::Full]
+    for (slot, kind) in [InputKind::Partial, InputKind::Full, InputKind::Cropped]
         .into_iter()
         .enumerate()
     {
@@ -243,7 +249,7 @@ pub fn evaluate(
             refine_ms: ms / examples.len().max(1) as f64,
         };
     }
-    let [partial, full] = out;
+    let [partial, full, cropped] = out;
     let latency = match examples.first() {
         Some(ex) => latency(prior, &ex.full)?,
         None => Latency::default(),
@@ -254,6 +260,7 @@ pub fn evaluate(
         set: set.to_string(),
         partial,
         full,
+        cropped,
         refine: *refine,
     })
 }

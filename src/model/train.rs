@@ -11,7 +11,8 @@
 //! every epoch, from which `--resume` continues with the same shuffles.
 
 use super::data::{
-    canonical_frame, draw_points, Augment, Canonical, Example, InputKind, TargetFitter,
+    canonical_frame, crop_below_top, draw_points, Augment, Canonical, Example, InputKind,
+    TargetFitter, CROP_KEEP_M, CROP_MIN_POINTS,
 };
 use super::net::Net;
 use super::{fourier, save_model, BasisRef, ModelError, ModelMeta, ModelSizes, MODEL_FORMAT};
@@ -68,6 +69,10 @@ pub struct TrainConfig {
     /// inputs) instead of the supervised correspondence term.
     #[serde(default)]
     pub chamfer: bool,
+    /// Fraction of the partial-scan inputs cut off below a height (upper-body close-ups,
+    /// [`InputKind::Cropped`]). 0 in sidecars written before it existed.
+    #[serde(default)]
+    pub crop_fraction: f32,
 }
 
 impl TrainConfig {
@@ -88,6 +93,7 @@ impl TrainConfig {
             shift_y_m: 0.01,
             partial_fraction: 0.7,
             chamfer: false,
+            crop_fraction: 0.4,
         }
     }
 
@@ -156,6 +162,13 @@ pub struct EpochMetrics {
     pub val_full_mean_cm: f64,
     /// 95th percentile, full, cm.
     pub val_full_p95_cm: f64,
+    /// Mean vertex error for cropped partial inputs (upper bodies), cm; 0 in histories
+    /// written before it was measured.
+    #[serde(default)]
+    pub val_cropped_mean_cm: f64,
+    /// 95th percentile, cropped, cm.
+    #[serde(default)]
+    pub val_cropped_p95_cm: f64,
     /// Learning rate at the end of the epoch.
     pub lr: f64,
 }
@@ -413,11 +426,21 @@ pub fn make_example(
     points: &mut Vec<Vec3>,
     target: &mut Vec<Vec3>,
 ) -> Canonical {
-    let cloud = match kind {
-        InputKind::Partial if !ex.partial.is_empty() => &ex.partial,
-        _ => &ex.full,
+    let mut cropped = Vec::new();
+    let (cloud, floor_y) = match kind {
+        InputKind::Cropped if !ex.partial.is_empty() => {
+            let keep = rng.random_range(CROP_KEEP_M.0..CROP_KEEP_M.1);
+            let floor_y = crop_below_top(&ex.partial, keep, &mut cropped);
+            if cropped.len() >= CROP_MIN_POINTS {
+                (&cropped, floor_y)
+            } else {
+                (&ex.partial, 0.0)
+            }
+        }
+        InputKind::Partial | InputKind::Cropped if !ex.partial.is_empty() => (&ex.partial, 0.0),
+        _ => (&ex.full, 0.0),
     };
-    let frame = canonical_frame(cloud, ex.heading, &cfg.augment(), rng);
+    let frame = canonical_frame(cloud, floor_y, ex.heading, &cfg.augment(), rng);
     draw_points(cloud, cfg.points, rng, points);
     for p in points.iter_mut() {
         *p = frame.to_canonical(*p);
@@ -519,21 +542,21 @@ pub fn batch_losses(
     Ok((total, losses))
 }
 
-/// Validation: fixed canonical frames (seeded per example), partial and full inputs; mean and
-/// p95 template-vertex error in cm.
+/// Validation: fixed canonical frames (seeded per example), partial, full and cropped inputs
+/// (in that order); mean and p95 template-vertex error in cm.
 pub fn validate(
     net: &Net,
     examples: &[Example],
     basis: &Basis,
     cfg: &TrainConfig,
-) -> Result<[(f64, f64); 2], ModelError> {
+) -> Result<[(f64, f64); 3], ModelError> {
     let dev = Device::Cpu;
     let freqs = net.sizes.frequencies();
     let decoder = net.decoder_kernel()?;
-    let mut out = [(0.0, 0.0); 2];
+    let mut out = [(0.0, 0.0); 3];
     let mut vcfg = cfg.clone();
     vcfg.points = net.sizes.encoder_points;
-    for (slot, kind) in [InputKind::Partial, InputKind::Full]
+    for (slot, kind) in [InputKind::Partial, InputKind::Full, InputKind::Cropped]
         .into_iter()
         .enumerate()
     {
@@ -720,7 +743,11 @@ pub fn train(
                 .iter()
                 .map(|&i| {
                     let kind = if rng.random::<f32>() < cfg.partial_fraction {
-                        InputKind::Partial
+                        if rng.random::<f32>() < cfg.crop_fraction {
+                            InputKind::Cropped
+                        } else {
+                            InputKind::Partial
+                        }
                     } else {
                         InputKind::Full
                     };
@@ -760,8 +787,8 @@ pub fn train(
             vol: sum.vol / n,
             interp: sum.interp / n,
         };
-        let [(pm, pp), (fm, fp)] = if job.val.is_empty() {
-            [(f64::NAN, f64::NAN); 2]
+        let [(pm, pp), (fm, fp), (cm, cp)] = if job.val.is_empty() {
+            [(f64::NAN, f64::NAN); 3]
         } else {
             validate(&net, job.val, job.basis, cfg)?
         };
@@ -772,6 +799,8 @@ pub fn train(
             val_partial_p95_cm: pp,
             val_full_mean_cm: fm,
             val_full_p95_cm: fp,
+            val_cropped_mean_cm: cm,
+            val_cropped_p95_cm: cp,
             lr,
         };
         state.history.push(metrics);

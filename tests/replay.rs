@@ -240,7 +240,11 @@ fn the_default_run_replays_the_shipped_recording_and_finds_the_person() {
     assert_eq!(s["frames_processed"], 30);
     assert_eq!(s["frames_skipped"], 0);
     assert_eq!(s["empty_scans"], 0, "the body is in every frame");
-    for rec in ["recordings/arms", "recordings/step-turn"] {
+    for rec in [
+        "recordings/arms",
+        "recordings/step-turn",
+        "recordings/arms-close",
+    ] {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(rec);
         let out = run(&["info", path.to_str().unwrap()]);
         assert!(out.status.success(), "{rec}");

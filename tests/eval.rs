@@ -327,9 +327,9 @@ fn match_of_two_renders_of_one_pose_is_near_identity() {
     assert!(s.under_10cm > 0.8, "{s:?}");
 }
 
-/// The hands check's scan-hand estimate on the real Skeltrack frames: frames 1–3 raise an arm
-/// (one fist beside the head, both fists beside the head, both arms overhead), frames 0, 4, 5
-/// hold the hands low or forward.
+/// The hands check's scan-hand estimate on the real Skeltrack frames: frames 1–4 raise the
+/// hands above the shoulders (one fist beside the head, both fists beside the head, both arms
+/// overhead, both fists beside the shoulders), frames 0 and 5 hold them low or forward.
 #[test]
 fn scan_hands_find_the_raised_arm_frames_of_skeltrack() {
     let skel = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kinect/skeltrack");
@@ -347,7 +347,7 @@ fn scan_hands_find_the_raised_arm_frames_of_skeltrack() {
         .iter()
         .map(|f| {
             let scan = pre.process(&source::decode(f, &rec).unwrap()).unwrap();
-            let hands = deformstream::eval::report::scan_hands(&scan);
+            let hands = deformstream::eval::hands::scan_hands(&scan);
             assert!(
                 hands.iter().all(Option::is_some),
                 "{}: a hand is missing",
@@ -356,7 +356,7 @@ fn scan_hands_find_the_raised_arm_frames_of_skeltrack() {
             hands.iter().flatten().any(|h| h.1)
         })
         .collect();
-    assert_eq!(raised, [false, true, true, true, false, false]);
+    assert_eq!(raised, [false, true, true, true, true, false]);
 }
 
 fn cli(args: &[&str]) -> std::process::Output {

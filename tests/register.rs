@@ -3,6 +3,7 @@
 //! of a teleported subject, empty scans.
 
 use deformstream::deform::ShippedBasis;
+use deformstream::eval::hands::{hand_centroids, hand_vertices, scan_hands, scan_hands_check};
 use deformstream::model::Prior;
 use deformstream::preprocess::{PreprocessConfig, Preprocessor, Scan};
 use deformstream::register::{
@@ -307,7 +308,11 @@ fn gauss_newton_and_the_delta_u_polish_also_hold_the_true_state() {
 }
 
 #[test]
-fn real_skeltrack_upper_bodies_register_with_a_median_residual_under_2_cm() {
+fn real_skeltrack_upper_bodies_register_under_2_cm_with_the_arms_matched() {
+    if !prior().1 {
+        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+        return;
+    }
     let dir =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/kinect/skeltrack");
     if !dir.is_dir() {
@@ -317,8 +322,9 @@ fn real_skeltrack_upper_bodies_register_with_a_median_residual_under_2_cm() {
     let rec = source::open(&dir, None).expect("skeltrack frames");
     let mut pre = Preprocessor::new(PreprocessConfig::default());
     let mut reg = registrar(RegisterConfig::default());
-    let mut medians = Vec::new();
-    for f in &rec.frames {
+    let hands_idx = hand_vertices(&shipped().template);
+    let (mut medians, mut raised, mut matched) = (Vec::new(), Vec::new(), 0);
+    for (i, f) in rec.frames.iter().enumerate() {
         let frame = source::decode(f, &rec).expect("decode");
         let scan = pre.process(&frame).expect("preprocess");
         // Upper bodies close to the camera: no floor in view, so the template hangs from the
@@ -327,6 +333,21 @@ fn real_skeltrack_upper_bodies_register_with_a_median_residual_under_2_cm() {
         let res = reg.register(&scan, &rec.camera.intrinsics);
         assert_ne!(res.state, Some(TrackState::Lost));
         medians.push(res.quality.median_mm);
+        // Arms matched: in the raised-arm frames (1: one fist up, 2: both fists up, 3: both
+        // arms up in a V, 4: both fists beside the shoulders) both scan hands lie within
+        // 10 cm of a deformed template hand.
+        let hands = scan_hands_check(&scan, &hand_centroids(&res.vertices, &hands_idx));
+        if hands.raised {
+            raised.push(i);
+            if hands.matched(0.10) {
+                matched += 1;
+            } else {
+                eprintln!(
+                    "frame {i}: hands {:?} / {:?} m",
+                    hands.left_m, hands.right_m
+                );
+            }
+        }
     }
     medians.sort_by(f32::total_cmp);
     let median = medians[medians.len() / 2];
@@ -334,4 +355,39 @@ fn real_skeltrack_upper_bodies_register_with_a_median_residual_under_2_cm() {
         median <= 20.0,
         "median scan→model residual {median:.1} mm over frames {medians:?}"
     );
+    assert_eq!(raised, [1, 2, 3, 4], "the raised-arm frames");
+    assert_eq!(
+        matched,
+        raised.len(),
+        "raised-arm frames with both hands matched"
+    );
+}
+
+/// The hands check's scan-hand estimate against the ground truth of the close-up recording
+/// (the Skeltrack framing): arms down, overhead and in the wave, each scan hand lies within
+/// 8 cm of a true hand (the centroid of the posed template's hand vertices).
+#[test]
+fn scan_hands_find_the_true_hands_of_a_close_up() {
+    let frames = [0, 22, 45, 65];
+    let (scans, _) = scans("arms-close", &frames);
+    let hands_idx = hand_vertices(&shipped().template);
+    for (scan, &i) in scans.iter().zip(&frames) {
+        let truth = hand_centroids(&gt_vertices("arms-close", i), &hands_idx);
+        let found = scan_hands(scan);
+        assert!(
+            found.iter().all(Option::is_some),
+            "frame {i}: a hand is missing"
+        );
+        for (p, _) in found.iter().flatten() {
+            let d = truth
+                .iter()
+                .flatten()
+                .map(|t| t.distance(*p))
+                .fold(f32::INFINITY, f32::min);
+            assert!(
+                d < 0.08,
+                "frame {i}: scan hand {p} is {d:.3} m from the true hands {truth:?}"
+            );
+        }
+    }
 }

@@ -71,6 +71,8 @@ pub struct BenchReport {
     pub lost_frames: u64,
     /// Cold starts.
     pub cold_starts: u64,
+    /// Warm frames whose re-detection replaced the warm fit.
+    pub redetections: u64,
     /// Mean scan points per frame.
     pub mean_scan_points: f64,
     /// Peak resident memory, MiB.
@@ -209,6 +211,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         states: std::mem::take(&mut c.states).into_iter().collect(),
         lost_frames: summary.lost_frames,
         cold_starts: summary.cold_starts,
+        redetections: summary.redetections,
         mean_scan_points: summary.mean_scan_points,
         peak_rss_mib: summary.peak_rss_mib,
         cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -285,10 +288,11 @@ fn format_report(r: &BenchReport) -> String {
         let st: Vec<String> = r.states.iter().map(|(k, v)| format!("{k} {v}")).collect();
         let _ = writeln!(
             s,
-            "  tracking states: {} ({} lost, {} cold starts)",
+            "  tracking states: {} ({} lost, {} cold starts, {} re-detections)",
             st.join(", "),
             r.lost_frames,
-            r.cold_starts
+            r.cold_starts,
+            r.redetections
         );
     }
     let _ = writeln!(

@@ -17,7 +17,7 @@ use std::sync::Arc;
 #[command(
     after_help = "MODES (comma-separated; each a +-joined list of switches on the configured registration):\n  \
     warm | cold | cv     start from the previous frame, cold-start every frame, constant velocity\n  \
-    gn | adam            Gauss-Newton in z (default) or Adam (the paper's optimiser)\n  \
+    gn | adam            Gauss-Newton in z, or Adam (the paper's optimiser; the default)\n  \
     delta-u | no-delta-u with or without the nodal residual polish\n  \
     paper                the paper's refinement: cold start, Adam, lr 1e-3, 300 steps\n  \
     gt-init              start the track from the first frame's ground truth (no cold start)\n  \
@@ -253,19 +253,19 @@ pub fn format_table(r: &EvalReport) -> String {
     if r.ground_truth {
         let _ = writeln!(
             s,
-            "{:<18} {:>8} {:>8} {:>6} {:>6} {:>8} {:>8} {:>6} {:>6} {:>8} {:>8} {:>6} {:>4} {:>5} {:>7} {:>7} {:>6}",
+            "{:<18} {:>8} {:>8} {:>6} {:>6} {:>8} {:>8} {:>6} {:>6} {:>8} {:>8} {:>6} {:>4} {:>5} {:>5} {:>7} {:>7} {:>6}",
             "mode", "geo mean", "geo med", "<5cm", "<10cm", "euc mean", "euc med", "<5cm", "<10cm",
-            "res mean", "res p95", "iters", "lost", "cold", "reg p50", "reg fps", "hands"
+            "res mean", "res p95", "iters", "lost", "cold", "redet", "reg p50", "reg fps", "hands"
         );
         let _ = writeln!(
             s,
-            "{:<18} {:>8} {:>8} {:>6} {:>6} {:>8} {:>8} {:>6} {:>6} {:>8} {:>8} {:>6} {:>4} {:>5} {:>7} {:>7} {:>6}",
-            "", "cm", "cm", "%", "%", "cm", "cm", "%", "%", "mm", "mm", "/frame", "", "", "ms", "", "ok"
+            "{:<18} {:>8} {:>8} {:>6} {:>6} {:>8} {:>8} {:>6} {:>6} {:>8} {:>8} {:>6} {:>4} {:>5} {:>5} {:>7} {:>7} {:>6}",
+            "", "cm", "cm", "%", "%", "cm", "cm", "%", "%", "mm", "mm", "/frame", "", "", "", "ms", "", "ok"
         );
     } else {
         let _ = writeln!(
             s,
-            "{:<18} {:>8} {:>8} {:>8} {:>6} {:>4} {:>5} {:>7} {:>7} {:>8}",
+            "{:<18} {:>8} {:>8} {:>8} {:>6} {:>4} {:>5} {:>5} {:>7} {:>7} {:>8}",
             "mode",
             "res mean",
             "res med",
@@ -273,6 +273,7 @@ pub fn format_table(r: &EvalReport) -> String {
             "iters",
             "lost",
             "cold",
+            "redet",
             "reg p50",
             "reg fps",
             "hands ok"
@@ -288,7 +289,7 @@ pub fn format_table(r: &EvalReport) -> String {
         if let (Some(g), Some(e)) = (m.geodesic, m.euclidean) {
             let _ = writeln!(
                 s,
-                "{:<18} {:>8.2} {:>8.2} {:>6.1} {:>6.1} {:>8.2} {:>8.2} {:>6.1} {:>6.1} {:>8.1} {:>8.1} {:>6.1} {:>4} {:>5} {:>7.1} {:>7.1} {:>6}",
+                "{:<18} {:>8.2} {:>8.2} {:>6.1} {:>6.1} {:>8.2} {:>8.2} {:>6.1} {:>6.1} {:>8.1} {:>8.1} {:>6.1} {:>4} {:>5} {:>5} {:>7.1} {:>7.1} {:>6}",
                 m.mode,
                 g.mean_cm,
                 g.median_cm,
@@ -303,6 +304,7 @@ pub fn format_table(r: &EvalReport) -> String {
                 m.iterations_mean,
                 m.lost,
                 m.cold_starts,
+                m.redetections,
                 m.register_ms.p50_ms,
                 m.register_fps,
                 hands
@@ -310,7 +312,7 @@ pub fn format_table(r: &EvalReport) -> String {
         } else {
             let _ = writeln!(
                 s,
-                "{:<18} {:>8.1} {:>8.1} {:>8.1} {:>6.1} {:>4} {:>5} {:>7.1} {:>7.1} {:>8}",
+                "{:<18} {:>8.1} {:>8.1} {:>8.1} {:>6.1} {:>4} {:>5} {:>5} {:>7.1} {:>7.1} {:>8}",
                 m.mode,
                 m.residual.mean_mm,
                 med_res,
@@ -318,6 +320,7 @@ pub fn format_table(r: &EvalReport) -> String {
                 m.iterations_mean,
                 m.lost,
                 m.cold_starts,
+                m.redetections,
                 m.register_ms.p50_ms,
                 m.register_fps,
                 hands
@@ -327,13 +330,15 @@ pub fn format_table(r: &EvalReport) -> String {
     if r.ground_truth {
         let _ = writeln!(
             s,
-            "geo/euc: correspondence error on the rest template; res: scan→model residual; hands ok: \
+            "geo/euc: correspondence error on the rest template; res: scan→model residual; redet: warm \
+             frames a re-detection replaced; hands ok: \
              raised-arm frames with both hands within 10 cm of the truth / raised-arm frames"
         );
     } else {
         let _ = writeln!(
             s,
-            "res: scan→model residual (res med = median over frames of the per-frame median); hands ok: \
+            "res: scan→model residual (res med = median over frames of the per-frame median); redet: warm \
+             frames a re-detection replaced; hands ok: \
              raised-arm frames with both scan hands within 10 cm of a deformed template hand / raised-arm frames"
         );
     }

@@ -264,8 +264,8 @@ fn print_summary(s: &RunSummary) {
     }
     if s.register.count > 0 {
         eprintln!(
-            "  registration: {:.1} iterations per frame (p50), {} cold starts, {} frames lost the track",
-            s.register_iterations.p50_ms, s.cold_starts, s.lost_frames
+            "  registration: {:.1} iterations per frame (p50), {} cold starts, {} re-detections, {} frames lost the track",
+            s.register_iterations.p50_ms, s.cold_starts, s.redetections, s.lost_frames
         );
     }
     eprintln!("  peak memory {:.0} MiB", s.peak_rss_mib);

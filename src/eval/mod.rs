@@ -8,6 +8,7 @@
 //! for the 1.7 m body. The truth policy is documented in [`truth`].
 
 pub mod geodesic;
+pub mod hands;
 pub mod metrics;
 pub mod plots;
 pub mod report;

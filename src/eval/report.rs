@@ -11,6 +11,7 @@
 //! registration: the ground-truth posed template, the floor of what the measure can reach).
 
 use super::geodesic::Geodesics;
+pub use super::hands::{hand_centroids, hand_vertices, scan_hands, scan_hands_check, HandsFrame};
 use super::metrics::{error_stats, residual_stats, score_frame, ErrorStats, ResidualStats};
 use super::surface::{SurfaceLocator, SurfacePoint};
 use super::truth::{EvalError, FrameTruth, RecordingTruth, TruthPolicy, TruthSource};
@@ -132,6 +133,11 @@ pub fn parse_mode(spec: &str, base: &RegisterConfig) -> Result<Mode, String> {
                 cfg.solver = Solver::Adam;
                 cfg.adam_lr = 1e-3;
                 cfg.adam_steps = 300;
+                // One phase at the paper's settings: no coarse-to-fine schedule.
+                cfg.cold_adam_lr = 1e-3;
+                cfg.cold_sigma_m = cfg.robust_sigma_m;
+                cfg.cold_gate_m = cfg.gate_m;
+                cfg.cold_fine_steps = 0;
             }
             "oracle" => oracle = true,
             "gt-init" => gt_init = true,
@@ -172,21 +178,6 @@ impl Default for EvalOptions {
     }
 }
 
-/// Hand positions of one frame (camera frame) and their distances, metres.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
-pub struct HandsFrame {
-    /// Whether the frame counts as arms-raised (a scan hand above the shoulders).
-    pub raised: bool,
-    /// Distance of the deformed template's left / right hand to the reference hand, metres
-    /// (`None` where no reference hand was found).
-    pub left_m: Option<f32>,
-    /// Right hand.
-    pub right_m: Option<f32>,
-    /// The reference: `"truth"` (ground-truth posed template) or `"scan"` (the scan's
-    /// extremities).
-    pub reference: &'static str,
-}
-
 /// What one mode did on one frame.
 #[derive(Clone, Debug, Serialize)]
 pub struct FrameRecord {
@@ -222,6 +213,8 @@ pub struct FrameRecord {
     pub geodesic_mean_cm: Option<f64>,
     /// Hands check.
     pub hands: Option<HandsFrame>,
+    /// The warm fit was replaced by a re-detection.
+    pub redetected: bool,
 }
 
 /// One mode over the whole recording.
@@ -249,6 +242,8 @@ pub struct ModeSummary {
     pub lost: usize,
     /// Cold starts.
     pub cold_starts: usize,
+    /// Warm frames whose re-detection replaced the warm fit.
+    pub redetections: usize,
     /// Frames reported `Empty`.
     pub empty: usize,
     /// Registration latency per frame.
@@ -309,93 +304,6 @@ fn hit_point(h: &SurfaceHit, adj: &VertexTriangles, tris: &[[u32; 3]]) -> Option
     let mut bary = [0.0; 3];
     bary[k] = 1.0;
     Some(SurfacePoint { triangle: t, bary })
-}
-
-/// Template vertices of the left and right hand (part names containing `hand` and the side).
-pub fn hand_vertices(template: &Template) -> [Vec<u32>; 2] {
-    let of = |side: &str| -> Vec<u32> {
-        let parts: Vec<u16> = template
-            .part_names
-            .iter()
-            .enumerate()
-            .filter(|(_, n)| n.contains("hand") && n.contains(side))
-            .map(|(i, _)| i as u16)
-            .collect();
-        (0..template.len() as u32)
-            .filter(|&v| parts.contains(&template.part_labels[v as usize]))
-            .collect()
-    };
-    [of("left"), of("right")]
-}
-
-fn centroid(vertices: &[Vec3], idx: &[u32]) -> Option<Vec3> {
-    if idx.is_empty() {
-        return None;
-    }
-    let s: Vec3 = idx
-        .iter()
-        .filter_map(|&i| vertices.get(i as usize))
-        .copied()
-        .sum();
-    Some(s / idx.len() as f32)
-}
-
-/// The scan's hands as its extremities. With `up` the floor normal (else −Y of the camera)
-/// and the side axis camera +x made horizontal: the head top is the highest scan point within
-/// 12 cm of the centroid sideways, the shoulder point lies 25 cm below it above the centroid,
-/// the torso axis runs from there down to the lowest central point; for each side, the hand is
-/// the mean of the 20 scan points farthest from that axis among those more than 15 cm to that
-/// side. A hand is *raised* when it is above the shoulder
-/// point. (Camera +x is the subject's left when it faces the camera; the caller matches each
-/// scan hand to the nearer template hand.)
-pub fn scan_hands(scan: &Scan) -> [Option<(Vec3, bool)>; 2] {
-    let up = scan
-        .floor
-        .map_or(-Vec3::Y, |f| f.normal)
-        .normalize_or_zero();
-    let Some(c) = scan.centroid() else {
-        return [None, None];
-    };
-    let side_axis = (Vec3::X - up * Vec3::X.dot(up)).normalize_or_zero();
-    let head_top = scan
-        .points
-        .iter()
-        .filter(|p| (**p - c).dot(side_axis).abs() < 0.12)
-        .map(|p| (*p - c).dot(up))
-        .fold(f32::MIN, f32::max);
-    if head_top == f32::MIN {
-        return [None, None];
-    }
-    let bottom = scan
-        .points
-        .iter()
-        .filter(|p| (**p - c).dot(side_axis).abs() < 0.12)
-        .map(|p| (*p - c).dot(up))
-        .fold(f32::MAX, f32::min);
-    let shoulder = c + up * (head_top - 0.25);
-    let hip = c + up * bottom.min(head_top - 0.25);
-    // Distance to the torso's axis (shoulder point down to the lowest central point): the
-    // waist's corners stay near it, hands held out, up or forward do not.
-    let from_axis = |p: Vec3| -> f32 {
-        let ax = shoulder - hip;
-        let t = ((p - hip).dot(ax) / ax.length_squared().max(1e-9)).clamp(0.0, 1.0);
-        (p - (hip + ax * t)).length()
-    };
-    let pick = |sign: f32| -> Option<(Vec3, bool)> {
-        let mut cand: Vec<(f32, Vec3)> = scan
-            .points
-            .iter()
-            .filter(|p| (**p - c).dot(side_axis) * sign > 0.15)
-            .map(|&p| (from_axis(p), p))
-            .collect();
-        if cand.len() < 20 {
-            return None;
-        }
-        cand.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let hand: Vec3 = cand[..20].iter().map(|x| x.1).sum::<Vec3>() / 20.0;
-        Some((hand, (hand - shoulder).dot(up) > 0.0))
-    };
-    [pick(1.0), pick(-1.0)]
 }
 
 /// What is evaluated: the recording's name, its loaded frames, its ground truth (if any) and
@@ -484,11 +392,12 @@ pub fn evaluate(
         let mut records = Vec::new();
         let (mut all_e, mut all_g, mut all_res) = (Vec::new(), Vec::new(), Vec::new());
         let mut reg_lat = LatencyRecorder::default();
-        let (mut lost, mut cold, mut empty) = (0, 0, 0);
+        let (mut lost, mut cold, mut empty, mut redetections) = (0, 0, 0, 0);
         let mut hands_worst: Option<f32> = None;
         let (mut raised_frames, mut matched_frames) = (0, 0);
         for (fi, f) in frames.iter().enumerate() {
             let t = Instant::now();
+            let mut frame_redetected = false;
             #[allow(clippy::type_complexity)]
             let (state, iterations, energy, inlier, pred, deformed, frame_res): (
                 String,
@@ -501,6 +410,8 @@ pub fn evaluate(
             ) = match (&mut reg, &truths[fi]) {
                 (Some(r), _) => {
                     r.register_into(&f.scan, &f.intrinsics, &mut res);
+                    frame_redetected = res.redetected;
+                    redetections += usize::from(res.redetected);
                     let st = res.state.map_or("None".to_string(), |s| format!("{s:?}"));
                     match res.state {
                         Some(TrackState::Lost) => lost += 1,
@@ -571,12 +482,10 @@ pub fn evaluate(
                 error_median_cm: None,
                 geodesic_mean_cm: None,
                 hands: None,
+                redetected: frame_redetected,
             };
             // Hands: the reference is the truth when there is one, else the scan.
-            let pred_hands = [
-                centroid(&deformed, &hands_idx[0]),
-                centroid(&deformed, &hands_idx[1]),
-            ];
+            let pred_hands = hand_centroids(&deformed, &hands_idx);
             if let Some((ft, gt_template)) = &truths[fi] {
                 let fe = score_frame(&pred, ft, &template.mesh, &geo, opts.geodesic_samples);
                 let (se, sg) = (error_stats(&fe.euclidean), error_stats(&fe.geodesic));
@@ -595,10 +504,7 @@ pub fn evaluate(
                 }
                 all_e.extend(fe.euclidean);
                 all_g.extend(fe.geodesic);
-                let true_hands = [
-                    centroid(gt_template, &hands_idx[0]),
-                    centroid(gt_template, &hands_idx[1]),
-                ];
+                let true_hands = hand_centroids(gt_template, &hands_idx);
                 let up = f.scan.floor.map_or(-Vec3::Y, |p| p.normal);
                 // Raised: a true hand above the shoulders (25 cm below the top of the head).
                 let top = gt_template
@@ -617,26 +523,7 @@ pub fn evaluate(
                     reference: "truth",
                 });
             } else {
-                let sh = scan_hands(&f.scan);
-                // Camera +x is the subject's left when it faces the camera; match each scan hand
-                // to the nearer deformed hand so a turned subject is not penalised for it.
-                let raised = sh.iter().flatten().any(|h| h.1);
-                let mut dist = [None, None];
-                for (k, s) in sh.iter().enumerate() {
-                    if let Some((p, _)) = s {
-                        dist[k] = pred_hands
-                            .iter()
-                            .flatten()
-                            .map(|h| (*h - *p).length())
-                            .reduce(f32::min);
-                    }
-                }
-                rec.hands = Some(HandsFrame {
-                    raised,
-                    left_m: dist[0],
-                    right_m: dist[1],
-                    reference: "scan",
-                });
+                rec.hands = Some(scan_hands_check(&f.scan, &pred_hands));
             }
             if let Some(h) = rec.hands.filter(|h| h.raised) {
                 raised_frames += 1;
@@ -647,9 +534,7 @@ pub fn evaluate(
                     .reduce(f32::max);
                 if let Some(w) = worst {
                     hands_worst = Some(hands_worst.map_or(w, |x: f32| x.max(w)));
-                    if h.left_m.is_some() && h.right_m.is_some() && w <= opts.hand_tolerance_m {
-                        matched_frames += 1;
-                    }
+                    matched_frames += usize::from(h.matched(opts.hand_tolerance_m));
                 }
             }
             records.push(rec);
@@ -676,6 +561,7 @@ pub fn evaluate(
             iterations_mean_after_first: after_first,
             lost,
             cold_starts: cold,
+            redetections,
             empty,
             register_ms: reg_lat.summary(),
             register_fps: records.len() as f64 / (reg_sum / 1e3).max(1e-9),

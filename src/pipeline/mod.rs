@@ -169,6 +169,8 @@ pub struct RunSummary {
     pub lost_frames: u64,
     /// Frames registered from a cold start.
     pub cold_starts: u64,
+    /// Warm frames whose re-detection replaced the warm fit.
+    pub redetections: u64,
     /// Source-to-sink latency.
     pub end_to_end: LatencySummary,
     /// Mean number of scan points per processed frame.
@@ -624,6 +626,7 @@ fn drain(
                 if let Some(r) = &out.registration {
                     reg.push(out.timings.register_ms);
                     reg_it.push(r.iterations as f64);
+                    summary.redetections += u64::from(r.redetected);
                     match r.state {
                         Some(TrackState::Lost) => summary.lost_frames += 1,
                         Some(TrackState::Cold) => summary.cold_starts += 1,

@@ -50,9 +50,11 @@ pub struct RegisterConfig {
     pub cold_iterations: usize,
     /// Stop when an accepted step lowers the energy by less than this fraction.
     pub rel_tol: f32,
-    /// Adam learning rate (paper: 1e-3; 3e-3 measured best here).
+    /// Adam learning rate of warm frames and of a cold start's fine phase (paper: 1e-3; 3e-3
+    /// measured best here; the coarse phase uses `cold_adam_lr`).
     pub adam_lr: f32,
-    /// Adam steps per frame (paper: hundreds); warm frames use `max_iterations` steps.
+    /// Adam steps of a cold start's coarse phase (paper: hundreds, at lr 1e-3); warm frames
+    /// use `max_iterations` steps.
     pub adam_steps: usize,
     /// Initial Levenberg-Marquardt damping, relative to the mean diagonal of JᵀJ of the decoder.
     pub lm_damping: f32,
@@ -136,6 +138,50 @@ pub struct RegisterConfig {
     /// A cold start is kept only with at least this inlier ratio (else the next frame
     /// cold-starts again).
     pub cold_accept_inlier_ratio: f32,
+    /// Geman-McClure scale of a cold start's coarse phase (heading search and the first
+    /// `adam_steps`), metres.
+    pub cold_sigma_m: f32,
+    /// Distance gate of a cold start's coarse phase, metres.
+    pub cold_gate_m: f32,
+    /// Adam learning rate of a cold start's coarse phase.
+    pub cold_adam_lr: f32,
+    /// Steps of a cold start's fine phase, with `robust_sigma_m`, `gate_m` and `adam_lr`.
+    pub cold_fine_steps: usize,
+    /// In a cold start's Adam phases (and a re-detection's), the visibility test runs on every
+    /// this-many-th step only; the steps in between keep it and, per `correspondence_every`,
+    /// their pairs (1: every step, as the solve of a warm frame's first step).
+    pub cold_visibility_every: usize,
+    /// Re-detection: a warm frame whose fit leaves a smaller inlier ratio also tries the
+    /// encoder's code for this scan at the track's pose (refined for `redetect_iterations`);
+    /// the lower energy wins. It catches limbs that moved beyond the gate between frames,
+    /// which a warm start cannot follow (0 = never).
+    pub redetect_below_inlier: f32,
+    /// A re-detection candidate replaces the warm fit only when, besides a lower energy, its
+    /// median vertex lies within this distance of the warm fit's, metres (limbs may move, the
+    /// body may not be re-identified, e.g. mirrored), or the warm fit is poorer than
+    /// `cold_accept_inlier_ratio`.
+    pub redetect_max_shift_m: f32,
+    /// Coarse solver steps of a re-detection candidate (then `max_iterations` fine ones); a
+    /// warm fit below `cold_accept_inlier_ratio` gets a cold start's `adam_steps` and
+    /// `cold_fine_steps` instead.
+    pub redetect_iterations: usize,
+    /// After a re-detection that did not beat a warm fit of at least
+    /// `cold_accept_inlier_ratio`, this many frames skip it (a subject the model fits loosely,
+    /// e.g. a real person in clothes, would otherwise pay for one on every frame).
+    pub redetect_backoff: usize,
+}
+
+impl RegisterConfig {
+    /// The settings of a cold start's coarse phase: `cold_sigma_m`, `cold_gate_m` and
+    /// `cold_adam_lr` in place of the fine ones.
+    pub fn coarse(&self) -> Self {
+        Self {
+            robust_sigma_m: self.cold_sigma_m,
+            gate_m: self.cold_gate_m,
+            adam_lr: self.cold_adam_lr,
+            ..self.clone()
+        }
+    }
 }
 
 impl Default for RegisterConfig {
@@ -148,7 +194,7 @@ impl Default for RegisterConfig {
             cold_iterations: 30,
             rel_tol: 1e-3,
             adam_lr: 3e-3,
-            adam_steps: 300,
+            adam_steps: 500,
             lm_damping: 1.0,
             lm_damping_min: 0.3,
             reg_curvature: 1.0,
@@ -183,6 +229,15 @@ impl Default for RegisterConfig {
             lost_after: 2,
             lost_inlier_ratio: 0.25,
             cold_accept_inlier_ratio: 0.75,
+            cold_sigma_m: 0.15,
+            cold_gate_m: 0.4,
+            cold_adam_lr: 0.01,
+            cold_fine_steps: 100,
+            cold_visibility_every: 2,
+            redetect_below_inlier: 0.9,
+            redetect_max_shift_m: 0.12,
+            redetect_iterations: 30,
+            redetect_backoff: 4,
         }
     }
 }

@@ -110,6 +110,9 @@ pub struct RegistrationResult {
     pub cold_heading: Option<f32>,
     /// Bad frames in a row, this one included.
     pub bad_streak: usize,
+    /// A warm frame whose re-detection (the encoder's code for this scan) fitted better than
+    /// the warm solution and replaced it.
+    pub redetected: bool,
     /// Timings.
     pub timings: RegisterTimings,
 }
@@ -182,6 +185,10 @@ pub struct Registrar {
     last: Option<RegistrationResult>,
     bad_streak: usize,
     cold_next: bool,
+    /// Warm frames left before re-detection may be tried again.
+    redetect_wait: usize,
+    /// A second result for scoring a re-detection candidate.
+    spare: RegistrationResult,
     scan_tree: PointTree,
     solve_points: Vec<Vec3>,
     w: Work,
@@ -228,6 +235,8 @@ impl Registrar {
             last: None,
             bad_streak: 0,
             cold_next: true,
+            redetect_wait: 0,
+            spare: RegistrationResult::default(),
             scan_tree: PointTree::default(),
             solve_points: Vec::new(),
             w: Work::default(),
@@ -265,6 +274,7 @@ impl Registrar {
         self.track = Some(track);
         self.cold_next = false;
         self.bad_streak = 0;
+        self.redetect_wait = 0;
     }
 
     /// Forgets the track: the next frame cold-starts.
@@ -274,6 +284,7 @@ impl Registrar {
         self.last = None;
         self.bad_streak = 0;
         self.cold_next = true;
+        self.redetect_wait = 0;
     }
 
     /// Latent size D.
@@ -316,6 +327,14 @@ impl Registrar {
         let mut timings = RegisterTimings::default();
         let mut evals = 0;
         let mut heading = None;
+        // A cold start (heading search and its solve) runs coarse: a wider robust scale and
+        // gate and a larger Adam step pull limbs that start far from their scan points; a
+        // fine phase with the configured settings follows.
+        let fine_cfg = cold.then(|| {
+            let fine = self.cfg.clone();
+            self.cfg = fine.coarse();
+            fine
+        });
         let mut sol = if cold {
             let tc = Instant::now();
             let (sol, h, n) = self.cold_start(scan, camera);
@@ -370,9 +389,31 @@ impl Registrar {
                 (Solver::GaussNewton, true) => {
                     ctx.gauss_newton(&mut sol, cfg.cold_iterations, true)
                 }
-                (Solver::Adam, false) => ctx.adam(&mut sol, cfg.max_iterations),
-                (Solver::Adam, true) => ctx.adam(&mut sol, cfg.adam_steps),
+                (Solver::Adam, false) => ctx.adam(&mut sol, cfg.max_iterations, 1),
+                (Solver::Adam, true) => {
+                    ctx.adam(&mut sol, cfg.adam_steps, cfg.cold_visibility_every)
+                }
             };
+        }
+        if let Some(fine) = fine_cfg {
+            self.cfg = fine;
+            let cfg = self.cfg.clone();
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            if cfg.cold_fine_steps > 0 {
+                // Energies of the coarse phase are not comparable with the fine ones.
+                sol.e = ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
+                ctx.accept();
+                evals += 1 + match cfg.cold_solver.unwrap_or(cfg.solver) {
+                    Solver::Adam => {
+                        ctx.adam(&mut sol, cfg.cold_fine_steps, cfg.cold_visibility_every)
+                    }
+                    Solver::GaussNewton => ctx.gauss_newton(&mut sol, cfg.cold_fine_steps, true),
+                };
+            }
+        }
+        {
+            let cfg = self.cfg.clone();
+            let mut ctx = Ctx::new(self, &scan.points, camera);
             timings.solve_ms = ms(ts);
             if cfg.delta_u && cfg.delta_u_iterations > 0 {
                 let td = Instant::now();
@@ -383,6 +424,60 @@ impl Registrar {
         let tcor = Instant::now();
         self.finish(scan, camera, &sol, out);
         timings.correspond_ms = ms(tcor);
+        out.redetected = false;
+        let below = self.cfg.redetect_below_inlier;
+        // A fit poorer than an accepted cold start tries on every frame; a better one that
+        // still falls below `redetect_below_inlier` waits out the backoff after a failed try.
+        let poor = out.quality.inlier_ratio < self.cfg.cold_accept_inlier_ratio;
+        let due = cold || poor || self.redetect_wait == 0;
+        self.redetect_wait = if cold {
+            0
+        } else {
+            self.redetect_wait.saturating_sub(1)
+        };
+        if !cold && due && below > 0.0 && out.quality.inlier_ratio < below {
+            let tr = Instant::now();
+            let before = out.quality.inlier_ratio;
+            let (better, n) = self.redetect(scan, camera, &sol, poor);
+            evals += n;
+            let mut kept = false;
+            if let Some(c) = better {
+                // Lower energy alone is not enough: a body seen side-on fits about as well
+                // mirrored. A re-detection may re-pose limbs, not re-identify the body: most
+                // of the template (the median vertex) must stay where the warm fit put it,
+                // unless that fit is poorer than an accepted cold start.
+                let mut alt = std::mem::take(&mut self.spare);
+                self.finish(scan, camera, &c, &mut alt);
+                let shift = median_distance(&alt.vertices, &out.vertices, &mut self.w.dists);
+                tracing::trace!(
+                    "re-detection candidate: inlier ratio {:.2} (warm {before:.2}), median vertex shift {:.1} cm",
+                    alt.quality.inlier_ratio,
+                    shift * 100.0
+                );
+                if shift <= self.cfg.redetect_max_shift_m || poor {
+                    std::mem::swap(out, &mut alt);
+                    sol = c;
+                    kept = true;
+                } else {
+                    let mut ctx = Ctx::new(self, &scan.points, camera);
+                    ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
+                    ctx.accept();
+                    evals += 1;
+                }
+                self.spare = alt;
+            }
+            if kept {
+                out.redetected = true;
+                tracing::debug!(
+                    "registration: re-detection replaced the warm fit (inlier ratio {:.2} → {:.2})",
+                    before,
+                    out.quality.inlier_ratio
+                );
+            } else {
+                self.redetect_wait = self.cfg.redetect_backoff;
+            }
+            timings.solve_ms += ms(tr);
+        }
         // A fit the latent space cannot explain gets the nodal residual after all.
         let limit = self.cfg.delta_u_above_median_mm;
         if !self.cfg.delta_u
@@ -650,6 +745,77 @@ impl Registrar {
         (sol, theta, evals)
     }
 
+    /// Re-detection on a warm frame: the encoder's code for the scan canonicalised at the
+    /// warm solution's rotation (origin as in a cold start), refined like a cold start without
+    /// its heading search: `redetect_iterations` coarse steps (see [`RegisterConfig::coarse`]),
+    /// then `max_iterations` fine ones — or, when the warm fit is `poor` (below
+    /// `cold_accept_inlier_ratio`), a cold start's `adam_steps` and `cold_fine_steps`. Both are then scored with the fine settings and fresh
+    /// visibility; returns the candidate when its energy is lower (the current data term then
+    /// holds it; else it holds `warm` again) and the evaluations used.
+    fn redetect(
+        &mut self,
+        scan: &Scan,
+        camera: &Intrinsics,
+        warm: &Sol,
+        poor: bool,
+    ) -> (Option<Sol>, usize) {
+        let (_, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
+        let rotation = warm.pose.rotation;
+        let inv = rotation.inverse();
+        self.w.canon.clear();
+        self.w
+            .canon
+            .extend(scan.points.iter().map(|&p| inv * (p - origin)));
+        let z = self.prior.encode(&self.w.canon);
+        let pose = RigidPose {
+            rotation,
+            translation: origin,
+            scale: warm.pose.scale,
+        };
+        let zero = vec![Vec3::ZERO; self.basis.n_nodes()];
+        let fine = self.cfg.clone();
+        let step = |ctx: &mut Ctx<'_>, sol: &mut Sol, n: usize| match fine.solver {
+            Solver::Adam => ctx.adam(sol, n, fine.cold_visibility_every),
+            Solver::GaussNewton => ctx.gauss_newton(sol, n, true),
+        };
+        self.cfg = fine.coarse();
+        let mut ctx = Ctx::new(self, &scan.points, camera);
+        ctx.w.fixed_visibility = false;
+        let e = ctx.eval_trial(&pose, &z, &zero);
+        ctx.accept();
+        let mut cand = Sol {
+            pose,
+            z,
+            du: zero,
+            e,
+        };
+        // A warm fit poorer than an accepted cold start gets a cold start's effort.
+        let (coarse_steps, fine_steps) = if poor {
+            (fine.adam_steps, fine.cold_fine_steps)
+        } else {
+            (fine.redetect_iterations, fine.max_iterations)
+        };
+        let mut evals = 1 + step(&mut ctx, &mut cand, coarse_steps);
+        self.cfg = fine.clone();
+        let mut ctx = Ctx::new(self, &scan.points, camera);
+        cand.e = ctx.eval_trial(&cand.pose, &cand.z, &cand.du);
+        ctx.accept();
+        evals += 1 + step(&mut ctx, &mut cand, fine_steps);
+        let e_cand = cand.e.total();
+        let e_warm = ctx.eval_trial(&warm.pose, &warm.z, &warm.du).total();
+        evals += 1;
+        tracing::trace!("re-detection: warm energy {e_warm:.3e}, candidate {e_cand:.3e}");
+        if e_cand < e_warm {
+            ctx.eval_trial(&cand.pose, &cand.z, &cand.du);
+            ctx.accept();
+            return (Some(cand), evals + 1);
+        }
+        ctx.accept();
+        // A Gauss-Newton candidate left its own linearisation behind.
+        ctx.w.jac_valid &= fine.solver != Solver::GaussNewton;
+        (None, evals)
+    }
+
     /// Fits a track state to template vertices given in the camera frame (e.g. ground truth):
     /// a canonical pose (up from `floor` or −Y, heading from a rigid fit, origin on the floor
     /// under the vertices' centroid), U by least squares (Φ·U ≈ pose⁻¹(V) − rest), z by
@@ -746,6 +912,17 @@ impl Registrar {
     }
 }
 
+/// Median of ‖a_i − b_i‖ (`scratch` is reused).
+fn median_distance(a: &[Vec3], b: &[Vec3], scratch: &mut Vec<f32>) -> f32 {
+    scratch.clear();
+    scratch.extend(a.iter().zip(b).map(|(p, q)| p.distance(*q)));
+    if scratch.is_empty() {
+        return f32::INFINITY;
+    }
+    let mid = scratch.len() / 2;
+    *scratch.select_nth_unstable_by(mid, f32::total_cmp).1
+}
+
 fn ms(t: Instant) -> f32 {
     t.elapsed().as_secs_f32() * 1e3
 }
@@ -782,10 +959,8 @@ pub fn canonical_frame(points: &[Vec3], floor: Option<&Plane>) -> (Vec3, Vec3) {
     }
 }
 
-/// Standing height of the shipped template (metres), used to place a cut-off cloud.
-pub const TEMPLATE_HEIGHT_M: f32 = 1.70;
-/// A floorless cloud shorter than this fraction of the template height is taken as cut off.
-pub const CUT_OFF_FRACTION: f32 = 0.7;
+/// The cut-off rule is the prior's: training places its cropped inputs the same way.
+pub use crate::model::data::{CUT_OFF_FRACTION, TEMPLATE_HEIGHT_M};
 
 /// Rotation [x, up, f] (canonical → camera) whose forward axis f is the direction toward
 /// the camera (−Z projected on the floor plane) turned by `theta` about `up`.
@@ -1026,7 +1201,11 @@ impl<'a> Ctx<'a> {
 
     /// Adam on z (paper §4.3 refinement) with a Procrustes pose step each iteration; keeps the
     /// best iterate. Returns the energy evaluations used.
-    fn adam(&mut self, sol: &mut Sol, steps: usize) -> usize {
+    /// With `refresh_every` > 1 (cold starts), the visibility test runs on every
+    /// `refresh_every`-th step only and the steps in between keep it (and, per
+    /// `correspondence_every`, their pairs); 1 leaves the frame's setting alone.
+    fn adam(&mut self, sol: &mut Sol, steps: usize, refresh_every: usize) -> usize {
+        let fixed_before = self.w.fixed_visibility;
         let d = self.prior.latent_dim();
         let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
         let lr = self.cfg.adam_lr;
@@ -1037,6 +1216,9 @@ impl<'a> Ctx<'a> {
         let mut best_is_cur = true;
         let k = self.basis.n_nodes();
         for t in 1..=steps {
+            if refresh_every > 1 {
+                self.w.fixed_visibility = (t - 1) % refresh_every != 0;
+            }
             self.w.t_u_dec.resize(k, Vec3::ZERO);
             self.prior.decode(&cur.z, &mut self.w.t_u_dec);
             let pose = self.pose_and_gradient(&cur, 1.0);
@@ -1061,6 +1243,7 @@ impl<'a> Ctx<'a> {
                 best_is_cur = false;
             }
         }
+        self.w.fixed_visibility = fixed_before;
         let mut evals = steps;
         if !best_is_cur {
             let e = self.eval_trial(&best.pose, &best.z, &best.du);

@@ -244,6 +244,17 @@ impl RerunSink {
             self.check(res);
             self.last_state = r.state;
         }
+        if r.redetected {
+            let res = self.rec.log(
+                ent::LOG,
+                &rerun::TextLog::new(format!(
+                    "re-detected: the encoder's fit of this scan replaced the warm one (inlier ratio {:.2}, median residual {:.1} mm)",
+                    r.quality.inlier_ratio, r.quality.median_mm
+                ))
+                .with_level(rerun::TextLogLevel::INFO),
+            );
+            self.check(res);
+        }
         log.scan_colors
     }
 

@@ -364,15 +364,29 @@ fn real_skeltrack_upper_bodies_register_under_2_cm_with_the_arms_matched() {
 }
 
 /// The hands check's scan-hand estimate against the ground truth of the close-up recording
-/// (the Skeltrack framing): arms down, overhead and in the wave, each scan hand lies within
-/// 8 cm of a true hand (the centroid of the posed template's hand vertices).
+/// (the Skeltrack framing): on every 5th frame whose true hands are both inside the image
+/// (arms down, raised, in the wave), the scan hands lie a median 6 cm or less from a true
+/// hand (the centroid of the posed template's hand vertices) and none beyond 15 cm. (The
+/// synthetic hands are flat and thin and the sensor model drops their edges, so a scan's arm
+/// can end short of the true hand's centre; an elbow or hip — what a straight-line distance
+/// from the torso picked — lies 25 cm or more away.)
 #[test]
 fn scan_hands_find_the_true_hands_of_a_close_up() {
-    let frames = [0, 22, 45, 65];
-    let (scans, _) = scans("arms-close", &frames);
+    let frames: Vec<usize> = (0..90).step_by(5).collect();
+    let (scans, cam) = scans("arms-close", &frames);
     let hands_idx = hand_vertices(&shipped().template);
+    let inside = |p: Vec3| {
+        let (u, v) = (cam.fx * p.x / p.z + cam.cx, cam.fy * p.y / p.z + cam.cy);
+        let m = 40.0; // a hand is about 50 px across at this distance
+        p.z > 0.0 && u > m && v > m && u < cam.width as f32 - m && v < cam.height as f32 - m
+    };
+    let (mut checked, mut dists) = (0, Vec::new());
     for (scan, &i) in scans.iter().zip(&frames) {
         let truth = hand_centroids(&gt_vertices("arms-close", i), &hands_idx);
+        if !truth.iter().all(|t| t.is_some_and(inside)) {
+            continue;
+        }
+        checked += 1;
         let found = scan_hands(scan);
         assert!(
             found.iter().all(Option::is_some),
@@ -385,9 +399,20 @@ fn scan_hands_find_the_true_hands_of_a_close_up() {
                 .map(|t| t.distance(*p))
                 .fold(f32::INFINITY, f32::min);
             assert!(
-                d < 0.08,
+                d < 0.15,
                 "frame {i}: scan hand {p} is {d:.3} m from the true hands {truth:?}"
             );
+            dists.push(d);
         }
     }
+    assert!(
+        checked >= 6,
+        "only {checked} frames have both hands in view"
+    );
+    dists.sort_by(f32::total_cmp);
+    let median = dists[dists.len() / 2];
+    assert!(
+        median <= 0.06,
+        "median {median:.3} m over {checked} frames: {dists:?}"
+    );
 }

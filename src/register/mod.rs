@@ -36,7 +36,14 @@
 //!   plane (else −Y of the camera), origin = the scan centroid projected onto the floor, and
 //!   `headings` candidate headings about the up axis (0 = template facing the camera). For each,
 //!   the scan is mapped to the canonical frame, `z₀ = Enc(scan)`, and the data term evaluated;
-//!   the lowest wins, then `cold_iterations` solver iterations (`adam_steps` with Adam).
+//!   the lowest wins, then `cold_iterations` solver iterations (`adam_steps` with Adam). The
+//!   heading search and that solve run *coarse* (`cold_sigma_m`, `cold_gate_m`,
+//!   `cold_adam_lr`: a wide kernel pulls limbs far from their scan points), then
+//!   `cold_fine_steps` run at the configured settings.
+//! - **Re-detection** (warm frames whose inlier ratio is below `redetect_below_inlier`): the
+//!   encoder's code for the scan at the track's rotation, refined the same coarse-to-fine way,
+//!   replaces the warm fit when its energy is lower and its median vertex stays within
+//!   `redetect_max_shift_m` of the warm fit's (a limb moved, the body was not re-identified).
 //! - **Warm start**: the previous frame's (pose, z, δU), optionally extrapolated with constant
 //!   velocity.
 //! - **Objective**: scan→model over every scan point (nearest deformed vertex) and model→scan
@@ -49,7 +56,7 @@
 //!   `Basis::regularisers_accumulate`) and λ_δ·mean‖δU‖².
 //! - **Adam** (`solver = "adam"`, the default): the paper's refinement with the same pose step
 //!   every iteration; lr `adam_lr` (3e-3), `max_iterations` steps a warm frame, `adam_steps`
-//!   (300) after a cold start. Measured best (see `Solver::Adam`).
+//!   (500, coarse) + `cold_fine_steps` (100) after a cold start. Measured best (see `Solver::Adam`).
 //! - **Gauss-Newton** (`solver = "gauss-newton"`): the decoder Jacobian dU/dz is taken once per frame; every
 //!   iteration finds new correspondences, takes a weighted Procrustes pose step, and solves
 //!   `(Jᵀ(2s²ΦᵀWΦ⊗I)J + μ·JᵀJ) Δz = −∂E/∂z` (D×D; ∂E/∂z by the decoder's exact backward

@@ -435,7 +435,10 @@ impl Registrar {
         } else {
             self.redetect_wait.saturating_sub(1)
         };
-        if !cold && due && below > 0.0 && out.quality.inlier_ratio < below {
+        // A collapsed fit (the subject jumped) is a loss, not a re-detection: the next frame
+        // cold-starts with the full heading search.
+        let collapsed = out.quality.inlier_ratio < self.cfg.lost_inlier_ratio;
+        if !cold && due && !collapsed && below > 0.0 && out.quality.inlier_ratio < below {
             let tr = Instant::now();
             let before = out.quality.inlier_ratio;
             let (better, n) = self.redetect(scan, camera, &sol, poor);
@@ -749,8 +752,8 @@ impl Registrar {
     /// warm solution's rotation (origin as in a cold start), refined like a cold start without
     /// its heading search: `redetect_iterations` coarse steps (see [`RegisterConfig::coarse`]),
     /// then `max_iterations` fine ones — or, when the warm fit is `poor` (below
-    /// `cold_accept_inlier_ratio`), a cold start's `adam_steps` and `cold_fine_steps`. Both are then scored with the fine settings and fresh
-    /// visibility; returns the candidate when its energy is lower (the current data term then
+    /// `cold_accept_inlier_ratio`), a cold start's `adam_steps` and `cold_fine_steps`. Both
+    /// are then scored with the fine settings and fresh visibility; returns the candidate when its energy is lower (the current data term then
     /// holds it; else it holds `warm` again) and the evaluations used.
     fn redetect(
         &mut self,

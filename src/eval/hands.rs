@@ -152,7 +152,7 @@ fn geodesic_from(points: &[Vec3], source: Vec3) -> Vec<f32> {
                 .execute()
                 .into_iter()
                 .filter(|n| n.distance > 0.0 && n.distance <= GRAPH_EDGE_M * GRAPH_EDGE_M)
-                .map(|n| (n.item as u32, n.distance.sqrt()))
+                .map(|n| (n.item, n.distance.sqrt()))
                 .collect()
         })
         .collect();

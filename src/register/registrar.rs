@@ -679,18 +679,12 @@ impl Registrar {
         let mut candidates: Vec<(Sol, f32)> = Vec::with_capacity(headings);
         for h in 0..headings {
             let theta = std::f32::consts::TAU * h as f32 / headings as f32;
-            let rot = heading_rotation(up, theta);
-            let inv = rot.inverse();
-            self.w.canon.clear();
-            self.w
-                .canon
-                .extend(scan.points.iter().map(|&p| inv * (p - origin)));
-            let z = self.prior.encode(&self.w.canon);
             let pose = RigidPose {
-                rotation: rot,
+                rotation: heading_rotation(up, theta),
                 translation: origin,
                 scale: 1.0,
             };
+            let z = self.encode_at(&scan.points, &pose);
             let mut ctx = Ctx::new(self, &scan.points, camera);
             let e = ctx.eval_trial(&pose, &z, &zero);
             tracing::debug!(
@@ -748,6 +742,17 @@ impl Registrar {
         (sol, theta, evals)
     }
 
+    /// The encoder's code for `points` mapped into the canonical frame of `pose` (its
+    /// rotation and translation; the encoder sees unscaled metres).
+    fn encode_at(&mut self, points: &[Vec3], pose: &RigidPose) -> Vec<f32> {
+        let inv = pose.rotation.inverse();
+        self.w.canon.clear();
+        self.w
+            .canon
+            .extend(points.iter().map(|&p| inv * (p - pose.translation)));
+        self.prior.encode(&self.w.canon)
+    }
+
     /// Re-detection on a warm frame: the encoder's code for the scan canonicalised at the
     /// warm solution's rotation (origin as in a cold start), refined like a cold start without
     /// its heading search: `redetect_iterations` coarse steps (see [`RegisterConfig::coarse`]),
@@ -763,18 +768,12 @@ impl Registrar {
         poor: bool,
     ) -> (Option<Sol>, usize) {
         let (_, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
-        let rotation = warm.pose.rotation;
-        let inv = rotation.inverse();
-        self.w.canon.clear();
-        self.w
-            .canon
-            .extend(scan.points.iter().map(|&p| inv * (p - origin)));
-        let z = self.prior.encode(&self.w.canon);
         let pose = RigidPose {
-            rotation,
+            rotation: warm.pose.rotation,
             translation: origin,
             scale: warm.pose.scale,
         };
+        let z = self.encode_at(&scan.points, &pose);
         let zero = vec![Vec3::ZERO; self.basis.n_nodes()];
         let fine = self.cfg.clone();
         let step = |ctx: &mut Ctx<'_>, sol: &mut Sol, n: usize| match fine.solver {

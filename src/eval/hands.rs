@@ -2,6 +2,7 @@
 //! template's are, and whether they match in the frames with raised arms.
 
 use crate::body::Template;
+use crate::deform::geodesic::Entry;
 use crate::preprocess::Scan;
 use glam::Vec3;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -211,26 +212,6 @@ fn geodesic_from(points: &[Vec3], source: Vec3) -> Vec<f32> {
         heap.push(Entry(dist[u], u as u32));
     }
     dist
-}
-
-/// A heap entry ordered by smallest distance first.
-struct Entry(f32, u32);
-
-impl PartialEq for Entry {
-    fn eq(&self, o: &Self) -> bool {
-        self.0 == o.0
-    }
-}
-impl Eq for Entry {}
-impl PartialOrd for Entry {
-    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(o))
-    }
-}
-impl Ord for Entry {
-    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
-        o.0.total_cmp(&self.0)
-    }
 }
 
 /// The hands check against the scan (no ground truth): the scan's hands ([`scan_hands`]),

@@ -286,10 +286,20 @@ pub fn format_table(r: &EvalReport) -> String {
             deformstream::pipeline::stats::percentile_sorted(&v, 0.5)
         };
         let hands = format!("{}/{}", m.hands_matched_frames, m.hands_raised_frames);
+        // The columns both tables end with: iterations, lost, cold, redet, reg p50, reg fps.
+        let tail = format!(
+            "{:>6.1} {:>4} {:>5} {:>5} {:>7.1} {:>7.1}",
+            m.iterations_mean,
+            m.lost,
+            m.cold_starts,
+            m.redetections,
+            m.register_ms.p50_ms,
+            m.register_fps
+        );
         if let (Some(g), Some(e)) = (m.geodesic, m.euclidean) {
             let _ = writeln!(
                 s,
-                "{:<18} {:>8.2} {:>8.2} {:>6.1} {:>6.1} {:>8.2} {:>8.2} {:>6.1} {:>6.1} {:>8.1} {:>8.1} {:>6.1} {:>4} {:>5} {:>5} {:>7.1} {:>7.1} {:>6}",
+                "{:<18} {:>8.2} {:>8.2} {:>6.1} {:>6.1} {:>8.2} {:>8.2} {:>6.1} {:>6.1} {:>8.1} {:>8.1} {tail} {hands:>6}",
                 m.mode,
                 g.mean_cm,
                 g.median_cm,
@@ -301,29 +311,12 @@ pub fn format_table(r: &EvalReport) -> String {
                 e.under_10cm * 100.0,
                 m.residual.mean_mm,
                 m.residual.p95_mm,
-                m.iterations_mean,
-                m.lost,
-                m.cold_starts,
-                m.redetections,
-                m.register_ms.p50_ms,
-                m.register_fps,
-                hands
             );
         } else {
             let _ = writeln!(
                 s,
-                "{:<18} {:>8.1} {:>8.1} {:>8.1} {:>6.1} {:>4} {:>5} {:>5} {:>7.1} {:>7.1} {:>8}",
-                m.mode,
-                m.residual.mean_mm,
-                med_res,
-                m.residual.p95_mm,
-                m.iterations_mean,
-                m.lost,
-                m.cold_starts,
-                m.redetections,
-                m.register_ms.p50_ms,
-                m.register_fps,
-                hands
+                "{:<18} {:>8.1} {:>8.1} {:>8.1} {tail} {hands:>8}",
+                m.mode, m.residual.mean_mm, med_res, m.residual.p95_mm,
             );
         }
     }

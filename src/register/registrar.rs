@@ -397,18 +397,13 @@ impl Registrar {
         }
         if let Some(fine) = fine_cfg {
             self.cfg = fine;
-            let cfg = self.cfg.clone();
-            let mut ctx = Ctx::new(self, &scan.points, camera);
-            if cfg.cold_fine_steps > 0 {
-                // Energies of the coarse phase are not comparable with the fine ones.
-                sol.e = ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
-                ctx.accept();
-                evals += 1 + match cfg.cold_solver.unwrap_or(cfg.solver) {
-                    Solver::Adam => {
-                        ctx.adam(&mut sol, cfg.cold_fine_steps, cfg.cold_visibility_every)
-                    }
-                    Solver::GaussNewton => ctx.gauss_newton(&mut sol, cfg.cold_fine_steps, true),
-                };
+            let (solver, steps) = (
+                self.cfg.cold_solver.unwrap_or(self.cfg.solver),
+                self.cfg.cold_fine_steps,
+            );
+            if steps > 0 {
+                let mut ctx = Ctx::new(self, &scan.points, camera);
+                evals += ctx.refine_from(solver, &mut sol, steps);
             }
         }
         {
@@ -776,33 +771,25 @@ impl Registrar {
         let z = self.encode_at(&scan.points, &pose);
         let zero = vec![Vec3::ZERO; self.basis.n_nodes()];
         let fine = self.cfg.clone();
-        let step = |ctx: &mut Ctx<'_>, sol: &mut Sol, n: usize| match fine.solver {
-            Solver::Adam => ctx.adam(sol, n, fine.cold_visibility_every),
-            Solver::GaussNewton => ctx.gauss_newton(sol, n, true),
-        };
-        self.cfg = fine.coarse();
-        let mut ctx = Ctx::new(self, &scan.points, camera);
-        ctx.w.fixed_visibility = false;
-        let e = ctx.eval_trial(&pose, &z, &zero);
-        ctx.accept();
-        let mut cand = Sol {
-            pose,
-            z,
-            du: zero,
-            e,
-        };
         // A warm fit poorer than an accepted cold start gets a cold start's effort.
         let (coarse_steps, fine_steps) = if poor {
             (fine.adam_steps, fine.cold_fine_steps)
         } else {
             (fine.redetect_iterations, fine.max_iterations)
         };
-        let mut evals = 1 + step(&mut ctx, &mut cand, coarse_steps);
+        let mut cand = Sol {
+            pose,
+            z,
+            du: zero,
+            e: EnergyTerms::default(),
+        };
+        self.cfg = fine.coarse();
+        let mut ctx = Ctx::new(self, &scan.points, camera);
+        ctx.w.fixed_visibility = false;
+        let mut evals = ctx.refine_from(fine.solver, &mut cand, coarse_steps);
         self.cfg = fine.clone();
         let mut ctx = Ctx::new(self, &scan.points, camera);
-        cand.e = ctx.eval_trial(&cand.pose, &cand.z, &cand.du);
-        ctx.accept();
-        evals += 1 + step(&mut ctx, &mut cand, fine_steps);
+        evals += ctx.refine_from(fine.solver, &mut cand, fine_steps);
         let e_cand = cand.e.total();
         let e_warm = ctx.eval_trial(&warm.pose, &warm.z, &warm.du).total();
         evals += 1;
@@ -1203,6 +1190,19 @@ impl<'a> Ctx<'a> {
 
     /// Adam on z (paper §4.3 refinement) with a Procrustes pose step each iteration; keeps the
     /// best iterate. Returns the energy evaluations used.
+    /// Evaluates `sol` afresh under this context's settings (energies of another phase are
+    /// not comparable) and refines it for `steps` as a cold start does: Adam refreshing the
+    /// visibility every `cold_visibility_every`-th step, or Gauss-Newton relinearised.
+    /// Returns the evaluations used.
+    fn refine_from(&mut self, solver: Solver, sol: &mut Sol, steps: usize) -> usize {
+        sol.e = self.eval_trial(&sol.pose, &sol.z, &sol.du);
+        self.accept();
+        1 + match solver {
+            Solver::Adam => self.adam(sol, steps, self.cfg.cold_visibility_every),
+            Solver::GaussNewton => self.gauss_newton(sol, steps, true),
+        }
+    }
+
     /// With `refresh_every` > 1 (cold starts), the visibility test runs on every
     /// `refresh_every`-th step only and the steps in between keep it (and, per
     /// `correspondence_every`, their pairs); 1 leaves the frame's setting alone.

@@ -157,10 +157,13 @@ fn geodesic_from(points: &[Vec3], source: Vec3) -> Vec<f32> {
                 .collect()
         })
         .collect();
-    // The k-nearest relation is not symmetric: walk every edge both ways.
-    let mut neighbours = knn_of.clone();
-    for (i, list) in knn_of.iter().enumerate() {
-        for &(j, w) in list {
+    // The k-nearest relation is not symmetric: walk every edge both ways (each list's own
+    // k entries come first; the reversed ones are appended behind them).
+    let mut neighbours = knn_of;
+    let own: Vec<usize> = neighbours.iter().map(Vec::len).collect();
+    for (i, &n) in own.iter().enumerate() {
+        for k in 0..n {
+            let (j, w) = neighbours[i][k];
             neighbours[j as usize].push((i as u32, w));
         }
     }

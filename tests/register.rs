@@ -1,4 +1,4 @@
-//! Registration on the shipped recordings (recordings/arms, recordings/step-turn) with their
+//! Registration on the shipped recordings (recordings/arms, step-turn, arms-close) with their
 //! ground truth: convergence from the true state, warm-start iterations, loss and recovery
 //! of a teleported subject, empty scans.
 
@@ -284,11 +284,60 @@ fn a_teleported_subject_is_lost_and_recovered_within_three_frames() {
     );
 }
 
+/// The arms of the close-up clip rise fastest around frames 7–16 (≈ 10 cm a frame at the
+/// hands). From the true state of frame 6, a warm track with the default solver (damped
+/// Gauss-Newton in z) keeps the scan within a few millimetres of the model, and closer than a
+/// warm Adam track with the same evaluations, whose steps (the learning rate per latent
+/// dimension) cannot keep up.
 #[test]
-fn gauss_newton_and_the_delta_u_polish_also_hold_the_true_state() {
+fn a_warm_gauss_newton_track_keeps_up_with_a_fast_arm_raise() {
+    if !prior().1 {
+        eprintln!("skipped: needs the trained default model (models/default)");
+        return;
+    }
+    let frames: Vec<usize> = (6..=16).collect();
+    let (scans, cam) = scans("arms-close", &frames);
+    let gt = gt_vertices("arms-close", 6);
+    let run = |cfg: RegisterConfig| {
+        let mut reg = registrar(RegisterConfig {
+            // The comparison is of the warm solvers alone.
+            redetect_below_inlier: 0.0,
+            ..cfg
+        });
+        let (track, _) = reg.fit_track(&gt, scans[0].floor.as_ref());
+        reg.set_track(track);
+        let mut means = Vec::new();
+        for scan in &scans[1..] {
+            let res = reg.register(scan, &cam);
+            assert_eq!(res.state, Some(TrackState::Tracking));
+            means.push(res.quality.mean_mm);
+        }
+        means
+    };
+    let gn = run(RegisterConfig::default());
+    let adam = run(RegisterConfig {
+        solver: deformstream::register::Solver::Adam,
+        ..RegisterConfig::default()
+    });
+    let avg = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    println!("mean scan→model residual per frame (mm): Gauss-Newton {gn:.1?}, Adam {adam:.1?}");
+    // Measured: Gauss-Newton 2.3 → 8.5 mm (mean 5.0), Adam 3.0 → 28.8 mm (mean 11.8).
+    assert!(avg(&gn) < 7.0, "Gauss-Newton: {gn:?}");
+    assert!(
+        gn.iter().all(|&m| m < 12.0),
+        "Gauss-Newton fell behind: {gn:?}"
+    );
+    assert!(
+        avg(&gn) < 0.6 * avg(&adam),
+        "Gauss-Newton {gn:?} vs Adam {adam:?}"
+    );
+}
+
+#[test]
+fn adam_and_the_delta_u_polish_also_hold_the_true_state() {
     let (scans, cam) = scans("step-turn", &[59, 60]);
     let cfg = RegisterConfig {
-        solver: deformstream::register::Solver::GaussNewton,
+        solver: deformstream::register::Solver::Adam,
         delta_u: true,
         ..RegisterConfig::default()
     };

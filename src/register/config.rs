@@ -6,14 +6,16 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Solver {
-    /// Gauss-Newton / Levenberg-Marquardt in z with the decoder linearised once per frame
-    /// (a D×D solve per iteration).
+    /// Gauss-Newton / Levenberg in z with the decoder linearised once per frame (a D×D solve
+    /// per iteration). The default for warm frames: Adam's steps are bounded by its learning
+    /// rate in every latent dimension (8 steps of 3e-3 moved every dimension by the full
+    /// 0.024 on nearly every frame of a moving subject, where independent fits differ by
+    /// 0.1–0.2), so a warm Adam track lags; damped Gauss-Newton steps are not bounded that
+    /// way (arms-close 1.93 → 1.00 cm, arms 1.68 → 1.3, step-turn 3.0 → 2.6).
     GaussNewton,
-    /// Adam on z (the paper's test-time refinement: lr 1e-3, hundreds of steps; here lr 3e-3,
-    /// `max_iterations` steps a warm frame). The default: with the shipped models its small
-    /// latent steps gave 2.5 cm mean correspondence error on both recordings against 4–8 cm
-    /// for Gauss-Newton, whose larger latent steps fit the partial view but drift in
-    /// correspondence.
+    /// Adam on z (the paper's test-time refinement: lr 1e-3, hundreds of steps; here lr 3e-3).
+    /// The default after a cold start's heading search, where its small steps from the
+    /// encoder's code settle better than large ones on the first, far-off correspondences.
     Adam,
 }
 
@@ -56,9 +58,11 @@ pub struct RegisterConfig {
     /// Adam steps of a cold start's coarse phase (paper: hundreds, at lr 1e-3); warm frames
     /// use `max_iterations` steps.
     pub adam_steps: usize,
-    /// Initial Levenberg-Marquardt damping, relative to the mean diagonal of JᵀJ of the decoder.
+    /// Initial Levenberg damping μ of a Gauss-Newton frame: μ times the mean diagonal of the
+    /// latent Hessian is added to its diagonal (÷3 after an accepted step, ×4 after a rejected
+    /// one).
     pub lm_damping: f32,
-    /// The damping never drops below this (a trust region in U for the nonlinear decoder).
+    /// The damping never drops below this (a trust region in z for the nonlinear decoder).
     pub lm_damping_min: f32,
     /// Scale of the regularisers' curvature proxy in the Gauss-Newton matrices (0: data term
     /// only; 1: the small-strain bound (8Λ₂ + 6Λ₃)/K · Σ_i ‖∇δu(q_i)‖²).
@@ -187,19 +191,19 @@ impl RegisterConfig {
 impl Default for RegisterConfig {
     fn default() -> Self {
         Self {
-            solver: Solver::Adam,
-            cold_solver: None,
+            solver: Solver::GaussNewton,
+            cold_solver: Some(Solver::Adam),
             start: StartMode::Warm,
             max_iterations: 8,
             cold_iterations: 30,
-            rel_tol: 1e-3,
+            rel_tol: 1e-4,
             adam_lr: 3e-3,
             adam_steps: 500,
             lm_damping: 1.0,
             lm_damping_min: 0.3,
             reg_curvature: 1.0,
             refresh_hessian: false,
-            relinearise_every: 3,
+            relinearise_every: 1,
             w_scan_to_model: 1.0,
             w_model_to_scan: 1.0,
             w_arap: 1e-4,
@@ -234,7 +238,7 @@ impl Default for RegisterConfig {
             cold_adam_lr: 0.01,
             cold_fine_steps: 100,
             cold_visibility_every: 2,
-            redetect_below_inlier: 0.9,
+            redetect_below_inlier: 0.97,
             redetect_max_shift_m: 0.12,
             redetect_iterations: 30,
             redetect_backoff: 4,

@@ -62,9 +62,9 @@ pub struct Quality {
 /// Wall-clock times of one `register` call, milliseconds.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct RegisterTimings {
-    /// The cold-start heading search (0 on warm frames).
+    /// A cold start's whole solve: heading search, coarse and fine phases (0 on warm frames).
     pub cold_ms: f32,
-    /// The latent (and pose) solve.
+    /// The latent (and pose) solve of a warm frame, and any re-detection.
     pub solve_ms: f32,
     /// The δU polish.
     pub delta_u_ms: f32,
@@ -158,7 +158,6 @@ struct Work {
     jac: Vec<f32>,
     /// Frames since `jac` was computed (`usize::MAX`: invalid).
     jac_age: usize,
-    jtj: Vec<f64>,
     hz: Vec<f64>,
     a: Vec<f64>,
     rhs: Vec<f64>,
@@ -327,21 +326,13 @@ impl Registrar {
         let mut timings = RegisterTimings::default();
         let mut evals = 0;
         let mut heading = None;
-        // A cold start (heading search and its solve) runs coarse: a wider robust scale and
-        // gate and a larger Adam step pull limbs that start far from their scan points; a
-        // fine phase with the configured settings follows.
-        let fine_cfg = cold.then(|| {
-            let fine = self.cfg.clone();
-            self.cfg = fine.coarse();
-            fine
-        });
-        let mut sol = if cold {
-            let tc = Instant::now();
-            let (sol, h, n) = self.cold_start(scan, camera);
+        let tc = Instant::now();
+        let (mut sol, initial_energy) = if cold {
+            let (sol, h, n, e0) = self.cold_solve(scan, camera);
             evals += n;
             heading = Some(h);
             timings.cold_ms = ms(tc);
-            sol
+            (sol, e0)
         } else {
             let tr = self.track.as_ref().expect("warm start has a track");
             let mut st = tr.clone();
@@ -358,58 +349,32 @@ impl Registrar {
             }
             let decay = self.cfg.delta_u_decay.clamp(0.0, 1.0);
             st.delta_u.iter_mut().for_each(|d| *d *= decay);
+            let cfg = self.cfg.clone();
             let mut ctx = Ctx::new(self, &scan.points, camera);
             let e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
             ctx.accept();
-            ctx.w.fixed_visibility = !ctx.cfg.visibility_every_iteration;
+            ctx.w.fixed_visibility = !cfg.visibility_every_iteration;
             evals += 1;
-            Sol {
+            let mut sol = Sol {
                 pose: st.pose,
                 z: st.z,
                 du: st.delta_u,
                 e,
-            }
-        };
-        let initial_energy = sol.e.total();
-        let ts = Instant::now();
-        {
-            let cfg = self.cfg.clone();
-            let mut ctx = Ctx::new(self, &scan.points, camera);
-            let relin = cold || ctx.w.jac_age + 1 >= cfg.relinearise_every.max(1);
+            };
+            let relin = ctx.w.jac_age + 1 >= cfg.relinearise_every.max(1);
             ctx.w.jac_age = ctx.w.jac_age.saturating_add(1);
-            let solver = if cold {
-                cfg.cold_solver.unwrap_or(cfg.solver)
-            } else {
-                cfg.solver
+            evals += match cfg.solver {
+                Solver::GaussNewton => ctx.gauss_newton(&mut sol, cfg.max_iterations, relin),
+                Solver::Adam => ctx.adam(&mut sol, cfg.max_iterations, 1),
             };
-            evals += match (solver, cold) {
-                (Solver::GaussNewton, false) => {
-                    ctx.gauss_newton(&mut sol, cfg.max_iterations, relin)
-                }
-                (Solver::GaussNewton, true) => {
-                    ctx.gauss_newton(&mut sol, cfg.cold_iterations, true)
-                }
-                (Solver::Adam, false) => ctx.adam(&mut sol, cfg.max_iterations, 1),
-                (Solver::Adam, true) => {
-                    ctx.adam(&mut sol, cfg.adam_steps, cfg.cold_visibility_every)
-                }
-            };
-        }
-        if let Some(fine) = fine_cfg {
-            self.cfg = fine;
-            let (solver, steps) = (
-                self.cfg.cold_solver.unwrap_or(self.cfg.solver),
-                self.cfg.cold_fine_steps,
-            );
-            if steps > 0 {
-                let mut ctx = Ctx::new(self, &scan.points, camera);
-                evals += ctx.refine_from(solver, &mut sol, steps);
-            }
+            (sol, e.total())
+        };
+        if !cold {
+            timings.solve_ms = ms(tc);
         }
         {
             let cfg = self.cfg.clone();
             let mut ctx = Ctx::new(self, &scan.points, camera);
-            timings.solve_ms = ms(ts);
             if cfg.delta_u && cfg.delta_u_iterations > 0 {
                 let td = Instant::now();
                 evals += ctx.delta_u_polish(&mut sol, cfg.delta_u_iterations);
@@ -666,6 +631,33 @@ impl Registrar {
     /// Cold start: canonicalise (floor up axis, centroid on the floor), encode at each
     /// heading, keep the heading with the lowest data term. Returns the solution (evaluated
     /// into the current data term), its heading and the evaluations used.
+    /// A cold start's whole solve: the heading search and its refinement run coarse (a wider
+    /// robust scale and gate and a larger Adam step pull limbs that start far from their scan
+    /// points: [`RegisterConfig::coarse`]), then `cold_fine_steps` at the configured settings.
+    /// Returns the solution, its heading, the evaluations and the energy after the heading
+    /// search.
+    fn cold_solve(&mut self, scan: &Scan, camera: &Intrinsics) -> (Sol, f32, usize, f32) {
+        let fine = self.cfg.clone();
+        self.cfg = fine.coarse();
+        self.w.fixed_visibility = false;
+        let (mut sol, heading, mut evals) = self.cold_start(scan, camera);
+        let initial = sol.e.total();
+        let solver = fine.cold_solver.unwrap_or(fine.solver);
+        {
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            evals += match solver {
+                Solver::GaussNewton => ctx.gauss_newton(&mut sol, fine.cold_iterations, true),
+                Solver::Adam => ctx.adam(&mut sol, fine.adam_steps, fine.cold_visibility_every),
+            };
+        }
+        self.cfg = fine.clone();
+        if fine.cold_fine_steps > 0 {
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            evals += ctx.refine_from(solver, &mut sol, fine.cold_fine_steps);
+        }
+        (sol, heading, evals, initial)
+    }
+
     fn cold_start(&mut self, scan: &Scan, camera: &Intrinsics) -> (Sol, f32, usize) {
         let (up, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
         let k = self.basis.n_nodes();
@@ -748,13 +740,14 @@ impl Registrar {
         self.prior.encode(&self.w.canon)
     }
 
-    /// Re-detection on a warm frame: the encoder's code for the scan canonicalised at the
-    /// warm solution's rotation (origin as in a cold start), refined like a cold start without
-    /// its heading search: `redetect_iterations` coarse steps (see [`RegisterConfig::coarse`]),
-    /// then `max_iterations` fine ones — or, when the warm fit is `poor` (below
-    /// `cold_accept_inlier_ratio`), a cold start's `adam_steps` and `cold_fine_steps`. Both
-    /// are then scored with the fine settings and fresh visibility; returns the candidate when its energy is lower (the current data term then
-    /// holds it; else it holds `warm` again) and the evaluations used.
+    /// Re-detection on a warm frame. Normally the encoder's code for the scan canonicalised
+    /// at the warm solution's rotation (origin as in a cold start), refined with the warm
+    /// solver for `redetect_iterations` coarse steps (see [`RegisterConfig::coarse`]), then
+    /// `max_iterations` fine ones. When the warm fit is `poor` (below
+    /// `cold_accept_inlier_ratio`) the track may be wrong altogether: a whole cold start
+    /// (heading search included) instead. Returns the candidate when its energy under the
+    /// fine settings is lower (the current data term then holds it; else it holds `warm`
+    /// again) and the evaluations used.
     fn redetect(
         &mut self,
         scan: &Scan,
@@ -762,46 +755,51 @@ impl Registrar {
         warm: &Sol,
         poor: bool,
     ) -> (Option<Sol>, usize) {
-        let (_, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
-        let pose = RigidPose {
-            rotation: warm.pose.rotation,
-            translation: origin,
-            scale: warm.pose.scale,
-        };
-        let z = self.encode_at(&scan.points, &pose);
-        let zero = vec![Vec3::ZERO; self.basis.n_nodes()];
         let fine = self.cfg.clone();
-        // A warm fit poorer than an accepted cold start gets a cold start's effort.
-        let (coarse_steps, fine_steps) = if poor {
-            (fine.adam_steps, fine.cold_fine_steps)
+        let (mut cand, mut evals) = if poor {
+            let (sol, _, n, _) = self.cold_solve(scan, camera);
+            (sol, n)
         } else {
-            (fine.redetect_iterations, fine.max_iterations)
+            let (_, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
+            let pose = RigidPose {
+                translation: origin,
+                ..warm.pose
+            };
+            let z = self.encode_at(&scan.points, &pose);
+            let mut cand = Sol {
+                pose,
+                z,
+                du: vec![Vec3::ZERO; self.basis.n_nodes()],
+                e: EnergyTerms::default(),
+            };
+            self.cfg = fine.coarse();
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            ctx.w.fixed_visibility = false;
+            let mut evals = ctx.refine_from(fine.solver, &mut cand, fine.redetect_iterations);
+            self.cfg = fine.clone();
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            evals += ctx.refine_from(fine.solver, &mut cand, fine.max_iterations);
+            (cand, evals)
         };
-        let mut cand = Sol {
-            pose,
-            z,
-            du: zero,
-            e: EnergyTerms::default(),
-        };
-        self.cfg = fine.coarse();
+        // Both scored afresh (visibility and pairs of their own) under the fine settings.
         let mut ctx = Ctx::new(self, &scan.points, camera);
         ctx.w.fixed_visibility = false;
-        let mut evals = ctx.refine_from(fine.solver, &mut cand, coarse_steps);
-        self.cfg = fine.clone();
-        let mut ctx = Ctx::new(self, &scan.points, camera);
-        evals += ctx.refine_from(fine.solver, &mut cand, fine_steps);
-        let e_cand = cand.e.total();
-        let e_warm = ctx.eval_trial(&warm.pose, &warm.z, &warm.du).total();
-        evals += 1;
-        tracing::trace!("re-detection: warm energy {e_warm:.3e}, candidate {e_cand:.3e}");
-        if e_cand < e_warm {
-            ctx.eval_trial(&cand.pose, &cand.z, &cand.du);
-            ctx.accept();
-            return (Some(cand), evals + 1);
-        }
+        let e_warm = ctx.eval_trial(&warm.pose, &warm.z, &warm.du);
         ctx.accept();
-        // A Gauss-Newton candidate left its own linearisation behind.
-        ctx.w.jac_valid &= fine.solver != Solver::GaussNewton;
+        let e_cand = ctx.eval_trial(&cand.pose, &cand.z, &cand.du);
+        evals += 2;
+        tracing::trace!(
+            "re-detection: warm energy {:.3e}, candidate {:.3e}",
+            e_warm.total(),
+            e_cand.total()
+        );
+        // Gauss-Newton candidates left their own linearisation behind.
+        ctx.w.jac_valid = false;
+        if e_cand.total() < e_warm.total() {
+            ctx.accept();
+            cand.e = e_cand;
+            return (Some(cand), evals);
+        }
         (None, evals)
     }
 
@@ -1100,14 +1098,9 @@ impl<'a> Ctx<'a> {
             w.t_u_dec.resize(k, Vec3::ZERO);
             self.prior.decode(&sol.z, &mut w.t_u_dec);
             self.prior.jacobian(&mut w.jac);
-            gram(&w.jac, d, &mut w.jtj);
             w.jac_valid = true;
             w.jac_age = 0;
         }
-        let jtj_tr = (0..d)
-            .map(|i| self.w.jtj[i * d + i])
-            .sum::<f64>()
-            .max(1e-12);
         let mut mu = self.cfg.lm_damping as f64;
         // Fraction of the Procrustes pose step taken: shrinks with rejected steps like the
         // latent step does (a joint Levenberg-Marquardt), grows back on accepted ones.
@@ -1115,7 +1108,7 @@ impl<'a> Ctx<'a> {
         let mut evals = 0;
         let mut e = sol.e.total();
         let mut have_h = false;
-        let mut scale = 1.0;
+        let mut mean_curvature = 1.0;
         while evals < max_evals {
             // The last decode must be at sol.z for backward.
             self.w.t_u_dec.resize(k, Vec3::ZERO);
@@ -1133,16 +1126,18 @@ impl<'a> Ctx<'a> {
                 add_scaled(&mut w.m, self.smooth, reg_c);
                 latent_hessian(&w.m, &w.jac, k, d, &mut w.mj, &mut w.hz);
                 let h_tr = (0..d).map(|i| w.hz[i * d + i]).sum::<f64>();
-                scale = (h_tr / jtj_tr).max(1e-12);
+                mean_curvature = (h_tr / d as f64).max(1e-12);
                 have_h = true;
             }
+            // Levenberg damping, μ·(mean curvature)·I: a trust region of one radius in every
+            // latent direction. Damping by the decoder's JᵀJ instead (Marquardt) lets z step
+            // far along directions the linearised decoder barely moves U in, where the real
+            // decoder moves it a lot: measured, most such steps were rejected and the track
+            // lagged (arms-close 2.07 against 1.05 cm geodesic with this damping).
             w.a.clear();
-            w.a.extend(w.hz.iter().zip(&w.jtj).map(|(h, j)| h + mu * scale * j));
-            // Latent directions the decoder ignores (dead units) make JᵀJ singular: a floor on
-            // the damping's diagonal keeps the system definite and those directions still.
-            let floor = 1e-3 * jtj_tr / d as f64;
+            w.a.extend_from_slice(&w.hz);
             for i in 0..d {
-                w.a[i * d + i] += (mu * scale * floor).max(1e-12 * scale);
+                w.a[i * d + i] += mu * mean_curvature;
             }
             w.rhs.clear();
             w.rhs.extend(w.grad_z.iter().map(|g| -(*g as f64)));
@@ -1366,27 +1361,6 @@ fn smoothness_matrix(basis: &Basis) -> Vec<f32> {
         }
     }
     l.into_iter().map(|v| v as f32).collect()
-}
-
-/// JᵀJ (D×D, f64) of a row-major (3K×D) Jacobian.
-fn gram(jac: &[f32], d: usize, out: &mut Vec<f64>) {
-    out.clear();
-    out.resize(d * d, 0.0);
-    let mut acc = vec![0.0f32; d * d];
-    for row in jac.chunks_exact(d) {
-        for (i, &ji) in row.iter().enumerate() {
-            if ji == 0.0 {
-                continue;
-            }
-            let a = &mut acc[i * d..(i + 1) * d];
-            for (o, &jj) in a.iter_mut().zip(row) {
-                *o += ji * jj;
-            }
-        }
-    }
-    for (o, a) in out.iter_mut().zip(&acc) {
-        *o = *a as f64;
-    }
 }
 
 /// H_z = Σ_axis J_aᵀ M J_a with M (K×K) acting on each axis: T = M·J (J rows of a node are

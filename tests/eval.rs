@@ -434,6 +434,12 @@ fn eval_bench_match_errors_name_the_input() {
         !out.status.success() && err.contains("bogus") && err.contains("known:"),
         "{err}"
     );
+    let out = cli(&["eval", rec.to_str().unwrap(), "--modes", "paper:0"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("paper:0") && err.contains("N ≥ 1"),
+        "{err}"
+    );
     let out = cli(&["eval", rec.to_str().unwrap(), "--start", "500"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -495,4 +501,32 @@ fn bench_cli_reports_stages_iterations_and_memory() {
         .any(|s| s[0] == "register.solve"));
     assert!(r["iterations"]["mean"].as_f64().unwrap() >= 1.0);
     assert!(r["peak_rss_mib"].as_f64().unwrap() > 10.0);
+}
+
+/// `paper:N` is the paper's refinement with N Adam steps (its error-against-iterations curve);
+/// the warm solver switches keep the cold start's own optimiser.
+#[test]
+fn paper_modes_take_a_step_count() {
+    use deformstream::eval::report::parse_mode;
+    use deformstream::register::{RegisterConfig, Solver, StartMode};
+    let base = RegisterConfig::default();
+    let p = parse_mode("paper", &base).unwrap().config;
+    assert_eq!(
+        (p.start, p.solver, p.adam_steps),
+        (StartMode::Cold, Solver::Adam, 300)
+    );
+    assert_eq!(
+        (p.adam_lr, p.cold_adam_lr, p.cold_fine_steps),
+        (1e-3, 1e-3, 0)
+    );
+    assert_eq!(p.cold_solver, None);
+    assert_eq!(parse_mode("paper:40", &base).unwrap().config.adam_steps, 40);
+    for bad in ["paper:0", "paper:x", "paper:"] {
+        assert!(parse_mode(bad, &base).is_err(), "{bad}");
+    }
+    let adam = parse_mode("warm+adam", &base).unwrap().config;
+    assert_eq!(
+        (adam.solver, adam.cold_solver),
+        (Solver::Adam, base.cold_solver)
+    );
 }

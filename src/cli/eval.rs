@@ -17,9 +17,9 @@ use std::sync::Arc;
 #[command(
     after_help = "MODES (comma-separated; each a +-joined list of switches on the configured registration):\n  \
     warm | cold | cv     start from the previous frame, cold-start every frame, constant velocity\n  \
-    gn | adam            Gauss-Newton in z, or Adam (the paper's optimiser; the default)\n  \
+    gn | adam            warm frames by Gauss-Newton in z (the default) or Adam (the paper's optimiser)\n  \
     delta-u | no-delta-u with or without the nodal residual polish\n  \
-    paper                the paper's refinement: cold start, Adam, lr 1e-3, 300 steps\n  \
+    paper, paper:N       the paper's refinement: cold start, Adam, lr 1e-3, 300 (N) steps\n  \
     gt-init              start the track from the first frame's ground truth (no cold start)\n  \
     oracle               no registration: the ground-truth posed template (the measure's floor)\n\n\
 MEASURES (DESIGN §9):\n  \

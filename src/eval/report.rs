@@ -105,7 +105,7 @@ pub const MODE_SWITCHES: &[&str] = &[
     "adam",
     "delta-u",
     "no-delta-u",
-    "paper",
+    "paper[:N]",
     "gt-init",
     "oracle",
 ];
@@ -128,11 +128,18 @@ pub fn parse_mode(spec: &str, base: &RegisterConfig) -> Result<Mode, String> {
             "adam" => cfg.solver = Solver::Adam,
             "delta-u" => cfg.delta_u = true,
             "no-delta-u" => cfg.delta_u = false,
-            "paper" => {
+            paper if paper == "paper" || paper.starts_with("paper:") => {
+                let steps = match paper.strip_prefix("paper:") {
+                    None => 300,
+                    Some(n) => n.parse().ok().filter(|&n: &usize| n > 0).ok_or_else(|| {
+                        format!("'{paper}': the paper's refinement takes paper:N, N ≥ 1 Adam steps")
+                    })?,
+                };
                 cfg.start = StartMode::Cold;
                 cfg.solver = Solver::Adam;
+                cfg.cold_solver = None;
                 cfg.adam_lr = 1e-3;
-                cfg.adam_steps = 300;
+                cfg.adam_steps = steps;
                 // One phase at the paper's settings: no coarse-to-fine schedule.
                 cfg.cold_adam_lr = 1e-3;
                 cfg.cold_sigma_m = cfg.robust_sigma_m;

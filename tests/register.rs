@@ -321,7 +321,7 @@ fn a_warm_gauss_newton_track_keeps_up_with_a_fast_arm_raise() {
     });
     let avg = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
     println!("mean scan→model residual per frame (mm): Gauss-Newton {gn:.1?}, Adam {adam:.1?}");
-    // Measured: Gauss-Newton 2.3 → 8.5 mm (mean 5.0), Adam 3.0 → 28.8 mm (mean 11.8).
+    // Measured (7 evaluations): Gauss-Newton 2.4 → 8.8 mm (mean 5.2), Adam 3.0 → 30.6 mm (mean 13.3).
     assert!(avg(&gn) < 7.0, "Gauss-Newton: {gn:?}");
     assert!(
         gn.iter().all(|&m| m < 12.0),

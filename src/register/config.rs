@@ -11,7 +11,8 @@ pub enum Solver {
     /// rate in every latent dimension (8 steps of 3e-3 moved every dimension by the full
     /// 0.024 on nearly every frame of a moving subject, where independent fits differ by
     /// 0.1–0.2), so a warm Adam track lags; damped Gauss-Newton steps are not bounded that
-    /// way (arms-close 1.93 → 1.00 cm, arms 1.68 → 1.3, step-turn 3.0 → 2.6).
+    /// way (geodesic error, 8 evaluations a frame: arms-close 1.93 → 1.04 cm, arms 1.68 →
+    /// 1.25; step-turn 3.02 → 3.27, its turn is where Adam's small steps did better).
     GaussNewton,
     /// Adam on z (the paper's test-time refinement: lr 1e-3, hundreds of steps; here lr 3e-3).
     /// The default after a cold start's heading search, where its small steps from the
@@ -194,7 +195,7 @@ impl Default for RegisterConfig {
             solver: Solver::GaussNewton,
             cold_solver: Some(Solver::Adam),
             start: StartMode::Warm,
-            max_iterations: 8,
+            max_iterations: 7,
             cold_iterations: 30,
             rel_tol: 1e-4,
             adam_lr: 3e-3,

@@ -11,8 +11,8 @@ pub enum Solver {
     /// rate in every latent dimension (8 steps of 3e-3 moved every dimension by the full
     /// 0.024 on nearly every frame of a moving subject, where independent fits differ by
     /// 0.1–0.2), so a warm Adam track lags; damped Gauss-Newton steps are not bounded that
-    /// way (geodesic error, 8 evaluations a frame: arms-close 1.93 → 1.04 cm, arms 1.68 →
-    /// 1.25; step-turn 3.02 → 3.27, its turn is where Adam's small steps did better).
+    /// way (geodesic error at 7 evaluations a frame, against the Adam track of the last
+    /// stop: arms-close 1.93 → 1.13 cm, arms 1.68 → 1.29, step-turn 3.02 → 2.79).
     GaussNewton,
     /// Adam on z (the paper's test-time refinement: lr 1e-3, hundreds of steps; here lr 3e-3).
     /// The default after a cold start's heading search, where its small steps from the
@@ -166,9 +166,9 @@ pub struct RegisterConfig {
     /// body may not be re-identified, e.g. mirrored), or the warm fit is poorer than
     /// `cold_accept_inlier_ratio`.
     pub redetect_max_shift_m: f32,
-    /// Coarse solver steps of a re-detection candidate (then `max_iterations` fine ones); a
-    /// warm fit below `cold_accept_inlier_ratio` gets a cold start's `adam_steps` and
-    /// `cold_fine_steps` instead.
+    /// Coarse steps of a re-detection candidate with the warm solver (then `max_iterations`
+    /// fine ones); a warm fit below `cold_accept_inlier_ratio` is tried against a whole cold
+    /// start instead (heading search included).
     pub redetect_iterations: usize,
     /// After a re-detection that did not beat a warm fit of at least
     /// `cold_accept_inlier_ratio`, this many frames skip it (a subject the model fits loosely,

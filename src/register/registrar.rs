@@ -628,9 +628,6 @@ impl Registrar {
         out.energy = sol.e;
     }
 
-    /// Cold start: canonicalise (floor up axis, centroid on the floor), encode at each
-    /// heading, keep the heading with the lowest data term. Returns the solution (evaluated
-    /// into the current data term), its heading and the evaluations used.
     /// A cold start's whole solve: the heading search and its refinement run coarse (a wider
     /// robust scale and gate and a larger Adam step pull limbs that start far from their scan
     /// points: [`RegisterConfig::coarse`]), then `cold_fine_steps` at the configured settings.
@@ -658,6 +655,9 @@ impl Registrar {
         (sol, heading, evals, initial)
     }
 
+    /// Cold start: canonicalise (floor up axis, centroid on the floor), encode at each
+    /// heading, keep the heading with the lowest data term. Returns the solution (evaluated
+    /// into the current data term), its heading and the evaluations used.
     fn cold_start(&mut self, scan: &Scan, camera: &Intrinsics) -> (Sol, f32, usize) {
         let (up, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
         let k = self.basis.n_nodes();

@@ -44,6 +44,8 @@
 //!   encoder's code for the scan at the track's rotation, refined the same coarse-to-fine way,
 //!   replaces the warm fit when its energy is lower and its median vertex stays within
 //!   `redetect_max_shift_m` of the warm fit's (a limb moved, the body was not re-identified).
+//!   A warm fit below `cold_accept_inlier_ratio` is tried against a whole cold start instead,
+//!   kept on lower energy alone.
 //! - **Warm start**: the previous frame's (pose, z, δU), optionally extrapolated with constant
 //!   velocity.
 //! - **Objective**: scan→model over every scan point (nearest deformed vertex) and model→scan
@@ -54,14 +56,20 @@
 //!   Gauss-Newton matrix is then isotropic, Φᵀ W Φ ⊗ I₃, which makes the latent Hessian a
 //!   cheap K×K·(3K×D) product. Plus Λ₂·ARAP and Λ₃·volume (means over the nodes, through
 //!   `Basis::regularisers_accumulate`) and λ_δ·mean‖δU‖².
-//! - **Adam** (`solver = "adam"`, the default): the paper's refinement with the same pose step
-//!   every iteration; lr `adam_lr` (3e-3), `max_iterations` steps a warm frame, `adam_steps`
-//!   (500, coarse) + `cold_fine_steps` (100) after a cold start. Measured best (see `Solver::Adam`).
-//! - **Gauss-Newton** (`solver = "gauss-newton"`): the decoder Jacobian dU/dz is taken once per frame; every
-//!   iteration finds new correspondences, takes a weighted Procrustes pose step, and solves
-//!   `(Jᵀ(2s²ΦᵀWΦ⊗I)J + μ·JᵀJ) Δz = −∂E/∂z` (D×D; ∂E/∂z by the decoder's exact backward
-//!   pass of Φᵀ∂E/∂V + regulariser gradients). Levenberg-Marquardt: a step that does not lower
-//!   the energy (evaluated with fresh correspondences) is rejected and μ raised.
+//! - **Gauss-Newton** (`solver = "gauss-newton"`, the default on warm frames): the decoder
+//!   Jacobian dU/dz is taken once per frame; every iteration finds new correspondences, takes
+//!   a weighted Procrustes pose step, and solves `(Jᵀ(2s²ΦᵀWΦ⊗I)J + μ·h̄·I) Δz = −∂E/∂z`
+//!   (D×D; h̄ the mean diagonal of the latent Hessian; ∂E/∂z by the decoder's exact backward
+//!   pass of Φᵀ∂E/∂V + regulariser gradients). Levenberg: a step that does not lower the
+//!   energy (evaluated with fresh correspondences) is rejected and μ raised. Identity damping
+//!   bounds the step in every latent direction alike; damping by JᵀJ let z run off along
+//!   directions the linearised decoder barely moves (measured: most steps rejected).
+//! - **Adam** (`solver = "adam"`; `cold_solver = "adam"` after a cold start's heading
+//!   search): the paper's refinement with the same pose step every iteration; lr `adam_lr`
+//!   (3e-3), `max_iterations` steps a warm frame, `adam_steps` (500, coarse) +
+//!   `cold_fine_steps` (100) after a cold start. On warm frames its steps are bounded by the
+//!   learning rate in every dimension and a moving subject outruns them (see
+//!   `Solver::GaussNewton`).
 //! - **δU polish** (`delta_u = true`): a few damped Gauss-Newton steps on δU directly (K×K
 //!   solve shared by the axes), smoothed by ARAP/volume and kept small by the δU prior.
 //! - Stop on a relative decrease below `rel_tol` or the iteration cap. Iteration counts are

@@ -349,11 +349,12 @@ impl Registrar {
             }
             let decay = self.cfg.delta_u_decay.clamp(0.0, 1.0);
             st.delta_u.iter_mut().for_each(|d| *d *= decay);
-            let cfg = self.cfg.clone();
+            let (solver, steps) = (self.cfg.solver, self.cfg.max_iterations);
+            let relin_every = self.cfg.relinearise_every.max(1);
             let mut ctx = Ctx::new(self, &scan.points, camera);
             let e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
             ctx.accept();
-            ctx.w.fixed_visibility = !cfg.visibility_every_iteration;
+            ctx.w.fixed_visibility = !ctx.cfg.visibility_every_iteration;
             evals += 1;
             let mut sol = Sol {
                 pose: st.pose,
@@ -361,11 +362,11 @@ impl Registrar {
                 du: st.delta_u,
                 e,
             };
-            let relin = ctx.w.jac_age + 1 >= cfg.relinearise_every.max(1);
+            let relin = ctx.w.jac_age + 1 >= relin_every;
             ctx.w.jac_age = ctx.w.jac_age.saturating_add(1);
-            evals += match cfg.solver {
-                Solver::GaussNewton => ctx.gauss_newton(&mut sol, cfg.max_iterations, relin),
-                Solver::Adam => ctx.adam(&mut sol, cfg.max_iterations, 1),
+            evals += match solver {
+                Solver::GaussNewton => ctx.gauss_newton(&mut sol, steps, relin),
+                Solver::Adam => ctx.adam(&mut sol, steps, 1),
             };
             (sol, e.total())
         };
@@ -647,10 +648,11 @@ impl Registrar {
                 Solver::Adam => ctx.adam(&mut sol, fine.adam_steps, fine.cold_visibility_every),
             };
         }
-        self.cfg = fine.clone();
-        if fine.cold_fine_steps > 0 {
+        let fine_steps = fine.cold_fine_steps;
+        self.cfg = fine;
+        if fine_steps > 0 {
             let mut ctx = Ctx::new(self, &scan.points, camera);
-            evals += ctx.refine_from(solver, &mut sol, fine.cold_fine_steps);
+            evals += ctx.refine_from(solver, &mut sol, fine_steps);
         }
         (sol, heading, evals, initial)
     }

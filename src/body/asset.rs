@@ -12,22 +12,22 @@
 //!
 //! | name | dtype | shape | content |
 //! |---|---|---|---|
-//! | `mesh.base` | F32 | [N, 3] | unshaped body vertices (N = 13,380), shifted so the default shape is normalised |
-//! | `mesh.triangles` | U16 | [T, 3] | CCW outward triangles, quads split (0,1,2),(0,2,3) |
-//! | `skin.bones` | U8 | [N, 4] | top-4 bones per vertex (`BONE_NAMES` order) |
-//! | `skin.weights` | F32 | [N, 4] | their weights, renormalised to sum to 1 |
-//! | `rig.points` | F32 | [P, 3] | joint points on the unshaped mesh (joint-cube means or vertex means) |
-//! | `rig.head`, `rig.tail` | U16 | [B] | point index of each bone's head and tail |
-//! | `targets.offsets` | U32 | [D + 1] | entry range of each stored target (D unique targets) |
-//! | `targets.indices` | U16 | [E] | vertex of each entry |
-//! | `targets.deltas` | I16 | [3, E] | x, y and z planes of the displacements, units of `delta_unit_m` (0.1 mm, lossless for MakeHuman's 3 decimals of a decimetre) |
-//! | `targets.points` | F32 | [D, P, 3] | displacement of every joint point by each target (metres) |
-//! | `parts.labels` | U8 | [N] | part label of every vertex (`AssetInfo::parts`) |
-//! | `template.to_full` | U32 | [M] | full-mesh vertex of each template vertex |
-//! | `template.triangles` | U16 | [S, 3] | template triangles (template indices) |
-//! | `template.from_full_vertex` | U32 | [N] | template vertex each full vertex collapsed into |
-//! | `template.from_full_triangle` | U32 | [N] | template triangle nearest each full vertex |
-//! | `template.from_full_bary` | F32 | [N, 3] | barycentric coordinates of that nearest point |
+//! | `mesh.base` | F32 | `[N, 3]` | unshaped body vertices (N = 13,380), shifted so the default shape is normalised |
+//! | `mesh.triangles` | U16 | `[T, 3]` | CCW outward triangles, quads split (0,1,2),(0,2,3) |
+//! | `skin.bones` | U8 | `[N, 4]` | top-4 bones per vertex (`BONE_NAMES` order) |
+//! | `skin.weights` | F32 | `[N, 4]` | their weights, renormalised to sum to 1 |
+//! | `rig.points` | F32 | `[P, 3]` | joint points on the unshaped mesh (joint-cube means or vertex means) |
+//! | `rig.head`, `rig.tail` | U16 | `[B]` | point index of each bone's head and tail |
+//! | `targets.offsets` | U32 | `[D + 1]` | entry range of each stored target (D unique targets) |
+//! | `targets.indices` | U16 | `[E]` | vertex of each entry |
+//! | `targets.deltas` | I16 | `[3, E]` | x, y and z planes of the displacements, units of `delta_unit_m` (0.1 mm, lossless for MakeHuman's 3 decimals of a decimetre) |
+//! | `targets.points` | F32 | `[D, P, 3]` | displacement of every joint point by each target (metres) |
+//! | `parts.labels` | U8 | `[N]` | part label of every vertex (`AssetInfo::parts`) |
+//! | `template.to_full` | U32 | `[M]` | full-mesh vertex of each template vertex |
+//! | `template.triangles` | U16 | `[S, 3]` | template triangles (template indices) |
+//! | `template.from_full_vertex` | U32 | `[N]` | template vertex each full vertex collapsed into |
+//! | `template.from_full_triangle` | U32 | `[N]` | template triangle nearest each full vertex |
+//! | `template.from_full_bary` | F32 | `[N, 3]` | barycentric coordinates of that nearest point |
 //!
 //! Named targets ([`TargetInfo`]) point at stored data by index; identical MakeHuman targets
 //! (many height targets are copies) are stored once, and empty ones are dropped.

@@ -12,7 +12,7 @@
 //! - [`basis`]: the precomputed [`Basis`] of a template (sparse Φ, ∇Φ at vertices and nodes);
 //! - [`field`]: applying U — deformed vertices, Jacobians, Φᵀ·g;
 //! - [`regularisers`]: ARAP and volume energies with analytic gradients;
-//! - [`densify`]: sparse-to-dense from keypoints (paper eq. 12);
+//! - [`densify`](mod@densify): sparse-to-dense from keypoints (paper eq. 12);
 //! - [`cache`]: the on-disk cache of precomputed bases;
 //! - [`shipped`]: the body template with its committed nodes (`default_basis`).
 //!

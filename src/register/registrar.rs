@@ -507,6 +507,27 @@ impl Registrar {
             z: sol.z,
             delta_u: sol.du,
         });
+        if tracing::enabled!(tracing::Level::DEBUG) {
+            // The pose and z share a gauge (the decoder can tilt and shift the body too); the
+            // model answers for upright frames at the floor under the scan's centroid.
+            let (up, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
+            let t = &self.track.as_ref().expect("just set").pose;
+            let tilt = (t.rotation * Vec3::Y).dot(up).clamp(-1.0, 1.0).acos();
+            let z_norm = self
+                .track
+                .as_ref()
+                .expect("just set")
+                .z
+                .iter()
+                .map(|v| v * v)
+                .sum::<f32>()
+                .sqrt();
+            tracing::debug!(
+                "registration gauge: tilt {:.2}° from the up axis, translation {:.1} cm from the canonical origin, |z| {z_norm:.2}",
+                tilt.to_degrees(),
+                (t.translation - origin).length() * 100.0
+            );
+        }
         timings.total_ms = ms(t0);
         out.timings = timings;
         self.last = Some(out.clone());

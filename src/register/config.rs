@@ -113,8 +113,15 @@ pub struct RegisterConfig {
     /// Scan points of the scan→model term at most (an even subsample; the dense
     /// correspondence and the quality always use every point).
     pub solve_points: usize,
-    /// Visible template vertices of the model→scan term at most (an even subsample).
+    /// Visible template vertices of the model→scan term at most (an even subsample; 0: all of
+    /// them). All of them measured a better track than 1,500 with `scan_to_visible`, for
+    /// ≈ 3 % of the frame rate.
     pub max_visible: usize,
+    /// Pair scan points only with template vertices that pass the visibility test (all of
+    /// them, not the `max_visible` subsample): a scan point is an image of visible surface,
+    /// so a nearest vertex on the far side of the body is a wrong pair. Off: every vertex.
+    /// The dense correspondence of the result always searches every vertex.
+    pub scan_to_visible: bool,
     /// Redo the visibility test at every iteration of a warm frame (off: once per frame, at
     /// the warm start; cold starts always redo it).
     pub visibility_every_iteration: bool,
@@ -221,7 +228,8 @@ impl Default for RegisterConfig {
             zbuffer_downscale: 4,
             zbuffer_tolerance_m: 0.03,
             solve_points: 1500,
-            max_visible: 1500,
+            max_visible: 0,
+            scan_to_visible: true,
             visibility_every_iteration: false,
             correspondence_every: 2,
             headings: 8,

@@ -48,10 +48,12 @@
 //!   kept on lower energy alone.
 //! - **Warm start**: the previous frame's (pose, z, δU), optionally extrapolated with constant
 //!   velocity.
-//! - **Objective**: scan→model over every scan point (nearest deformed vertex) and model→scan
-//!   over the visible template vertices (inside the image, front-facing, unoccluded in a
-//!   z-buffer of the deformed template at 1/`zbuffer_downscale` resolution) to their nearest
-//!   scan point; each direction is the mean Geman-McClure ρ(d²) = σ²d²/(σ²+d²) with pairs
+//! - **Objective**: scan→model over every scan point (its nearest *visible* deformed vertex,
+//!   `scan_to_visible`: a scan point images visible surface, and the nearest vertex on the far
+//!   side of an arm or the torso is a wrong pair; measured better for every mode, e.g. the
+//!   paper's refinement 1.04 → 0.90 cm on `arms`) and model→scan over the visible template
+//!   vertices (inside the image, front-facing, unoccluded in a z-buffer of the deformed
+//!   template at 1/`zbuffer_downscale` resolution) to their nearest scan point; each direction is the mean Geman-McClure ρ(d²) = σ²d²/(σ²+d²) with pairs
 //!   beyond `gate_m` ignored (they cost ρ(gate²)). Point-to-point distances: the
 //!   Gauss-Newton matrix is then isotropic, Φᵀ W Φ ⊗ I₃, which makes the latent Hessian a
 //!   cheap K×K·(3K×D) product. Plus Λ₂·ARAP and Λ₃·volume (means over the nodes, through
@@ -74,14 +76,16 @@
 //!   solve shared by the axes), smoothed by ARAP/volume and kept small by the δU prior.
 //! - Stop on a relative decrease below `rel_tol` or the iteration cap. Iteration counts are
 //!   energy evaluations.
-//! - **Cost per warm frame**: the solve uses an even subsample of the scan (`solve_points`)
-//!   and of the visible vertices (`max_visible`), the visibility of the warm start for the
-//!   whole frame (`visibility_every_iteration`), and new nearest neighbours every
-//!   `correspondence_every`-th evaluation (in between the pairs are kept and their distances
-//!   updated: an upper bound of the energy, so an accepted step is still a descent step); the
-//!   decoder Jacobian is reused for `relinearise_every` frames (the gradient is always the
-//!   decoder's exact backward pass). The dense correspondence and the quality at the end use
-//!   every scan point, a fresh visibility test and fresh trees.
+//! - **Cost per warm frame**: the solve uses an even subsample of the scan (`solve_points`;
+//!   `max_visible` can subsample the visible vertices too, off by default), the visibility of
+//!   the warm start for the whole frame (`visibility_every_iteration`), and new nearest
+//!   neighbours every `correspondence_every`-th evaluation (in between the pairs are kept and
+//!   their distances updated: an upper bound of the energy, so an accepted step is still a
+//!   descent step); the decoder Jacobian is reused for `relinearise_every` frames (the
+//!   gradient is always the decoder's exact backward pass). The dense correspondence and the
+//!   quality at the end use every scan point, a fresh visibility test and fresh trees (the
+//!   correspondence over every vertex: restricted to the visible ones it measured better on
+//!   `arms` and far worse on the turning `step-turn`).
 //! - **Measured defaults** (`deformstream eval`, shipped recordings, first trained models):
 //!   point-to-point pairs (`tangent_weight = 1`; point-to-plane weighting lowered the
 //!   residual but raised the correspondence error), σ = 6 cm, δU polish off (it fits the

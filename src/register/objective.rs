@@ -91,7 +91,11 @@ pub(crate) struct DataTerm {
     pub normals: Vec<Vec3>,
     /// Visibility of each vertex.
     pub visible: Vec<bool>,
-    /// Indices of the visible vertices.
+    /// Indices of every visible vertex: the vertices scan points are paired with (with
+    /// `scan_to_visible`).
+    pub visible_all: Vec<u32>,
+    /// The visible vertices of the model→scan term (`visible_all`, evenly subsampled to at
+    /// most `max_visible` unless that is 0).
     pub visible_idx: Vec<u32>,
     pub zbuffer: ZBuffer,
     pub template_tree: PointTree,
@@ -113,13 +117,19 @@ pub(crate) struct DataTerm {
     pub eval_rotation: glam::Quat,
     /// β of the last evaluation (1: point-to-point).
     pub tangent_weight: f32,
-    /// `template_tree` was built over this evaluation's vertices.
+    /// `template_tree` was built over all of this evaluation's vertices (not only the
+    /// visible ones).
     pub tree_fresh: bool,
+    /// Positions the template tree was built over when only the visible vertices are.
+    tree_points: Vec<Vec3>,
 }
 
 /// Nearest-neighbour pairs of both directions: (vertex, d²) per scan point and (scan point,
 /// d²) per visible vertex.
 pub(crate) type Pairs<'a> = (&'a [(u32, f32)], &'a [(u32, f32)]);
+
+/// A previous evaluation's visibility: (`visible_idx`, `visible_all`).
+pub(crate) type Visibility<'a> = (&'a [u32], &'a [u32]);
 
 /// The inputs of one frame the data term refers to.
 pub(crate) struct FrameData<'a> {
@@ -140,7 +150,7 @@ impl DataTerm {
         pose: &RigidPose,
         triangles: &[[u32; 3]],
         cfg: &RegisterConfig,
-        reuse_visibility: Option<&[u32]>,
+        reuse_visibility: Option<Visibility<'_>>,
         reuse_pairs: Option<Pairs<'_>>,
     ) {
         let n = self.verts_c.len();
@@ -149,9 +159,11 @@ impl DataTerm {
             .extend(self.verts_c.iter().map(|&v| pose.apply(v)));
         self.eval_rotation = pose.rotation;
         match reuse_visibility {
-            Some(idx) => {
+            Some((idx, all)) => {
                 self.visible_idx.clear();
                 self.visible_idx.extend_from_slice(idx);
+                self.visible_all.clear();
+                self.visible_all.extend_from_slice(all);
                 if cfg.tangent_weight < 1.0 {
                     vertex_normals_into(&self.verts, triangles, &mut self.normals);
                 }
@@ -167,19 +179,16 @@ impl DataTerm {
                     cfg.zbuffer_tolerance_m,
                     &mut self.visible,
                 );
+                self.visible_all.clear();
+                self.visible_all
+                    .extend((0..n as u32).filter(|&i| self.visible[i as usize]));
+                let stride = match cfg.max_visible {
+                    0 => 1,
+                    m => self.visible_all.len().div_ceil(m).max(1),
+                };
                 self.visible_idx.clear();
-                let stride = self
-                    .visible
-                    .iter()
-                    .filter(|&&v| v)
-                    .count()
-                    .div_ceil(cfg.max_visible.max(1))
-                    .max(1);
-                self.visible_idx.extend(
-                    (0..n as u32)
-                        .filter(|&i| self.visible[i as usize])
-                        .step_by(stride),
-                );
+                self.visible_idx
+                    .extend(self.visible_all.iter().step_by(stride).copied());
             }
         }
         match reuse_pairs {
@@ -208,14 +217,29 @@ impl DataTerm {
                 self.tree_fresh = false;
             }
             _ => {
-                self.template_tree.rebuild(&self.verts);
-                self.tree_fresh = true;
+                // A scan point is an image of visible surface: it pairs with a visible vertex
+                // (all of them when nothing passed the test, e.g. a pose far off).
+                let visible_only = cfg.scan_to_visible && !self.visible_all.is_empty();
+                if visible_only {
+                    let verts = &self.verts;
+                    self.tree_points.clear();
+                    self.tree_points
+                        .extend(self.visible_all.iter().map(|&i| verts[i as usize]));
+                    self.template_tree.rebuild(&self.tree_points);
+                } else {
+                    self.template_tree.rebuild(&self.verts);
+                }
+                self.tree_fresh = !visible_only;
                 let tt = &self.template_tree;
+                let all = &self.visible_all;
                 self.s2m.clear();
                 frame
                     .points
                     .par_iter()
-                    .map(|&p| tt.nearest(p))
+                    .map(|&p| match tt.nearest(p) {
+                        (j, d2) if visible_only && j != u32::MAX => (all[j as usize], d2),
+                        nn => nn,
+                    })
                     .collect_into_vec(&mut self.s2m);
                 let verts = &self.verts;
                 self.visible_idx
@@ -337,5 +361,82 @@ impl DataTerm {
                 m[r * k + c] = m[c * k + r];
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 5×5-vertex square sheet at depth `z` in front of the camera, its triangles wound to
+    /// face the camera (`toward`) or away from it; vertex indices start at `first`.
+    fn sheet(z: f32, toward: bool, first: u32) -> (Vec<Vec3>, Vec<[u32; 3]>) {
+        let n = 5u32;
+        let verts = (0..n * n)
+            .map(|i| {
+                let (x, y) = ((i % n) as f32, (i / n) as f32);
+                Vec3::new(-0.1 + 0.05 * x, -0.1 + 0.05 * y, z)
+            })
+            .collect();
+        let mut tris = Vec::new();
+        for y in 0..n - 1 {
+            for x in 0..n - 1 {
+                let (a, b, c, d) = (
+                    y * n + x,
+                    y * n + x + 1,
+                    (y + 1) * n + x,
+                    (y + 1) * n + x + 1,
+                );
+                // (b − a) × (c − a) is +Z (away from the camera at the origin).
+                let (t0, t1) = if toward {
+                    ([a, c, b], [b, c, d])
+                } else {
+                    ([a, b, c], [b, d, c])
+                };
+                tris.push(t0.map(|i| i + first));
+                tris.push(t1.map(|i| i + first));
+            }
+        }
+        (verts, tris)
+    }
+
+    /// Scan points just behind the far side of a body are nearer to its hidden vertices than
+    /// to the visible ones; with `scan_to_visible` they pair with visible vertices only.
+    #[test]
+    fn scan_points_pair_only_with_visible_vertices() {
+        let (mut verts, mut tris) = sheet(1.0, true, 0);
+        let (back, back_tris) = sheet(1.1, false, verts.len() as u32);
+        let n_front = verts.len() as u32;
+        verts.extend(back);
+        tris.extend(back_tris);
+        let points: Vec<Vec3> = (0..20)
+            .map(|i| Vec3::new(-0.08 + 0.008 * i as f32, 0.01, 1.12))
+            .collect();
+        let mut tree = PointTree::default();
+        tree.rebuild(&points);
+        let camera = Intrinsics::KINECT_V1;
+        let frame = FrameData {
+            points: &points,
+            all_points: &points,
+            tree: &tree,
+            camera: &camera,
+        };
+        let pairs = |scan_to_visible: bool| {
+            let cfg = RegisterConfig {
+                scan_to_visible,
+                ..RegisterConfig::default()
+            };
+            let mut term = DataTerm {
+                verts_c: verts.clone(),
+                ..DataTerm::default()
+            };
+            term.evaluate(&frame, &RigidPose::default(), &tris, &cfg, None, None);
+            assert_eq!(term.visible_all, (0..n_front).collect::<Vec<_>>());
+            assert!(term.s2m.iter().all(|&(_, d2)| d2 <= 0.2 * 0.2));
+            term.s2m.iter().map(|&(v, _)| v).collect::<Vec<_>>()
+        };
+        assert!(pairs(true).iter().all(|&v| v < n_front));
+        // Every vertex: the hidden sheet, 2 cm away, is nearer than the visible one (12 cm).
+        assert!(pairs(false).iter().all(|&v| v >= n_front));
     }
 }

@@ -1039,7 +1039,9 @@ impl<'a> Ctx<'a> {
         self.basis
             .deform_into(&w.t_u, &mut w.trial.verts_c)
             .expect("sizes checked at construction");
-        let reuse = w.fixed_visibility.then_some(&w.cur.visible_idx[..]);
+        let reuse = w
+            .fixed_visibility
+            .then_some((&w.cur.visible_idx[..], &w.cur.visible_all[..]));
         let every = self.cfg.correspondence_every.max(1);
         let reuse_pairs = (reuse.is_some() && w.stale_evals + 1 < every)
             .then_some((&w.cur.s2m[..], &w.cur.m2s[..]));

@@ -334,6 +334,36 @@ fn a_warm_gauss_newton_track_keeps_up_with_a_fast_arm_raise() {
 }
 
 #[test]
+fn reusing_the_last_frames_visibility_changes_nothing() {
+    // A warm start from the unchanged track reuses the previous frame's final visibility test
+    // instead of running it again; `set_config` drops it, so the second run tests afresh.
+    let frames: Vec<usize> = (6..=12).collect();
+    let (scans, cam) = scans("arms-close", &frames);
+    let gt = gt_vertices("arms-close", 6);
+    let run = |fresh: bool| {
+        let mut reg = registrar(RegisterConfig::default());
+        let (track, _) = reg.fit_track(&gt, scans[0].floor.as_ref());
+        reg.set_track(track);
+        let mut out = Vec::new();
+        for scan in &scans[1..] {
+            if fresh {
+                reg.set_config(reg.config().clone());
+            }
+            let res = reg.register(scan, &cam);
+            out.push((res.pose, res.z, res.quality.mean_mm, res.iterations));
+        }
+        out
+    };
+    let (reused, fresh) = (run(false), run(true));
+    for (i, (a, b)) in reused.iter().zip(&fresh).enumerate() {
+        assert_eq!(a.0.rotation, b.0.rotation, "frame {i}: rotation");
+        assert_eq!(a.0.translation, b.0.translation, "frame {i}: translation");
+        assert_eq!(a.1, b.1, "frame {i}: z");
+        assert_eq!((a.2, a.3), (b.2, b.3), "frame {i}: residual, iterations");
+    }
+}
+
+#[test]
 fn adam_and_the_delta_u_polish_also_hold_the_true_state() {
     let (scans, cam) = scans("step-turn", &[59, 60]);
     let cfg = RegisterConfig {

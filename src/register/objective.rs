@@ -179,16 +179,7 @@ impl DataTerm {
                     cfg.zbuffer_tolerance_m,
                     &mut self.visible,
                 );
-                self.visible_all.clear();
-                self.visible_all
-                    .extend((0..n as u32).filter(|&i| self.visible[i as usize]));
-                let stride = match cfg.max_visible {
-                    0 => 1,
-                    m => self.visible_all.len().div_ceil(m).max(1),
-                };
-                self.visible_idx.clear();
-                self.visible_idx
-                    .extend(self.visible_all.iter().step_by(stride).copied());
+                self.take_visibility(cfg.max_visible);
             }
         }
         match reuse_pairs {
@@ -299,6 +290,21 @@ impl DataTerm {
         self.gated_s2m = gated;
         self.tangent_weight = beta;
         self.energy = (ws * e_s2m as f32, wm * e_m2s as f32);
+    }
+
+    /// `visible_all` and `visible_idx` from `visible` as a fresh visibility test derives them
+    /// (for reuse of a test made outside [`DataTerm::evaluate`]).
+    pub fn take_visibility(&mut self, max_visible: usize) {
+        self.visible_all.clear();
+        self.visible_all
+            .extend((0..self.visible.len() as u32).filter(|&i| self.visible[i as usize]));
+        let stride = match max_visible {
+            0 => 1,
+            m => self.visible_all.len().div_ceil(m).max(1),
+        };
+        self.visible_idx.clear();
+        self.visible_idx
+            .extend(self.visible_all.iter().step_by(stride).copied());
     }
 
     /// Weighted Procrustes pairs (canonical deformed vertex → its mean camera target).

@@ -165,6 +165,9 @@ struct Work {
     mj: Vec<f32>,
     canon: Vec<Vec3>,
     dists: Vec<f32>,
+    /// `cur.visible` is the visibility of the track's vertices as seen by this camera (the
+    /// last frame's final test): a warm start from the unchanged track reuses it.
+    track_visibility: Option<Intrinsics>,
 }
 
 /// The registration stage: one track, its state and all buffers.
@@ -250,6 +253,7 @@ impl Registrar {
     /// Replaces the configuration (takes effect on the next frame).
     pub fn set_config(&mut self, cfg: RegisterConfig) {
         self.cfg = cfg;
+        self.w.track_visibility = None;
     }
 
     /// The basis.
@@ -271,6 +275,7 @@ impl Registrar {
     pub fn set_track(&mut self, track: Track) {
         self.prev_track = None;
         self.track = Some(track);
+        self.w.track_visibility = None;
         self.cold_next = false;
         self.bad_streak = 0;
         self.redetect_wait = 0;
@@ -348,7 +353,19 @@ impl Registrar {
                 st.delta_u = vec![Vec3::ZERO; k];
             }
             let decay = self.cfg.delta_u_decay.clamp(0.0, 1.0);
+            // The track's vertices unchanged (no extrapolation, no δU decay) and the same
+            // camera: the last frame's final visibility test is this start's.
+            let same_start = self.cfg.start == StartMode::Warm
+                && (decay == 1.0 || st.delta_u.iter().all(|d| *d == Vec3::ZERO))
+                && self.w.track_visibility == Some(*camera)
+                && self.w.cur.visible.len() == self.basis.n_vertices();
             st.delta_u.iter_mut().for_each(|d| *d *= decay);
+            if same_start {
+                self.w.cur.take_visibility(self.cfg.max_visible);
+                self.w.fixed_visibility = true;
+                // New pairs for the new scan.
+                self.w.stale_evals = usize::MAX / 2;
+            }
             let (solver, steps) = (self.cfg.solver, self.cfg.max_iterations);
             let relin_every = self.cfg.relinearise_every.max(1);
             let mut ctx = Ctx::new(self, &scan.points, camera);
@@ -528,6 +545,9 @@ impl Registrar {
                 (t.translation - origin).length() * 100.0
             );
         }
+        // Every path above ends with the current data term at the final solution and its
+        // visibility fresh (the last `finish`, or a fresh evaluation of the same vertices).
+        self.w.track_visibility = Some(*camera);
         timings.total_ms = ms(t0);
         out.timings = timings;
         self.last = Some(out.clone());

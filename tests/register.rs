@@ -321,7 +321,8 @@ fn a_warm_gauss_newton_track_keeps_up_with_a_fast_arm_raise() {
     });
     let avg = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
     println!("mean scan→model residual per frame (mm): Gauss-Newton {gn:.1?}, Adam {adam:.1?}");
-    // Measured (7 evaluations): Gauss-Newton 2.4 → 8.8 mm (mean 5.2), Adam 3.0 → 30.6 mm (mean 13.3).
+    // Measured (7 evaluations, visible-only pairs): Gauss-Newton 2.4 → 8.4 mm (mean 5.1), Adam
+    // 3.0 → 30.8 mm (mean 13.4); before the visible-only pairing 2.4 → 8.8 and 3.0 → 30.6.
     assert!(avg(&gn) < 7.0, "Gauss-Newton: {gn:?}");
     assert!(
         gn.iter().all(|&m| m < 12.0),

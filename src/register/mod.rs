@@ -53,8 +53,9 @@
 //!   side of an arm or the torso is a wrong pair; measured better for every mode, e.g. the
 //!   paper's refinement 1.04 → 0.90 cm on `arms`) and model→scan over the visible template
 //!   vertices (inside the image, front-facing, unoccluded in a z-buffer of the deformed
-//!   template at 1/`zbuffer_downscale` resolution) to their nearest scan point; each direction is the mean Geman-McClure ρ(d²) = σ²d²/(σ²+d²) with pairs
-//!   beyond `gate_m` ignored (they cost ρ(gate²)). Point-to-point distances: the
+//!   template at 1/`zbuffer_downscale` resolution) to their nearest scan point; each
+//!   direction is the mean Geman-McClure ρ(d²) = σ²d²/(σ²+d²) with pairs beyond `gate_m`
+//!   ignored (they cost ρ(gate²)). Point-to-point distances: the
 //!   Gauss-Newton matrix is then isotropic, Φᵀ W Φ ⊗ I₃, which makes the latent Hessian a
 //!   cheap K×K·(3K×D) product. Plus Λ₂·ARAP and Λ₃·volume (means over the nodes, through
 //!   `Basis::regularisers_accumulate`) and λ_δ·mean‖δU‖².

@@ -357,14 +357,13 @@ impl Registrar {
             // camera: the last frame's final visibility test is this start's.
             let same_start = self.cfg.start == StartMode::Warm
                 && (decay == 1.0 || st.delta_u.iter().all(|d| *d == Vec3::ZERO))
-                && self.w.track_visibility == Some(*camera)
-                && self.w.cur.visible.len() == self.basis.n_vertices();
+                && self.w.track_visibility == Some(*camera);
             st.delta_u.iter_mut().for_each(|d| *d *= decay);
             if same_start {
                 self.w.cur.take_visibility(self.cfg.max_visible);
                 self.w.fixed_visibility = true;
-                // New pairs for the new scan.
-                self.w.stale_evals = usize::MAX / 2;
+                // The last frame's pairs are due for renewal: new pairs for the new scan.
+                self.w.stale_evals = self.cfg.correspondence_every;
             }
             let (solver, steps) = (self.cfg.solver, self.cfg.max_iterations);
             let relin_every = self.cfg.relinearise_every.max(1);
@@ -528,21 +527,16 @@ impl Registrar {
             // The pose and z share a gauge (the decoder can tilt and shift the body too); the
             // model answers for upright frames at the floor under the scan's centroid.
             let (up, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
-            let t = &self.track.as_ref().expect("just set").pose;
-            let tilt = (t.rotation * Vec3::Y).dot(up).clamp(-1.0, 1.0).acos();
-            let z_norm = self
-                .track
-                .as_ref()
-                .expect("just set")
-                .z
-                .iter()
-                .map(|v| v * v)
-                .sum::<f32>()
-                .sqrt();
+            let track = self.track.as_ref().expect("just set");
+            let tilt = (track.pose.rotation * Vec3::Y)
+                .dot(up)
+                .clamp(-1.0, 1.0)
+                .acos();
+            let z_norm = track.z.iter().map(|v| v * v).sum::<f32>().sqrt();
             tracing::debug!(
                 "registration gauge: tilt {:.2}° from the up axis, translation {:.1} cm from the canonical origin, |z| {z_norm:.2}",
                 tilt.to_degrees(),
-                (t.translation - origin).length() * 100.0
+                (track.pose.translation - origin).length() * 100.0
             );
         }
         // Every path above ends with the current data term at the final solution and its

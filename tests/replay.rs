@@ -121,6 +121,46 @@ fn replay_into_rrd_read_back_and_rendered_by_the_real_viewer() {
 }
 
 #[test]
+fn without_a_display_the_default_run_saves_an_rrd_instead_of_spawning_a_viewer() {
+    // `cargo run --release` on a headless machine, where scripts/test has installed the
+    // viewer into .venv: a spawned viewer would exit at start-up and the stream block.
+    let tmp = tempfile::tempdir().unwrap();
+    let out = bin()
+        .args(["run", "--frames", "2"])
+        .current_dir(tmp.path())
+        .env_remove("DISPLAY")
+        .env_remove("WAYLAND_DISPLAY")
+        .env_remove("WAYLAND_SOCKET")
+        .output()
+        .expect("running deformstream");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    eprintln!("{stderr}");
+    assert!(out.status.success(), "the default run failed");
+    assert!(stderr.contains("saving arms.rrd"), "says where it saves");
+    let size = std::fs::metadata(tmp.path().join("arms.rrd"))
+        .unwrap()
+        .len();
+    assert!(size > 10_000, "arms.rrd holds two frames ({size} bytes)");
+
+    let spawn = bin()
+        .args(["run", "--frames", "2", "--viewer", "spawn"])
+        .current_dir(tmp.path())
+        .env_remove("DISPLAY")
+        .env_remove("WAYLAND_DISPLAY")
+        .env_remove("WAYLAND_SOCKET")
+        .output()
+        .expect("running deformstream");
+    if cfg!(any(target_os = "macos", target_os = "windows")) {
+        return;
+    }
+    assert!(
+        !spawn.status.success(),
+        "an explicit spawn without a display is an error"
+    );
+    assert!(String::from_utf8_lossy(&spawn.stderr).contains("no display"));
+}
+
+#[test]
 fn a_corrupt_frame_is_a_counted_skip_and_fatal_with_strict() {
     let Some(skel) = shared() else { return };
     let tmp = tempfile::tempdir().unwrap();

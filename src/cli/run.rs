@@ -3,7 +3,8 @@
 use anyhow::{bail, Context};
 use deformstream::config::{self, RunConfig};
 use deformstream::pipeline::{self, PipelineOptions, RunSummary};
-use deformstream::viz::{rerun_sink::find_viewer_binary, RerunSink, ViewerTarget, VizOptions};
+use deformstream::viz::rerun_sink::{display_available, find_viewer_binary};
+use deformstream::viz::{RerunSink, ViewerTarget, VizOptions};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -11,7 +12,7 @@ use std::sync::Arc;
 /// Arguments of `deformstream run`.
 #[derive(clap::Args, Debug)]
 #[command(after_help = "VIEWER MODES:\n  \
-    spawn              start a local viewer (`rerun` on PATH or in .venv) [default when found]\n  \
+    spawn              start a local viewer (`rerun` on PATH or in .venv) [default when found and a display is set]\n  \
     connect [URL]      stream to a running viewer (default rerun+http://127.0.0.1:9876/proxy)\n  \
     serve              host the web viewer on --web-port (open the printed URL in a browser)\n  \
     save [FILE.rrd]    write a recording file; open it later with `rerun FILE.rrd` [default otherwise]\n  \
@@ -92,12 +93,18 @@ fn viewer_target(
     let arg = args.viewer.get(1).cloned();
     Ok(Some(match mode {
         None => {
-            if find_viewer_binary().is_some() {
+            let found = find_viewer_binary().is_some();
+            if found && display_available() {
                 ViewerTarget::Spawn
             } else {
                 let path = default_rrd();
+                let why = if found {
+                    "no display for the viewer (DISPLAY and WAYLAND_DISPLAY are unset)"
+                } else {
+                    "no `rerun` viewer found (install: pip install rerun-sdk==0.36.3)"
+                };
                 eprintln!(
-                    "no `rerun` viewer found (install: pip install rerun-sdk==0.36.3); saving {} — open it with `rerun {}`",
+                    "{why}; saving {} — open it with `rerun {}`",
                     path.display(),
                     path.display()
                 );

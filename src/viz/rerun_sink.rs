@@ -1,6 +1,8 @@
 //! Streams pipeline output to rerun: spawn a local viewer, connect to a running one over gRPC,
 //! serve the web viewer, or save an `.rrd` file. Logging never stops the run: when the viewer
-//! goes away the SDK drops data with a warning and the pipeline carries on.
+//! goes away the SDK drops data with a warning and the pipeline carries on. A viewer that never
+//! starts is the exception (measured: spawned without a display it exits, and the stream to it
+//! blocks the run), so spawning needs a display.
 
 use super::entities as ent;
 use super::registration::TemplateViz;
@@ -99,6 +101,22 @@ pub fn find_viewer_binary() -> Option<PathBuf> {
     venv.is_file().then_some(venv)
 }
 
+/// Whether a spawned viewer can open a window. On Linux and the BSDs that needs an X11 or
+/// Wayland display: without one the viewer exits at start-up and the stream to it blocks.
+pub fn display_available() -> bool {
+    display_in(|name| std::env::var_os(name))
+}
+
+/// [`display_available`] with the environment looked up by `var`.
+fn display_in(var: impl Fn(&str) -> Option<std::ffi::OsString>) -> bool {
+    if cfg!(any(target_os = "macos", target_os = "windows")) {
+        return true;
+    }
+    ["DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"]
+        .iter()
+        .any(|name| var(name).is_some_and(|v| !v.is_empty()))
+}
+
 impl RerunSink {
     /// Opens the stream. `recording_name` labels the recording in the viewer.
     pub fn open(
@@ -127,6 +145,15 @@ impl RerunSink {
                               `pip install rerun-sdk==0.36.3`, or use --viewer save FILE.rrd"
                         .into(),
                 })?;
+                if !display_available() {
+                    return Err(VizError::Stream {
+                        target: "spawn".into(),
+                        message: "no display (DISPLAY and WAYLAND_DISPLAY are unset), so a \
+                                  viewer cannot open a window; use --viewer save FILE.rrd, or \
+                                  --viewer serve for the web viewer"
+                            .into(),
+                    });
+                }
                 let opts = rerun::SpawnOptions {
                     executable_path: Some(bin.display().to_string()),
                     ..Default::default()
@@ -395,5 +422,27 @@ impl FrameSink for RerunSink {
 impl Drop for RerunSink {
     fn drop(&mut self) {
         self.flush();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::display_in;
+    use std::ffi::OsString;
+
+    #[test]
+    fn a_display_is_an_x11_or_wayland_variable() {
+        let env = |set: &'static [(&'static str, &'static str)]| {
+            move |name: &str| {
+                set.iter()
+                    .find(|(k, _)| *k == name)
+                    .map(|(_, v)| OsString::from(v))
+            }
+        };
+        assert!(display_in(env(&[("DISPLAY", ":0")])));
+        assert!(display_in(env(&[("WAYLAND_DISPLAY", "wayland-0")])));
+        let headless = !cfg!(any(target_os = "macos", target_os = "windows"));
+        assert_eq!(display_in(env(&[])), !headless);
+        assert_eq!(display_in(env(&[("DISPLAY", "")])), !headless);
     }
 }

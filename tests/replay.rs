@@ -125,14 +125,18 @@ fn without_a_display_the_default_run_saves_an_rrd_instead_of_spawning_a_viewer()
     // `cargo run --release` on a headless machine, where scripts/test has installed the
     // viewer into .venv: a spawned viewer would exit at start-up and the stream block.
     let tmp = tempfile::tempdir().unwrap();
-    let out = bin()
-        .args(["run", "--frames", "2"])
-        .current_dir(tmp.path())
-        .env_remove("DISPLAY")
-        .env_remove("WAYLAND_DISPLAY")
-        .env_remove("WAYLAND_SOCKET")
-        .output()
-        .expect("running deformstream");
+    let headless = |extra: &[&str]| {
+        bin()
+            .args(["run", "--frames", "2"])
+            .args(extra)
+            .current_dir(tmp.path())
+            .env_remove("DISPLAY")
+            .env_remove("WAYLAND_DISPLAY")
+            .env_remove("WAYLAND_SOCKET")
+            .output()
+            .expect("running deformstream")
+    };
+    let out = headless(&[]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     eprintln!("{stderr}");
     assert!(out.status.success(), "the default run failed");
@@ -142,14 +146,7 @@ fn without_a_display_the_default_run_saves_an_rrd_instead_of_spawning_a_viewer()
         .len();
     assert!(size > 10_000, "arms.rrd holds two frames ({size} bytes)");
 
-    let spawn = bin()
-        .args(["run", "--frames", "2", "--viewer", "spawn"])
-        .current_dir(tmp.path())
-        .env_remove("DISPLAY")
-        .env_remove("WAYLAND_DISPLAY")
-        .env_remove("WAYLAND_SOCKET")
-        .output()
-        .expect("running deformstream");
+    let spawn = headless(&["--viewer", "spawn"]);
     if cfg!(any(target_os = "macos", target_os = "windows")) {
         return;
     }

@@ -196,6 +196,8 @@ pub struct FrameRecord {
     pub iterations: usize,
     /// Final energy.
     pub energy: f32,
+    /// Energy at the start (warm frames: the previous solution on this scan).
+    pub initial_energy: f32,
     /// Scan points.
     pub scan_points: usize,
     /// Scan→model residual, mm (mean / median / p95), point to surface.
@@ -406,9 +408,10 @@ pub fn evaluate(
             let t = Instant::now();
             let mut frame_redetected = false;
             #[allow(clippy::type_complexity)]
-            let (state, iterations, energy, inlier, pred, deformed, frame_res): (
+            let (state, iterations, energy, initial_energy, inlier, pred, deformed, frame_res): (
                 String,
                 usize,
+                f32,
                 f32,
                 f32,
                 Vec<Option<SurfacePoint>>,
@@ -438,6 +441,7 @@ pub fn evaluate(
                         st,
                         res.iterations,
                         res.energy.total(),
+                        res.initial_energy,
                         res.quality.inlier_ratio,
                         pred,
                         res.vertices.clone(),
@@ -460,6 +464,7 @@ pub fn evaluate(
                         "Oracle".into(),
                         0,
                         0.0,
+                        0.0,
                         inl,
                         near.iter().map(|x| x.map(|y| y.0)).collect(),
                         gt_template.clone(),
@@ -477,6 +482,7 @@ pub fn evaluate(
                 state,
                 iterations,
                 energy,
+                initial_energy,
                 scan_points: f.scan.len(),
                 residual_mean_mm: rs.mean_mm,
                 residual_median_mm: rs.median_mm,

@@ -335,6 +335,65 @@ fn a_warm_gauss_newton_track_keeps_up_with_a_fast_arm_raise() {
 }
 
 #[test]
+fn fast_motion_triggers_a_re_detection_only_with_the_motion_ratio_set() {
+    // The arm raise of arms-close: the previous solution fits the next scan more than twice
+    // as badly as its own on several of these frames. With `redetect_motion_ratio` a frame
+    // whose start energy exceeds that multiple of the last final energy runs a re-detection
+    // candidate (≥ `redetect_iterations` more evaluations), whatever its inlier ratio.
+    let frames: Vec<usize> = (6..=16).collect();
+    let (scans, cam) = scans("arms-close", &frames);
+    let gt = gt_vertices("arms-close", 6);
+    let ratio = 1.8;
+    let run = |motion: f32| {
+        let cfg = RegisterConfig {
+            redetect_below_inlier: 0.0,
+            redetect_motion_ratio: motion,
+            ..RegisterConfig::default()
+        };
+        let cap = cfg.max_iterations + 1 + cfg.delta_u_iterations;
+        let mut reg = registrar(cfg);
+        let (track, _) = reg.fit_track(&gt, scans[0].floor.as_ref());
+        reg.set_track(track);
+        // The true state's energy on its own scan is the first frame's "last final energy".
+        let mut last = reg.register(&scans[0], &cam).energy.total();
+        let (mut fast, mut tried) = (0, 0);
+        for (i, scan) in scans[1..].iter().enumerate() {
+            let res = reg.register(scan, &cam);
+            assert_eq!(
+                res.state,
+                Some(TrackState::Tracking),
+                "frame {}",
+                frames[i + 1]
+            );
+            let is_fast = res.initial_energy > ratio * last;
+            let attempted = res.iterations > cap;
+            fast += usize::from(is_fast);
+            tried += usize::from(attempted);
+            if motion > 0.0 {
+                assert_eq!(
+                    attempted,
+                    is_fast,
+                    "frame {}: start energy {:.3e} against last {last:.3e}, {} evaluations",
+                    frames[i + 1],
+                    res.initial_energy,
+                    res.iterations
+                );
+            }
+            last = res.energy.total();
+        }
+        (fast, tried)
+    };
+    let (fast, tried) = run(ratio);
+    println!("motion ratio {ratio}: {fast} fast frames, {tried} re-detections tried");
+    assert!(fast >= 2, "the arm raise should have fast frames ({fast})");
+    assert_eq!(
+        run(0.0).1,
+        0,
+        "no re-detection without the motion ratio or inlier trigger"
+    );
+}
+
+#[test]
 fn reusing_the_last_frames_visibility_changes_nothing() {
     // A warm start from the unchanged track reuses the previous frame's final visibility test
     // instead of running it again; `set_config` drops it, so the second run tests afresh.

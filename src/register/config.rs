@@ -181,6 +181,9 @@ pub struct RegisterConfig {
     /// `cold_accept_inlier_ratio`, this many frames skip it (a subject the model fits loosely,
     /// e.g. a real person in clothes, would otherwise pay for one on every frame).
     pub redetect_backoff: usize,
+    /// A warm frame whose start energy exceeds this multiple of the last frame's final energy
+    /// (fast motion) tries a re-detection whatever its inlier ratio (0 = never).
+    pub redetect_motion_ratio: f32,
 }
 
 impl RegisterConfig {
@@ -251,6 +254,7 @@ impl Default for RegisterConfig {
             redetect_max_shift_m: 0.12,
             redetect_iterations: 30,
             redetect_backoff: 4,
+            redetect_motion_ratio: 0.0,
         }
     }
 }

@@ -415,7 +415,13 @@ impl Registrar {
         // A collapsed fit (the subject jumped) is a loss, not a re-detection: the next frame
         // cold-starts with the full heading search.
         let collapsed = out.quality.inlier_ratio < self.cfg.lost_inlier_ratio;
-        if !cold && due && !collapsed && below > 0.0 && out.quality.inlier_ratio < below {
+        // Fast motion: the previous solution fits this scan much worse than it fitted its own.
+        let motion = self.cfg.redetect_motion_ratio > 0.0
+            && self.last.as_ref().is_some_and(|l| {
+                initial_energy > self.cfg.redetect_motion_ratio * l.energy.total()
+            });
+        let weak = due && below > 0.0 && out.quality.inlier_ratio < below;
+        if !cold && !collapsed && (weak || motion) {
             let tr = Instant::now();
             let before = out.quality.inlier_ratio;
             let (better, n) = self.redetect(scan, camera, &sol, poor);

@@ -263,4 +263,23 @@ mod default_file_tests {
         let typo: Result<RunConfig, _> = toml::from_str("[pipline]\nstrict = true\n");
         assert!(typo.unwrap_err().to_string().contains("pipline"));
     }
+
+    /// `config/accurate.toml` overrides registration keys only; everything else stays default.
+    #[test]
+    fn the_accurate_preset_changes_only_the_registration() {
+        let text = include_str!("../config/accurate.toml");
+        let parsed: RunConfig = toml::from_str(text).unwrap();
+        let base = RunConfig::default();
+        assert_eq!(
+            to_toml(&RunConfig {
+                register: base.register.clone(),
+                ..parsed.clone()
+            }),
+            to_toml(&base)
+        );
+        let (r, d) = (&parsed.register, &base.register);
+        assert_eq!(r.solver, crate::register::Solver::Adam);
+        assert!(r.max_iterations > d.max_iterations);
+        assert!(r.redetect_motion_ratio > 1.0 && d.redetect_motion_ratio == 0.0);
+    }
 }

@@ -40,7 +40,9 @@
 //!   heading search and that solve run *coarse* (`cold_sigma_m`, `cold_gate_m`,
 //!   `cold_adam_lr`: a wide kernel pulls limbs far from their scan points), then
 //!   `cold_fine_steps` run at the configured settings.
-//! - **Re-detection** (warm frames whose inlier ratio is below `redetect_below_inlier`): the
+//! - **Re-detection** (warm frames whose inlier ratio is below `redetect_below_inlier`, or,
+//!   with `redetect_motion_ratio`, whose start energy exceeds that multiple of the last final
+//!   energy — fast motion; `config/accurate.toml` sets it): the
 //!   encoder's code for the scan at the track's rotation, refined the same coarse-to-fine way,
 //!   replaces the warm fit when its energy is lower and its median vertex stays within
 //!   `redetect_max_shift_m` of the warm fit's (a limb moved, the body was not re-identified).

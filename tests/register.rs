@@ -339,7 +339,7 @@ fn fast_motion_triggers_a_re_detection_only_with_the_motion_ratio_set() {
     // The arm raise of arms-close: the previous solution fits the next scan more than twice
     // as badly as its own on several of these frames. With `redetect_motion_ratio` a frame
     // whose start energy exceeds that multiple of the last final energy runs a re-detection
-    // candidate (≥ `redetect_iterations` more evaluations), whatever its inlier ratio.
+    // candidate, whatever its inlier ratio.
     let frames: Vec<usize> = (6..=16).collect();
     let (scans, cam) = scans("arms-close", &frames);
     let gt = gt_vertices("arms-close", 6);
@@ -350,8 +350,8 @@ fn fast_motion_triggers_a_re_detection_only_with_the_motion_ratio_set() {
             redetect_motion_ratio: motion,
             ..RegisterConfig::default()
         };
-        let cap = cfg.max_iterations + 1 + cfg.delta_u_iterations;
         let mut reg = registrar(cfg);
+        let coarse = reg.config().redetect_iterations;
         let (track, _) = reg.fit_track(&gt, scans[0].floor.as_ref());
         reg.set_track(track);
         // The true state's energy on its own scan is the first frame's "last final energy".
@@ -366,7 +366,16 @@ fn fast_motion_triggers_a_re_detection_only_with_the_motion_ratio_set() {
                 frames[i + 1]
             );
             let is_fast = res.initial_energy > ratio * last;
-            let attempted = res.iterations > cap;
+            let attempted = res.redetect_tried;
+            // A candidate costs its coarse steps on top of the warm frame's.
+            if attempted {
+                assert!(
+                    res.iterations > coarse,
+                    "frame {}: {} evaluations",
+                    frames[i + 1],
+                    res.iterations
+                );
+            }
             fast += usize::from(is_fast);
             tried += usize::from(attempted);
             if motion > 0.0 {

@@ -113,6 +113,8 @@ pub struct RegistrationResult {
     /// A warm frame whose re-detection (the encoder's code for this scan) fitted better than
     /// the warm solution and replaced it.
     pub redetected: bool,
+    /// A re-detection candidate was tried on this warm frame (whether or not it won).
+    pub redetect_tried: bool,
     /// Timings.
     pub timings: RegisterTimings,
 }
@@ -402,6 +404,7 @@ impl Registrar {
         self.finish(scan, camera, &sol, out);
         timings.correspond_ms = ms(tcor);
         out.redetected = false;
+        out.redetect_tried = false;
         let below = self.cfg.redetect_below_inlier;
         // A fit poorer than an accepted cold start tries on every frame; a better one that
         // still falls below `redetect_below_inlier` waits out the backoff after a failed try.
@@ -463,6 +466,8 @@ impl Registrar {
                 self.redetect_wait = self.cfg.redetect_backoff;
             }
             timings.solve_ms += ms(tr);
+            // Set last: a kept candidate swapped its own result into `out`.
+            out.redetect_tried = true;
         }
         // A fit the latent space cannot explain gets the nodal residual after all.
         let limit = self.cfg.delta_u_above_median_mm;

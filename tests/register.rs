@@ -182,6 +182,24 @@ fn empty_or_tiny_scans_keep_the_previous_state() {
 }
 
 #[test]
+fn an_empty_scan_does_not_repeat_the_last_frames_re_detection() {
+    // Every warm frame below an inlier ratio of 1.01 tries a re-detection; an empty frame
+    // reports the last result again, but not its re-detection (the run summary counts them).
+    let (scans, cam) = scans("arms", &[10]);
+    let mut reg = registrar(RegisterConfig {
+        redetect_below_inlier: 1.01,
+        redetect_backoff: 0,
+        ..RegisterConfig::default()
+    });
+    let (track, _) = reg.fit_track(&gt_vertices("arms", 10), scans[0].floor.as_ref());
+    reg.set_track(track);
+    assert!(reg.register(&scans[0], &cam).redetect_tried);
+    let res = reg.register(&Scan::default(), &cam);
+    assert_eq!(res.state, Some(TrackState::Empty));
+    assert!(!res.redetect_tried && !res.redetected);
+}
+
+#[test]
 fn dense_correspondence_and_colours_are_consistent() {
     let (scans, cam) = scans("step-turn", &[45]);
     let scan = &scans[0];

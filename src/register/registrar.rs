@@ -579,6 +579,9 @@ impl Registrar {
         out.template_to_scan.resize(self.basis.n_vertices(), None);
         out.state = Some(TrackState::Empty);
         out.cold_heading = None;
+        // Nothing was solved on this frame (the summary counts re-detections per frame).
+        out.redetected = false;
+        out.redetect_tried = false;
         tracing::debug!(
             "registration: scan has {} points (< {}), keeping the previous state",
             scan.len(),

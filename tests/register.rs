@@ -65,6 +65,12 @@ fn scans(name: &str, indices: &[usize]) -> (Vec<Scan>, Intrinsics) {
     (scans, rec.camera.intrinsics)
 }
 
+/// Starts `reg`'s track at `vertices` (fitted: pose, z, δU) under `scan`'s floor.
+fn start_at(reg: &mut Registrar, vertices: &[Vec3], scan: &Scan) {
+    let (track, _) = reg.fit_track(vertices, scan.floor.as_ref());
+    reg.set_track(track);
+}
+
 /// Ground-truth template vertices of frame `index`, camera frame.
 fn gt_vertices(name: &str, index: usize) -> Vec<Vec3> {
     ground_truth_template_vertices(&recording(name), index, &shipped().template).expect("gt")
@@ -130,8 +136,7 @@ fn warm_start_from_the_true_previous_state_needs_few_iterations() {
     for (name, index) in [("arms", 20usize), ("step-turn", 60)] {
         let (scans, cam) = scans(name, &[index - 1, index]);
         let mut reg = registrar(RegisterConfig::default());
-        let (track, _) = reg.fit_track(&gt_vertices(name, index - 1), scans[0].floor.as_ref());
-        reg.set_track(track);
+        start_at(&mut reg, &gt_vertices(name, index - 1), &scans[0]);
         let res = reg.register(&scans[1], &cam);
         let q = res.quality;
         println!(
@@ -156,8 +161,7 @@ fn warm_start_from_the_true_previous_state_needs_few_iterations() {
 fn empty_or_tiny_scans_keep_the_previous_state() {
     let (scans, cam) = scans("arms", &[10, 11]);
     let mut reg = registrar(RegisterConfig::default());
-    let (track, _) = reg.fit_track(&gt_vertices("arms", 10), scans[0].floor.as_ref());
-    reg.set_track(track);
+    start_at(&mut reg, &gt_vertices("arms", 10), &scans[0]);
     let first = reg.register(&scans[0], &cam);
     assert_eq!(first.state, Some(TrackState::Tracking));
     let kept = reg.track().cloned().unwrap();
@@ -191,8 +195,7 @@ fn an_empty_scan_does_not_repeat_the_last_frames_re_detection() {
         redetect_backoff: 0,
         ..RegisterConfig::default()
     });
-    let (track, _) = reg.fit_track(&gt_vertices("arms", 10), scans[0].floor.as_ref());
-    reg.set_track(track);
+    start_at(&mut reg, &gt_vertices("arms", 10), &scans[0]);
     assert!(reg.register(&scans[0], &cam).redetect_tried);
     let res = reg.register(&Scan::default(), &cam);
     assert_eq!(res.state, Some(TrackState::Empty));
@@ -204,8 +207,7 @@ fn dense_correspondence_and_colours_are_consistent() {
     let (scans, cam) = scans("step-turn", &[45]);
     let scan = &scans[0];
     let mut reg = registrar(RegisterConfig::default());
-    let (track, _) = reg.fit_track(&gt_vertices("step-turn", 45), scan.floor.as_ref());
-    reg.set_track(track);
+    start_at(&mut reg, &gt_vertices("step-turn", 45), scan);
     let res = reg.register(scan, &cam);
     let template = &shipped().template;
     let tris = &template.mesh.triangles;
@@ -322,8 +324,7 @@ fn a_warm_gauss_newton_track_keeps_up_with_a_fast_arm_raise() {
             redetect_below_inlier: 0.0,
             ..cfg
         });
-        let (track, _) = reg.fit_track(&gt, scans[0].floor.as_ref());
-        reg.set_track(track);
+        start_at(&mut reg, &gt, &scans[0]);
         let mut means = Vec::new();
         for scan in &scans[1..] {
             let res = reg.register(scan, &cam);
@@ -370,8 +371,7 @@ fn fast_motion_triggers_a_re_detection_only_with_the_motion_ratio_set() {
         };
         let mut reg = registrar(cfg);
         let coarse = reg.config().redetect_iterations;
-        let (track, _) = reg.fit_track(&gt, scans[0].floor.as_ref());
-        reg.set_track(track);
+        start_at(&mut reg, &gt, &scans[0]);
         // The true state's energy on its own scan is the first frame's "last final energy".
         let mut last = reg.register(&scans[0], &cam).energy.total();
         let (mut fast, mut tried) = (0, 0);
@@ -429,8 +429,7 @@ fn reusing_the_last_frames_visibility_changes_nothing() {
     let gt = gt_vertices("arms-close", 6);
     let run = |fresh: bool| {
         let mut reg = registrar(RegisterConfig::default());
-        let (track, _) = reg.fit_track(&gt, scans[0].floor.as_ref());
-        reg.set_track(track);
+        start_at(&mut reg, &gt, &scans[0]);
         let mut out = Vec::new();
         for scan in &scans[1..] {
             if fresh {
@@ -459,8 +458,7 @@ fn adam_and_the_delta_u_polish_also_hold_the_true_state() {
         ..RegisterConfig::default()
     };
     let mut reg = registrar(cfg);
-    let (track, _) = reg.fit_track(&gt_vertices("step-turn", 59), scans[0].floor.as_ref());
-    reg.set_track(track);
+    start_at(&mut reg, &gt_vertices("step-turn", 59), &scans[0]);
     for scan in &scans {
         let res = reg.register(scan, &cam);
         assert_eq!(res.state, Some(TrackState::Tracking));

@@ -282,4 +282,24 @@ mod default_file_tests {
         assert!(r.max_iterations > d.max_iterations);
         assert!(r.redetect_motion_ratio > 1.0 && d.redetect_motion_ratio == 0.0);
     }
+
+    #[test]
+    fn the_guided_preset_changes_only_the_registration() {
+        let parsed: RunConfig = toml::from_str(include_str!("../config/guided.toml")).unwrap();
+        let base = RunConfig::default();
+        assert_eq!(
+            to_toml(&RunConfig {
+                register: base.register.clone(),
+                ..parsed.clone()
+            }),
+            to_toml(&base)
+        );
+        let (r, d) = (&parsed.register, &base.register);
+        assert_eq!(r.solver, crate::register::Solver::Adam);
+        assert!(r.guide_motion_ratio > 1.0 && d.guide_motion_ratio == 0.0);
+        assert_eq!(
+            r.redetect_motion_ratio, 0.0,
+            "no motion-triggered candidates"
+        );
+    }
 }

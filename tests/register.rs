@@ -421,6 +421,51 @@ fn fast_motion_triggers_a_re_detection_only_with_the_motion_ratio_set() {
 }
 
 #[test]
+fn fast_motion_frames_take_a_guided_start_only_within_the_shift_limit() {
+    // The arm raise of arms-close, started from the true state: with `guide_motion_ratio`
+    // only frames whose start energy exceeds that multiple of the last final energy score
+    // guided starts, on several of them one toward the encoder's estimate fits better than
+    // the last frame's state, and a shift limit of zero (no start may move the median
+    // vertex) keeps every warm start.
+    let frames: Vec<usize> = (6..=16).collect();
+    let (scans, cam) = scans("arms-close", &frames);
+    let gt = gt_vertices("arms-close", 6);
+    let ratio = 1.5;
+    let run = |guide: f32, max_shift: f32| {
+        let cfg = RegisterConfig {
+            redetect_below_inlier: 0.0,
+            guide_motion_ratio: guide,
+            redetect_max_shift_m: max_shift,
+            ..RegisterConfig::default()
+        };
+        let mut reg = registrar(cfg);
+        start_at(&mut reg, &gt, &scans[0]);
+        let mut last = reg.register(&scans[0], &cam).energy.total();
+        let (mut fast, mut guided) = (0, 0);
+        for (i, scan) in scans[1..].iter().enumerate() {
+            let res = reg.register(scan, &cam);
+            let frame = frames[i + 1];
+            assert_eq!(res.state, Some(TrackState::Tracking), "frame {frame}");
+            let is_fast = res.initial_energy > ratio * last;
+            assert!(
+                !res.guided || is_fast,
+                "frame {frame}: guided with start energy {:.3e} against last {last:.3e}",
+                res.initial_energy
+            );
+            fast += usize::from(is_fast);
+            guided += usize::from(res.guided);
+            last = res.energy.total();
+        }
+        (fast, guided)
+    };
+    let (fast, guided) = run(ratio, 0.12);
+    println!("guide ratio {ratio}: {fast} fast frames, {guided} guided starts");
+    assert!(guided >= 2, "{guided} guided starts on {fast} fast frames");
+    assert_eq!(run(0.0, 0.12).1, 0, "no guided start without the ratio");
+    assert_eq!(run(ratio, 0.0).1, 0, "no guided start past the shift limit");
+}
+
+#[test]
 fn reusing_the_last_frames_visibility_changes_nothing() {
     // A warm start from the unchanged track reuses the previous frame's final visibility test
     // instead of running it again; `set_config` drops it, so the second run tests afresh.

@@ -224,6 +224,8 @@ pub struct FrameRecord {
     pub hands: Option<HandsFrame>,
     /// The warm fit was replaced by a re-detection.
     pub redetected: bool,
+    /// The refinement began at a guided start (fast motion).
+    pub guided: bool,
 }
 
 /// One mode over the whole recording.
@@ -406,7 +408,7 @@ pub fn evaluate(
         let (mut raised_frames, mut matched_frames) = (0, 0);
         for (fi, f) in frames.iter().enumerate() {
             let t = Instant::now();
-            let mut frame_redetected = false;
+            let (mut frame_redetected, mut frame_guided) = (false, false);
             #[allow(clippy::type_complexity)]
             let (state, iterations, energy, initial_energy, inlier, pred, deformed, frame_res): (
                 String,
@@ -421,6 +423,7 @@ pub fn evaluate(
                 (Some(r), _) => {
                     r.register_into(&f.scan, &f.intrinsics, &mut res);
                     frame_redetected = res.redetected;
+                    frame_guided = res.guided;
                     redetections += usize::from(res.redetected);
                     let st = res.state.map_or("None".to_string(), |s| format!("{s:?}"));
                     match res.state {
@@ -496,6 +499,7 @@ pub fn evaluate(
                 geodesic_mean_cm: None,
                 hands: None,
                 redetected: frame_redetected,
+                guided: frame_guided,
             };
             // Hands: the reference is the truth when there is one, else the scan.
             let pred_hands = hand_centroids(&deformed, &hands_idx);

@@ -184,6 +184,23 @@ pub struct RegisterConfig {
     /// A warm frame whose start energy exceeds this multiple of the last frame's final energy
     /// (fast motion) tries a re-detection whatever its inlier ratio (0 = never).
     pub redetect_motion_ratio: f32,
+    /// A warm frame whose start energy exceeds this multiple of the last frame's final energy
+    /// (fast motion) scores `guide_starts` more starts before its refinement (0 = never).
+    pub guide_motion_ratio: f32,
+    /// Starts on the way from the warm start toward the encoder's estimate for the scan (its
+    /// code at the track's rotation, the origin as in a cold start), evenly spaced up to
+    /// `guide_reach` of the way; the refinement begins at the lowest energy among them and
+    /// the warm start (one whose median vertex moves more than `redetect_max_shift_m` is not
+    /// taken).
+    pub guide_starts: usize,
+    /// How far toward the encoder's estimate the farthest guided start lies (1 = all the way).
+    pub guide_reach: f32,
+}
+
+/// Whether a warm frame's start energy marks fast motion: over `ratio` times the last frame's
+/// final energy (never with `ratio` 0 or no last frame).
+pub fn fast_motion(ratio: f32, start_energy: f32, last_energy: Option<f32>) -> bool {
+    ratio > 0.0 && last_energy.is_some_and(|l| start_energy > ratio * l)
 }
 
 impl RegisterConfig {
@@ -255,6 +272,9 @@ impl Default for RegisterConfig {
             redetect_iterations: 30,
             redetect_backoff: 4,
             redetect_motion_ratio: 0.0,
+            guide_motion_ratio: 0.0,
+            guide_starts: 4,
+            guide_reach: 0.4,
         }
     }
 }

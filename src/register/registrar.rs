@@ -1,6 +1,6 @@
 //! The per-track registration state machine and its solvers (DESIGN §5).
 
-use super::config::{RegisterConfig, Solver, StartMode};
+use super::config::{fast_motion, RegisterConfig, Solver, StartMode};
 use super::correspond::{refine_hit, SurfaceHit, VertexTriangles};
 use super::geometry::{
     cholesky_factor, cholesky_solve, cholesky_substitute, vertex_normals_into, RigidPose,
@@ -115,6 +115,9 @@ pub struct RegistrationResult {
     pub redetected: bool,
     /// A re-detection candidate was tried on this warm frame (whether or not it won).
     pub redetect_tried: bool,
+    /// This warm frame began its refinement at a guided start (fast motion: see
+    /// [`RegisterConfig::guide_starts`]) instead of the last frame's state.
+    pub guided: bool,
     /// Timings.
     pub timings: RegisterTimings,
 }
@@ -333,6 +336,7 @@ impl Registrar {
         let mut timings = RegisterTimings::default();
         let mut evals = 0;
         let mut heading = None;
+        let mut guided = false;
         let tc = Instant::now();
         let (mut sol, initial_energy) = if cold {
             let (sol, h, n, e0) = self.cold_solve(scan, camera);
@@ -369,6 +373,7 @@ impl Registrar {
             }
             let (solver, steps) = (self.cfg.solver, self.cfg.max_iterations);
             let relin_every = self.cfg.relinearise_every.max(1);
+            let last_energy = self.last.as_ref().map(|l| l.energy.total());
             let mut ctx = Ctx::new(self, &scan.points, camera);
             let e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
             ctx.accept();
@@ -380,7 +385,16 @@ impl Registrar {
                 du: st.delta_u,
                 e,
             };
-            let relin = ctx.w.jac_age + 1 >= relin_every;
+            if self.cfg.guide_starts > 0
+                && fast_motion(self.cfg.guide_motion_ratio, e.total(), last_energy)
+            {
+                let (n, moved) = self.guide_start(scan, camera, &mut sol);
+                evals += n;
+                guided = moved;
+            }
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            // A guided start has left the frame's linearisation point.
+            let relin = guided || ctx.w.jac_age + 1 >= relin_every;
             ctx.w.jac_age = ctx.w.jac_age.saturating_add(1);
             evals += match solver {
                 Solver::GaussNewton => ctx.gauss_newton(&mut sol, steps, relin),
@@ -405,6 +419,7 @@ impl Registrar {
         timings.correspond_ms = ms(tcor);
         out.redetected = false;
         out.redetect_tried = false;
+        out.guided = guided;
         let below = self.cfg.redetect_below_inlier;
         // A fit poorer than an accepted cold start tries on every frame; a better one that
         // still falls below `redetect_below_inlier` waits out the backoff after a failed try.
@@ -419,10 +434,11 @@ impl Registrar {
         // cold-starts with the full heading search.
         let collapsed = out.quality.inlier_ratio < self.cfg.lost_inlier_ratio;
         // Fast motion: the previous solution fits this scan much worse than it fitted its own.
-        let motion = self.cfg.redetect_motion_ratio > 0.0
-            && self.last.as_ref().is_some_and(|l| {
-                initial_energy > self.cfg.redetect_motion_ratio * l.energy.total()
-            });
+        let motion = fast_motion(
+            self.cfg.redetect_motion_ratio,
+            initial_energy,
+            self.last.as_ref().map(|l| l.energy.total()),
+        );
         let weak = due && below > 0.0 && out.quality.inlier_ratio < below;
         if !cold && !collapsed && (weak || motion) {
             let tr = Instant::now();
@@ -582,6 +598,7 @@ impl Registrar {
         // Nothing was solved on this frame (the summary counts re-detections per frame).
         out.redetected = false;
         out.redetect_tried = false;
+        out.guided = false;
         tracing::debug!(
             "registration: scan has {} points (< {}), keeping the previous state",
             scan.len(),
@@ -778,6 +795,63 @@ impl Registrar {
             evals += 1;
         }
         (sol, theta, evals)
+    }
+
+    /// The guided start of a fast-motion frame: `guide_starts` starts evenly spaced from the
+    /// warm start `sol` (its evaluation current) up to `guide_reach` of the way toward the
+    /// encoder's estimate for the scan, pose and code together (the code at the track's
+    /// rotation, the origin as in a cold start), each scored with new pairs and the warm
+    /// start's visibility. `sol` becomes the lowest of them and the warm start whose median
+    /// vertex stays within `redetect_max_shift_m` of the warm start's (limbs move, the body
+    /// stays). Returns the evaluations used and whether `sol` moved.
+    fn guide_start(&mut self, scan: &Scan, camera: &Intrinsics, sol: &mut Sol) -> (usize, bool) {
+        let (_, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
+        let target = RigidPose {
+            translation: origin,
+            ..sol.pose
+        };
+        let z_enc = self.encode_at(&scan.points, &target);
+        let (n, reach) = (self.cfg.guide_starts, self.cfg.guide_reach);
+        let mut ctx = Ctx::new(self, &scan.points, camera);
+        let mut start_verts = std::mem::take(&mut ctx.w.canon);
+        start_verts.clone_from(&ctx.w.cur.verts);
+        let (pose0, z0) = (sol.pose, sol.z.clone());
+        let mut moved = false;
+        for j in 1..=n {
+            let t = reach * j as f32 / n as f32;
+            let pose = pose0.interpolate(&target, t);
+            let z: Vec<f32> = z0
+                .iter()
+                .zip(&z_enc)
+                .map(|(a, b)| a + t * (b - a))
+                .collect();
+            // New pairs for every start: reused ones would score it on the warm start's.
+            ctx.w.stale_evals = ctx.cfg.correspondence_every;
+            let e = ctx.eval_trial(&pose, &z, &sol.du);
+            let w = &mut *ctx.w;
+            let shift = median_distance(&w.trial.verts, &start_verts, &mut w.dists);
+            if e.total() < sol.e.total() && shift <= ctx.cfg.redetect_max_shift_m {
+                ctx.accept();
+                *sol = Sol {
+                    pose,
+                    z,
+                    du: std::mem::take(&mut sol.du),
+                    e,
+                };
+                moved = true;
+            }
+        }
+        ctx.w.canon = start_verts;
+        tracing::trace!(
+            "guided start: {} (energy {:.3e})",
+            if moved {
+                "moved"
+            } else {
+                "kept the warm start"
+            },
+            sol.e.total()
+        );
+        (n, moved)
     }
 
     /// The encoder's code for `points` mapped into the canonical frame of `pose` (its

@@ -49,7 +49,11 @@
 //!   A warm fit below `cold_accept_inlier_ratio` is tried against a whole cold start instead,
 //!   kept on lower energy alone.
 //! - **Warm start**: the previous frame's (pose, z, δU), optionally extrapolated with constant
-//!   velocity.
+//!   velocity. **Guided start** (with `guide_motion_ratio`, on fast-motion frames as above;
+//!   `config/guided.toml` sets it): `guide_starts` starts on the way from that state toward the
+//!   encoder's estimate for the scan (pose and code together, up to `guide_reach` of the way)
+//!   are scored too, and the refinement begins at the lowest that keeps the median vertex
+//!   within `redetect_max_shift_m`.
 //! - **Objective**: scan→model over every scan point (its nearest *visible* deformed vertex,
 //!   `scan_to_visible`: a scan point images visible surface, and the nearest vertex on the far
 //!   side of an arm or the torso is a wrong pair; measured better for every mode, e.g. the

@@ -228,6 +228,23 @@ pub struct FrameRecord {
     pub guided: bool,
 }
 
+/// What one frame's registration (or the oracle) gives the scoring.
+struct Solved {
+    state: String,
+    iterations: usize,
+    energy: f32,
+    initial_energy: f32,
+    inlier_ratio: f32,
+    redetected: bool,
+    guided: bool,
+    /// Per scan point: where on the template the registration put it.
+    predicted: Vec<Option<SurfacePoint>>,
+    /// The deformed template (camera frame).
+    deformed: Vec<Vec3>,
+    /// Per scan point: its distance to the deformed template, metres.
+    residuals: Vec<f32>,
+}
+
 /// One mode over the whole recording.
 #[derive(Clone, Debug, Serialize)]
 pub struct ModeSummary {
@@ -408,22 +425,9 @@ pub fn evaluate(
         let (mut raised_frames, mut matched_frames) = (0, 0);
         for (fi, f) in frames.iter().enumerate() {
             let t = Instant::now();
-            let (mut frame_redetected, mut frame_guided) = (false, false);
-            #[allow(clippy::type_complexity)]
-            let (state, iterations, energy, initial_energy, inlier, pred, deformed, frame_res): (
-                String,
-                usize,
-                f32,
-                f32,
-                f32,
-                Vec<Option<SurfacePoint>>,
-                Vec<Vec3>,
-                Vec<f32>,
-            ) = match (&mut reg, &truths[fi]) {
+            let solved = match (&mut reg, &truths[fi]) {
                 (Some(r), _) => {
                     r.register_into(&f.scan, &f.intrinsics, &mut res);
-                    frame_redetected = res.redetected;
-                    frame_guided = res.guided;
                     redetections += usize::from(res.redetected);
                     let st = res.state.map_or("None".to_string(), |s| format!("{s:?}"));
                     match res.state {
@@ -440,16 +444,18 @@ pub fn evaluate(
                     } else {
                         vec![None; f.scan.len()]
                     };
-                    (
-                        st,
-                        res.iterations,
-                        res.energy.total(),
-                        res.initial_energy,
-                        res.quality.inlier_ratio,
-                        pred,
-                        res.vertices.clone(),
-                        res.scan_to_template.iter().map(|h| h.distance).collect(),
-                    )
+                    Solved {
+                        state: st,
+                        iterations: res.iterations,
+                        energy: res.energy.total(),
+                        initial_energy: res.initial_energy,
+                        inlier_ratio: res.quality.inlier_ratio,
+                        redetected: res.redetected,
+                        guided: res.guided,
+                        predicted: pred,
+                        deformed: res.vertices.clone(),
+                        residuals: res.scan_to_template.iter().map(|h| h.distance).collect(),
+                    }
                 }
                 (None, Some((_, gt_template))) => {
                     let loc =
@@ -463,19 +469,33 @@ pub fn evaluate(
                         f.scan.points.iter().map(|&p| loc.nearest(p)).collect();
                     let inl = near.iter().flatten().filter(|x| x.1 < 0.03).count() as f32
                         / f.scan.len().max(1) as f32;
-                    (
-                        "Oracle".into(),
-                        0,
-                        0.0,
-                        0.0,
-                        inl,
-                        near.iter().map(|x| x.map(|y| y.0)).collect(),
-                        gt_template.clone(),
-                        near.iter().flatten().map(|x| x.1).collect(),
-                    )
+                    Solved {
+                        state: "Oracle".into(),
+                        iterations: 0,
+                        energy: 0.0,
+                        initial_energy: 0.0,
+                        inlier_ratio: inl,
+                        redetected: false,
+                        guided: false,
+                        predicted: near.iter().map(|x| x.map(|y| y.0)).collect(),
+                        deformed: gt_template.clone(),
+                        residuals: near.iter().flatten().map(|x| x.1).collect(),
+                    }
                 }
                 (None, None) => unreachable!("oracle without truth is refused above"),
             };
+            let Solved {
+                state,
+                iterations,
+                energy,
+                initial_energy,
+                inlier_ratio: inlier,
+                redetected: frame_redetected,
+                guided: frame_guided,
+                predicted: pred,
+                deformed,
+                residuals: frame_res,
+            } = solved;
             let ms = t.elapsed().as_secs_f64() * 1e3;
             reg_lat.push(ms);
             let rs = residual_stats(&frame_res);

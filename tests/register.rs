@@ -203,6 +203,37 @@ fn an_empty_scan_does_not_repeat_the_last_frames_re_detection() {
 }
 
 #[test]
+fn set_track_forgets_the_old_tracks_last_result() {
+    // After `set_track` the last frame's result belongs to another state: an empty scan then
+    // reports the new track's pose, and the motion trigger (here: any start energy above a
+    // millionth of the last final energy) has nothing to compare the next frame with.
+    let (arms, cam) = scans("arms", &[10, 11]);
+    let (turn, _) = scans("step-turn", &[45]);
+    let mut reg = registrar(RegisterConfig {
+        redetect_below_inlier: 0.0,
+        redetect_motion_ratio: 1e-6,
+        ..RegisterConfig::default()
+    });
+    start_at(&mut reg, &gt_vertices("arms", 10), &arms[0]);
+    let first = reg.register(&arms[0], &cam);
+    assert!(!first.redetect_tried, "no last frame yet");
+    assert!(reg.register(&arms[1], &cam).redetect_tried);
+    let (track, _) = reg.fit_track(&gt_vertices("step-turn", 45), turn[0].floor.as_ref());
+    let pose = track.pose;
+    reg.set_track(track);
+    let empty = reg.register(&Scan::default(), &cam);
+    assert_eq!(empty.state, Some(TrackState::Empty));
+    assert_eq!(empty.pose.translation, pose.translation);
+    assert_eq!(empty.pose.rotation, pose.rotation);
+    let next = reg.register(&turn[0], &cam);
+    assert_eq!(next.state, Some(TrackState::Tracking));
+    assert!(
+        !next.redetect_tried,
+        "compared with the old track's last frame"
+    );
+}
+
+#[test]
 fn dense_correspondence_and_colours_are_consistent() {
     let (scans, cam) = scans("step-turn", &[45]);
     let scan = &scans[0];

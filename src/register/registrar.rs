@@ -277,8 +277,11 @@ impl Registrar {
     }
 
     /// Sets the track state (e.g. a ground-truth state); the next frame warm-starts from it.
+    /// The last frame's result is forgotten: it belongs to the old state (an empty scan now
+    /// reports this one, and the motion triggers have no last energy to compare with).
     pub fn set_track(&mut self, track: Track) {
         self.prev_track = None;
+        self.last = None;
         self.track = Some(track);
         self.w.track_visibility = None;
         self.cold_next = false;

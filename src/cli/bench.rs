@@ -31,7 +31,8 @@ pub struct BenchArgs {
     /// Process at most N frames in total (overrides --repeat).
     #[arg(long, value_name = "N")]
     pub frames: Option<usize>,
-    /// Configuration file (TOML, see config/default.toml).
+    /// Configuration file (TOML, see config/default.toml; presets: config/guided.toml,
+    /// config/accurate.toml).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Camera preset or file (overrides the recording's camera.toml).

@@ -264,10 +264,9 @@ mod default_file_tests {
         assert!(typo.unwrap_err().to_string().contains("pipline"));
     }
 
-    /// `config/accurate.toml` overrides registration keys only; everything else stays default.
-    #[test]
-    fn the_accurate_preset_changes_only_the_registration() {
-        let text = include_str!("../config/accurate.toml");
+    /// A preset file's registration settings, after checking it overrides registration keys
+    /// only (everything else stays default).
+    fn preset_register(text: &str) -> crate::register::RegisterConfig {
         let parsed: RunConfig = toml::from_str(text).unwrap();
         let base = RunConfig::default();
         assert_eq!(
@@ -277,7 +276,13 @@ mod default_file_tests {
             }),
             to_toml(&base)
         );
-        let (r, d) = (&parsed.register, &base.register);
+        parsed.register
+    }
+
+    #[test]
+    fn the_accurate_preset_changes_only_the_registration() {
+        let r = preset_register(include_str!("../config/accurate.toml"));
+        let d = RunConfig::default().register;
         assert_eq!(r.solver, crate::register::Solver::Adam);
         assert!(r.max_iterations > d.max_iterations);
         assert!(r.redetect_motion_ratio > 1.0 && d.redetect_motion_ratio == 0.0);
@@ -285,16 +290,8 @@ mod default_file_tests {
 
     #[test]
     fn the_guided_preset_changes_only_the_registration() {
-        let parsed: RunConfig = toml::from_str(include_str!("../config/guided.toml")).unwrap();
-        let base = RunConfig::default();
-        assert_eq!(
-            to_toml(&RunConfig {
-                register: base.register.clone(),
-                ..parsed.clone()
-            }),
-            to_toml(&base)
-        );
-        let (r, d) = (&parsed.register, &base.register);
+        let r = preset_register(include_str!("../config/guided.toml"));
+        let d = RunConfig::default().register;
         assert_eq!(r.solver, crate::register::Solver::Adam);
         assert!(r.guide_motion_ratio > 1.0 && d.guide_motion_ratio == 0.0);
         assert_eq!(

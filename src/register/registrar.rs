@@ -804,9 +804,9 @@ impl Registrar {
     /// warm start `sol` (its evaluation current) up to `guide_reach` of the way toward the
     /// encoder's estimate for the scan, pose and code together (the code at the track's
     /// rotation, the origin as in a cold start), each scored with new pairs and the warm
-    /// start's visibility. `sol` becomes the lowest of them and the warm start whose median
-    /// vertex stays within `redetect_max_shift_m` of the warm start's (limbs move, the body
-    /// stays). Returns the evaluations used and whether `sol` moved.
+    /// start's visibility. `sol` becomes the lowest-energy one among the warm start and the
+    /// starts whose median vertex stays within `redetect_max_shift_m` of the warm start's
+    /// (limbs move, the body stays). Returns the evaluations used and whether `sol` moved.
     fn guide_start(&mut self, scan: &Scan, camera: &Intrinsics, sol: &mut Sol) -> (usize, bool) {
         let (_, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
         let target = RigidPose {

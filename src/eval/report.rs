@@ -484,33 +484,21 @@ pub fn evaluate(
                 }
                 (None, None) => unreachable!("oracle without truth is refused above"),
             };
-            let Solved {
-                state,
-                iterations,
-                energy,
-                initial_energy,
-                inlier_ratio: inlier,
-                redetected: frame_redetected,
-                guided: frame_guided,
-                predicted: pred,
-                deformed,
-                residuals: frame_res,
-            } = solved;
             let ms = t.elapsed().as_secs_f64() * 1e3;
             reg_lat.push(ms);
-            let rs = residual_stats(&frame_res);
-            all_res.extend_from_slice(&frame_res);
+            let rs = residual_stats(&solved.residuals);
+            all_res.extend_from_slice(&solved.residuals);
             let mut rec = FrameRecord {
                 index: f.index,
-                state,
-                iterations,
-                energy,
-                initial_energy,
+                state: solved.state,
+                iterations: solved.iterations,
+                energy: solved.energy,
+                initial_energy: solved.initial_energy,
                 scan_points: f.scan.len(),
                 residual_mean_mm: rs.mean_mm,
                 residual_median_mm: rs.median_mm,
                 residual_p95_mm: rs.p95_mm,
-                inlier_ratio: inlier,
+                inlier_ratio: solved.inlier_ratio,
                 register_ms: ms,
                 scored_points: 0,
                 truth: "none",
@@ -518,13 +506,19 @@ pub fn evaluate(
                 error_median_cm: None,
                 geodesic_mean_cm: None,
                 hands: None,
-                redetected: frame_redetected,
-                guided: frame_guided,
+                redetected: solved.redetected,
+                guided: solved.guided,
             };
             // Hands: the reference is the truth when there is one, else the scan.
-            let pred_hands = hand_centroids(&deformed, &hands_idx);
+            let pred_hands = hand_centroids(&solved.deformed, &hands_idx);
             if let Some((ft, gt_template)) = &truths[fi] {
-                let fe = score_frame(&pred, ft, &template.mesh, &geo, opts.geodesic_samples);
+                let fe = score_frame(
+                    &solved.predicted,
+                    ft,
+                    &template.mesh,
+                    &geo,
+                    opts.geodesic_samples,
+                );
                 let (se, sg) = (error_stats(&fe.euclidean), error_stats(&fe.geodesic));
                 rec.scored_points = se.count;
                 rec.truth = if ft.count(TruthSource::Dense) > ft.count(TruthSource::Pose) {

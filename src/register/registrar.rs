@@ -340,6 +340,8 @@ impl Registrar {
         let mut evals = 0;
         let mut heading = None;
         let mut guided = false;
+        // The last frame's final energy, against which a start energy marks fast motion.
+        let last_energy = self.last.as_ref().map(|l| l.energy.total());
         let tc = Instant::now();
         let (mut sol, initial_energy) = if cold {
             let (sol, h, n, e0) = self.cold_solve(scan, camera);
@@ -376,7 +378,6 @@ impl Registrar {
             }
             let (solver, steps) = (self.cfg.solver, self.cfg.max_iterations);
             let relin_every = self.cfg.relinearise_every.max(1);
-            let last_energy = self.last.as_ref().map(|l| l.energy.total());
             let mut ctx = Ctx::new(self, &scan.points, camera);
             let e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
             ctx.accept();
@@ -437,11 +438,7 @@ impl Registrar {
         // cold-starts with the full heading search.
         let collapsed = out.quality.inlier_ratio < self.cfg.lost_inlier_ratio;
         // Fast motion: the previous solution fits this scan much worse than it fitted its own.
-        let motion = fast_motion(
-            self.cfg.redetect_motion_ratio,
-            initial_energy,
-            self.last.as_ref().map(|l| l.energy.total()),
-        );
+        let motion = fast_motion(self.cfg.redetect_motion_ratio, initial_energy, last_energy);
         let weak = due && below > 0.0 && out.quality.inlier_ratio < below;
         if !cold && !collapsed && (weak || motion) {
             let tr = Instant::now();

@@ -8,7 +8,7 @@ use deformstream::model::Prior;
 use deformstream::preprocess::{PreprocessConfig, Preprocessor, Scan};
 use deformstream::register::{
     correspondence_colors, ground_truth_template_vertices, scan_colors, shipped_basis,
-    RegisterConfig, Registrar, TrackState,
+    RegisterConfig, Registrar, RegistrationResult, TrackState,
 };
 use deformstream::source;
 use deformstream::synth::groundtruth::read_frame_gt;
@@ -384,15 +384,32 @@ fn a_warm_gauss_newton_track_keeps_up_with_a_fast_arm_raise() {
     );
 }
 
+/// Tracks the arm raise of arms-close (frames 6–16) with `cfg`, started from the true state of
+/// frame 6 and registered on its own scan first: for each later frame its index, its result and
+/// the last frame's final energy before it. Every frame must keep the track.
+fn arm_raise(cfg: RegisterConfig) -> Vec<(usize, RegistrationResult, f32)> {
+    let frames: Vec<usize> = (6..=16).collect();
+    let (scans, cam) = scans("arms-close", &frames);
+    let mut reg = registrar(cfg);
+    start_at(&mut reg, &gt_vertices("arms-close", 6), &scans[0]);
+    // The true state's energy on its own scan is the first frame's "last final energy".
+    let mut last = reg.register(&scans[0], &cam).energy.total();
+    let mut out = Vec::new();
+    for (&frame, scan) in frames[1..].iter().zip(&scans[1..]) {
+        let res = reg.register(scan, &cam);
+        assert_eq!(res.state, Some(TrackState::Tracking), "frame {frame}");
+        let before = std::mem::replace(&mut last, res.energy.total());
+        out.push((frame, res, before));
+    }
+    out
+}
+
 #[test]
 fn fast_motion_triggers_a_re_detection_only_with_the_motion_ratio_set() {
     // The arm raise of arms-close: the previous solution fits the next scan more than twice
     // as badly as its own on several of these frames. With `redetect_motion_ratio` a frame
     // whose start energy exceeds that multiple of the last final energy runs a re-detection
     // candidate, whatever its inlier ratio.
-    let frames: Vec<usize> = (6..=16).collect();
-    let (scans, cam) = scans("arms-close", &frames);
-    let gt = gt_vertices("arms-close", 6);
     let ratio = 1.8;
     let run = |motion: f32| {
         let cfg = RegisterConfig {
@@ -400,28 +417,16 @@ fn fast_motion_triggers_a_re_detection_only_with_the_motion_ratio_set() {
             redetect_motion_ratio: motion,
             ..RegisterConfig::default()
         };
-        let mut reg = registrar(cfg);
-        let coarse = reg.config().redetect_iterations;
-        start_at(&mut reg, &gt, &scans[0]);
-        // The true state's energy on its own scan is the first frame's "last final energy".
-        let mut last = reg.register(&scans[0], &cam).energy.total();
+        let coarse = cfg.redetect_iterations;
         let (mut fast, mut tried) = (0, 0);
-        for (i, scan) in scans[1..].iter().enumerate() {
-            let res = reg.register(scan, &cam);
-            assert_eq!(
-                res.state,
-                Some(TrackState::Tracking),
-                "frame {}",
-                frames[i + 1]
-            );
+        for (frame, res, last) in arm_raise(cfg) {
             let is_fast = res.initial_energy > ratio * last;
             let attempted = res.redetect_tried;
             // A candidate costs its coarse steps on top of the warm frame's.
             if attempted {
                 assert!(
                     res.iterations > coarse,
-                    "frame {}: {} evaluations",
-                    frames[i + 1],
+                    "frame {frame}: {} evaluations",
                     res.iterations
                 );
             }
@@ -429,15 +434,11 @@ fn fast_motion_triggers_a_re_detection_only_with_the_motion_ratio_set() {
             tried += usize::from(attempted);
             if motion > 0.0 {
                 assert_eq!(
-                    attempted,
-                    is_fast,
-                    "frame {}: start energy {:.3e} against last {last:.3e}, {} evaluations",
-                    frames[i + 1],
-                    res.initial_energy,
-                    res.iterations
+                    attempted, is_fast,
+                    "frame {frame}: start energy {:.3e} against last {last:.3e}, {} evaluations",
+                    res.initial_energy, res.iterations
                 );
             }
-            last = res.energy.total();
         }
         (fast, tried)
     };
@@ -458,9 +459,6 @@ fn fast_motion_frames_take_a_guided_start_only_within_the_shift_limit() {
     // guided starts, on several of them one toward the encoder's estimate fits better than
     // the last frame's state, and a shift limit of zero (no start may move the median
     // vertex) keeps every warm start.
-    let frames: Vec<usize> = (6..=16).collect();
-    let (scans, cam) = scans("arms-close", &frames);
-    let gt = gt_vertices("arms-close", 6);
     let ratio = 1.5;
     let run = |guide: f32, max_shift: f32| {
         let cfg = RegisterConfig {
@@ -469,14 +467,8 @@ fn fast_motion_frames_take_a_guided_start_only_within_the_shift_limit() {
             redetect_max_shift_m: max_shift,
             ..RegisterConfig::default()
         };
-        let mut reg = registrar(cfg);
-        start_at(&mut reg, &gt, &scans[0]);
-        let mut last = reg.register(&scans[0], &cam).energy.total();
         let (mut fast, mut guided) = (0, 0);
-        for (i, scan) in scans[1..].iter().enumerate() {
-            let res = reg.register(scan, &cam);
-            let frame = frames[i + 1];
-            assert_eq!(res.state, Some(TrackState::Tracking), "frame {frame}");
+        for (frame, res, last) in arm_raise(cfg) {
             let is_fast = res.initial_energy > ratio * last;
             assert!(
                 !res.guided || is_fast,
@@ -485,7 +477,6 @@ fn fast_motion_frames_take_a_guided_start_only_within_the_shift_limit() {
             );
             fast += usize::from(is_fast);
             guided += usize::from(res.guided);
-            last = res.energy.total();
         }
         (fast, guided)
     };

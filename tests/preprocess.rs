@@ -313,3 +313,83 @@ fn synthetic_kinect_body_segments_with_ground_truth() {
         assert!(scan.colors.as_ref().is_some_and(|c| c.len() == scan.len()));
     }
 }
+
+/// An arm across the chest cuts a close-up body in two on the pixel grid: the head and the
+/// raised arm in one piece, the torso in another, of similar size and apart only by the
+/// arm's depth jump (CMU 14_04, drinking, from 3.5 s: without joining them, half of the
+/// body was dropped from the scan and the registration failed at 30–40 cm). The person
+/// must keep (nearly) all body pixels on every frame, whichever piece the track follows.
+/// Renders the clip with the CLI; needs the shared CMU clips.
+#[test]
+fn a_body_cut_in_two_by_an_arm_across_it_stays_one_person() {
+    let mocap = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mocap/daz_14_04.bvh");
+    if !mocap.is_file() {
+        eprintln!(
+            "skipping: {} not found (shared test data absent)",
+            mocap.display()
+        );
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("drink");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_deformstream"))
+        .args([
+            "synth",
+            "--motion",
+            mocap.to_str().unwrap(),
+            "--frames",
+            "16",
+            "--start",
+            "3.5",
+        ])
+        .args([
+            "--distance",
+            "1.3",
+            "--height",
+            "1.3",
+            "--wall",
+            "3.4",
+            "--no-floor",
+        ])
+        .args([
+            "--shape",
+            "thin",
+            "--seed",
+            "15",
+            "--dense-every",
+            "1",
+            "-q",
+            "--out",
+        ])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    for (k, frame) in frames(&out, None).iter().enumerate() {
+        let scan = pre.process(frame).unwrap();
+        check_scan_invariants(&scan, frame);
+        let gt = deformstream::synth::groundtruth::read_frame_gt(&out, k as u32).unwrap();
+        let truth = gt
+            .correspondence
+            .expect("dense ground truth on every frame");
+        let (w, stride) = (truth.width as usize, scan.stats.pixel_stride);
+        let body_cells = truth
+            .pixels
+            .iter()
+            .filter(|&&p| {
+                let p = p as usize;
+                (p % w).is_multiple_of(stride) && (p / w).is_multiple_of(stride)
+            })
+            .count();
+        let recall = scan.stats.person_points as f32 / body_cells as f32;
+        eprintln!(
+            "frame {k}: person {} of {body_cells} body cells, {} clusters attached",
+            scan.stats.person_points, scan.stats.attached_clusters
+        );
+        assert!(
+            recall >= 0.9,
+            "frame {k}: the person holds {recall:.2} of the body"
+        );
+    }
+}

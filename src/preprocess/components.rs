@@ -221,6 +221,95 @@ impl GridComponents {
     }
 }
 
+/// How far (grid cells along a row or a column) a boundary is looked for across inactive
+/// pixels: the sensor leaves a strip without depth beside an occluding edge (the projector's
+/// shadow, ≈ 9 pixels for an arm 0.3 m in front of the chest at 1.3 m on a Kinect v1).
+pub const BOUNDARY_REACH_CELLS: usize = 8;
+
+/// Where two clusters meet on the pixel grid across a depth jump: pairs of active pixels of
+/// clusters `a` < `b`, next to each other along a row or a column or separated only by
+/// inactive pixels (at most [`BOUNDARY_REACH_CELLS`] apart), whose depths differ by at
+/// least the connection threshold.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Boundary {
+    /// The cluster with the smaller index.
+    pub a: usize,
+    /// The other cluster.
+    pub b: usize,
+    /// Pixel pairs along the boundary.
+    pub pairs: usize,
+    /// Mean depth difference across it, metres.
+    pub mean_gap_m: f32,
+}
+
+/// Reusable state of [`BoundaryFinder::find`].
+#[derive(Clone, Debug, Default)]
+pub struct BoundaryFinder {
+    /// Per column: the last active pixel above (row, cluster, depth).
+    above: Vec<(usize, u32, f32)>,
+    /// Boundary pixel pairs: (cluster pair, depth difference), sorted to group them.
+    pairs: Vec<((u32, u32), f32)>,
+    /// The boundaries of the last call, ordered by cluster pair.
+    pub boundaries: Vec<Boundary>,
+}
+
+impl BoundaryFinder {
+    /// The depth-jump boundaries between clusters of a `width`-wide grid of depths `z`;
+    /// `cluster_of(i)` is pixel `i`'s final cluster (after any split). Pixels of different
+    /// clusters that meet without a jump (the cut between two split people) are no boundary.
+    pub fn find(
+        &mut self,
+        z: &[f32],
+        width: usize,
+        cfg: &ClusterConfig,
+        cluster_of: impl Fn(usize) -> Option<usize>,
+    ) -> &[Boundary] {
+        self.boundaries.clear();
+        self.pairs.clear();
+        if width == 0 {
+            return &self.boundaries;
+        }
+        let rows = z.len() / width;
+        self.above.clear();
+        self.above.resize(width, (usize::MAX, NONE, 0.0));
+        let (jump, jump2) = (cfg.depth_jump_m, cfg.depth_jump_per_m2);
+        let reach = BOUNDARY_REACH_CELLS;
+        for v in 0..rows {
+            let mut left: (usize, u32, f32) = (usize::MAX, NONE, 0.0);
+            for u in 0..width {
+                let i = v * width + u;
+                let Some(c) = cluster_of(i) else { continue };
+                let (c, zi) = (c as u32, z[i]);
+                let thr = jump + jump2 * zi * zi;
+                let up = self.above[u];
+                for (at, (pos, cj, zj)) in [(u, left), (v, up)] {
+                    if cj == NONE || cj == c || pos == usize::MAX || at - pos > reach {
+                        continue;
+                    }
+                    let gap = (zj - zi).abs();
+                    if gap >= thr {
+                        self.pairs.push(((c.min(cj), c.max(cj)), gap));
+                    }
+                }
+                left = (u, c, zi);
+                self.above[u] = (v, c, zi);
+            }
+        }
+        self.pairs.sort_unstable_by_key(|&(pair, _)| pair);
+        for chunk in self.pairs.chunk_by(|x, y| x.0 == y.0) {
+            let ((a, b), _) = chunk[0];
+            let sum: f64 = chunk.iter().map(|&(_, g)| g as f64).sum();
+            self.boundaries.push(Boundary {
+                a: a as usize,
+                b: b as usize,
+                pairs: chunk.len(),
+                mean_gap_m: (sum / chunk.len() as f64) as f32,
+            });
+        }
+        &self.boundaries
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -274,6 +363,40 @@ mod tests {
         cc.members(&selected, &mut members);
         assert_eq!(members.len(), 320);
         assert!(members.iter().all(|&i| z[i as usize] == 2.3));
+    }
+
+    #[test]
+    fn boundaries_are_the_depth_jumps_between_clusters() {
+        let (w, h) = (32, 20);
+        let (pts, z) = two_blobs(w, h);
+        let mut cc = GridComponents::default();
+        let cfg = ClusterConfig::default();
+        cc.label(&pts, &z, w, h, &cfg, &Axes::from_up(Vec3::NEG_Y));
+        let mut finder = BoundaryFinder::default();
+        let found = finder.find(&z, w, &cfg, |i| cc.cluster_of(i)).to_vec();
+        // The blobs meet along 16 rows at u = 9 | 10, 0.8 m apart in depth.
+        assert_eq!(found.len(), 1);
+        assert_eq!((found[0].a, found[0].b), (0, 1));
+        assert_eq!(found[0].pairs, 16);
+        assert!((found[0].mean_gap_m - 0.8).abs() < 1e-5);
+        // Across a strip without depth (the projector's shadow beside an occluding edge):
+        // the same boundary while the strip is narrower than the reach, none beyond it.
+        for (strip, expected) in [(3, 16), (BOUNDARY_REACH_CELLS + 1, 0)] {
+            let mut zs = z.clone();
+            for v in 0..h {
+                for u in 10..10 + strip {
+                    zs[v * w + u] = 0.0;
+                }
+            }
+            cc.label(&pts, &zs, w, h, &cfg, &Axes::from_up(Vec3::NEG_Y));
+            let found = finder.find(&zs, w, &cfg, |i| cc.cluster_of(i));
+            assert_eq!(found.iter().map(|b| b.pairs).sum::<usize>(), expected);
+        }
+        // Cut without a depth jump (as two split people are): no boundary.
+        let cut = finder.find(&z, w, &cfg, |i| {
+            (z[i] > 0.0).then_some(usize::from(i % w >= 20))
+        });
+        assert!(cut.is_empty());
     }
 
     #[test]

@@ -13,6 +13,7 @@
 //! much smaller than the person whose bounding box nearly touches the person's, as long as
 //! the union still has a person's extents.
 
+use super::components::Boundary;
 use super::config::ClusterConfig;
 use glam::{DVec3, Vec3};
 
@@ -170,12 +171,17 @@ fn box_gap(a: &ClusterStats, b: &ClusterStats) -> f32 {
 }
 
 /// Marks in `selected` (resized to `clusters.len()`) the person cluster `chosen` and the
-/// body parts attached to it (see the module documentation). Returns the number of
+/// body parts attached to it (see the module documentation): first every cluster that
+/// meets the person across one of `boundaries` (the grid's depth jumps; empty for
+/// unorganised clouds) with a mean depth gap of at most `attach_gap_m`, whatever its size,
+/// and then the clusters they meet; then the smaller clusters whose bounding box comes that
+/// close. Each only while the union keeps a person's extents. Returns the number of
 /// attached clusters and the combined statistics.
 pub fn attach(
     clusters: &[ClusterStats],
     chosen: usize,
     cfg: &ClusterConfig,
+    boundaries: &[Boundary],
     selected: &mut Vec<bool>,
 ) -> (usize, ClusterStats) {
     selected.clear();
@@ -189,10 +195,37 @@ pub fn attach(
     if cfg.attach_gap_m <= 0.0 {
         return (0, union);
     }
+    // An arm across the chest can cut the body in two pieces of any size: parts that meet
+    // the person along a depth jump no deeper than a hand held in front of it.
+    let min_points = cfg.attach_min_points.max(1);
+    loop {
+        let mut grew = false;
+        for b in boundaries {
+            let other = match (selected.get(b.a), selected.get(b.b)) {
+                (Some(true), Some(false)) => b.b,
+                (Some(false), Some(true)) => b.a,
+                _ => continue,
+            };
+            let c = &clusters[other];
+            if c.count < min_points || b.mean_gap_m > cfg.attach_gap_m {
+                continue;
+            }
+            let merged = union.merged(c);
+            if merged.plausible(cfg) {
+                union = merged;
+                selected[other] = true;
+                attached += 1;
+                grew = true;
+            }
+        }
+        if !grew {
+            break;
+        }
+    }
     let max_count = (person.count as f32 * cfg.attach_max_fraction) as usize;
     for (i, c) in clusters.iter().enumerate() {
-        if i == chosen
-            || c.count < cfg.attach_min_points.max(1)
+        if selected[i]
+            || c.count < min_points
             || c.count > max_count
             || box_gap(&person, c) > cfg.attach_gap_m
         {
@@ -316,7 +349,7 @@ mod tests {
         );
         let clusters = [body, hand_l, other, hand_r, cup];
         let mut selected = Vec::new();
-        let (n, union) = attach(&clusters, 0, &cfg, &mut selected);
+        let (n, union) = attach(&clusters, 0, &cfg, &[], &mut selected);
         assert_eq!(n, 2);
         assert_eq!(selected, vec![true, true, false, true, false]);
         assert_eq!(union.count, 65000);
@@ -324,7 +357,59 @@ mod tests {
             attach_gap_m: 0.0,
             ..cfg
         };
-        assert_eq!(attach(&clusters, 0, &off, &mut selected).0, 0);
+        assert_eq!(attach(&clusters, 0, &off, &[], &mut selected).0, 0);
+    }
+
+    #[test]
+    fn pieces_meeting_across_a_shallow_depth_jump_join_whatever_their_size() {
+        let axes = Axes::from_up(Vec3::NEG_Y);
+        let cfg = ClusterConfig::default();
+        // A close-up cut by an arm across the chest: the torso, the head with the raised
+        // arm (nearly as large), and the hand, which meets only the head piece.
+        let torso = blob(
+            Vec3::new(0.0, 0.2, 1.3),
+            Vec3::new(0.2, 0.25, 0.0),
+            6800,
+            &axes,
+        );
+        let head_arm = blob(
+            Vec3::new(0.05, -0.25, 1.15),
+            Vec3::new(0.15, 0.2, 0.0),
+            5000,
+            &axes,
+        );
+        let hand = blob(
+            Vec3::new(-0.1, -0.1, 1.05),
+            Vec3::new(0.05, 0.05, 0.0),
+            600,
+            &axes,
+        );
+        // A cabinet 0.9 m behind the body, seen beside it.
+        let cabinet = blob(
+            Vec3::new(0.5, 0.0, 2.2),
+            Vec3::new(0.2, 0.5, 0.0),
+            4000,
+            &axes,
+        );
+        let clusters = [torso, head_arm, hand, cabinet];
+        let edge = |a, b, gap| Boundary {
+            a,
+            b,
+            pairs: 40,
+            mean_gap_m: gap,
+        };
+        let boundaries = [edge(0, 1, 0.15), edge(1, 2, 0.12), edge(0, 3, 0.9)];
+        let mut selected = Vec::new();
+        let (n, union) = attach(&clusters, 0, &cfg, &boundaries, &mut selected);
+        assert_eq!(selected, vec![true, true, true, false]);
+        assert_eq!((n, union.count), (2, 12400));
+        // Followed from the other piece (the track chose it), the same person.
+        attach(&clusters, 1, &cfg, &boundaries, &mut selected);
+        assert_eq!(selected, vec![true, true, true, false]);
+        // Without the boundaries the head piece is too large to be a part, and the hand,
+        // 0.25 m in front of the torso's box, joins on its own.
+        attach(&clusters, 0, &cfg, &[], &mut selected);
+        assert_eq!(selected, vec![true, false, true, false]);
     }
 
     #[test]

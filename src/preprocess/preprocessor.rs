@@ -4,7 +4,7 @@ use super::backproject::{
     fill_grid, ray_tables, sample_grid, CloudSource, DepthSource, GridSpec, PixelSource,
 };
 use super::cell_clusters::CellClusters;
-use super::components::GridComponents;
+use super::components::{BoundaryFinder, GridComponents};
 use super::config::{ClusterConfig, PreprocessConfig};
 use super::downsample::{DownsampleInput, DownsampleOutput, VoxelDownsampler};
 use super::error::PreprocessError;
@@ -36,6 +36,7 @@ pub struct Preprocessor {
     grid_z: Vec<f32>,
     grid_colors: Vec<[u8; 3]>,
     components: GridComponents,
+    boundaries: BoundaryFinder,
     splitter: PeopleSplitter,
     cells: CellClusters,
     selected: Vec<bool>,
@@ -74,6 +75,7 @@ impl Preprocessor {
             grid_z: Vec::new(),
             grid_colors: Vec::new(),
             components: GridComponents::default(),
+            boundaries: BoundaryFinder::default(),
             splitter: PeopleSplitter::default(),
             cells: CellClusters::default(),
             selected: Vec::new(),
@@ -283,10 +285,21 @@ impl Preprocessor {
             stats.times.segment_ms = ms(t);
             return;
         };
+        let (components, splitter, points) = (&self.components, &self.splitter, &self.grid_points);
+        let split = splitter.any();
+        let boundaries = self.boundaries.find(&self.grid_z, cols, &cluster_cfg, |i| {
+            let c = components.cluster_of(i)?;
+            Some(if split {
+                splitter.part_of(c, points[i], &axes)
+            } else {
+                c
+            })
+        });
         let (attached, _) = attach(
             &self.components.clusters,
             person,
             &cluster_cfg,
+            boundaries,
             &mut self.selected,
         );
         stats.attached_clusters = attached;
@@ -487,6 +500,7 @@ impl Preprocessor {
             &self.cells.clusters,
             person,
             &cfg.cluster,
+            &[],
             &mut self.selected,
         );
         stats.attached_clusters = attached;

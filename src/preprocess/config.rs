@@ -143,14 +143,16 @@ pub struct ClusterConfig {
     /// over a larger one, metres.
     pub track_gate_m: f32,
     /// Self-occlusion cuts body parts off the body on the pixel grid (hands held in front
-    /// of the torso, an arm across it). Smaller clusters whose bounding box comes within
-    /// this distance of the person's are added to it, metres; 0 switches this off.
+    /// of the torso, an arm across it). Clusters that meet the person on the grid across a
+    /// depth jump of at most this much on average (any size), and smaller clusters whose
+    /// bounding box comes within this distance of the person's, are added to it, metres;
+    /// 0 switches this off.
     pub attach_gap_m: f32,
     /// Only clusters of at least this many points are attached (smaller ones are mostly
     /// flying pixels along depth edges).
     pub attach_min_points: usize,
-    /// Only clusters smaller than this fraction of the person are attached, so a second
-    /// person standing close by is not.
+    /// Only clusters smaller than this fraction of the person are attached by bounding-box
+    /// distance, so a second person standing close by is not.
     pub attach_max_fraction: f32,
     /// Cut clusters holding several people side by side at the valleys of their height
     /// profile (see `preprocess::split`).

@@ -9,8 +9,11 @@
 //! into view does not steal the track; without a previous person, the largest wins.
 //!
 //! Self-occlusion splits a body on the pixel grid: hands held in front of the torso are
-//! separated from it by a depth jump all round. [`attach`] adds such parts back: clusters
-//! much smaller than the person whose bounding box nearly touches the person's, as long as
+//! separated from it by a depth jump all round, and an arm across the chest of a close-up
+//! can cut it into two pieces of similar size (the head with the raised arm, the torso).
+//! [`attach`] adds such parts back: clusters that meet the person along a shallow depth
+//! jump on the grid (a [`Boundary`]), whatever their size, and clusters much smaller than
+//! the person whose bounding box nearly touches the person's — in both cases only while
 //! the union still has a person's extents.
 
 use super::components::Boundary;

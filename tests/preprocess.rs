@@ -314,57 +314,19 @@ fn synthetic_kinect_body_segments_with_ground_truth() {
     }
 }
 
-/// An arm across the chest cuts a close-up body in two on the pixel grid: the head and the
-/// raised arm in one piece, the torso in another, of similar size and apart only by the
-/// arm's depth jump (CMU 14_04, drinking, from 3.5 s: without joining them, half of the
-/// body was dropped from the scan and the registration failed at 30–40 cm). The person
-/// must keep (nearly) all body pixels on every frame, whichever piece the track follows.
-/// Renders the clip with the CLI; needs the shared CMU clips.
-#[test]
-fn a_body_cut_in_two_by_an_arm_across_it_stays_one_person() {
-    let mocap = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mocap/daz_14_04.bvh");
-    if !mocap.is_file() {
-        eprintln!(
-            "skipping: {} not found (shared test data absent)",
-            mocap.display()
-        );
-        return;
-    }
+/// Renders `frames` frames with the CLI (dense ground truth on each), preprocesses them in
+/// order and asserts the person keeps at least 0.9 of the body's grid cells on every one.
+fn assert_body_stays_whole(what: &str, synth: &[&str]) {
     let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("drink");
+    let out = dir.path().join("rec");
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_deformstream"))
-        .args([
-            "synth",
-            "--motion",
-            mocap.to_str().unwrap(),
-            "--frames",
-            "16",
-            "--start",
-            "3.5",
-        ])
-        .args([
-            "--distance",
-            "1.3",
-            "--height",
-            "1.3",
-            "--wall",
-            "3.4",
-            "--no-floor",
-        ])
-        .args([
-            "--shape",
-            "thin",
-            "--seed",
-            "15",
-            "--dense-every",
-            "1",
-            "-q",
-            "--out",
-        ])
+        .arg("synth")
+        .args(synth)
+        .args(["--dense-every", "1", "-q", "--out"])
         .arg(&out)
         .status()
         .unwrap();
-    assert!(status.success());
+    assert!(status.success(), "{what}: synth failed");
     let mut pre = Preprocessor::new(PreprocessConfig::default());
     for (k, frame) in frames(&out, None).iter().enumerate() {
         let scan = pre.process(frame).unwrap();
@@ -384,12 +346,80 @@ fn a_body_cut_in_two_by_an_arm_across_it_stays_one_person() {
             .count();
         let recall = scan.stats.person_points as f32 / body_cells as f32;
         eprintln!(
-            "frame {k}: person {} of {body_cells} body cells, {} clusters attached",
+            "{what}, frame {k}: person {} of {body_cells} body cells, {} clusters attached",
             scan.stats.person_points, scan.stats.attached_clusters
         );
         assert!(
             recall >= 0.9,
-            "frame {k}: the person holds {recall:.2} of the body"
+            "{what}, frame {k}: the person holds {recall:.2} of the body"
         );
     }
+}
+
+/// An arm across the chest cuts a close-up body in two on the pixel grid: the head and the
+/// raised arm in one piece, the torso in another, of similar size and apart only by the
+/// arm's depth jump (CMU 14_04, drinking, from 3.5 s: without joining them, 0.58 of the
+/// body was left in the scan and the registration failed at 30–40 cm). Needs the shared
+/// CMU clips.
+#[test]
+fn a_body_cut_in_two_by_an_arm_across_it_stays_one_person() {
+    let mocap = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mocap/daz_14_04.bvh");
+    if !mocap.is_file() {
+        eprintln!(
+            "skipping: {} not found (shared test data absent)",
+            mocap.display()
+        );
+        return;
+    }
+    let clip = mocap.to_str().unwrap();
+    assert_body_stays_whole(
+        "drinking close-up",
+        &[
+            "--motion",
+            clip,
+            "--frames",
+            "16",
+            "--start",
+            "3.5",
+            "--distance",
+            "1.3",
+            "--height",
+            "1.3",
+            "--wall",
+            "3.4",
+            "--no-floor",
+            "--shape",
+            "thin",
+            "--seed",
+            "15",
+        ],
+    );
+}
+
+/// Seen from the side mid-turn (`recordings/step-turn` frames 37–43), a leg stepping toward
+/// the camera meets the torso only across a 0.3–0.6 m depth jump: without joining them the
+/// upper body (0.4–0.5 of the person) was dropped.
+#[test]
+fn a_side_view_split_at_the_hips_stays_one_person() {
+    assert_body_stays_whole(
+        "step-turn side view",
+        &[
+            "--motion",
+            "step-turn",
+            "--duration",
+            "4",
+            "--start",
+            "1.2333",
+            "--frames",
+            "7",
+            "--distance",
+            "3.0",
+            "--height",
+            "1.1",
+            "--wall",
+            "1.6",
+            "--seed",
+            "2",
+        ],
+    );
 }

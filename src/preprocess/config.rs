@@ -143,11 +143,14 @@ pub struct ClusterConfig {
     /// over a larger one, metres.
     pub track_gate_m: f32,
     /// Self-occlusion cuts body parts off the body on the pixel grid (hands held in front
-    /// of the torso, an arm across it). Clusters that meet the person on the grid across a
-    /// depth jump of at most this much on average (any size), and smaller clusters whose
-    /// bounding box comes within this distance of the person's, are added to it, metres;
-    /// 0 switches this off.
+    /// of the torso, an arm across it). Smaller clusters whose bounding box comes within
+    /// this distance of the person's are added to it, metres; 0 switches attaching off.
     pub attach_gap_m: f32,
+    /// Clusters of any size that meet the person on the grid across a depth jump of at most
+    /// this much on average are added to it, metres (0: none): an arm across the chest can
+    /// cut a close-up in two, a leg stepping toward the camera a side view (gaps measured
+    /// 0.32–0.63 m there; a wall or furniture behind the person lies further back).
+    pub attach_boundary_gap_m: f32,
     /// Only clusters of at least this many points are attached (smaller ones are mostly
     /// flying pixels along depth edges).
     pub attach_min_points: usize,
@@ -175,6 +178,7 @@ impl Default for ClusterConfig {
             max_width_m: 2.0,
             track_gate_m: 0.5,
             attach_gap_m: 0.3,
+            attach_boundary_gap_m: 0.7,
             attach_min_points: 150,
             attach_max_fraction: 0.25,
             split_people: true,
@@ -252,6 +256,7 @@ impl PreprocessConfig {
             || !finite_pos(c.max_width_m)
             || !non_neg(c.track_gate_m)
             || !non_neg(c.attach_gap_m)
+            || !non_neg(c.attach_boundary_gap_m)
             || !non_neg(c.attach_max_fraction)
             || !non_neg(c.split_min_width_m)
             || !finite_pos(c.split_dip_m)

@@ -176,7 +176,8 @@ fn box_gap(a: &ClusterStats, b: &ClusterStats) -> f32 {
 /// Marks in `selected` (resized to `clusters.len()`) the person cluster `chosen` and the
 /// body parts attached to it (see the module documentation): first every cluster that
 /// meets the person across one of `boundaries` (the grid's depth jumps; empty for
-/// unorganised clouds) with a mean depth gap of at most `attach_gap_m`, whatever its size,
+/// unorganised clouds) with a mean depth gap of at most `attach_boundary_gap_m`, whatever
+/// its size,
 /// and then the clusters they meet; then the smaller clusters whose bounding box comes that
 /// close. Each only while the union keeps a person's extents. Returns the number of
 /// attached clusters and the combined statistics.
@@ -198,8 +199,8 @@ pub fn attach(
     if cfg.attach_gap_m <= 0.0 {
         return (0, union);
     }
-    // An arm across the chest can cut the body in two pieces of any size: parts that meet
-    // the person along a depth jump no deeper than a hand held in front of it.
+    // An arm across the chest or a leg stepping toward the camera can cut the body in two
+    // pieces of any size: parts that meet the person along a shallow depth jump.
     let min_points = cfg.attach_min_points.max(1);
     loop {
         let mut grew = false;
@@ -210,7 +211,7 @@ pub fn attach(
                 _ => continue,
             };
             let c = &clusters[other];
-            if c.count < min_points || b.mean_gap_m > cfg.attach_gap_m {
+            if c.count < min_points || b.mean_gap_m > cfg.attach_boundary_gap_m {
                 continue;
             }
             let merged = union.merged(c);

@@ -177,10 +177,10 @@ fn box_gap(a: &ClusterStats, b: &ClusterStats) -> f32 {
 /// body parts attached to it (see the module documentation): first every cluster that
 /// meets the person across one of `boundaries` (the grid's depth jumps; empty for
 /// unorganised clouds) with a mean depth gap of at most `attach_boundary_gap_m`, whatever
-/// its size,
-/// and then the clusters they meet; then the smaller clusters whose bounding box comes that
-/// close. Each only while the union keeps a person's extents. Returns the number of
-/// attached clusters and the combined statistics.
+/// its size, and then the clusters those meet; then the clusters smaller than
+/// `attach_max_fraction` of the person whose bounding box comes within `attach_gap_m` of
+/// its box. Each only while the union keeps a person's extents; `attach_gap_m = 0` attaches
+/// nothing. Returns the number of attached clusters and the combined statistics.
 pub fn attach(
     clusters: &[ClusterStats],
     chosen: usize,

@@ -805,14 +805,10 @@ impl Registrar {
     /// starts whose median vertex stays within `redetect_max_shift_m` of the warm start's
     /// (limbs move, the body stays). Returns the evaluations used and whether `sol` moved.
     fn guide_start(&mut self, scan: &Scan, camera: &Intrinsics, sol: &mut Sol) -> (usize, bool) {
-        let (_, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
-        let target = RigidPose {
-            translation: origin,
-            ..sol.pose
-        };
-        let z_enc = self.encode_at(&scan.points, &target);
+        let (target, z_enc) = self.encoder_estimate(scan, &sol.pose);
         let (n, reach) = (self.cfg.guide_starts, self.cfg.guide_reach);
         let mut ctx = Ctx::new(self, &scan.points, camera);
+        // The encoder's point buffer is free again: it holds the warm start's vertices.
         let mut start_verts = std::mem::take(&mut ctx.w.canon);
         start_verts.clone_from(&ctx.w.cur.verts);
         let (pose0, z0) = (sol.pose, sol.z.clone());
@@ -854,6 +850,19 @@ impl Registrar {
         (n, moved)
     }
 
+    /// The encoder's estimate for `scan` seen from a track at `pose`: the pose with `pose`'s
+    /// rotation and the scan's canonical origin (as a cold start places it), and the
+    /// encoder's code for the scan in that frame.
+    fn encoder_estimate(&mut self, scan: &Scan, pose: &RigidPose) -> (RigidPose, Vec<f32>) {
+        let (_, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
+        let target = RigidPose {
+            translation: origin,
+            ..*pose
+        };
+        let z = self.encode_at(&scan.points, &target);
+        (target, z)
+    }
+
     /// The encoder's code for `points` mapped into the canonical frame of `pose` (its
     /// rotation and translation; the encoder sees unscaled metres).
     fn encode_at(&mut self, points: &[Vec3], pose: &RigidPose) -> Vec<f32> {
@@ -885,12 +894,7 @@ impl Registrar {
             let (sol, _, n, _) = self.cold_solve(scan, camera);
             (sol, n)
         } else {
-            let (_, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
-            let pose = RigidPose {
-                translation: origin,
-                ..warm.pose
-            };
-            let z = self.encode_at(&scan.points, &pose);
+            let (pose, z) = self.encoder_estimate(scan, &warm.pose);
             let mut cand = Sol {
                 pose,
                 z,

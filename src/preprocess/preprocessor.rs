@@ -286,14 +286,10 @@ impl Preprocessor {
             return;
         };
         let (components, splitter, points) = (&self.components, &self.splitter, &self.grid_points);
-        let split = splitter.any();
         let boundaries = self.boundaries.find(&self.grid_z, cols, &cluster_cfg, |i| {
-            let c = components.cluster_of(i)?;
-            Some(if split {
-                splitter.part_of(c, points[i], &axes)
-            } else {
-                c
-            })
+            components
+                .cluster_of(i)
+                .map(|c| splitter.part_of(c, points[i], &axes))
         });
         let (attached, _) = attach(
             &self.components.clusters,

@@ -1,0 +1,473 @@
+//! The optimisers inside a frame: an evaluation of the energy, the pose step, damped
+//! Gauss-Newton and Adam on z, and the δU polish (DESIGN §5).
+
+use super::{Registrar, Sol, Work};
+use crate::camera::Intrinsics;
+use crate::deform::Basis;
+use crate::register::config::{RegisterConfig, Solver};
+use crate::register::geometry::{cholesky_factor, cholesky_solve, cholesky_substitute, RigidPose};
+use crate::register::latent::LatentPrior;
+use crate::register::objective::{EnergyTerms, FrameData};
+use glam::Vec3;
+use rayon::prelude::*;
+
+/// The solver's view of a frame.
+pub(super) struct Ctx<'a> {
+    pub(super) prior: &'a mut dyn LatentPrior,
+    pub(super) basis: &'a Basis,
+    pub(super) smooth: &'a [f32],
+    pub(super) tris: &'a [[u32; 3]],
+    pub(super) cfg: &'a RegisterConfig,
+    pub(super) frame: FrameData<'a>,
+    pub(super) w: &'a mut Work,
+}
+
+impl<'a> Ctx<'a> {
+    pub(super) fn new(
+        r: &'a mut Registrar,
+        all_points: &'a [Vec3],
+        camera: &'a Intrinsics,
+    ) -> Self {
+        let Registrar {
+            prior,
+            basis,
+            triangles,
+            cfg,
+            w,
+            scan_tree,
+            solve_points,
+            smooth,
+            ..
+        } = r;
+        Ctx {
+            prior: prior.as_mut(),
+            basis,
+            smooth,
+            tris: triangles,
+            cfg,
+            frame: FrameData {
+                points: solve_points,
+                all_points,
+                tree: scan_tree,
+                camera,
+            },
+            w,
+        }
+    }
+
+    /// Evaluates (pose, z, δU) into the trial buffers.
+    pub(super) fn eval_trial(&mut self, pose: &RigidPose, z: &[f32], du: &[Vec3]) -> EnergyTerms {
+        let k = self.basis.n_nodes();
+        let w = &mut *self.w;
+        w.t_u_dec.resize(k, Vec3::ZERO);
+        self.prior.decode(z, &mut w.t_u_dec);
+        w.t_u.clear();
+        w.t_u.extend(w.t_u_dec.iter().zip(du).map(|(a, b)| *a + *b));
+        w.trial.verts_c.resize(self.basis.n_vertices(), Vec3::ZERO);
+        self.basis
+            .deform_into(&w.t_u, &mut w.trial.verts_c)
+            .expect("sizes checked at construction");
+        let reuse = w
+            .fixed_visibility
+            .then_some((&w.cur.visible_idx[..], &w.cur.visible_all[..]));
+        let every = self.cfg.correspondence_every.max(1);
+        let reuse_pairs = (reuse.is_some() && w.stale_evals + 1 < every)
+            .then_some((&w.cur.s2m[..], &w.cur.m2s[..]));
+        w.stale_evals = if reuse_pairs.is_some() {
+            w.stale_evals + 1
+        } else {
+            0
+        };
+        w.trial
+            .evaluate(&self.frame, pose, self.tris, self.cfg, reuse, reuse_pairs);
+        w.reg_scratch.clear();
+        w.reg_scratch.resize(k, Vec3::ZERO);
+        let reg = self
+            .basis
+            .regularisers_accumulate(&w.t_u, 0.0, 0.0, &mut w.reg_scratch)
+            .unwrap_or_default();
+        let kf = k.max(1) as f32;
+        EnergyTerms {
+            scan_to_model: w.trial.energy.0,
+            model_to_scan: w.trial.energy.1,
+            arap: self.cfg.w_arap * reg.arap / kf,
+            volume: self.cfg.w_volume * reg.volume / kf,
+            delta_u: self.cfg.w_delta_u * du.iter().map(|d| d.length_squared()).sum::<f32>() / kf,
+        }
+    }
+
+    /// Weight of the regulariser curvature proxy: near J = I, ARAP ≈ ‖dJ + dJᵀ‖² ≤ 4‖dJ‖²
+    /// and volume ≈ (tr dJ)² ≤ 3‖dJ‖², so their Hessian in each axis of U is at most
+    /// (8 Λ₂ + 6 Λ₃)/K · L, scaled by `reg_curvature`.
+    pub(super) fn reg_curvature(&self) -> f32 {
+        let k = self.basis.n_nodes().max(1) as f32;
+        self.cfg.reg_curvature * (8.0 * self.cfg.w_arap + 6.0 * self.cfg.w_volume) / k
+    }
+
+    /// Makes the trial evaluation the current one.
+    pub(super) fn accept(&mut self) {
+        let w = &mut *self.w;
+        std::mem::swap(&mut w.cur, &mut w.trial);
+        std::mem::swap(&mut w.u_dec, &mut w.t_u_dec);
+        std::mem::swap(&mut w.u, &mut w.t_u);
+    }
+
+    /// The pose step (weighted Procrustes on the current correspondences, a fraction `alpha`
+    /// of the way from the current pose) and ∂E/∂U at the current U for that pose (data +
+    /// regularisers; δU prior not included).
+    pub(super) fn pose_and_gradient(&mut self, sol: &Sol, alpha: f32) -> RigidPose {
+        let w = &mut *self.w;
+        let target = w
+            .cur
+            .procrustes()
+            .solve(self.cfg.scale, sol.pose.scale)
+            .filter(|p| p.translation.is_finite() && p.rotation.is_finite())
+            .unwrap_or(sol.pose);
+        let pose = sol.pose.interpolate(&target, alpha);
+        w.cur.canonical_gradient(&pose, &mut w.grad_vc);
+        let k = self.basis.n_nodes();
+        w.grad_u.resize(k, Vec3::ZERO);
+        self.basis
+            .phi_transpose_mul_into(&w.grad_vc, &mut w.grad_u)
+            .expect("sizes");
+        let kf = k.max(1) as f32;
+        let _ = self.basis.regularisers_accumulate(
+            &w.u,
+            self.cfg.w_arap / kf,
+            self.cfg.w_volume / kf,
+            &mut w.grad_u,
+        );
+        pose
+    }
+
+    /// Gauss-Newton / Levenberg-Marquardt in z with the decoder linearised once per frame.
+    /// Returns the energy evaluations used.
+    pub(super) fn gauss_newton(
+        &mut self,
+        sol: &mut Sol,
+        max_evals: usize,
+        relinearise: bool,
+    ) -> usize {
+        let d = self.prior.latent_dim();
+        let k = self.basis.n_nodes();
+        let w = &mut *self.w;
+        if relinearise || !w.jac_valid || w.jac.len() != 3 * k * d {
+            w.jac.resize(3 * k * d, 0.0);
+            w.t_u_dec.resize(k, Vec3::ZERO);
+            self.prior.decode(&sol.z, &mut w.t_u_dec);
+            self.prior.jacobian(&mut w.jac);
+            w.jac_valid = true;
+            w.jac_age = 0;
+        }
+        let mut mu = self.cfg.lm_damping as f64;
+        // Fraction of the Procrustes pose step taken: shrinks with rejected steps like the
+        // latent step does (a joint Levenberg-Marquardt), grows back on accepted ones.
+        let mut alpha = 1.0f32;
+        let mut evals = 0;
+        let mut e = sol.e.total();
+        let mut have_h = false;
+        let mut mean_curvature = 1.0;
+        while evals < max_evals {
+            // The last decode must be at sol.z for backward.
+            self.w.t_u_dec.resize(k, Vec3::ZERO);
+            self.prior.decode(&sol.z, &mut self.w.t_u_dec);
+            let pose = self.pose_and_gradient(sol, alpha);
+            // The decoder keeps the latent step smooth; the curvature proxy only stiffens it
+            // (measured: worse correspondence), so the latent Hessian is the data term's.
+            let reg_c = 0.0;
+            let w = &mut *self.w;
+            w.grad_z.resize(d, 0.0);
+            self.prior.backward(&w.grad_u, &mut w.grad_z);
+            if !have_h || self.cfg.refresh_hessian {
+                let s2 = pose.scale * pose.scale;
+                w.cur.normal_matrix(self.basis, 2.0 * s2, &mut w.m);
+                add_scaled(&mut w.m, self.smooth, reg_c);
+                latent_hessian(&w.m, &w.jac, k, d, &mut w.mj, &mut w.hz);
+                let h_tr = (0..d).map(|i| w.hz[i * d + i]).sum::<f64>();
+                mean_curvature = (h_tr / d as f64).max(1e-12);
+                have_h = true;
+            }
+            // Levenberg damping, μ·(mean curvature)·I: a trust region of one radius in every
+            // latent direction. Damping by the decoder's JᵀJ instead (Marquardt) lets z step
+            // far along directions the linearised decoder barely moves U in, where the real
+            // decoder moves it a lot: measured, most such steps were rejected and the track
+            // lagged (arms-close 2.07 against 1.05 cm geodesic with this damping).
+            w.a.clear();
+            w.a.extend_from_slice(&w.hz);
+            for i in 0..d {
+                w.a[i * d + i] += mu * mean_curvature;
+            }
+            w.rhs.clear();
+            w.rhs.extend(w.grad_z.iter().map(|g| -(*g as f64)));
+            if !cholesky_solve(&mut w.a, d, &mut w.rhs) {
+                mu *= 10.0;
+                if mu > 1e8 {
+                    break;
+                }
+                continue;
+            }
+            let zt: Vec<f32> = sol
+                .z
+                .iter()
+                .zip(&w.rhs)
+                .map(|(z, s)| z + *s as f32)
+                .collect();
+            let et = self.eval_trial(&pose, &zt, &sol.du);
+            evals += 1;
+            tracing::trace!(
+                "GN: energy {e:.4e} → trial {:.4e}, μ {mu:.2e}, pose step {alpha:.3}",
+                et.total()
+            );
+            if et.total() < e {
+                self.accept();
+                let rel = (e - et.total()) / e.max(1e-20);
+                e = et.total();
+                sol.z = zt;
+                sol.pose = pose;
+                sol.e = et;
+                mu = (mu / 3.0).max(self.cfg.lm_damping_min as f64);
+                alpha = 1.0;
+                if rel < self.cfg.rel_tol {
+                    break;
+                }
+            } else {
+                mu *= 4.0;
+                alpha *= 0.25;
+                if mu > 1e8 {
+                    break;
+                }
+            }
+        }
+        evals
+    }
+
+    /// Adam on z (paper §4.3 refinement) with a Procrustes pose step each iteration; keeps the
+    /// best iterate. Returns the energy evaluations used.
+    /// Evaluates `sol` afresh under this context's settings (energies of another phase are
+    /// not comparable) and refines it for `steps` as a cold start does: Adam refreshing the
+    /// visibility every `cold_visibility_every`-th step, or Gauss-Newton relinearised.
+    /// Returns the evaluations used.
+    pub(super) fn refine_from(&mut self, solver: Solver, sol: &mut Sol, steps: usize) -> usize {
+        sol.e = self.eval_trial(&sol.pose, &sol.z, &sol.du);
+        self.accept();
+        1 + match solver {
+            Solver::Adam => self.adam(sol, steps, self.cfg.cold_visibility_every),
+            Solver::GaussNewton => self.gauss_newton(sol, steps, true),
+        }
+    }
+
+    /// With `refresh_every` > 1 (cold starts), the visibility test runs on every
+    /// `refresh_every`-th step only and the steps in between keep it (and, per
+    /// `correspondence_every`, their pairs); 1 leaves the frame's setting alone.
+    pub(super) fn adam(&mut self, sol: &mut Sol, steps: usize, refresh_every: usize) -> usize {
+        let fixed_before = self.w.fixed_visibility;
+        let d = self.prior.latent_dim();
+        let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
+        let lr = self.cfg.adam_lr;
+        let mut m = vec![0.0f32; d];
+        let mut v = vec![0.0f32; d];
+        let mut best = sol.clone();
+        let mut cur = sol.clone();
+        let mut best_is_cur = true;
+        let k = self.basis.n_nodes();
+        for t in 1..=steps {
+            if refresh_every > 1 {
+                self.w.fixed_visibility = (t - 1) % refresh_every != 0;
+            }
+            self.w.t_u_dec.resize(k, Vec3::ZERO);
+            self.prior.decode(&cur.z, &mut self.w.t_u_dec);
+            let pose = self.pose_and_gradient(&cur, 1.0);
+            let w = &mut *self.w;
+            w.grad_z.resize(d, 0.0);
+            self.prior.backward(&w.grad_u, &mut w.grad_z);
+            let (c1, c2) = (1.0 - b1.powi(t as i32), 1.0 - b2.powi(t as i32));
+            for i in 0..d {
+                let g = w.grad_z[i];
+                m[i] = b1 * m[i] + (1.0 - b1) * g;
+                v[i] = b2 * v[i] + (1.0 - b2) * g * g;
+                cur.z[i] -= lr * (m[i] / c1) / ((v[i] / c2).sqrt() + eps);
+            }
+            cur.pose = pose;
+            let z = cur.z.clone();
+            cur.e = self.eval_trial(&pose, &z, &cur.du);
+            self.accept();
+            if cur.e.total() < best.e.total() {
+                best = cur.clone();
+                best_is_cur = true;
+            } else {
+                best_is_cur = false;
+            }
+        }
+        self.w.fixed_visibility = fixed_before;
+        let mut evals = steps;
+        if !best_is_cur {
+            let e = self.eval_trial(&best.pose, &best.z, &best.du);
+            self.accept();
+            best.e = e;
+            evals += 1;
+        }
+        *sol = best;
+        evals
+    }
+
+    /// Gauss-Newton on the nodal residual δU (ARAP + volume keep it smooth, λ_δ‖δU‖² keeps it
+    /// small): one damped K×K matrix from the first correspondences, factored once and shared
+    /// by the three axes; a step that does not lower the energy is halved once, then the
+    /// polish stops. Returns the evaluations used.
+    pub(super) fn delta_u_polish(&mut self, sol: &mut Sol, iterations: usize) -> usize {
+        let k = self.basis.n_nodes();
+        if sol.du.len() != k {
+            sol.du = vec![Vec3::ZERO; k];
+        }
+        let kf = k as f64;
+        let prior_w = 2.0 * self.cfg.w_delta_u as f64 / kf;
+        let mut evals = 0;
+        let mut e = sol.e.total();
+        for it in 0..iterations {
+            let pose = self.pose_and_gradient(sol, 1.0);
+            let reg_c = self.reg_curvature();
+            let w = &mut *self.w;
+            for (g, du) in w.grad_u.iter_mut().zip(&sol.du) {
+                *g += *du * prior_w as f32;
+            }
+            if it == 0 {
+                let s2 = pose.scale * pose.scale;
+                w.cur.normal_matrix(self.basis, 2.0 * s2, &mut w.m);
+                add_scaled(&mut w.m, self.smooth, reg_c);
+                let diag_mean = (0..k).map(|i| w.m[i * k + i] as f64).sum::<f64>() / kf;
+                w.a.clear();
+                w.a.extend(w.m.iter().map(|&v| v as f64));
+                for i in 0..k {
+                    // Damping: a fraction of the mean data curvature, so nodes without data
+                    // stay put.
+                    w.a[i * k + i] += prior_w + 0.05 * diag_mean.max(1e-12);
+                }
+                if !cholesky_factor(&mut w.a, k) {
+                    return evals;
+                }
+            }
+            w.rhs.clear();
+            w.rhs.resize(3 * k, 0.0);
+            for (i, g) in w.grad_u.iter().enumerate() {
+                w.rhs[i] = -g.x as f64;
+                w.rhs[k + i] = -g.y as f64;
+                w.rhs[2 * k + i] = -g.z as f64;
+            }
+            cholesky_substitute(&w.a, k, &mut w.rhs);
+            let step: Vec<Vec3> = (0..k)
+                .map(|i| {
+                    Vec3::new(
+                        w.rhs[i] as f32,
+                        w.rhs[k + i] as f32,
+                        w.rhs[2 * k + i] as f32,
+                    )
+                })
+                .collect();
+            let mut improved = false;
+            for frac in [1.0f32, 0.5] {
+                let dut: Vec<Vec3> = sol
+                    .du
+                    .iter()
+                    .zip(&step)
+                    .map(|(a, s)| *a + *s * frac)
+                    .collect();
+                let z = sol.z.clone();
+                let et = self.eval_trial(&pose, &z, &dut);
+                evals += 1;
+                tracing::trace!(
+                    "δU: energy {e:.4e} → trial {:.4e} (step ×{frac})",
+                    et.total()
+                );
+                if et.total() < e {
+                    self.accept();
+                    e = et.total();
+                    sol.du = dut;
+                    sol.pose = pose;
+                    sol.e = et;
+                    improved = true;
+                    break;
+                }
+            }
+            if !improved {
+                break;
+            }
+        }
+        evals
+    }
+}
+
+/// `m += c·l` (same-size row-major matrices).
+fn add_scaled(m: &mut [f32], l: &[f32], c: f32) {
+    if c != 0.0 {
+        for (a, b) in m.iter_mut().zip(l) {
+            *a += c * b;
+        }
+    }
+}
+
+/// L = Σ_i G_iᵀ G_i (K×K) with G_i the row of ∇Φ_j(q_i) of node i: Σ_i ‖∇u(q_i)‖²_F for each
+/// axis of U is uᵀ L u.
+pub(super) fn smoothness_matrix(basis: &Basis) -> Vec<f32> {
+    let k = basis.n_nodes();
+    let mut l = vec![0.0f64; k * k];
+    for i in 0..basis.grad_phi_nodes.n_rows {
+        let (cols, grads) = basis.grad_phi_nodes.row(i);
+        for (&a, ga) in cols.iter().zip(grads) {
+            for (&b, gb) in cols.iter().zip(grads) {
+                l[a as usize * k + b as usize] += ga.dot(*gb) as f64;
+            }
+        }
+    }
+    l.into_iter().map(|v| v as f32).collect()
+}
+
+/// H_z = Σ_axis J_aᵀ M J_a with M (K×K) acting on each axis: T = M·J (J rows of a node are
+/// contiguous, so M multiplies 3D-wide blocks), then H = Jᵀ T.
+fn latent_hessian(m: &[f32], jac: &[f32], k: usize, d: usize, mj: &mut Vec<f32>, h: &mut Vec<f64>) {
+    let bw = 3 * d;
+    mj.clear();
+    mj.resize(k * bw, 0.0);
+    mj.par_chunks_mut(bw).enumerate().for_each(|(r, out)| {
+        let mrow = &m[r * k..(r + 1) * k];
+        for (l, &v) in mrow.iter().enumerate() {
+            if v == 0.0 {
+                continue;
+            }
+            let src = &jac[l * bw..(l + 1) * bw];
+            for (o, &s) in out.iter_mut().zip(src) {
+                *o += v * s;
+            }
+        }
+    });
+    // H = Jᵀ T over the 3K rows, split in two halves for two threads.
+    let rows = 3 * k;
+    let half = rows / 2;
+    let part = |lo: usize, hi: usize| {
+        let mut acc = vec![0.0f32; d * d];
+        for r in lo..hi {
+            let jr = &jac[r * d..(r + 1) * d];
+            let tr = &mj[r * d..(r + 1) * d];
+            for (i, &ji) in jr.iter().enumerate() {
+                if ji == 0.0 {
+                    continue;
+                }
+                let a = &mut acc[i * d..(i + 1) * d];
+                for (o, &t) in a.iter_mut().zip(tr) {
+                    *o += ji * t;
+                }
+            }
+        }
+        acc
+    };
+    let (a, b) = rayon::join(|| part(0, half), || part(half, rows));
+    h.clear();
+    h.extend(a.iter().zip(&b).map(|(x, y)| (*x + *y) as f64));
+    // Symmetrise (rounding).
+    for i in 0..d {
+        for j in 0..i {
+            let s = 0.5 * (h[i * d + j] + h[j * d + i]);
+            h[i * d + j] = s;
+            h[j * d + i] = s;
+        }
+    }
+}

@@ -1,0 +1,314 @@
+//! Where a frame's refinement starts: the cold start (heading search, coarse to fine), the
+//! guided start of a fast-motion frame, the encoder's estimate and the re-detection
+//! candidate (DESIGN §5).
+
+use super::solve::Ctx;
+use super::{median_distance, Registrar, Sol};
+use crate::camera::Intrinsics;
+use crate::preprocess::{Plane, Scan};
+use crate::register::config::Solver;
+use crate::register::geometry::RigidPose;
+use crate::register::objective::EnergyTerms;
+use glam::{Mat3, Quat, Vec3};
+
+impl Registrar {
+    /// A cold start's whole solve: the heading search and its refinement run coarse (a wider
+    /// robust scale and gate and a larger Adam step pull limbs that start far from their scan
+    /// points: [`RegisterConfig::coarse`](crate::register::RegisterConfig::coarse)), then `cold_fine_steps` at the configured settings.
+    /// Returns the solution, its heading, the evaluations and the energy after the heading
+    /// search.
+    pub(super) fn cold_solve(
+        &mut self,
+        scan: &Scan,
+        camera: &Intrinsics,
+    ) -> (Sol, f32, usize, f32) {
+        let fine = self.cfg.clone();
+        self.cfg = fine.coarse();
+        self.w.fixed_visibility = false;
+        let (mut sol, heading, mut evals) = self.cold_start(scan, camera);
+        let initial = sol.e.total();
+        let solver = fine.cold_solver.unwrap_or(fine.solver);
+        {
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            evals += match solver {
+                Solver::GaussNewton => ctx.gauss_newton(&mut sol, fine.cold_iterations, true),
+                Solver::Adam => ctx.adam(&mut sol, fine.adam_steps, fine.cold_visibility_every),
+            };
+        }
+        let fine_steps = fine.cold_fine_steps;
+        self.cfg = fine;
+        if fine_steps > 0 {
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            evals += ctx.refine_from(solver, &mut sol, fine_steps);
+        }
+        (sol, heading, evals, initial)
+    }
+
+    /// Cold start: canonicalise (floor up axis, centroid on the floor), encode at each
+    /// heading, keep the heading with the lowest data term. Returns the solution (evaluated
+    /// into the current data term), its heading and the evaluations used.
+    pub(super) fn cold_start(&mut self, scan: &Scan, camera: &Intrinsics) -> (Sol, f32, usize) {
+        let (up, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
+        let k = self.basis.n_nodes();
+        let headings = self.cfg.headings.max(1);
+        let zero = vec![Vec3::ZERO; k];
+        let mut candidates: Vec<(Sol, f32)> = Vec::with_capacity(headings);
+        for h in 0..headings {
+            let theta = std::f32::consts::TAU * h as f32 / headings as f32;
+            let pose = RigidPose {
+                rotation: heading_rotation(up, theta),
+                translation: origin,
+                scale: 1.0,
+            };
+            let z = self.encode_at(&scan.points, &pose);
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            let e = ctx.eval_trial(&pose, &z, &zero);
+            tracing::debug!(
+                "cold start heading {:.0}°: data term {:.3e}",
+                theta.to_degrees(),
+                e.data()
+            );
+            candidates.push((
+                Sol {
+                    pose,
+                    z,
+                    du: zero.clone(),
+                    e,
+                },
+                theta,
+            ));
+        }
+        let mut evals = headings;
+        candidates.sort_by(|a, b| a.0.e.data().total_cmp(&b.0.e.data()));
+        // Refine the most promising headings a little before choosing: front and back views of
+        // a body have similar data terms before the latent code has adapted.
+        let n_refine = self.cfg.cold_candidates.clamp(1, candidates.len());
+        let iters = self.cfg.cold_candidate_iterations;
+        let mut best: Option<(Sol, f32)> = None;
+        let mut best_is_cur = false;
+        for (mut sol, theta) in candidates.into_iter().take(n_refine) {
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            if n_refine > 1 && iters > 0 {
+                sol.e = ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
+                ctx.accept();
+                evals += 1 + ctx.gauss_newton(&mut sol, iters, true);
+            }
+            tracing::debug!(
+                "cold start heading {:.0}° refined: energy {:.3e}",
+                theta.to_degrees(),
+                sol.e.total()
+            );
+            if best
+                .as_ref()
+                .is_none_or(|(b, _)| sol.e.total() < b.e.total())
+            {
+                best = Some((sol, theta));
+                best_is_cur = n_refine > 1 && iters > 0;
+            } else {
+                best_is_cur = false;
+            }
+        }
+        let (mut sol, theta) = best.expect("at least one heading");
+        if !best_is_cur {
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            sol.e = ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
+            ctx.accept();
+            evals += 1;
+        }
+        (sol, theta, evals)
+    }
+
+    /// The guided start of a fast-motion frame: `guide_starts` starts evenly spaced from the
+    /// warm start `sol` (its evaluation current) up to `guide_reach` of the way toward the
+    /// encoder's estimate for the scan, pose and code together (the code at the track's
+    /// rotation, the origin as in a cold start), each scored with new pairs and the warm
+    /// start's visibility. `sol` becomes the lowest-energy one among the warm start and the
+    /// starts whose median vertex stays within `redetect_max_shift_m` of the warm start's
+    /// (limbs move, the body stays). Returns the evaluations used and whether `sol` moved.
+    pub(super) fn guide_start(
+        &mut self,
+        scan: &Scan,
+        camera: &Intrinsics,
+        sol: &mut Sol,
+    ) -> (usize, bool) {
+        let (target, z_enc) = self.encoder_estimate(scan, &sol.pose);
+        let (n, reach) = (self.cfg.guide_starts, self.cfg.guide_reach);
+        let mut ctx = Ctx::new(self, &scan.points, camera);
+        // The encoder's point buffer is free again: it holds the warm start's vertices.
+        let mut start_verts = std::mem::take(&mut ctx.w.canon);
+        start_verts.clone_from(&ctx.w.cur.verts);
+        let (pose0, z0) = (sol.pose, sol.z.clone());
+        let mut moved = false;
+        for j in 1..=n {
+            let t = reach * j as f32 / n as f32;
+            let pose = pose0.interpolate(&target, t);
+            let z: Vec<f32> = z0
+                .iter()
+                .zip(&z_enc)
+                .map(|(a, b)| a + t * (b - a))
+                .collect();
+            // New pairs for every start: reused ones would score it on the warm start's.
+            ctx.w.stale_evals = ctx.cfg.correspondence_every;
+            let e = ctx.eval_trial(&pose, &z, &sol.du);
+            let w = &mut *ctx.w;
+            let shift = median_distance(&w.trial.verts, &start_verts, &mut w.dists);
+            if e.total() < sol.e.total() && shift <= ctx.cfg.redetect_max_shift_m {
+                ctx.accept();
+                *sol = Sol {
+                    pose,
+                    z,
+                    du: std::mem::take(&mut sol.du),
+                    e,
+                };
+                moved = true;
+            }
+        }
+        ctx.w.canon = start_verts;
+        tracing::trace!(
+            "guided start: {} (energy {:.3e})",
+            if moved {
+                "moved"
+            } else {
+                "kept the warm start"
+            },
+            sol.e.total()
+        );
+        (n, moved)
+    }
+
+    /// The encoder's estimate for `scan` seen from a track at `pose`: the pose with `pose`'s
+    /// rotation and the scan's canonical origin (as a cold start places it), and the
+    /// encoder's code for the scan in that frame.
+    pub(super) fn encoder_estimate(
+        &mut self,
+        scan: &Scan,
+        pose: &RigidPose,
+    ) -> (RigidPose, Vec<f32>) {
+        let (_, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
+        let target = RigidPose {
+            translation: origin,
+            ..*pose
+        };
+        let z = self.encode_at(&scan.points, &target);
+        (target, z)
+    }
+
+    /// The encoder's code for `points` mapped into the canonical frame of `pose` (its
+    /// rotation and translation; the encoder sees unscaled metres).
+    pub(super) fn encode_at(&mut self, points: &[Vec3], pose: &RigidPose) -> Vec<f32> {
+        let inv = pose.rotation.inverse();
+        self.w.canon.clear();
+        self.w
+            .canon
+            .extend(points.iter().map(|&p| inv * (p - pose.translation)));
+        self.prior.encode(&self.w.canon)
+    }
+
+    /// Re-detection on a warm frame. Normally the encoder's code for the scan canonicalised
+    /// at the warm solution's rotation (origin as in a cold start), refined with the warm
+    /// solver for `redetect_iterations` coarse steps (see [`RegisterConfig::coarse`](crate::register::RegisterConfig::coarse)), then
+    /// `max_iterations` fine ones. When the warm fit is `poor` (below
+    /// `cold_accept_inlier_ratio`) the track may be wrong altogether: a whole cold start
+    /// (heading search included) instead. Returns the candidate when its energy under the
+    /// fine settings is lower (the current data term then holds it; else it holds `warm`
+    /// again) and the evaluations used.
+    pub(super) fn redetect(
+        &mut self,
+        scan: &Scan,
+        camera: &Intrinsics,
+        warm: &Sol,
+        poor: bool,
+    ) -> (Option<Sol>, usize) {
+        let fine = self.cfg.clone();
+        let (mut cand, mut evals) = if poor {
+            let (sol, _, n, _) = self.cold_solve(scan, camera);
+            (sol, n)
+        } else {
+            let (pose, z) = self.encoder_estimate(scan, &warm.pose);
+            let mut cand = Sol {
+                pose,
+                z,
+                du: vec![Vec3::ZERO; self.basis.n_nodes()],
+                e: EnergyTerms::default(),
+            };
+            self.cfg = fine.coarse();
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            ctx.w.fixed_visibility = false;
+            let mut evals = ctx.refine_from(fine.solver, &mut cand, fine.redetect_iterations);
+            self.cfg = fine.clone();
+            let mut ctx = Ctx::new(self, &scan.points, camera);
+            evals += ctx.refine_from(fine.solver, &mut cand, fine.max_iterations);
+            (cand, evals)
+        };
+        // Both scored afresh (visibility and pairs of their own) under the fine settings.
+        let mut ctx = Ctx::new(self, &scan.points, camera);
+        ctx.w.fixed_visibility = false;
+        let e_warm = ctx.eval_trial(&warm.pose, &warm.z, &warm.du);
+        ctx.accept();
+        let e_cand = ctx.eval_trial(&cand.pose, &cand.z, &cand.du);
+        evals += 2;
+        tracing::trace!(
+            "re-detection: warm energy {:.3e}, candidate {:.3e}",
+            e_warm.total(),
+            e_cand.total()
+        );
+        // Gauss-Newton candidates left their own linearisation behind.
+        ctx.w.jac_valid = false;
+        if e_cand.total() < e_warm.total() {
+            ctx.accept();
+            cand.e = e_cand;
+            return (Some(cand), evals);
+        }
+        (None, evals)
+    }
+}
+
+/// Up axis and canonical origin of a scan: the floor normal (else −Y of the camera) and the
+/// centroid projected onto the floor (else onto the plane through the lowest point).
+pub fn canonical_frame(points: &[Vec3], floor: Option<&Plane>) -> (Vec3, Vec3) {
+    let n = points.len().max(1) as f32;
+    let c = points.iter().copied().sum::<Vec3>() / n;
+    match floor {
+        Some(f) if f.normal.is_finite() && f.normal.length_squared() > 0.5 => {
+            let up = f.normal.normalize();
+            (up, c - up * f.signed_distance(c))
+        }
+        _ => {
+            // No floor in view: up is the camera's −Y. A cloud as tall as a person stands on
+            // its lowest point; a shorter one is taken as cut off below (an upper body close
+            // to the camera, as in Skeltrack's frames) and hangs from its top, a template
+            // height above the floor.
+            let up = Vec3::NEG_Y;
+            let (low, high) = points
+                .iter()
+                .map(|p| p.dot(up))
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), h| {
+                    (lo.min(h), hi.max(h))
+                });
+            let floor = if high - low < CUT_OFF_FRACTION * TEMPLATE_HEIGHT_M {
+                high - TEMPLATE_HEIGHT_M
+            } else {
+                low
+            };
+            (up, c - up * (c.dot(up) - floor))
+        }
+    }
+}
+
+/// The cut-off rule is the prior's: training places its cropped inputs the same way.
+pub use crate::model::data::{CUT_OFF_FRACTION, TEMPLATE_HEIGHT_M};
+
+/// Rotation [x, up, f] (canonical → camera) whose forward axis f is the direction toward
+/// the camera (−Z projected on the floor plane) turned by `theta` about `up`.
+pub fn heading_rotation(up: Vec3, theta: f32) -> Quat {
+    let toward = Vec3::NEG_Z - up * Vec3::NEG_Z.dot(up);
+    let f0 = if toward.length_squared() > 1e-6 {
+        toward.normalize()
+    } else {
+        (Vec3::X - up * up.x).normalize()
+    };
+    let f = Quat::from_axis_angle(up, theta) * f0;
+    let x = up.cross(f).normalize();
+    let f = x.cross(up).normalize();
+    Quat::from_mat3(&Mat3::from_cols(x, up, f)).normalize()
+}

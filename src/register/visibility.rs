@@ -92,10 +92,10 @@ impl ZBuffer {
 #[inline]
 fn raster_triangle(depth: &mut [f32], w: usize, h: usize, a: [f32; 3], b: [f32; 3], c: [f32; 3]) {
     let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-    let x0 = a[0].min(b[0]).min(c[0]).floor().max(0.0);
-    let y0 = a[1].min(b[1]).min(c[1]).floor().max(0.0);
-    let x1 = a[0].max(b[0]).max(c[0]).ceil().min(w as f32 - 1.0);
-    let y1 = a[1].max(b[1]).max(c[1]).ceil().min(h as f32 - 1.0);
+    let x0 = floor(a[0].min(b[0]).min(c[0])).max(0.0);
+    let y0 = floor(a[1].min(b[1]).min(c[1])).max(0.0);
+    let x1 = ceil(a[0].max(b[0]).max(c[0])).min(w as f32 - 1.0);
+    let y1 = ceil(a[1].max(b[1]).max(c[1])).min(h as f32 - 1.0);
     if x0 > x1 || y0 > y1 {
         return;
     }
@@ -108,6 +108,21 @@ fn raster_triangle(depth: &mut [f32], w: usize, h: usize, a: [f32; 3], b: [f32; 
                 *d = d.min(p[2]);
             }
         }
+        return;
+    }
+    // Only pixel centres the coverage test below can accept: with every barycentric ≥ −δ a
+    // covered point lies at most 3δ·(extent) outside the triangle's range in each axis (δ =
+    // 1e-3; 0.01 px more for rounding). Sub-pixel triangles, the common case at this
+    // resolution, then test one pixel or none instead of the four of their floor/ceil box.
+    let (lo_x, hi_x) = (a[0].min(b[0]).min(c[0]), a[0].max(b[0]).max(c[0]));
+    let (lo_y, hi_y) = (a[1].min(b[1]).min(c[1]), a[1].max(b[1]).max(c[1]));
+    let mx = 3e-3 * (hi_x - lo_x) + 0.01;
+    let my = 3e-3 * (hi_y - lo_y) + 0.01;
+    let x0 = x0.max(ceil(lo_x - mx));
+    let y0 = y0.max(ceil(lo_y - my));
+    let x1 = x1.min(floor(hi_x + mx));
+    let y1 = y1.min(floor(hi_y + my));
+    if x0 > x1 || y0 > y1 {
         return;
     }
     let inv = 1.0 / area;
@@ -126,6 +141,138 @@ fn raster_triangle(depth: &mut [f32], w: usize, h: usize, a: [f32; 3], b: [f32; 
             let d = &mut depth[y * w + x];
             if z < *d {
                 *d = z;
+            }
+        }
+    }
+}
+
+/// `x.floor()` without the libm call the baseline x86-64 target makes of it (exact for the
+/// |x| < 2³¹ of projected coordinates; the rasteriser calls it four times per triangle).
+#[inline]
+fn floor(x: f32) -> f32 {
+    let t = x as i32 as f32;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
+/// `x.ceil()`, as [`floor`].
+#[inline]
+fn ceil(x: f32) -> f32 {
+    let t = x as i32 as f32;
+    if t < x {
+        t + 1.0
+    } else {
+        t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The rasteriser before the tight pixel range: every pixel of the floor/ceil box tested.
+    fn raster_reference(
+        depth: &mut [f32],
+        w: usize,
+        h: usize,
+        a: [f32; 3],
+        b: [f32; 3],
+        c: [f32; 3],
+    ) {
+        let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+        let x0 = a[0].min(b[0]).min(c[0]).floor().max(0.0);
+        let y0 = a[1].min(b[1]).min(c[1]).floor().max(0.0);
+        let x1 = a[0].max(b[0]).max(c[0]).ceil().min(w as f32 - 1.0);
+        let y1 = a[1].max(b[1]).max(c[1]).ceil().min(h as f32 - 1.0);
+        if x0 > x1 || y0 > y1 {
+            return;
+        }
+        if area.abs() < 1e-9 {
+            for p in [a, b, c] {
+                let (x, y) = (p[0].round(), p[1].round());
+                if x >= 0.0 && y >= 0.0 && x < w as f32 && y < h as f32 {
+                    let d = &mut depth[y as usize * w + x as usize];
+                    *d = d.min(p[2]);
+                }
+            }
+            return;
+        }
+        let inv = 1.0 / area;
+        for y in y0 as usize..=y1 as usize {
+            let py = y as f32;
+            for x in x0 as usize..=x1 as usize {
+                let px = x as f32;
+                let w0 = ((b[0] - px) * (c[1] - py) - (b[1] - py) * (c[0] - px)) * inv;
+                let w1 = ((c[0] - px) * (a[1] - py) - (c[1] - py) * (a[0] - px)) * inv;
+                let w2 = 1.0 - w0 - w1;
+                if w0 < -1e-3 || w1 < -1e-3 || w2 < -1e-3 {
+                    continue;
+                }
+                let z = w0 * a[2] + w1 * b[2] + w2 * c[2];
+                let d = &mut depth[y * w + x];
+                if z < *d {
+                    *d = z;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_tight_pixel_range_rasterises_exactly_what_the_full_box_does() {
+        // Triangles from sub-pixel to 40 px, anywhere on and off a 160×120 buffer, with
+        // vertices on pixel centres, half-way between them and at random offsets.
+        let (w, h) = (160, 120);
+        let mut seed = 0x9e37_79b9_u32;
+        let mut rnd = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed as f32 / u32::MAX as f32
+        };
+        let mut fast = vec![f32::INFINITY; w * h];
+        let mut slow = fast.clone();
+        for i in 0..20_000 {
+            let size = [0.3, 1.0, 2.5, 8.0, 40.0][i % 5];
+            let snap = |v: f32| match i % 3 {
+                0 => v.round(),
+                1 => v.round() + 0.5,
+                _ => v,
+            };
+            let (cx, cy) = (rnd() * 180.0 - 10.0, rnd() * 140.0 - 10.0);
+            let mut p = || {
+                [
+                    snap(cx + size * rnd()),
+                    snap(cy + size * rnd()),
+                    1.0 + rnd(),
+                ]
+            };
+            let (a, b, c) = (p(), p(), p());
+            raster_triangle(&mut fast, w, h, a, b, c);
+            raster_reference(&mut slow, w, h, a, b, c);
+        }
+        let covered = slow.iter().filter(|d| d.is_finite()).count();
+        assert!(
+            covered > 10_000,
+            "the test should cover most of the buffer ({covered})"
+        );
+        let differ: Vec<usize> = (0..w * h).filter(|&i| fast[i] != slow[i]).collect();
+        assert!(
+            differ.is_empty(),
+            "{} pixels differ, first at {:?}",
+            differ.len(),
+            differ.first().map(|&i| (i % w, i / w, fast[i], slow[i]))
+        );
+    }
+
+    #[test]
+    fn floor_and_ceil_agree_with_the_standard_library() {
+        for i in -4000..4000 {
+            for x in [i as f32 * 0.37, i as f32, i as f32 + 0.5, i as f32 - 1e-4] {
+                assert_eq!(floor(x), x.floor(), "floor({x})");
+                assert_eq!(ceil(x), x.ceil(), "ceil({x})");
             }
         }
     }

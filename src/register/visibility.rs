@@ -92,10 +92,12 @@ impl ZBuffer {
 #[inline]
 fn raster_triangle(depth: &mut [f32], w: usize, h: usize, a: [f32; 3], b: [f32; 3], c: [f32; 3]) {
     let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-    let x0 = floor(a[0].min(b[0]).min(c[0])).max(0.0);
-    let y0 = floor(a[1].min(b[1]).min(c[1])).max(0.0);
-    let x1 = ceil(a[0].max(b[0]).max(c[0])).min(w as f32 - 1.0);
-    let y1 = ceil(a[1].max(b[1]).max(c[1])).min(h as f32 - 1.0);
+    let (lo_x, hi_x) = (a[0].min(b[0]).min(c[0]), a[0].max(b[0]).max(c[0]));
+    let (lo_y, hi_y) = (a[1].min(b[1]).min(c[1]), a[1].max(b[1]).max(c[1]));
+    let x0 = floor(lo_x).max(0.0);
+    let y0 = floor(lo_y).max(0.0);
+    let x1 = ceil(hi_x).min(w as f32 - 1.0);
+    let y1 = ceil(hi_y).min(h as f32 - 1.0);
     if x0 > x1 || y0 > y1 {
         return;
     }
@@ -114,8 +116,6 @@ fn raster_triangle(depth: &mut [f32], w: usize, h: usize, a: [f32; 3], b: [f32; 
     // covered point lies at most 3δ·(extent) outside the triangle's range in each axis (δ =
     // 1e-3; 0.01 px more for rounding). Sub-pixel triangles, the common case at this
     // resolution, then test one pixel or none instead of the four of their floor/ceil box.
-    let (lo_x, hi_x) = (a[0].min(b[0]).min(c[0]), a[0].max(b[0]).max(c[0]));
-    let (lo_y, hi_y) = (a[1].min(b[1]).min(c[1]), a[1].max(b[1]).max(c[1]));
     let mx = 3e-3 * (hi_x - lo_x) + 0.01;
     let my = 3e-3 * (hi_y - lo_y) + 0.01;
     let x0 = x0.max(ceil(lo_x - mx));
@@ -147,7 +147,7 @@ fn raster_triangle(depth: &mut [f32], w: usize, h: usize, a: [f32; 3], b: [f32; 
 }
 
 /// `x.floor()` without the libm call the baseline x86-64 target makes of it (exact for the
-/// |x| < 2³¹ of projected coordinates; the rasteriser calls it four times per triangle).
+/// |x| < 2³¹ of projected coordinates; the rasteriser calls them eight times a triangle).
 #[inline]
 fn floor(x: f32) -> f32 {
     let t = x as i32 as f32;

@@ -107,7 +107,6 @@ impl GridComponents {
         if width == 0 {
             return;
         }
-        let (jump, jump2) = (cfg.depth_jump_m, cfg.depth_jump_per_m2);
         self.partial.clear();
         let labels = &mut self.labels;
         let parent = &mut self.parent;
@@ -135,7 +134,7 @@ impl GridComponents {
                     left_l = NONE;
                     continue;
                 }
-                let thr = jump + jump2 * zi * zi;
+                let thr = cfg.depth_jump_at(zi);
                 let left = if left_l != NONE && (left_z - zi).abs() < thr {
                     left_l
                 } else {
@@ -272,7 +271,6 @@ impl BoundaryFinder {
         let rows = z.len() / width;
         self.above.clear();
         self.above.resize(width, (usize::MAX, NONE, 0.0));
-        let (jump, jump2) = (cfg.depth_jump_m, cfg.depth_jump_per_m2);
         let reach = BOUNDARY_REACH_CELLS;
         for v in 0..rows {
             let mut left: (usize, u32, f32) = (usize::MAX, NONE, 0.0);
@@ -280,7 +278,7 @@ impl BoundaryFinder {
                 let i = v * width + u;
                 let Some(c) = cluster_of(i) else { continue };
                 let (c, zi) = (c as u32, z[i]);
-                let thr = jump + jump2 * zi * zi;
+                let thr = cfg.depth_jump_at(zi);
                 let up = self.above[u];
                 for (at, (pos, cj, zj)) in [(u, left), (v, up)] {
                     if cj == NONE || cj == c || pos == usize::MAX || at - pos > reach {

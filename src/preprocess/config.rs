@@ -166,6 +166,15 @@ pub struct ClusterConfig {
     pub split_dip_m: f32,
 }
 
+impl ClusterConfig {
+    /// The depth difference at depth `z` from which two neighbouring pixels no longer belong
+    /// together: `depth_jump_m + depth_jump_per_m2 · z²`.
+    #[inline]
+    pub fn depth_jump_at(&self, z: f32) -> f32 {
+        self.depth_jump_m + self.depth_jump_per_m2 * z * z
+    }
+}
+
 impl Default for ClusterConfig {
     fn default() -> Self {
         Self {

@@ -103,13 +103,7 @@ fn raster_triangle(depth: &mut [f32], w: usize, h: usize, a: [f32; 3], b: [f32; 
     }
     if area.abs() < 1e-9 {
         // Degenerate (edge-on): splat the vertices so thin slivers still occlude.
-        for p in [a, b, c] {
-            let (x, y) = (p[0].round(), p[1].round());
-            if x >= 0.0 && y >= 0.0 && x < w as f32 && y < h as f32 {
-                let d = &mut depth[y as usize * w + x as usize];
-                *d = d.min(p[2]);
-            }
-        }
+        splat(depth, w, h, [a, b, c]);
         return;
     }
     // Only pixel centres the coverage test below can accept: with every barycentric ≥ −δ a
@@ -127,22 +121,40 @@ fn raster_triangle(depth: &mut [f32], w: usize, h: usize, a: [f32; 3], b: [f32; 
     }
     let inv = 1.0 / area;
     for y in y0 as usize..=y1 as usize {
-        let py = y as f32;
         for x in x0 as usize..=x1 as usize {
-            let px = x as f32;
-            let w0 = ((b[0] - px) * (c[1] - py) - (b[1] - py) * (c[0] - px)) * inv;
-            let w1 = ((c[0] - px) * (a[1] - py) - (c[1] - py) * (a[0] - px)) * inv;
-            let w2 = 1.0 - w0 - w1;
-            // Slightly conservative coverage so neighbouring triangles leave no cracks.
-            if w0 < -1e-3 || w1 < -1e-3 || w2 < -1e-3 {
-                continue;
-            }
-            let z = w0 * a[2] + w1 * b[2] + w2 * c[2];
-            let d = &mut depth[y * w + x];
-            if z < *d {
-                *d = z;
-            }
+            cover(depth, w, [a, b, c], inv, x, y);
         }
+    }
+}
+
+/// Splats the vertices of a degenerate triangle into their pixels.
+#[inline]
+fn splat(depth: &mut [f32], w: usize, h: usize, tri: [[f32; 3]; 3]) {
+    for p in tri {
+        let (x, y) = (p[0].round(), p[1].round());
+        if x >= 0.0 && y >= 0.0 && x < w as f32 && y < h as f32 {
+            let d = &mut depth[y as usize * w + x as usize];
+            *d = d.min(p[2]);
+        }
+    }
+}
+
+/// Depth-tests pixel centre (x, y) against triangle `[a, b, c]` (`inv` = 1 / its signed
+/// doubled area): inside, the interpolated depth is kept if nearer.
+#[inline]
+fn cover(depth: &mut [f32], w: usize, [a, b, c]: [[f32; 3]; 3], inv: f32, x: usize, y: usize) {
+    let (px, py) = (x as f32, y as f32);
+    let w0 = ((b[0] - px) * (c[1] - py) - (b[1] - py) * (c[0] - px)) * inv;
+    let w1 = ((c[0] - px) * (a[1] - py) - (c[1] - py) * (a[0] - px)) * inv;
+    let w2 = 1.0 - w0 - w1;
+    // Slightly conservative coverage so neighbouring triangles leave no cracks.
+    if w0 < -1e-3 || w1 < -1e-3 || w2 < -1e-3 {
+        return;
+    }
+    let z = w0 * a[2] + w1 * b[2] + w2 * c[2];
+    let d = &mut depth[y * w + x];
+    if z < *d {
+        *d = z;
     }
 }
 
@@ -191,31 +203,12 @@ mod tests {
             return;
         }
         if area.abs() < 1e-9 {
-            for p in [a, b, c] {
-                let (x, y) = (p[0].round(), p[1].round());
-                if x >= 0.0 && y >= 0.0 && x < w as f32 && y < h as f32 {
-                    let d = &mut depth[y as usize * w + x as usize];
-                    *d = d.min(p[2]);
-                }
-            }
+            splat(depth, w, h, [a, b, c]);
             return;
         }
-        let inv = 1.0 / area;
         for y in y0 as usize..=y1 as usize {
-            let py = y as f32;
             for x in x0 as usize..=x1 as usize {
-                let px = x as f32;
-                let w0 = ((b[0] - px) * (c[1] - py) - (b[1] - py) * (c[0] - px)) * inv;
-                let w1 = ((c[0] - px) * (a[1] - py) - (c[1] - py) * (a[0] - px)) * inv;
-                let w2 = 1.0 - w0 - w1;
-                if w0 < -1e-3 || w1 < -1e-3 || w2 < -1e-3 {
-                    continue;
-                }
-                let z = w0 * a[2] + w1 * b[2] + w2 * c[2];
-                let d = &mut depth[y * w + x];
-                if z < *d {
-                    *d = z;
-                }
+                cover(depth, w, [a, b, c], 1.0 / area, x, y);
             }
         }
     }

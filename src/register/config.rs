@@ -77,11 +77,12 @@ pub struct RegisterConfig {
     /// Λ₁ of the scan→model direction (every scan point to its nearest deformed vertex).
     pub w_scan_to_model: f32,
     /// Λ₁ of the model→scan direction (visible template vertices to their nearest scan point).
-    /// Half the scan→model weight: the z-buffer calls some vertices visible that the
-    /// segmented scan lacks (silhouette edges, hands leaving the image, the cut at the hips),
-    /// and those pull the template toward wrong scan points. Measured over 9 neighbouring
-    /// re-detection settings, 1.0 → 0.5: `arms` 1.21 → 1.14 cm, `arms-close` 1.09 → 1.02,
-    /// `step-turn` 2.38 → 2.24 (every weight from 0.25 to 0.7 was better than 1.0 on all three).
+    /// Half the scan→model weight. The reason is our reading, not a measurement: vertices the
+    /// visibility test keeps near silhouettes and the image border have few or no scan points
+    /// there, and at full weight they pull the template toward wrong ones. Measured over 9
+    /// neighbouring re-detection settings, 1.0 → 0.5: `arms` 1.21 → 1.14 cm, `arms-close`
+    /// 1.09 → 1.02, `step-turn` 2.38 → 2.24 (every weight from 0.25 to 0.7 was better than 1.0
+    /// on all three).
     pub w_model_to_scan: f32,
     /// Λ₂: ARAP at the nodes (mean over nodes; paper: 1e-4).
     pub w_arap: f32,

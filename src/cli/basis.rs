@@ -256,7 +256,7 @@ fn build(
     };
     nodes.save(&out)?;
     let rep = &nodes.report;
-    println!(
+    outln!(
         "{}: {} nodes (FPS {} + repair {}, {} of them relaxed), r = {} m, rule {}; \
          {} candidates, {} rejected, {} only relaxed; {:.2} s",
         t.origin,
@@ -271,7 +271,7 @@ fn build(
         rep.relaxed_candidates,
         elapsed
     );
-    println!("wrote {}", out.display());
+    outln!("wrote {}", out.display());
     Ok(())
 }
 
@@ -322,23 +322,26 @@ fn inspect(
     };
     let (wv, wvi) = s.worst_vertex_condition;
     let (wn, wni) = s.worst_node_condition;
-    println!(
+    outln!(
         "template      {} ({} vertices, {} triangles, hash {:016x})",
         t.origin,
         s.vertices,
         t.mesh.triangles.len(),
         deform::template_hash(&t.mesh)
     );
-    println!(
+    outln!(
         "nodes         K = {} from {} (rule {}, {} relaxed)",
-        s.nodes, nodes_origin, nodes.report.rule, nodes.report.relaxed_nodes
+        s.nodes,
+        nodes_origin,
+        nodes.report.rule,
+        nodes.report.relaxed_nodes
     );
-    println!("radius        r = {} m", s.radius);
-    println!(
+    outln!("radius        r = {} m", s.radius);
+    outln!(
         "supports      per vertex min {} / median {} / max {} (mean {:.1}); per node min {} / max {}",
         s.support_min, s.support_median, s.support_max, s.support_mean, s.node_support_min, s.node_support_max
     );
-    println!(
+    outln!(
         "condition     vertices median {:.1}, p90 {:.1}, p99 {:.1}, worst {:.1} at vertex {}{} {}",
         s.median_vertex_condition,
         pct(0.9),
@@ -348,19 +351,19 @@ fn inspect(
         part(wvi),
         at(basis.rest.get(wvi).copied().unwrap_or_default())
     );
-    println!(
+    outln!(
         "              nodes worst {:.1} at node {} {} (limit {:.0})",
         wn,
         wni,
         at(basis.nodes.get(wni).copied().unwrap_or_default()),
         nodes.config.max_condition
     );
-    println!(
+    outln!(
         "Φ             {} non-zeros ({:.1} MB f32 incl. ∇Φ)",
         basis.phi.nnz(),
         basis.phi.nnz() as f64 * 20.0 / 1e6
     );
-    println!(
+    outln!(
         "precompute    {build_ms:.1} ms{}",
         match &cache {
             Some(c) => format!(" (cache {})", c.dir().display()),
@@ -369,7 +372,7 @@ fn inspect(
     );
     if let Some(path) = rrd {
         log_to_rerun(&path, &t, &basis)?;
-        println!("wrote {}", path.display());
+        outln!("wrote {}", path.display());
     }
     Ok(())
 }

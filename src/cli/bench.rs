@@ -224,12 +224,12 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     if json_stdout {
         eprint!("{text}");
     } else {
-        print!("{text}");
+        out!("{text}");
     }
     if let Some(p) = &args.json {
         let j = serde_json::to_string_pretty(&report)?;
         if json_stdout {
-            println!("{j}");
+            outln!("{j}");
         } else {
             std::fs::write(p, j).with_context(|| format!("writing {}", p.display()))?;
             eprintln!("wrote {}", p.display());

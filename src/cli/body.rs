@@ -123,7 +123,7 @@ fn build(makehuman: PathBuf, out: PathBuf, template_vertices: usize) -> anyhow::
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let path = out.join(ASSET_FILE);
     std::fs::write(&path, &bytes).with_context(|| format!("writing {}", path.display()))?;
-    println!(
+    outln!(
         "wrote {} ({:.2} MB): {} vertices, {} triangles, {} shape targets ({} stored), \
          template {} vertices / {} triangles",
         path.display(),
@@ -145,44 +145,44 @@ fn info(asset: Option<PathBuf>, shape: &str) -> anyhow::Result<()> {
     };
     let params = ShapeParams::parse(shape)?;
     let a = model.asset();
-    println!("source:      {}", a.info.source);
-    println!("licence:     {} — {}", a.info.licence, a.info.attribution);
-    println!("frame:       {}", a.info.frame);
-    println!(
+    outln!("source:      {}", a.info.source);
+    outln!("licence:     {} — {}", a.info.licence, a.info.attribution);
+    outln!("frame:       {}", a.info.frame);
+    outln!(
         "mesh:        {} vertices, {} triangles; {} bones; {} parts",
         a.base.len(),
         a.triangles.len(),
         a.info.bones.len(),
         a.info.parts.len()
     );
-    println!(
+    outln!(
         "targets:     {} named, {} stored, {} entries",
         a.info.targets.len(),
         a.target_offsets.len().saturating_sub(1),
         a.target_indices.len()
     );
     let t = model.template();
-    println!(
+    outln!(
         "template:    {} vertices, {} triangles ({})",
         t.len(),
         t.mesh.triangles.len(),
         a.info.template
     );
     let body = model.shape(&params);
-    println!(
+    outln!(
         "shape {params}: height {:.3} m, {} floor-contact points",
         body.height(),
         body.skeleton.contacts.len()
     );
     for name in deformstream::body::shape::PRESET_NAMES {
         if let Some(p) = ShapeParams::preset(name) {
-            println!(
+            outln!(
                 "  preset {name:<9} height {:.3} m",
                 model.shape(&p).height()
             );
         }
     }
-    println!("built-in motions: {}", motion::BUILTIN_NAMES.join(", "));
+    outln!("built-in motions: {}", motion::BUILTIN_NAMES.join(", "));
     Ok(())
 }
 
@@ -232,7 +232,7 @@ fn export(
         writeln!(w, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1)?;
     }
     w.flush()?;
-    println!(
+    outln!(
         "wrote {} ({} vertices, {} triangles)",
         out.display(),
         mesh.vertices.len(),

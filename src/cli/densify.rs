@@ -174,7 +174,7 @@ pub fn run(args: DensifyArgs) -> anyhow::Result<()> {
     };
     deformstream::io::ply::write_mesh(&args.out, &mesh, Some(&rest_colours(&t.mesh.vertices)))
         .with_context(|| format!("writing {}", args.out.display()))?;
-    println!(
+    outln!(
         "{} keypoints on {} (K = {} nodes from {origin}): {} iterations in {:.2} s, keypoint RMS {:.2} mm, \
          energy data {:.3e} arap {:.3e} volume {:.3e}",
         keys.len(),
@@ -211,7 +211,7 @@ pub fn run(args: DensifyArgs) -> anyhow::Result<()> {
     if !nearest.is_empty() {
         let mut d: Vec<f32> = nearest.iter().map(|x| x.2).collect();
         d.sort_by(f32::total_cmp);
-        println!(
+        outln!(
             "target → deformed template: median {:.1} mm, 95th percentile {:.1} mm over {} points",
             d[d.len() / 2] * 1e3,
             d[(d.len() - 1) * 95 / 100] * 1e3,
@@ -224,8 +224,8 @@ pub fn run(args: DensifyArgs) -> anyhow::Result<()> {
             text.push_str(&format!("{i} {v} {d:.6}\n"));
         }
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
-        println!("wrote {}", path.display());
+        outln!("wrote {}", path.display());
     }
-    println!("wrote {}", args.out.display());
+    outln!("wrote {}", args.out.display());
     Ok(())
 }

@@ -208,7 +208,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     if json_stdout {
         eprint!("{table}");
     } else {
-        print!("{table}");
+        out!("{table}");
     }
     if let Some(dir) = &args.plots {
         for p in report::write_plots(&report, dir)? {
@@ -218,7 +218,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     if let Some(p) = &args.json {
         let text = serde_json::to_string_pretty(&report)?;
         if json_stdout {
-            println!("{text}");
+            outln!("{text}");
         } else {
             std::fs::write(p, text).with_context(|| format!("writing {}", p.display()))?;
             eprintln!("wrote {}", p.display());

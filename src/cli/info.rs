@@ -121,7 +121,7 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
         warnings: rec.warnings.clone(),
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_text(&report);
     }
@@ -129,26 +129,28 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
 }
 
 fn print_text(r: &Report) {
-    println!("recording   {}", r.recording);
-    println!("format      {}", r.format_description);
+    outln!("recording   {}", r.recording);
+    outln!("format      {}", r.format_description);
     match r.cloud_colours {
-        Some(true) => println!("frames      {} (coloured clouds)", r.frames),
-        Some(false) => println!("frames      {} (clouds without colour)", r.frames),
-        None => println!(
+        Some(true) => outln!("frames      {} (coloured clouds)", r.frames),
+        Some(false) => outln!("frames      {} (clouds without colour)", r.frames),
+        None => outln!(
             "frames      {} ({} with colour)",
-            r.frames, r.frames_with_colour
+            r.frames,
+            r.frames_with_colour
         ),
     }
     match r.organised_cloud {
-        Some((w, h)) => println!(
+        Some((w, h)) => outln!(
             "resolution  {}×{} (camera); clouds organised {w}×{h}",
-            r.width, r.height
+            r.width,
+            r.height
         ),
-        None => println!("resolution  {}×{}", r.width, r.height),
+        None => outln!("resolution  {}×{}", r.width, r.height),
     }
     match r.mean_fps {
-        Some(fps) => println!("duration    {:.3} s ({fps:.2} frames/s)", r.duration_s),
-        None => println!("duration    {:.3} s", r.duration_s),
+        Some(fps) => outln!("duration    {:.3} s ({fps:.2} frames/s)", r.duration_s),
+        None => outln!("duration    {:.3} s", r.duration_s),
     }
     let from = match &r.camera_source {
         CameraSource::Override => "from --camera".to_string(),
@@ -157,14 +159,17 @@ fn print_text(r: &Report) {
             "ASSUMED: layout default; no camera.toml in the recording, no --camera".to_string()
         }
     };
-    println!("camera      {} ({from})", r.camera_name);
-    println!(
+    outln!("camera      {} ({from})", r.camera_name);
+    outln!(
         "intrinsics  fx {} fy {} cx {} cy {}",
-        r.fx, r.fy, r.cx, r.cy
+        r.fx,
+        r.fy,
+        r.cx,
+        r.cy
     );
-    println!("depth scale {} units per metre", r.depth_scale_per_metre);
+    outln!("depth scale {} units per metre", r.depth_scale_per_metre);
     match &r.depth {
-        Some(d) => println!(
+        Some(d) => outln!(
             "depth       {:.1} % valid; min {:.3} m, median {:.3} m, max {:.3} m (over {} sampled frames)",
             d.valid_fraction * 100.0,
             d.min_m,
@@ -172,23 +177,23 @@ fn print_text(r: &Report) {
             d.max_m,
             d.frames
         ),
-        None if r.sampled_frames == 0 => println!("depth       not sampled (--sample 0)"),
-        None => println!("depth       no valid depth in {} sampled frames", r.sampled_frames),
+        None if r.sampled_frames == 0 => outln!("depth       not sampled (--sample 0)"),
+        None => outln!("depth       no valid depth in {} sampled frames", r.sampled_frames),
     }
     if r.non_finite_points > 0 {
-        println!(
+        outln!(
             "NaN/Inf     {} points in the sampled frames",
             r.non_finite_points
         );
     }
     for f in &r.failed_frames {
-        println!("bad frame   {f}");
+        outln!("bad frame   {f}");
     }
     const SHOWN: usize = 10;
     for w in r.warnings.iter().take(SHOWN) {
-        println!("warning     {w}");
+        outln!("warning     {w}");
     }
     if r.warnings.len() > SHOWN {
-        println!("warning     … and {} more", r.warnings.len() - SHOWN);
+        outln!("warning     … and {} more", r.warnings.len() - SHOWN);
     }
 }

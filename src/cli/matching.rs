@@ -253,7 +253,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<()> {
     let mut d: Vec<f32> = a_to_b.iter().map(|x| x.1).collect();
     d.sort_by(f32::total_cmp);
     let q = |f: f64| d[((d.len() - 1) as f64 * f) as usize] * 100.0;
-    println!(
+    outln!(
         "{} ({} points) → {} ({} points): template-space distance median {:.1} cm, p95 {:.1} cm; {:.1} % of A within 5 cm of a B point",
         a.spec,
         a.scan.len(),

@@ -1,8 +1,47 @@
 //! Command-line interface. Each subcommand lives in its own file with its clap `Args` and a
-//! `run` function; this file only dispatches.
+//! `run` function; this file dispatches and holds the stdout macros.
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
+
+/// Writes to stdout for the `outln!` / `out!` macros. A reader that has gone away
+/// (`deformstream info REC | head`) ends the output, not the command: the files a command
+/// writes are still written. Any other write error is reported once on stderr.
+pub(crate) fn write_stdout(args: std::fmt::Arguments, newline: bool) {
+    use std::io::Write;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    static REPORTED: AtomicBool = AtomicBool::new(false);
+    let mut out = std::io::stdout().lock();
+    let written = out.write_fmt(args).and_then(|()| {
+        if newline {
+            out.write_all(b"\n")
+        } else {
+            Ok(())
+        }
+    });
+    if let Err(e) = written {
+        if e.kind() != std::io::ErrorKind::BrokenPipe && !REPORTED.swap(true, Ordering::Relaxed) {
+            eprintln!("warning: could not write to stdout: {e}");
+        }
+    }
+}
+
+/// `println!` that does not panic when stdout is closed (see [`write_stdout`]).
+macro_rules! outln {
+    () => {
+        $crate::cli::write_stdout(format_args!(""), true)
+    };
+    ($($arg:tt)*) => {
+        $crate::cli::write_stdout(format_args!($($arg)*), true)
+    };
+}
+
+/// `print!` that does not panic when stdout is closed (see [`write_stdout`]).
+macro_rules! out {
+    ($($arg:tt)*) => {
+        $crate::cli::write_stdout(format_args!($($arg)*), false)
+    };
+}
 
 mod basis;
 mod bench;

@@ -76,7 +76,7 @@ fn load(model: Option<&Path>) -> Result<Prior> {
 
 fn info(model: Option<&Path>) -> Result<()> {
     let prior = load(model)?;
-    println!("{}", serde_json::to_string_pretty(&prior.meta)?);
+    outln!("{}", serde_json::to_string_pretty(&prior.meta)?);
     Ok(())
 }
 
@@ -154,23 +154,32 @@ fn eval(a: EvalArgs) -> Result<()> {
         b.inc(1)
     })?;
     b.finish_and_clear();
-    println!("model {} on {}", report.model, report.set);
-    println!(
+    outln!("model {} on {}", report.model, report.set);
+    outln!(
         "{:<9} {:>9} {:>9} {:>11} {:>11} {:>10}",
-        "input", "mean cm", "p95 cm", "refined", "refined p95", "refine ms"
+        "input",
+        "mean cm",
+        "p95 cm",
+        "refined",
+        "refined p95",
+        "refine ms"
     );
     for (name, k) in [
         ("partial", &report.partial),
         ("full", &report.full),
         ("cropped", &report.cropped),
     ] {
-        println!(
+        outln!(
             "{name:<9} {:>9.2} {:>9.2} {:>11.2} {:>11.2} {:>10.1}",
-            k.mean_cm, k.p95_cm, k.refined_mean_cm, k.refined_p95_cm, k.refine_ms
+            k.mean_cm,
+            k.p95_cm,
+            k.refined_mean_cm,
+            k.refined_p95_cm,
+            k.refine_ms
         );
     }
     let l = &report.latency;
-    println!(
+    outln!(
         "latency (medians, one thread): encoder on 2,000 points {:.2} ms, decoder forward+backward {:.0} µs, decoder Jacobian {:.2} ms",
         l.encoder_2000_ms, l.decoder_fwd_bwd_us, l.decoder_jacobian_ms
     );

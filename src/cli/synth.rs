@@ -286,7 +286,7 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
     let summary = write_recording(&out, &spec, &scene, &source, &|| bar.inc(1))
         .with_context(|| format!("writing the recording to {}", out.display()))?;
     bar.finish_and_clear();
-    println!(
+    outln!(
         "{}: {} frames of {:?} ({}), {} at {:.2} m; {:.0} body pixels and {:.1} % valid depth per frame",
         out.display(),
         summary.frames,
@@ -385,7 +385,7 @@ fn run_shapes(a: ShapesArgs) -> Result<()> {
         .map(|s| s.partial_points as f64)
         .sum::<f64>()
         / meta.samples.len() as f64;
-    println!(
+    outln!(
         "{}: {} bodies from {} pose sources, {} surface points and {:.0} scan points each",
         a.out.display(),
         meta.samples.len(),

@@ -242,7 +242,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     )?;
     bar.finish_and_clear();
     if let Some(m) = meta.metrics {
-        println!(
+        outln!(
             "wrote {}: {} epochs, val mean vertex error partial {:.2} cm, full {:.2} cm, cropped {:.2} cm",
             args.out.display(),
             m.epoch,

@@ -206,6 +206,34 @@ pub fn load_toml<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, ConfigE
     })
 }
 
+impl RunConfig {
+    /// Checks every section's values for their ranges; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.pipeline.channel_capacity == 0 {
+            return Err("[pipeline] channel_capacity must be at least 1, got 0".into());
+        }
+        let r = self.viewer.point_radius_m;
+        if !(r.is_finite() && r > 0.0) {
+            return Err(format!("[viewer] point_radius_m must be > 0, got {r}"));
+        }
+        self.preprocess
+            .validate()
+            .map_err(|e| format!("[preprocess] {e}"))?;
+        self.register.validate()
+    }
+}
+
+/// Reads a `--config` file: unknown keys and out-of-range values are errors naming the file
+/// and the key, before any frame is read.
+pub fn load_run_config(path: &Path) -> Result<RunConfig, ConfigError> {
+    let cfg: RunConfig = load_toml(path)?;
+    cfg.validate().map_err(|message| ConfigError::Invalid {
+        what: path.display().to_string(),
+        message,
+    })?;
+    Ok(cfg)
+}
+
 /// Serialises a configuration back to TOML (for `--print-config` and run summaries).
 pub fn to_toml<T: Serialize>(value: &T) -> String {
     toml::to_string_pretty(value).unwrap_or_else(|e| format!("# could not serialise: {e}\n"))
@@ -214,6 +242,43 @@ pub fn to_toml<T: Serialize>(value: &T) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bad_run_configs_are_refused_at_load_naming_the_key() {
+        assert_eq!(RunConfig::default().validate(), Ok(()));
+        let dir = std::env::temp_dir().join(format!("ds-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for (text, key) in [
+            ("[register]\nlm_damping = 0.0\n", "lm_damping"),
+            ("[register]\nrobust_sigma_m = nan\n", "robust_sigma_m"),
+            ("[register]\ngate_m = -1.0\n", "gate_m"),
+            ("[register]\nheadings = 0\n", "headings"),
+            (
+                "[register]\nzbuffer_downscale = 100000\n",
+                "zbuffer_downscale",
+            ),
+            ("[register]\nbad_inlier_ratio = 5.0\n", "bad_inlier_ratio"),
+            ("[pipeline]\nchannel_capacity = 0\n", "channel_capacity"),
+            ("[viewer]\npoint_radius_m = -1.0\n", "point_radius_m"),
+            ("[preprocess]\ntarget_points = 0\n", "target_points"),
+            (
+                "[preprocess.floor]\nsample_points = 0\n",
+                "floor.sample_points",
+            ),
+            ("[preprocess.floor]\nenable = false\n", "enable"),
+        ] {
+            let path = dir.join("c.toml");
+            std::fs::write(&path, text).unwrap();
+            let e = load_run_config(&path).unwrap_err().to_string();
+            assert!(e.contains("c.toml") && e.contains(key), "{text}: {e}");
+        }
+        // The shipped presets load.
+        for preset in ["default", "guided", "accurate"] {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("config/{preset}.toml"));
+            load_run_config(&path).unwrap_or_else(|e| panic!("{preset}: {e}"));
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn every_preset_parses_and_is_valid() {

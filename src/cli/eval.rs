@@ -86,7 +86,7 @@ fn bar(total: u64, what: &str) -> ProgressBar {
 /// The base registration configuration: the config file's [register] section or the defaults.
 pub fn base_config(path: Option<&std::path::Path>) -> anyhow::Result<RunConfig> {
     Ok(match path {
-        Some(p) => config::load_toml(p)?,
+        Some(p) => config::load_run_config(p)?,
         None => RunConfig::default(),
     })
 }

@@ -133,7 +133,7 @@ fn viewer_target(
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let recording_path = args.recording.clone().unwrap_or_else(default_recording);
     let mut cfg: RunConfig = match &args.config {
-        Some(p) => config::load_toml(p)?,
+        Some(p) => config::load_run_config(p)?,
         None => RunConfig::default(),
     };
     if let Some(c) = &args.camera {

@@ -1,13 +1,13 @@
-//! Parameters of the preprocess stage. Every struct is `#[serde(default)]`, so a TOML
+//! Parameters of the preprocess stage. Every struct is `#[serde(default, deny_unknown_fields)]`: a TOML
 //! `[preprocess]` section (with optional `[preprocess.floor]` / `[preprocess.cluster]`
-//! sub-tables) only names what it changes.
+//! sub-tables) only names what it changes, and a misspelt key is an error.
 
 use super::error::PreprocessError;
 use serde::{Deserialize, Serialize};
 
 /// Everything the [`Preprocessor`](super::Preprocessor) needs to know.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct PreprocessConfig {
     /// Nearest depth kept, metres along the optical axis (Kinect v1 measures from ≈ 0.4 m).
     pub min_depth_m: f32,
@@ -58,7 +58,7 @@ impl Default for PreprocessConfig {
 /// Floor plane: RANSAC on a subsample, then tracked from frame to frame (the previous
 /// plane is re-verified and refined first; RANSAC runs only when it no longer fits).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct FloorConfig {
     /// Look for a floor at all.
     pub enabled: bool,
@@ -119,7 +119,7 @@ impl Default for FloorConfig {
 /// Person segmentation: connected clusters, then the plausible one that is nearest the
 /// previous frame's person, else the largest.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct ClusterConfig {
     /// Two neighbouring pixels belong together when their depths differ by less than
     /// `depth_jump_m + depth_jump_per_m2 · z²` metres. The z² term follows Kinect's
@@ -241,36 +241,148 @@ impl PreprocessConfig {
                 f.up_hint
             ));
         }
-        if !finite_pos(f.inlier_m)
-            || !non_neg(f.clearance_m)
-            || !non_neg(f.below_margin_m)
-            || !non_neg(f.below_penalty)
-            || !finite_pos(f.max_tilt_deg)
-            || f.max_tilt_deg >= 90.0
-            || !non_neg(f.track_max_turn_deg)
-            || !f.track_min_fraction.is_finite()
-            || !non_neg(f.min_extent_m)
-            || f.sample_stride_px == 0
-            || f.sample_points < 3
-        {
-            return bad(format!("floor parameters out of range: {f:?}"));
+        let floor_checks: [(&str, bool, &str, String); 10] = [
+            (
+                "inlier_m",
+                finite_pos(f.inlier_m),
+                "> 0",
+                f.inlier_m.to_string(),
+            ),
+            (
+                "clearance_m",
+                non_neg(f.clearance_m),
+                "≥ 0",
+                f.clearance_m.to_string(),
+            ),
+            (
+                "below_margin_m",
+                non_neg(f.below_margin_m),
+                "≥ 0",
+                f.below_margin_m.to_string(),
+            ),
+            (
+                "below_penalty",
+                non_neg(f.below_penalty),
+                "≥ 0",
+                f.below_penalty.to_string(),
+            ),
+            (
+                "max_tilt_deg",
+                finite_pos(f.max_tilt_deg) && f.max_tilt_deg < 90.0,
+                "in (0, 90)",
+                f.max_tilt_deg.to_string(),
+            ),
+            (
+                "track_max_turn_deg",
+                non_neg(f.track_max_turn_deg),
+                "≥ 0",
+                f.track_max_turn_deg.to_string(),
+            ),
+            (
+                "track_min_fraction",
+                non_neg(f.track_min_fraction),
+                "≥ 0",
+                f.track_min_fraction.to_string(),
+            ),
+            (
+                "min_extent_m",
+                non_neg(f.min_extent_m),
+                "≥ 0",
+                f.min_extent_m.to_string(),
+            ),
+            (
+                "sample_stride_px",
+                f.sample_stride_px > 0,
+                "≥ 1",
+                f.sample_stride_px.to_string(),
+            ),
+            (
+                "sample_points",
+                f.sample_points >= 3,
+                "≥ 3",
+                f.sample_points.to_string(),
+            ),
+        ];
+        if let Some((key, _, want, got)) = floor_checks.iter().find(|c| !c.1) {
+            return bad(format!("floor.{key} must be {want}, got {got}"));
         }
         let c = &self.cluster;
-        if !non_neg(c.depth_jump_m)
-            || !non_neg(c.depth_jump_per_m2)
-            || !finite_pos(c.cloud_link_m)
-            || !finite_pos(c.max_height_m)
-            || !c.min_height_m.is_finite()
-            || c.min_height_m > c.max_height_m
-            || !finite_pos(c.max_width_m)
-            || !non_neg(c.track_gate_m)
-            || !non_neg(c.attach_gap_m)
-            || !non_neg(c.attach_boundary_gap_m)
-            || !non_neg(c.attach_max_fraction)
-            || !non_neg(c.split_min_width_m)
-            || !finite_pos(c.split_dip_m)
-        {
-            return bad(format!("cluster parameters out of range: {c:?}"));
+        let cluster_checks: [(&str, bool, &str, f32); 12] = [
+            (
+                "depth_jump_m",
+                non_neg(c.depth_jump_m),
+                "≥ 0",
+                c.depth_jump_m,
+            ),
+            (
+                "depth_jump_per_m2",
+                non_neg(c.depth_jump_per_m2),
+                "≥ 0",
+                c.depth_jump_per_m2,
+            ),
+            (
+                "cloud_link_m",
+                finite_pos(c.cloud_link_m),
+                "> 0",
+                c.cloud_link_m,
+            ),
+            (
+                "max_height_m",
+                finite_pos(c.max_height_m),
+                "> 0",
+                c.max_height_m,
+            ),
+            (
+                "min_height_m",
+                c.min_height_m.is_finite() && c.min_height_m <= c.max_height_m,
+                "finite and ≤ max_height_m",
+                c.min_height_m,
+            ),
+            (
+                "max_width_m",
+                finite_pos(c.max_width_m),
+                "> 0",
+                c.max_width_m,
+            ),
+            (
+                "track_gate_m",
+                non_neg(c.track_gate_m),
+                "≥ 0",
+                c.track_gate_m,
+            ),
+            (
+                "attach_gap_m",
+                non_neg(c.attach_gap_m),
+                "≥ 0",
+                c.attach_gap_m,
+            ),
+            (
+                "attach_boundary_gap_m",
+                non_neg(c.attach_boundary_gap_m),
+                "≥ 0",
+                c.attach_boundary_gap_m,
+            ),
+            (
+                "attach_max_fraction",
+                non_neg(c.attach_max_fraction),
+                "≥ 0",
+                c.attach_max_fraction,
+            ),
+            (
+                "split_min_width_m",
+                non_neg(c.split_min_width_m),
+                "≥ 0",
+                c.split_min_width_m,
+            ),
+            (
+                "split_dip_m",
+                finite_pos(c.split_dip_m),
+                "> 0",
+                c.split_dip_m,
+            ),
+        ];
+        if let Some((key, _, want, got)) = cluster_checks.iter().find(|c| !c.1) {
+            return bad(format!("cluster.{key} must be {want}, got {got}"));
         }
         Ok(())
     }
@@ -300,5 +412,38 @@ mod tests {
         };
         let err = cfg.validate().unwrap_err().to_string();
         assert!(err.contains("min_depth_m"), "{err}");
+    }
+
+    #[test]
+    fn bad_floor_and_cluster_values_name_their_key() {
+        let mut cfg = PreprocessConfig::default();
+        cfg.floor.sample_stride_px = 0;
+        let err = cfg.validate().unwrap_err().to_string();
+        assert!(err.contains("floor.sample_stride_px must be ≥ 1"), "{err}");
+        let mut cfg = PreprocessConfig::default();
+        cfg.floor.max_tilt_deg = -45.0;
+        let err = cfg.validate().unwrap_err().to_string();
+        assert!(
+            err.contains("floor.max_tilt_deg") && err.contains("-45"),
+            "{err}"
+        );
+        let mut cfg = PreprocessConfig::default();
+        cfg.cluster.split_dip_m = f32::NAN;
+        let err = cfg.validate().unwrap_err().to_string();
+        assert!(err.contains("cluster.split_dip_m"), "{err}");
+    }
+
+    #[test]
+    fn misspelt_keys_are_errors_in_every_section() {
+        for text in [
+            "target_point = 100\n",
+            "[floor]\nenable = false\n",
+            "[cluster]\nmin_point = 10\n",
+        ] {
+            let err = toml::from_str::<PreprocessConfig>(text)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("unknown field"), "{text}: {err}");
+        }
     }
 }

@@ -200,7 +200,8 @@ impl<'a> Ctx<'a> {
             w.rhs.clear();
             w.rhs.extend(w.grad_z.iter().map(|g| -(*g as f64)));
             if !cholesky_solve(&mut w.a, d, &mut w.rhs) {
-                mu *= 10.0;
+                // A zero (or non-finite) damping cannot grow by multiplying: restart it small.
+                mu = (mu * 10.0).max(1e-6);
                 if mu > 1e8 {
                     break;
                 }
@@ -231,7 +232,7 @@ impl<'a> Ctx<'a> {
                     break;
                 }
             } else {
-                mu *= 4.0;
+                mu = (mu * 4.0).max(1e-6);
                 alpha *= 0.25;
                 if mu > 1e8 {
                     break;

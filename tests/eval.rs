@@ -530,3 +530,103 @@ fn paper_modes_take_a_step_count() {
         (Solver::Adam, base.cold_solver)
     );
 }
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
+}
+
+/// Ground truth that would score silently wrong (a triangle the rest mesh does not have) and
+/// a config value that would make the solver spin are errors naming the file and what was
+/// expected, before any result is printed.
+#[test]
+fn bad_ground_truth_and_bad_config_values_are_errors_naming_the_file() {
+    use deformstream::synth::groundtruth::{read_frame_gt, write_frame_gt};
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = tmp.path().join("arms");
+    copy_dir(&recording("arms"), &rec);
+    let mut gt = read_frame_gt(&rec, 0).unwrap();
+    gt.correspondence
+        .as_mut()
+        .expect("frame 0 is dense")
+        .triangles[3] = 99_999;
+    write_frame_gt(&rec, &gt).unwrap();
+    let out = cli(&[
+        "-q",
+        "eval",
+        rec.to_str().unwrap(),
+        "--modes",
+        "oracle",
+        "--frames",
+        "2",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("000000.bin.gz") && err.contains("triangle 99999"),
+        "{err}"
+    );
+    let cfg = tmp.path().join("spin.toml");
+    std::fs::write(&cfg, "[register]\nlm_damping = 0.0\n").unwrap();
+    let out = cli(&[
+        "eval",
+        rec.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.contains("spin.toml")
+            && err.contains("lm_damping must be > 0"),
+        "{err}"
+    );
+}
+
+/// A reader that closes stdout early (`| head`) neither panics the command nor stops it
+/// writing its files.
+#[test]
+fn closed_stdout_is_not_a_crash_and_files_are_still_written() {
+    use std::process::{Command, Stdio};
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("eval.json");
+    let rec = recording("arms");
+    for args in [
+        vec!["info", rec.to_str().unwrap()],
+        vec![
+            "-q",
+            "eval",
+            rec.to_str().unwrap(),
+            "--modes",
+            "oracle",
+            "--frames",
+            "2",
+            "--json",
+            json.to_str().unwrap(),
+        ],
+    ] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_deformstream"))
+            .args(&args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            out.status.success() && !err.contains("panicked"),
+            "{args:?}: {err}"
+        );
+    }
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(r["frames"], 2);
+}

@@ -236,7 +236,22 @@ impl RecordingTruth {
 
     /// Reads frame `index`'s ground-truth file.
     pub fn frame(&self, index: u32) -> Result<FrameGroundTruth, EvalError> {
-        Ok(groundtruth::read_frame_gt(&self.root, index)?)
+        let gt = groundtruth::read_frame_gt(&self.root, index)?;
+        let mismatch = |message: String| EvalError::Mismatch {
+            path: groundtruth::groundtruth_dir(&self.root)
+                .join(groundtruth::frame_file_name(index)),
+            message,
+        };
+        let nt = self.rest.triangles.len();
+        if let Some(c) = &gt.correspondence {
+            if let Some(i) = c.triangles.iter().position(|&t| t as usize >= nt) {
+                return Err(mismatch(format!(
+                    "pixel correspondence {i} names triangle {} of the rest mesh's {nt}",
+                    c.triangles[i]
+                )));
+            }
+        }
+        Ok(gt)
     }
 
     /// The ground-truth body of `gt` posed and moved into the camera frame (full mesh).

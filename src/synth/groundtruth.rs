@@ -324,6 +324,27 @@ fn decode_frame(data: &[u8]) -> Result<FrameGroundTruth, String> {
         .zip(&b2)
         .map(|(&a, &b)| [bary_from_u16(a), bary_from_u16(b)])
         .collect();
+    // Non-finite numbers or barycentrics outside the triangle would score silently wrong.
+    if !timestamp.is_finite() || rows.iter().any(|v| !v.is_finite()) {
+        return Err("non-finite timestamp or world_to_camera".into());
+    }
+    if !root_translation.is_finite() || rotations.iter().any(|q| !q.is_finite()) {
+        return Err("non-finite root translation or bone rotation".into());
+    }
+    if let Some(i) = verts.iter().position(|v| !v.is_finite()) {
+        return Err(format!("vertex {i} is not finite"));
+    }
+    // b0 = 1 − b1 − b2 ≥ 0, up to the 16-bit quantisation of b1 and b2.
+    if let Some(i) = c
+        .bary
+        .iter()
+        .position(|b| b[0] + b[1] > 1.0 + 2.0 / 65535.0)
+    {
+        return Err(format!(
+            "pixel correspondence {i}: barycentric weights b1 {} + b2 {} exceed 1",
+            c.bary[i][0], c.bary[i][1]
+        ));
+    }
     let n_px = width as u64 * height as u64;
     if let Some(&bad) = c.pixels.iter().find(|&&p| p as u64 >= n_px) {
         return Err(format!(
@@ -586,6 +607,32 @@ mod tests {
         assert!(e.to_string().contains("ascending"), "{e}");
         twice.correspondence = None;
         assert!(decode_frame_gt(&encode_frame_gt(&twice), Path::new("f")).is_ok());
+    }
+
+    #[test]
+    fn non_finite_poses_and_barycentrics_outside_the_triangle_are_rejected() {
+        let decode = |gt: &FrameGroundTruth| {
+            decode_frame_gt(&encode_frame_gt(gt), Path::new("f.bin"))
+                .map(|_| ())
+                .map_err(|e| e.to_string())
+        };
+        assert_eq!(decode(&sample()), Ok(()));
+        let mut gt = sample();
+        gt.root_translation.y = f32::NAN;
+        assert!(decode(&gt).unwrap_err().contains("root translation"));
+        let mut gt = sample();
+        gt.rotations[1] = Quat::from_xyzw(f32::NAN, 0.0, 0.0, 1.0);
+        assert!(decode(&gt).unwrap_err().contains("bone rotation"));
+        let mut gt = sample();
+        gt.vertices.as_mut().unwrap()[1].x = f32::INFINITY;
+        assert!(decode(&gt).unwrap_err().contains("vertex 1"));
+        let mut gt = sample();
+        gt.correspondence.as_mut().unwrap().bary[2] = [0.8, 0.7];
+        let e = decode(&gt).unwrap_err();
+        assert!(
+            e.starts_with("f.bin: ") && e.contains("correspondence 2"),
+            "{e}"
+        );
     }
 
     #[test]

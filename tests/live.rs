@@ -133,5 +133,43 @@ fn a_sender_speaking_garbage_is_dropped_and_the_node_survives() {
     }
     send(&tmp.path().join("rec"), &addr, &["--fps", "30"]);
     assert!(node.wait().unwrap().success());
-    assert_eq!(summary(&json)["frames_processed"], n as u64);
+    let s = summary(&json);
+    assert_eq!(s["frames_processed"], n as u64);
+    assert_eq!(
+        s["live_senders_rejected"], 1,
+        "the garbage sender is counted: {s}"
+    );
+}
+
+/// A sender that stops mid-frame (half a header, then silence) is dropped after the stall
+/// limit instead of holding the node, which serves one sender at a time, forever.
+#[test]
+fn a_sender_stalling_mid_frame_is_dropped_and_the_next_one_served() {
+    let Some(skel) = skeltrack() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let n = recording(&tmp.path().join("rec"), &skel);
+    let json = tmp.path().join("s.json");
+    let (mut node, addr) = listen(&["--frames", &n.to_string()], &json);
+    let stalled = {
+        use std::io::Write;
+        let mut s = std::net::TcpStream::connect(&addr).unwrap();
+        s.write_all(b"DSF1\x80\x02").unwrap();
+        s
+    };
+    let t0 = std::time::Instant::now();
+    send(&tmp.path().join("rec"), &addr, &["--fps", "30"]);
+    assert!(node.wait().unwrap().success());
+    drop(stalled);
+    let s = summary(&json);
+    // The second sender's frames waited in the socket during the stall and then arrived
+    // at once: the live queue keeps the newest and counts the rest as dropped.
+    let processed = s["frames_processed"].as_u64().unwrap();
+    assert_eq!(
+        processed + s["frames_dropped"].as_u64().unwrap(),
+        n as u64,
+        "{s}"
+    );
+    assert!(processed > 0, "{s}");
+    assert_eq!(s["live_senders_rejected"], 1, "{s}");
+    assert!(t0.elapsed() < std::time::Duration::from_secs(60));
 }

@@ -257,6 +257,12 @@ fn print_summary(s: &RunSummary) {
         s.empty_scans,
         s.mean_scan_points
     );
+    if s.live_senders_rejected > 0 {
+        eprintln!(
+            "{} live sender(s) dropped for broken or stalled frames (see the warnings above)",
+            s.live_senders_rejected
+        );
+    }
     for (name, l) in [
         ("decode", &s.decode),
         ("preprocess", &s.preprocess),

@@ -3,7 +3,7 @@
 use super::protocol::{self, HEADER_LEN};
 use crate::frame::Frame;
 use crate::pipeline::channel::DropOldestSender;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 use tokio::io::AsyncReadExt;
 use tokio::net::{TcpListener, TcpStream};
@@ -25,14 +25,20 @@ pub enum LiveError {
     Runtime(#[source] std::io::Error),
 }
 
+/// How long the rest of a frame may take once its first byte arrived: a sender that stalls
+/// mid-frame is dropped rather than holding the listener (it serves one sender at a time).
+pub const FRAME_STALL: Duration = Duration::from_secs(5);
+
 /// Listens on `addr` until `stop` is set (or `max_frames` arrived), pushing every received
-/// frame into `tx`. A sender that disconnects or breaks the protocol is logged and dropped;
-/// the listener waits for the next one. Returns the number of frames received.
+/// frame into `tx`. A sender that breaks the protocol or stalls mid-frame (see
+/// [`FRAME_STALL`]) is logged, counted in `rejected` and dropped; the listener waits for the
+/// next one. Returns the number of frames received.
 pub fn serve(
     addr: &str,
     tx: DropOldestSender<Frame>,
     stop: &AtomicBool,
     max_frames: Option<usize>,
+    rejected: &AtomicU64,
     on_bound: impl FnOnce(std::net::SocketAddr),
 ) -> Result<u64, LiveError> {
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -58,9 +64,19 @@ pub fn serve(
             };
             tracing::info!("live: sender connected from {peer}");
             let peer = peer.to_string();
+            let before = received;
             match read_frames(stream, &peer, &tx, stop, max_frames, &mut received).await {
-                Ok(()) => tracing::info!("live: {peer} disconnected after {received} frames"),
-                Err(e) => tracing::warn!("live: dropping {peer}: {e}"),
+                Ok(()) => tracing::info!(
+                    "live: {peer} disconnected after {} frames",
+                    received - before
+                ),
+                Err(e) => {
+                    rejected.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(
+                        "live: dropping {peer} after {} good frames: {e}",
+                        received - before
+                    );
+                }
             }
         }
         Ok(received)
@@ -77,6 +93,8 @@ async fn read_frames(
 ) -> Result<(), String> {
     let mut header = [0u8; HEADER_LEN];
     let mut payload = Vec::new();
+    // This sender's frames, for the messages (the listener's count runs across senders).
+    let mut n = 0u64;
     loop {
         if stop.load(Ordering::Relaxed) || max_frames.is_some_and(|m| *received >= m as u64) {
             return Ok(());
@@ -93,21 +111,30 @@ async fn read_frames(
             Ok(Err(e)) => return Err(e.to_string()),
             Ok(Ok(_)) => {}
         }
-        stream
-            .read_exact(&mut header[1..])
-            .await
-            .map_err(|e| format!("frame {}: truncated header: {e}", *received))?;
-        let h = protocol::parse_header(&header).map_err(|e| format!("frame {}: {e}", *received))?;
-        payload.resize(h.payload_len(), 0);
-        stream.read_exact(&mut payload).await.map_err(|e| {
+        let stalled = |what: &str| {
             format!(
-                "frame {}: truncated payload ({} bytes expected): {e}",
-                *received,
-                payload.len()
+                "frame {n}: {what} stalled for {} s mid-frame",
+                FRAME_STALL.as_secs()
             )
-        })?;
+        };
+        tokio::time::timeout(FRAME_STALL, stream.read_exact(&mut header[1..]))
+            .await
+            .map_err(|_| stalled("header"))?
+            .map_err(|e| format!("frame {n}: truncated header: {e}"))?;
+        let h = protocol::parse_header(&header).map_err(|e| format!("frame {n}: {e}"))?;
+        payload.resize(h.payload_len(), 0);
+        tokio::time::timeout(FRAME_STALL, stream.read_exact(&mut payload))
+            .await
+            .map_err(|_| stalled("payload"))?
+            .map_err(|e| {
+                format!(
+                    "frame {n}: truncated payload ({} bytes expected): {e}",
+                    payload.len()
+                )
+            })?;
         let frame = protocol::frame_from_payload(h, &payload, *received as usize, peer);
         *received += 1;
+        n += 1;
         if tx.send(frame).is_err() {
             return Ok(());
         }

@@ -147,6 +147,8 @@ pub struct RunSummary {
     pub frames_skipped: u64,
     /// Live frames dropped because the pipeline was behind (drop-oldest).
     pub frames_dropped: u64,
+    /// Live senders dropped for breaking the protocol or stalling mid-frame.
+    pub live_senders_rejected: u64,
     /// Processed frames with no person in the scan.
     pub empty_scans: u64,
     /// The first skipped frames (at most 50) with reasons.
@@ -295,6 +297,7 @@ pub fn run_with_registrar(
     let (out_tx, out_rx) = bounded::<Msg<FrameOutput>>(cap);
     let started = Instant::now();
     let dropped = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let rejected = std::sync::atomic::AtomicU64::new(0);
 
     std::thread::scope(|s| {
         let mut handles = Vec::new();
@@ -330,11 +333,12 @@ pub fn run_with_registrar(
                 let q_tx = channel::DropOldestSender::new(q_tx, q_rx.clone());
                 let counter = q_tx.drop_counter();
                 let stop = &stop;
+                let rejected = &rejected;
                 let max = opts.max_frames;
                 let net = std::thread::Builder::new()
                     .name("live".into())
                     .spawn_scoped(s, move || {
-                        crate::live::serve(&addr, q_tx, stop, max, on_bound)
+                        crate::live::serve(&addr, q_tx, stop, max, rejected, on_bound)
                     })
                     .map_err(spawn_err)?;
                 handles.push((
@@ -411,6 +415,7 @@ pub fn run_with_registrar(
         summary.map(|mut s| {
             s.frames_read = read;
             s.frames_dropped = dropped.load(Ordering::Relaxed);
+            s.live_senders_rejected = rejected.load(Ordering::Relaxed);
             s
         })
     })

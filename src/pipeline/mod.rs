@@ -421,6 +421,9 @@ pub fn run_with_registrar(
     })
 }
 
+/// The longest wait between two frames of a paced (`--realtime`) replay, seconds.
+pub const MAX_PACED_GAP_S: f64 = 2.0;
+
 /// The source stage: hands out frame references in order, paced or as fast as possible.
 fn feed(
     frames: &[FrameRef],
@@ -429,23 +432,39 @@ fn feed(
     stop: &AtomicBool,
     started: Instant,
 ) -> u64 {
-    let t0 = frames[0].timestamp;
-    let last = frames[frames.len() - 1].timestamp;
+    // Each frame's time from the first, with every gap capped at MAX_PACED_GAP_S: a wrong
+    // timestamp (or a pause in the recording) must not stall a paced replay for hours.
+    let mut sched = Vec::with_capacity(frames.len());
+    let mut t = 0.0f64;
+    for (i, fr) in frames.iter().enumerate() {
+        if i > 0 {
+            let gap = fr.timestamp - frames[i - 1].timestamp;
+            if opts.realtime && gap > MAX_PACED_GAP_S {
+                tracing::warn!(
+                    "frame {} ({}): {gap:.1} s after the previous frame; paced replay waits {MAX_PACED_GAP_S} s",
+                    fr.index,
+                    fr.path.display()
+                );
+            }
+            t += gap.clamp(0.0, MAX_PACED_GAP_S);
+        }
+        sched.push(t);
+    }
     // One loop lasts the recording's span plus one mean frame period.
     let period = if frames.len() > 1 {
-        (last - t0) / (frames.len() - 1) as f64
+        t / (frames.len() - 1) as f64
     } else {
         1.0 / 30.0
     };
-    let loop_len = (last - t0) + period;
+    let loop_len = t + period;
     let mut seq = 0u64;
     let mut lap = 0u64;
     'outer: loop {
-        for fr in frames {
+        for (fr, &at) in frames.iter().zip(&sched) {
             if stop.load(Ordering::Relaxed) || opts.max_frames.is_some_and(|m| seq >= m as u64) {
                 break 'outer;
             }
-            let rel = fr.timestamp - t0 + lap as f64 * loop_len;
+            let rel = at + lap as f64 * loop_len;
             if opts.realtime {
                 let due = started + Duration::from_secs_f64(rel.max(0.0));
                 // Sleep in short slices so Ctrl-C stays responsive on long gaps.
@@ -655,5 +674,41 @@ fn drain(
     match strict_error {
         Some(e) => Err(e),
         None => Ok(summary),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A timestamp a day ahead (a wrong line, or a pause) costs a paced replay at most
+    /// MAX_PACED_GAP_S, not a day; every frame is still handed out, in order.
+    #[test]
+    fn paced_replay_caps_long_gaps() {
+        let frames: Vec<FrameRef> = [0.0, 0.05, 86_400.0, 86_400.05]
+            .iter()
+            .enumerate()
+            .map(|(index, &timestamp)| FrameRef {
+                index,
+                timestamp,
+                path: format!("{index}.png").into(),
+                rgb_path: None,
+            })
+            .collect();
+        let opts = PipelineOptions {
+            realtime: true,
+            ..Default::default()
+        };
+        let (tx, rx) = bounded(8);
+        let stop = AtomicBool::new(false);
+        let t0 = Instant::now();
+        assert_eq!(feed(&frames, &opts, tx, &stop, t0), 4);
+        let took = t0.elapsed().as_secs_f64();
+        assert!(
+            (MAX_PACED_GAP_S..MAX_PACED_GAP_S + 2.0).contains(&took),
+            "{took} s"
+        );
+        let order: Vec<usize> = rx.iter().map(|j: Job| j.frame.index).collect();
+        assert_eq!(order, [0, 1, 2, 3]);
     }
 }

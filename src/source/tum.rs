@@ -7,9 +7,9 @@
 //! that find no RGB partner stay in the recording as depth-only frames (geometry drives
 //! tracking) and are counted in a warning.
 //!
-//! Out-of-order timestamps are a recording-level warning: an entry whose timestamp is not
-//! strictly after the previous kept entry of the same list is dropped and listed in
-//! `Recording::warnings`.
+//! Out-of-order timestamps are a recording-level warning: each list keeps its longest run of
+//! strictly increasing timestamps (so one wrong line costs that line, not every line after
+//! it) and the entries outside it are dropped and listed in `Recording::warnings`.
 
 use crate::source::{FrameRef, SourceError};
 use std::path::{Path, PathBuf};
@@ -50,14 +50,60 @@ pub fn parse_list(
             ));
         };
         let timestamp = parse_ts(ts, path, i + 1)?;
-        let entry = ListEntry {
+        out.push(ListEntry {
             timestamp,
             file: file.to_string(),
             line: i + 1,
-        };
-        push_monotonic(&mut out, entry, path, warnings);
+        });
     }
-    Ok(out)
+    let keep = longest_increasing(&out.iter().map(|e| e.timestamp).collect::<Vec<_>>());
+    let mut kept = Vec::with_capacity(out.len());
+    for (e, k) in out.into_iter().zip(keep) {
+        if k {
+            kept.push(e);
+        } else {
+            warnings.push(format!(
+                "{}:{}: timestamp {:.6} is out of order with its neighbours; entry {} dropped",
+                path.display(),
+                e.line,
+                e.timestamp,
+                e.file
+            ));
+        }
+    }
+    Ok(kept)
+}
+
+/// Which entries form the longest strictly increasing subsequence of `ts`: the most entries
+/// a consistent clock can keep, and among those the earliest lines. O(n log n): the length
+/// of the longest run starting at each entry (patience sorting from the end), then a greedy
+/// pass from the start.
+pub fn longest_increasing(ts: &[f64]) -> Vec<bool> {
+    let n = ts.len();
+    // tails[k]: −(the largest first timestamp of a run of length k + 1 seen so far).
+    let mut tails: Vec<f64> = Vec::new();
+    let mut run = vec![0usize; n];
+    for i in (0..n).rev() {
+        let v = -ts[i];
+        let k = tails.partition_point(|&x| x < v);
+        if k == tails.len() {
+            tails.push(v);
+        } else {
+            tails[k] = v;
+        }
+        run[i] = k + 1;
+    }
+    let mut need = tails.len();
+    let mut last = f64::NEG_INFINITY;
+    let mut keep = vec![false; n];
+    for i in 0..n {
+        if need > 0 && run[i] == need && ts[i] > last {
+            keep[i] = true;
+            last = ts[i];
+            need -= 1;
+        }
+    }
+    keep
 }
 
 fn parse_ts(s: &str, path: &Path, line: usize) -> Result<f64, SourceError> {
@@ -77,24 +123,6 @@ fn parse_err(path: &Path, line: usize, message: String) -> SourceError {
         line,
         message,
     }
-}
-
-fn push_monotonic(out: &mut Vec<ListEntry>, e: ListEntry, path: &Path, warnings: &mut Vec<String>) {
-    if let Some(prev) = out.last() {
-        if e.timestamp <= prev.timestamp {
-            warnings.push(format!(
-                "{}:{}: timestamp {:.6} is not after {:.6} (line {}); entry {} dropped",
-                path.display(),
-                e.line,
-                e.timestamp,
-                prev.timestamp,
-                prev.line,
-                e.file
-            ));
-            return;
-        }
-    }
-    out.push(e);
 }
 
 /// Pairs each depth entry with at most one RGB entry (associate.py's greedy rule).
@@ -137,7 +165,6 @@ pub fn list_frames(root: &Path, warnings: &mut Vec<String>) -> Result<Vec<FrameR
     };
     let mut pairs: Vec<(f64, PathBuf, Option<PathBuf>, PathBuf, usize)> = Vec::new();
     if let Some((apath, text)) = read("associations.txt")? {
-        let mut last: Option<f64> = None;
         for (i, raw) in text.lines().enumerate() {
             let line = raw.trim();
             if line.is_empty() || line.starts_with('#') {
@@ -165,17 +192,22 @@ pub fn list_frames(root: &Path, warnings: &mut Vec<String>) -> Result<Vec<FrameR
             } else {
                 (t2, f2, f1)
             };
-            if last.is_some_and(|l| td <= l) {
-                warnings.push(format!(
-                    "{}:{}: depth timestamp {td:.6} is not after the previous entry; dropped",
-                    apath.display(),
-                    i + 1
-                ));
-                continue;
-            }
-            last = Some(td);
             pairs.push((td, root.join(fd), Some(root.join(fr)), apath.clone(), i + 1));
         }
+        let keep = longest_increasing(&pairs.iter().map(|p| p.0).collect::<Vec<_>>());
+        let mut k = keep.into_iter();
+        pairs.retain(|p| {
+            let kept = k.next().unwrap_or(true);
+            if !kept {
+                warnings.push(format!(
+                    "{}:{}: depth timestamp {:.6} is out of order with its neighbours; dropped",
+                    apath.display(),
+                    p.4,
+                    p.0
+                ));
+            }
+            kept
+        });
     } else {
         let Some((dpath, dtext)) = read("depth.txt")? else {
             return Err(SourceError::UnknownLayout {
@@ -283,6 +315,27 @@ mod tests {
         let err = parse_list("1.0\n", Path::new("depth.txt"), &mut w).unwrap_err();
         assert!(err.to_string().starts_with("depth.txt:1:"), "{err}");
         assert!(parse_list("nan x.png\n", Path::new("d.txt"), &mut w).is_err());
+    }
+
+    #[test]
+    fn one_wrong_timestamp_costs_one_line_not_the_rest() {
+        // Line 3 jumps a day ahead: keeping it would drop every later line.
+        let text = "0.0 d/0.png\n0.033 d/1.png\n100000.0 d/2.png\n0.1 d/3.png\n0.133 d/4.png\n0.166 d/5.png\n";
+        let mut w = Vec::new();
+        let e = parse_list(text, Path::new("depth.txt"), &mut w).unwrap();
+        assert_eq!(
+            e.iter().map(|x| x.file.as_str()).collect::<Vec<_>>(),
+            ["d/0.png", "d/1.png", "d/3.png", "d/4.png", "d/5.png"]
+        );
+        assert_eq!(w.len(), 1);
+        assert!(
+            w[0].contains("depth.txt:3") && w[0].contains("d/2.png"),
+            "{}",
+            w[0]
+        );
+        assert_eq!(longest_increasing(&[]), Vec::<bool>::new());
+        assert_eq!(longest_increasing(&[3.0, 1.0, 2.0]), [false, true, true]);
+        assert_eq!(longest_increasing(&[1.0, 1.0, 2.0]), [true, false, true]);
     }
 
     #[test]

@@ -853,6 +853,31 @@ fn cli_densify_names_a_bad_pairs_line() {
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("target point 7 does not exist"), "{err}");
+    // Points keep their index in the file: a NaN point 0 is not renumbered away, so a pair
+    // naming it is an error rather than a pair with the file's point 1.
+    let cloud = deformstream::PointCloud {
+        points: vec![Vec3::NAN, Vec3::ZERO, Vec3::X],
+        colors: None,
+        organised: None,
+    };
+    deformstream::io::ply::write_cloud(&cloud_path, &cloud).unwrap();
+    std::fs::write(&pairs_path, "0 0\n").unwrap();
+    let o = bin()
+        .args(["densify", "--target"])
+        .arg(&cloud_path)
+        .arg("--pairs")
+        .arg(&pairs_path)
+        .arg("--out")
+        .arg(dir.path().join("x.ply"))
+        .env("DEFORMSTREAM_CACHE_DIR", dir.path().join("cache"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success()
+            && err.contains("target point 0 does not exist or is invalid (3 points)"),
+        "{err}"
+    );
 }
 
 #[test]

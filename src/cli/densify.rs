@@ -128,8 +128,17 @@ pub fn run(args: DensifyArgs) -> anyhow::Result<()> {
         deform::BasisCache::from_env().as_ref(),
     )
     .with_context(|| format!("building the basis of {}", t.origin))?;
-    let cloud = deformstream::io::ply::read_cloud(&args.target)
+    // Indexed: pairs and the written map name points by their index in the file.
+    let (cloud, report) = deformstream::io::ply::read_cloud_indexed(&args.target)
         .with_context(|| format!("reading target {}", args.target.display()))?;
+    if report.non_finite > 0 {
+        tracing::warn!(
+            "{}: {} of {} points have NaN/Inf coordinates: no pair may name them and the map skips them",
+            args.target.display(),
+            report.non_finite,
+            report.declared_points
+        );
+    }
     let pairs = parse_pairs(&args.pairs)?;
     let n = t.mesh.vertices.len();
     let mut keys = Vec::with_capacity(pairs.len());

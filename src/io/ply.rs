@@ -222,6 +222,31 @@ pub fn read_cloud_report(path: &Path) -> Result<(PointCloud, CloudReport), FileE
     Ok((cloud, report))
 }
 
+/// Reads a PLY point cloud keeping every vertex at its index in the file (non-finite ones as
+/// NaN), for callers that address points by index (`densify` pairs); see
+/// [`read_cloud_report`] for the count.
+pub fn read_cloud_indexed(path: &Path) -> Result<(PointCloud, CloudReport), FileError> {
+    let content = read_ply_content(path, false)?;
+    if content.points.is_empty() {
+        return Err(FileError::empty(path, "a PLY cloud with no vertices"));
+    }
+    let mut points = content.points;
+    let report = CloudReport {
+        declared_points: points.len(),
+        non_finite: points.iter().filter(|p| !p.is_finite()).count(),
+        dropped: 0,
+    };
+    for p in points.iter_mut().filter(|p| !p.is_finite()) {
+        *p = Vec3::NAN;
+    }
+    let cloud = PointCloud {
+        points,
+        colors: content.colors,
+        organised: content.organised,
+    };
+    Ok((cloud, report))
+}
+
 /// Counts non-finite points; drops them from unorganised clouds and turns them into NaN in
 /// organised ones (so indices stay pixel indices and "invalid" has one spelling).
 pub fn sanitise_cloud(mut cloud: PointCloud) -> (PointCloud, CloudReport) {

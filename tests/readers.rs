@@ -303,6 +303,17 @@ fn camera_override_beats_camera_toml_beats_default() {
     );
 }
 
+/// A `camera.toml` that cannot be read (here a folder) is an error naming it, not a silent
+/// fall-back to the layout's default camera.
+#[test]
+fn an_unreadable_camera_toml_is_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    png_depth::write_depth_png(&dir.path().join("a.png"), &pattern(64, 48)).unwrap();
+    std::fs::create_dir(dir.path().join("camera.toml")).unwrap();
+    let err = source::open(dir.path(), None).unwrap_err();
+    assert_names(&err, "camera.toml");
+}
+
 #[test]
 fn tum_association_warnings_and_out_of_order_timestamps() {
     let dir = tempfile::tempdir().unwrap();

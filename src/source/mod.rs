@@ -171,10 +171,22 @@ pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recor
         path.parent().map(Path::to_path_buf).unwrap_or_default()
     };
     let own_camera = camera_dir.join(CAMERA_FILE);
-    let own = if own_camera.is_file() {
-        Some(load_camera_file(&own_camera)?)
-    } else {
-        None
+    // Anything at that name that is not a file (a folder, a broken link) is an error, not
+    // silently the layout's default camera.
+    let own = match std::fs::metadata(&own_camera) {
+        Ok(_) => Some(load_camera_file(&own_camera)?),
+        Err(e)
+            if e.kind() == std::io::ErrorKind::NotFound
+                && own_camera.symlink_metadata().is_err() =>
+        {
+            None
+        }
+        Err(e) => {
+            return Err(SourceError::Io {
+                path: own_camera,
+                source: e,
+            })
+        }
     };
     // The camera matters for detection: raw dumps are recognised by their size.
     let pick = |default: CameraConfig| -> (CameraConfig, CameraSource) {

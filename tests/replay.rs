@@ -201,6 +201,18 @@ fn missing_recording_and_bad_flags_are_clear_errors() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("/nonexistent/recording"), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
+    // A recording none of whose frames can be read is a failed run, not an empty success.
+    let tmp0 = tempfile::tempdir().unwrap();
+    let empty = tmp0.path().join("empty.ply");
+    std::fs::write(&empty, b"").unwrap();
+    let out = run(&["run", empty.to_str().unwrap(), "--viewer", "none"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && stderr.contains("no frame could be processed")
+            && stderr.contains("empty.ply"),
+        "{stderr}"
+    );
 
     let Some(skel) = shared() else { return };
     let tmp = tempfile::tempdir().unwrap();

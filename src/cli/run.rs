@@ -221,6 +221,18 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         std::fs::write(p, serde_json::to_string_pretty(&summary)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
+    // Nothing could be read at all: a failed run, not an empty success.
+    if summary.frames_processed == 0 && summary.frames_skipped > 0 {
+        let first = summary
+            .skips
+            .first()
+            .map(|k| format!(" (first: frame {} {}: {})", k.index, k.name, k.reason))
+            .unwrap_or_default();
+        bail!(
+            "no frame could be processed: all {} were skipped{first}",
+            summary.frames_skipped
+        );
+    }
     Ok(())
 }
 

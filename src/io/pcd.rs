@@ -396,6 +396,13 @@ pub fn decode_pcd(bytes: &[u8], path: &Path) -> Result<(PointCloud, CloudReport)
                     colors.push(unpack_rgb(bits));
                 }
             }
+            if lines.next().is_some() {
+                return Err(FileError::format(
+                    path,
+                    format!("{n} ascii points (POINTS {n})"),
+                    "more lines of points after them: the header's count is wrong",
+                ));
+            }
         }
         PcdData::Binary | PcdData::BinaryCompressed => {
             let step = h.point_step();
@@ -407,6 +414,14 @@ pub fn decode_pcd(bytes: &[u8], path: &Path) -> Result<(PointCloud, CloudReport)
                         path,
                         format!("{need} bytes of binary point data ({n} points × {step} bytes)"),
                         format!("{} bytes (file truncated)", payload.len()),
+                    ));
+                }
+                // Less than a point of padding (a newline) is tolerated; whole points are not.
+                if payload.len() - need >= step.max(1) {
+                    return Err(FileError::format(
+                        path,
+                        format!("{need} bytes of binary point data ({n} points × {step} bytes)"),
+                        format!("{} bytes: the header's point count is wrong", payload.len()),
                     ));
                 }
                 (payload, true)
@@ -695,5 +710,31 @@ mod tests {
         )
         .unwrap();
         assert!(matches!(read_pcd(&p), Err(FileError::Format { .. })));
+        // More points than the header declares: an error, not a silent cut.
+        std::fs::write(
+            &p,
+            "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n0 0 0\n1 1 1\n",
+        )
+        .unwrap();
+        let err = read_pcd(&p).unwrap_err().to_string();
+        assert!(
+            err.contains("h.pcd") && err.contains("count is wrong"),
+            "{err}"
+        );
+        let b = dir.path().join("b.pcd");
+        write_pcd(&b, &cloud, PcdData::Binary).unwrap();
+        let mut bytes = std::fs::read(&b).unwrap();
+        bytes.extend_from_slice(&[0x3f; 12]);
+        std::fs::write(&b, &bytes).unwrap();
+        let err = read_pcd(&b).unwrap_err().to_string();
+        assert!(err.contains("count is wrong"), "{err}");
+        bytes.truncate(bytes.len() - 12);
+        bytes.push(b'\n');
+        std::fs::write(&b, &bytes).unwrap();
+        assert_eq!(
+            read_pcd(&b).unwrap().points.len(),
+            10,
+            "a trailing newline is fine"
+        );
     }
 }

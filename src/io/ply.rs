@@ -156,6 +156,7 @@ fn read_ply_content(path: &Path, want_faces: bool) -> Result<PlyContent, FileErr
 
     let mut vertices = Vec::new();
     let mut faces = Vec::new();
+    let mut read_all = true;
     for (name, def) in &header.elements {
         match name.as_str() {
             "vertex" => {
@@ -169,12 +170,39 @@ fn read_ply_content(path: &Path, want_faces: bool) -> Result<PlyContent, FileErr
                     .map_err(|e| bad("face data", e))?;
             }
             // Nothing we need comes after the vertices unless faces are wanted.
-            _ if !want_faces && !vertices.is_empty() => break,
+            _ if !want_faces && !vertices.is_empty() => {
+                read_all = false;
+                break;
+            }
             _ => {
                 Parser::<Skip>::new()
                     .read_payload_for_element(&mut reader, def, &header)
                     .map_err(|e| bad(&format!("`{name}` data"), e))?;
             }
+        }
+    }
+    // Data after the last declared element: the header's counts are wrong and points would
+    // be lost without a word (trailing whitespace is tolerated).
+    if read_all {
+        use std::io::BufRead;
+        let rest = reader
+            .get_mut()
+            .fill_buf()
+            .map_err(|e| FileError::io(path, e))?;
+        if rest.iter().any(|b| !b.is_ascii_whitespace()) {
+            return Err(FileError::format(
+                path,
+                format!(
+                    "the data of the header's elements only ({})",
+                    header
+                        .elements
+                        .iter()
+                        .map(|(n, d)| format!("{} {n}", d.count))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+                "more data after them: the header's counts are wrong",
+            ));
         }
     }
     let organised = header.comments.iter().find_map(|c| {
@@ -529,6 +557,21 @@ mod tests {
         assert_eq!(
             colors.unwrap(),
             vec![[255, 0, 0], [0, 255, 0], [0, 0, 255], [128, 128, 128]]
+        );
+    }
+
+    #[test]
+    fn data_beyond_the_declared_vertices_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.ply");
+        let head = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n";
+        std::fs::write(&p, format!("{head}0 0 0\n1 1 1\n\n")).unwrap();
+        assert_eq!(read_cloud(&p).unwrap().points.len(), 2);
+        std::fs::write(&p, format!("{head}0 0 0\n1 1 1\n2 2 2\n")).unwrap();
+        let err = read_cloud(&p).unwrap_err().to_string();
+        assert!(
+            err.contains("c.ply") && err.contains("2 vertex") && err.contains("counts are wrong"),
+            "{err}"
         );
     }
 

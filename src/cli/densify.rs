@@ -128,6 +128,12 @@ pub fn run(args: DensifyArgs) -> anyhow::Result<()> {
         deform::BasisCache::from_env().as_ref(),
     )
     .with_context(|| format!("building the basis of {}", t.origin))?;
+    if deformstream::io::extension_lowercase(&args.target).as_deref() != Some("ply") {
+        bail!(
+            "--target {}: densify reads PLY point clouds (a .ply file), whose vertex indices the pairs name",
+            args.target.display()
+        );
+    }
     // Indexed: pairs and the written map name points by their index in the file.
     let (cloud, report) = deformstream::io::ply::read_cloud_indexed(&args.target)
         .with_context(|| format!("reading target {}", args.target.display()))?;

@@ -38,6 +38,16 @@ pub enum ProtocolError {
     /// Intrinsics or depth scale not finite and positive.
     #[error("bad camera in header: {0}")]
     BadCamera(String),
+    /// Flag bits or reserved bytes this version does not know (a newer or confused sender).
+    #[error(
+        "unknown flags {flags:#04x} / reserved bytes {reserved:?}: expected only bit 0 and zeros"
+    )]
+    BadFlags {
+        /// The flags byte.
+        flags: u8,
+        /// The three reserved bytes.
+        reserved: [u8; 3],
+    },
 }
 
 /// A parsed header: what follows and how to interpret it.
@@ -98,6 +108,13 @@ pub fn parse_header(b: &[u8; HEADER_LEN]) -> Result<Header, ProtocolError> {
         return Err(ProtocolError::BadCamera(format!(
             "fx {fx} fy {fy} cx {cx} cy {cy} scale {scale} timestamp {timestamp}"
         )));
+    }
+    let reserved = [b[41], b[42], b[43]];
+    if b[40] & !1 != 0 || reserved != [0; 3] {
+        return Err(ProtocolError::BadFlags {
+            flags: b[40],
+            reserved,
+        });
     }
     Ok(Header {
         timestamp,
@@ -222,6 +239,18 @@ mod tests {
         assert!(matches!(
             parse_header(&bad),
             Err(ProtocolError::BadCamera(_))
+        ));
+        let mut bad = h;
+        bad[40] = 7;
+        assert!(matches!(
+            parse_header(&bad),
+            Err(ProtocolError::BadFlags { flags: 7, .. })
+        ));
+        let mut bad = h;
+        bad[43] = 1;
+        assert!(matches!(
+            parse_header(&bad),
+            Err(ProtocolError::BadFlags { .. })
         ));
     }
 }

@@ -878,6 +878,20 @@ fn cli_densify_names_a_bad_pairs_line() {
             && err.contains("target point 0 does not exist or is invalid (3 points)"),
         "{err}"
     );
+    let o = bin()
+        .args(["densify", "--target"])
+        .arg(dir.path().join("target.pcd"))
+        .arg("--pairs")
+        .arg(&pairs_path)
+        .arg("--out")
+        .arg(dir.path().join("x.ply"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("densify reads PLY"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -819,79 +819,51 @@ fn cli_densify_deforms_the_body_onto_a_target_cloud() {
 fn cli_densify_names_a_bad_pairs_line() {
     let dir = tempfile::tempdir().unwrap();
     let cloud_path = dir.path().join("target.ply");
-    let cloud = deformstream::PointCloud {
-        points: vec![Vec3::ZERO; 3],
-        colors: None,
-        organised: None,
-    };
-    deformstream::io::ply::write_cloud(&cloud_path, &cloud).unwrap();
     let pairs_path = dir.path().join("pairs.txt");
-    std::fs::write(&pairs_path, "0 1\n5 nonsense\n").unwrap();
-    let o = bin()
-        .args(["densify", "--target"])
-        .arg(&cloud_path)
-        .arg("--pairs")
-        .arg(&pairs_path)
-        .arg("--out")
-        .arg(dir.path().join("x.ply"))
-        .env("DEFORMSTREAM_CACHE_DIR", dir.path().join("cache"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success());
-    assert!(err.contains("pairs.txt:2"), "{err}");
-    std::fs::write(&pairs_path, "0 7\n").unwrap();
-    let o = bin()
-        .args(["densify", "--target"])
-        .arg(&cloud_path)
-        .arg("--pairs")
-        .arg(&pairs_path)
-        .arg("--out")
-        .arg(dir.path().join("x.ply"))
-        .env("DEFORMSTREAM_CACHE_DIR", dir.path().join("cache"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("target point 7 does not exist"), "{err}");
+    // densify TARGET with `pairs`: (success, stderr).
+    let densify = |target: &std::path::Path, pairs: &str| {
+        std::fs::write(&pairs_path, pairs).unwrap();
+        let o = bin()
+            .args(["densify", "--target"])
+            .arg(target)
+            .arg("--pairs")
+            .arg(&pairs_path)
+            .arg("--out")
+            .arg(dir.path().join("x.ply"))
+            .env("DEFORMSTREAM_CACHE_DIR", dir.path().join("cache"))
+            .output()
+            .unwrap();
+        (
+            o.status.success(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let write_cloud = |points: Vec<Vec3>| {
+        let cloud = deformstream::PointCloud {
+            points,
+            colors: None,
+            organised: None,
+        };
+        deformstream::io::ply::write_cloud(&cloud_path, &cloud).unwrap();
+    };
+    write_cloud(vec![Vec3::ZERO; 3]);
+    let (ok, err) = densify(&cloud_path, "0 1\n5 nonsense\n");
+    assert!(!ok && err.contains("pairs.txt:2"), "{err}");
+    let (ok, err) = densify(&cloud_path, "0 7\n");
+    assert!(
+        !ok && err.contains("target point 7 does not exist"),
+        "{err}"
+    );
     // Points keep their index in the file: a NaN point 0 is not renumbered away, so a pair
     // naming it is an error rather than a pair with the file's point 1.
-    let cloud = deformstream::PointCloud {
-        points: vec![Vec3::NAN, Vec3::ZERO, Vec3::X],
-        colors: None,
-        organised: None,
-    };
-    deformstream::io::ply::write_cloud(&cloud_path, &cloud).unwrap();
-    std::fs::write(&pairs_path, "0 0\n").unwrap();
-    let o = bin()
-        .args(["densify", "--target"])
-        .arg(&cloud_path)
-        .arg("--pairs")
-        .arg(&pairs_path)
-        .arg("--out")
-        .arg(dir.path().join("x.ply"))
-        .env("DEFORMSTREAM_CACHE_DIR", dir.path().join("cache"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
+    write_cloud(vec![Vec3::NAN, Vec3::ZERO, Vec3::X]);
+    let (ok, err) = densify(&cloud_path, "0 0\n");
     assert!(
-        !o.status.success()
-            && err.contains("target point 0 does not exist or is invalid (3 points)"),
+        !ok && err.contains("target point 0 does not exist or is invalid (3 points)"),
         "{err}"
     );
-    let o = bin()
-        .args(["densify", "--target"])
-        .arg(dir.path().join("target.pcd"))
-        .arg("--pairs")
-        .arg(&pairs_path)
-        .arg("--out")
-        .arg(dir.path().join("x.ply"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && err.contains("densify reads PLY"),
-        "{err}"
-    );
+    let (ok, err) = densify(&dir.path().join("target.pcd"), "0 0\n");
+    assert!(!ok && err.contains("densify reads PLY"), "{err}");
 }
 
 #[test]

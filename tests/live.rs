@@ -173,3 +173,32 @@ fn a_sender_stalling_mid_frame_is_dropped_and_the_next_one_served() {
     assert_eq!(s["live_senders_rejected"], 1, "{s}");
     assert!(t0.elapsed() < std::time::Duration::from_secs(60));
 }
+
+/// A sender that connected and then went quiet (no bytes at all) gives way to the next
+/// sender after the idle limit instead of holding the node.
+#[test]
+fn an_idle_sender_gives_way_to_a_waiting_one() {
+    let Some(skel) = skeltrack() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let n = recording(&tmp.path().join("rec"), &skel);
+    let json = tmp.path().join("s.json");
+    let (mut node, addr) = listen(&["--frames", &n.to_string()], &json);
+    let idle = std::net::TcpStream::connect(&addr).unwrap();
+    send(&tmp.path().join("rec"), &addr, &["--fps", "30"]);
+    assert!(node.wait().unwrap().success());
+    drop(idle);
+    let s = summary(&json);
+    // Frames that waited in the socket during the handover may arrive at once: the live
+    // queue keeps the newest and counts the rest.
+    let processed = s["frames_processed"].as_u64().unwrap();
+    assert_eq!(
+        processed + s["frames_dropped"].as_u64().unwrap(),
+        n as u64,
+        "{s}"
+    );
+    assert!(processed > 0, "{s}");
+    assert_eq!(
+        s["live_senders_rejected"], 0,
+        "an idle sender broke no rule: {s}"
+    );
+}

@@ -29,9 +29,14 @@ pub enum LiveError {
 /// mid-frame is dropped rather than holding the listener (it serves one sender at a time).
 pub const FRAME_STALL: Duration = Duration::from_secs(5);
 
+/// How long a connected sender may stay silent between frames while another sender is
+/// waiting before the listener serves the waiting one instead.
+pub const IDLE_HANDOVER: Duration = Duration::from_secs(2);
+
 /// Listens on `addr` until `stop` is set (or `max_frames` arrived), pushing every received
 /// frame into `tx`. A sender that breaks the protocol or stalls mid-frame (see
-/// [`FRAME_STALL`]) is logged, counted in `rejected` and dropped; the listener waits for the
+/// [`FRAME_STALL`]) is logged, counted in `rejected` and dropped; one that sends nothing for
+/// [`IDLE_HANDOVER`] while another is waiting gives way to it; the listener waits for the
 /// next one. Returns the number of frames received.
 pub fn serve(
     addr: &str,
@@ -56,16 +61,41 @@ pub fn serve(
             on_bound(a);
         }
         let mut received = 0u64;
+        // A sender that connected while another was idle, served next.
+        let mut waiting: Option<(TcpStream, std::net::SocketAddr)> = None;
         while !stop.load(Ordering::Relaxed) && max_frames.is_none_or(|m| received < m as u64) {
-            let accepted =
-                tokio::time::timeout(Duration::from_millis(100), listener.accept()).await;
-            let Ok(Ok((stream, peer))) = accepted else {
-                continue;
+            let (stream, peer) = match waiting.take() {
+                Some(next) => next,
+                None => {
+                    let accepted =
+                        tokio::time::timeout(Duration::from_millis(100), listener.accept()).await;
+                    let Ok(Ok(next)) = accepted else {
+                        continue;
+                    };
+                    next
+                }
             };
             tracing::info!("live: sender connected from {peer}");
             let peer = peer.to_string();
             let before = received;
-            match read_frames(stream, &peer, &tx, stop, max_frames, &mut received).await {
+            let served = read_frames(
+                stream,
+                &peer,
+                Senders {
+                    tx: &tx,
+                    listener: &listener,
+                    waiting: &mut waiting,
+                },
+                stop,
+                max_frames,
+                &mut received,
+            )
+            .await;
+            match served {
+                Ok(()) if waiting.is_some() => tracing::warn!(
+                    "live: {peer} sent nothing for {} s while another sender waited: serving that one",
+                    IDLE_HANDOVER.as_secs()
+                ),
                 Ok(()) => tracing::info!(
                     "live: {peer} disconnected after {} frames",
                     received - before
@@ -83,10 +113,20 @@ pub fn serve(
     })
 }
 
+/// Where a sender's frames go, and the listener a waiting sender arrives on.
+struct Senders<'a> {
+    tx: &'a DropOldestSender<Frame>,
+    listener: &'a TcpListener,
+    waiting: &'a mut Option<(TcpStream, std::net::SocketAddr)>,
+}
+
+/// Reads `stream`'s frames until it closes (`Ok`), breaks the protocol (`Err`), or has sent
+/// nothing for [`IDLE_HANDOVER`] while another sender is waiting (`Ok`, with
+/// `out.waiting` set).
 async fn read_frames(
     mut stream: TcpStream,
     peer: &str,
-    tx: &DropOldestSender<Frame>,
+    out: Senders<'_>,
     stop: &AtomicBool,
     max_frames: Option<usize>,
     received: &mut u64,
@@ -95,6 +135,7 @@ async fn read_frames(
     let mut payload = Vec::new();
     // This sender's frames, for the messages (the listener's count runs across senders).
     let mut n = 0u64;
+    let mut idle_since = std::time::Instant::now();
     loop {
         if stop.load(Ordering::Relaxed) || max_frames.is_some_and(|m| *received >= m as u64) {
             return Ok(());
@@ -106,7 +147,18 @@ async fn read_frames(
         )
         .await
         {
-            Err(_) => continue,
+            Err(_) => {
+                // Idle: a sender that has gone quiet gives way to one that is waiting.
+                if idle_since.elapsed() >= IDLE_HANDOVER {
+                    if let Ok(Ok(next)) =
+                        tokio::time::timeout(Duration::from_millis(1), out.listener.accept()).await
+                    {
+                        *out.waiting = Some(next);
+                        return Ok(());
+                    }
+                }
+                continue;
+            }
             Ok(Err(e)) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(()),
             Ok(Err(e)) => return Err(e.to_string()),
             Ok(Ok(_)) => {}
@@ -135,8 +187,9 @@ async fn read_frames(
         let frame = protocol::frame_from_payload(h, &payload, *received as usize, peer);
         *received += 1;
         n += 1;
-        if tx.send(frame).is_err() {
+        if out.tx.send(frame).is_err() {
             return Ok(());
         }
+        idle_since = std::time::Instant::now();
     }
 }

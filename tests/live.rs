@@ -141,28 +141,21 @@ fn a_sender_speaking_garbage_is_dropped_and_the_node_survives() {
     );
 }
 
-/// A sender that stops mid-frame (half a header, then silence) is dropped after the stall
-/// limit instead of holding the node, which serves one sender at a time, forever.
-#[test]
-fn a_sender_stalling_mid_frame_is_dropped_and_the_next_one_served() {
-    let Some(skel) = skeltrack() else { return };
+/// Connects `blocker` (a sender that misbehaves or goes quiet) to a listening node, then
+/// streams the skeltrack recording after it, and returns the node's summary. The recording's frames wait in the socket while the blocker holds the node and
+/// may then arrive at once: the live queue keeps the newest and counts the rest, so every
+/// frame is processed or counted as dropped, and some are processed.
+fn serve_after(blocker: impl FnOnce(&str) -> std::net::TcpStream) -> Option<serde_json::Value> {
+    let skel = skeltrack()?;
     let tmp = tempfile::tempdir().unwrap();
     let n = recording(&tmp.path().join("rec"), &skel);
     let json = tmp.path().join("s.json");
     let (mut node, addr) = listen(&["--frames", &n.to_string()], &json);
-    let stalled = {
-        use std::io::Write;
-        let mut s = std::net::TcpStream::connect(&addr).unwrap();
-        s.write_all(b"DSF1\x80\x02").unwrap();
-        s
-    };
-    let t0 = std::time::Instant::now();
+    let held = blocker(&addr);
     send(&tmp.path().join("rec"), &addr, &["--fps", "30"]);
     assert!(node.wait().unwrap().success());
-    drop(stalled);
+    drop(held);
     let s = summary(&json);
-    // The second sender's frames waited in the socket during the stall and then arrived
-    // at once: the live queue keeps the newest and counts the rest as dropped.
     let processed = s["frames_processed"].as_u64().unwrap();
     assert_eq!(
         processed + s["frames_dropped"].as_u64().unwrap(),
@@ -170,6 +163,22 @@ fn a_sender_stalling_mid_frame_is_dropped_and_the_next_one_served() {
         "{s}"
     );
     assert!(processed > 0, "{s}");
+    Some(s)
+}
+
+/// A sender that stops mid-frame (half a header, then silence) is dropped after the stall
+/// limit instead of holding the node, which serves one sender at a time, forever.
+#[test]
+fn a_sender_stalling_mid_frame_is_dropped_and_the_next_one_served() {
+    let t0 = std::time::Instant::now();
+    let Some(s) = serve_after(|addr| {
+        use std::io::Write;
+        let mut s = std::net::TcpStream::connect(addr).unwrap();
+        s.write_all(b"DSF1\x80\x02").unwrap();
+        s
+    }) else {
+        return;
+    };
     assert_eq!(s["live_senders_rejected"], 1, "{s}");
     assert!(t0.elapsed() < std::time::Duration::from_secs(60));
 }
@@ -178,25 +187,9 @@ fn a_sender_stalling_mid_frame_is_dropped_and_the_next_one_served() {
 /// sender after the idle limit instead of holding the node.
 #[test]
 fn an_idle_sender_gives_way_to_a_waiting_one() {
-    let Some(skel) = skeltrack() else { return };
-    let tmp = tempfile::tempdir().unwrap();
-    let n = recording(&tmp.path().join("rec"), &skel);
-    let json = tmp.path().join("s.json");
-    let (mut node, addr) = listen(&["--frames", &n.to_string()], &json);
-    let idle = std::net::TcpStream::connect(&addr).unwrap();
-    send(&tmp.path().join("rec"), &addr, &["--fps", "30"]);
-    assert!(node.wait().unwrap().success());
-    drop(idle);
-    let s = summary(&json);
-    // Frames that waited in the socket during the handover may arrive at once: the live
-    // queue keeps the newest and counts the rest.
-    let processed = s["frames_processed"].as_u64().unwrap();
-    assert_eq!(
-        processed + s["frames_dropped"].as_u64().unwrap(),
-        n as u64,
-        "{s}"
-    );
-    assert!(processed > 0, "{s}");
+    let Some(s) = serve_after(|addr| std::net::TcpStream::connect(addr).unwrap()) else {
+        return;
+    };
     assert_eq!(
         s["live_senders_rejected"], 0,
         "an idle sender broke no rule: {s}"

@@ -206,6 +206,52 @@ pub fn load_toml<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, ConfigE
     })
 }
 
+/// The range a configuration number must lie in (NaN lies in none).
+#[derive(Clone, Copy, Debug)]
+pub enum Range {
+    /// Finite and > 0.
+    Positive,
+    /// Finite and ≥ 0.
+    NonNegative,
+    /// In [lo, hi].
+    Closed(f32, f32),
+    /// In (lo, hi).
+    Open(f32, f32),
+}
+
+impl Range {
+    /// Whether `v` lies in the range.
+    pub fn holds(self, v: f32) -> bool {
+        match self {
+            Range::Positive => v.is_finite() && v > 0.0,
+            Range::NonNegative => v.is_finite() && v >= 0.0,
+            Range::Closed(lo, hi) => (lo..=hi).contains(&v),
+            Range::Open(lo, hi) => v > lo && v < hi,
+        }
+    }
+}
+
+impl std::fmt::Display for Range {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            Range::Positive => write!(f, "> 0"),
+            Range::NonNegative => write!(f, "≥ 0"),
+            Range::Closed(lo, hi) if hi == f32::INFINITY => write!(f, "≥ {lo}"),
+            Range::Closed(lo, hi) => write!(f, "in [{lo}, {hi}]"),
+            Range::Open(lo, hi) => write!(f, "in ({lo}, {hi})"),
+        }
+    }
+}
+
+/// The first `(key, value, range)` whose value lies outside its range, as
+/// "{prefix}{key} must be {range}, got {value}".
+pub fn first_out_of_range(prefix: &str, checks: &[(&str, f32, Range)]) -> Option<String> {
+    checks
+        .iter()
+        .find(|(_, v, r)| !r.holds(*v))
+        .map(|(key, v, r)| format!("{prefix}{key} must be {r}, got {v}"))
+}
+
 impl RunConfig {
     /// Checks every section's values for their ranges; the error names the key.
     pub fn validate(&self) -> Result<(), String> {
@@ -216,9 +262,7 @@ impl RunConfig {
         if !(r.is_finite() && r > 0.0) {
             return Err(format!("[viewer] point_radius_m must be > 0, got {r}"));
         }
-        self.preprocess
-            .validate()
-            .map_err(|e| format!("[preprocess] {e}"))?;
+        self.preprocess.validate().map_err(|e| e.to_string())?;
         self.register.validate()
     }
 }

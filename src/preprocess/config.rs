@@ -241,148 +241,48 @@ impl PreprocessConfig {
                 f.up_hint
             ));
         }
-        let floor_checks: [(&str, bool, &str, String); 10] = [
-            (
-                "inlier_m",
-                finite_pos(f.inlier_m),
-                "> 0",
-                f.inlier_m.to_string(),
-            ),
-            (
-                "clearance_m",
-                non_neg(f.clearance_m),
-                "≥ 0",
-                f.clearance_m.to_string(),
-            ),
-            (
-                "below_margin_m",
-                non_neg(f.below_margin_m),
-                "≥ 0",
-                f.below_margin_m.to_string(),
-            ),
-            (
-                "below_penalty",
-                non_neg(f.below_penalty),
-                "≥ 0",
-                f.below_penalty.to_string(),
-            ),
-            (
-                "max_tilt_deg",
-                finite_pos(f.max_tilt_deg) && f.max_tilt_deg < 90.0,
-                "in (0, 90)",
-                f.max_tilt_deg.to_string(),
-            ),
-            (
-                "track_max_turn_deg",
-                non_neg(f.track_max_turn_deg),
-                "≥ 0",
-                f.track_max_turn_deg.to_string(),
-            ),
-            (
-                "track_min_fraction",
-                non_neg(f.track_min_fraction),
-                "≥ 0",
-                f.track_min_fraction.to_string(),
-            ),
-            (
-                "min_extent_m",
-                non_neg(f.min_extent_m),
-                "≥ 0",
-                f.min_extent_m.to_string(),
-            ),
-            (
-                "sample_stride_px",
-                f.sample_stride_px > 0,
-                "≥ 1",
-                f.sample_stride_px.to_string(),
-            ),
-            (
-                "sample_points",
-                f.sample_points >= 3,
-                "≥ 3",
-                f.sample_points.to_string(),
-            ),
+        use crate::config::{first_out_of_range, Range::*};
+        let at_least = |n: f32| Closed(n, f32::INFINITY);
+        let floor = [
+            ("inlier_m", f.inlier_m, Positive),
+            ("clearance_m", f.clearance_m, NonNegative),
+            ("below_margin_m", f.below_margin_m, NonNegative),
+            ("below_penalty", f.below_penalty, NonNegative),
+            ("max_tilt_deg", f.max_tilt_deg, Open(0.0, 90.0)),
+            ("track_max_turn_deg", f.track_max_turn_deg, NonNegative),
+            ("track_min_fraction", f.track_min_fraction, NonNegative),
+            ("min_extent_m", f.min_extent_m, NonNegative),
+            ("sample_stride_px", f.sample_stride_px as f32, at_least(1.0)),
+            ("sample_points", f.sample_points as f32, at_least(3.0)),
         ];
-        if let Some((key, _, want, got)) = floor_checks.iter().find(|c| !c.1) {
-            return bad(format!("floor.{key} must be {want}, got {got}"));
+        if let Some(e) = first_out_of_range("floor.", &floor) {
+            return bad(e);
         }
         let c = &self.cluster;
-        let cluster_checks: [(&str, bool, &str, f32); 12] = [
-            (
-                "depth_jump_m",
-                non_neg(c.depth_jump_m),
-                "≥ 0",
-                c.depth_jump_m,
-            ),
-            (
-                "depth_jump_per_m2",
-                non_neg(c.depth_jump_per_m2),
-                "≥ 0",
-                c.depth_jump_per_m2,
-            ),
-            (
-                "cloud_link_m",
-                finite_pos(c.cloud_link_m),
-                "> 0",
-                c.cloud_link_m,
-            ),
-            (
-                "max_height_m",
-                finite_pos(c.max_height_m),
-                "> 0",
-                c.max_height_m,
-            ),
+        let cluster = [
+            ("depth_jump_m", c.depth_jump_m, NonNegative),
+            ("depth_jump_per_m2", c.depth_jump_per_m2, NonNegative),
+            ("cloud_link_m", c.cloud_link_m, Positive),
+            ("max_height_m", c.max_height_m, Positive),
             (
                 "min_height_m",
-                c.min_height_m.is_finite() && c.min_height_m <= c.max_height_m,
-                "finite and ≤ max_height_m",
                 c.min_height_m,
+                Closed(f32::MIN, c.max_height_m),
             ),
-            (
-                "max_width_m",
-                finite_pos(c.max_width_m),
-                "> 0",
-                c.max_width_m,
-            ),
-            (
-                "track_gate_m",
-                non_neg(c.track_gate_m),
-                "≥ 0",
-                c.track_gate_m,
-            ),
-            (
-                "attach_gap_m",
-                non_neg(c.attach_gap_m),
-                "≥ 0",
-                c.attach_gap_m,
-            ),
+            ("max_width_m", c.max_width_m, Positive),
+            ("track_gate_m", c.track_gate_m, NonNegative),
+            ("attach_gap_m", c.attach_gap_m, NonNegative),
             (
                 "attach_boundary_gap_m",
-                non_neg(c.attach_boundary_gap_m),
-                "≥ 0",
                 c.attach_boundary_gap_m,
+                NonNegative,
             ),
-            (
-                "attach_max_fraction",
-                non_neg(c.attach_max_fraction),
-                "≥ 0",
-                c.attach_max_fraction,
-            ),
-            (
-                "split_min_width_m",
-                non_neg(c.split_min_width_m),
-                "≥ 0",
-                c.split_min_width_m,
-            ),
-            (
-                "split_dip_m",
-                finite_pos(c.split_dip_m),
-                "> 0",
-                c.split_dip_m,
-            ),
+            ("attach_max_fraction", c.attach_max_fraction, NonNegative),
+            ("split_min_width_m", c.split_min_width_m, NonNegative),
+            ("split_dip_m", c.split_dip_m, Positive),
         ];
-        if let Some((key, _, want, got)) = cluster_checks.iter().find(|c| !c.1) {
-            return bad(format!("cluster.{key} must be {want}, got {got}"));
+        if let Some(e) = first_out_of_range("cluster.", &cluster) {
+            return bad(e);
         }
         Ok(())
     }

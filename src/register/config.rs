@@ -213,167 +213,90 @@ impl RegisterConfig {
     /// Checks every number for its range (a zero damping or step count, a negative or NaN
     /// scale would make the solver spin or every fit fail); the error names the key.
     pub fn validate(&self) -> Result<(), String> {
-        let pos = |x: f32| x.is_finite() && x > 0.0;
-        let non_neg = |x: f32| x.is_finite() && x >= 0.0;
-        let unit = |x: f32| (0.0..=1.0).contains(&x);
-        let reals: [(&str, f32, bool, &str); 27] = [
-            ("adam_lr", self.adam_lr, pos(self.adam_lr), "> 0"),
-            (
-                "cold_adam_lr",
-                self.cold_adam_lr,
-                pos(self.cold_adam_lr),
-                "> 0",
-            ),
-            ("lm_damping", self.lm_damping, pos(self.lm_damping), "> 0"),
-            (
-                "lm_damping_min",
-                self.lm_damping_min,
-                non_neg(self.lm_damping_min),
-                "≥ 0",
-            ),
-            (
-                "reg_curvature",
-                self.reg_curvature,
-                non_neg(self.reg_curvature),
-                "≥ 0",
-            ),
-            ("rel_tol", self.rel_tol, non_neg(self.rel_tol), "≥ 0"),
-            (
-                "w_scan_to_model",
-                self.w_scan_to_model,
-                non_neg(self.w_scan_to_model),
-                "≥ 0",
-            ),
-            (
-                "w_model_to_scan",
-                self.w_model_to_scan,
-                non_neg(self.w_model_to_scan),
-                "≥ 0",
-            ),
-            ("w_arap", self.w_arap, non_neg(self.w_arap), "≥ 0"),
-            ("w_volume", self.w_volume, non_neg(self.w_volume), "≥ 0"),
-            ("w_delta_u", self.w_delta_u, non_neg(self.w_delta_u), "≥ 0"),
-            (
-                "tangent_weight",
-                self.tangent_weight,
-                unit(self.tangent_weight),
-                "in [0, 1]",
-            ),
-            (
-                "robust_sigma_m",
-                self.robust_sigma_m,
-                pos(self.robust_sigma_m),
-                "> 0",
-            ),
-            ("gate_m", self.gate_m, pos(self.gate_m), "> 0"),
-            (
-                "cold_sigma_m",
-                self.cold_sigma_m,
-                pos(self.cold_sigma_m),
-                "> 0",
-            ),
-            (
-                "cold_gate_m",
-                self.cold_gate_m,
-                pos(self.cold_gate_m),
-                "> 0",
-            ),
-            ("inlier_m", self.inlier_m, pos(self.inlier_m), "> 0"),
-            (
-                "bad_median_m",
-                self.bad_median_m,
-                pos(self.bad_median_m),
-                "> 0",
-            ),
-            (
-                "zbuffer_tolerance_m",
-                self.zbuffer_tolerance_m,
-                pos(self.zbuffer_tolerance_m),
-                "> 0",
-            ),
+        use crate::config::{first_out_of_range, Range::*};
+        let unit = Closed(0.0, 1.0);
+        let count = |n: usize| n as f32;
+        let one_or_more = Closed(1.0, f32::INFINITY);
+        let checks = [
+            ("adam_lr", self.adam_lr, Positive),
+            ("cold_adam_lr", self.cold_adam_lr, Positive),
+            ("lm_damping", self.lm_damping, Positive),
+            ("lm_damping_min", self.lm_damping_min, NonNegative),
+            ("reg_curvature", self.reg_curvature, NonNegative),
+            ("rel_tol", self.rel_tol, NonNegative),
+            ("w_scan_to_model", self.w_scan_to_model, NonNegative),
+            ("w_model_to_scan", self.w_model_to_scan, NonNegative),
+            ("w_arap", self.w_arap, NonNegative),
+            ("w_volume", self.w_volume, NonNegative),
+            ("w_delta_u", self.w_delta_u, NonNegative),
+            ("tangent_weight", self.tangent_weight, unit),
+            ("robust_sigma_m", self.robust_sigma_m, Positive),
+            ("gate_m", self.gate_m, Positive),
+            ("cold_sigma_m", self.cold_sigma_m, Positive),
+            ("cold_gate_m", self.cold_gate_m, Positive),
+            ("inlier_m", self.inlier_m, Positive),
+            ("bad_median_m", self.bad_median_m, Positive),
+            ("zbuffer_tolerance_m", self.zbuffer_tolerance_m, Positive),
             (
                 "redetect_max_shift_m",
                 self.redetect_max_shift_m,
-                non_neg(self.redetect_max_shift_m),
-                "≥ 0",
+                NonNegative,
             ),
             (
                 "delta_u_above_median_mm",
                 self.delta_u_above_median_mm,
-                non_neg(self.delta_u_above_median_mm),
-                "≥ 0",
+                NonNegative,
             ),
-            (
-                "delta_u_decay",
-                self.delta_u_decay,
-                unit(self.delta_u_decay),
-                "in [0, 1]",
-            ),
-            (
-                "bad_inlier_ratio",
-                self.bad_inlier_ratio,
-                unit(self.bad_inlier_ratio),
-                "in [0, 1]",
-            ),
-            (
-                "lost_inlier_ratio",
-                self.lost_inlier_ratio,
-                unit(self.lost_inlier_ratio),
-                "in [0, 1]",
-            ),
+            ("delta_u_decay", self.delta_u_decay, unit),
+            ("bad_inlier_ratio", self.bad_inlier_ratio, unit),
+            ("lost_inlier_ratio", self.lost_inlier_ratio, unit),
             (
                 "cold_accept_inlier_ratio",
                 self.cold_accept_inlier_ratio,
-                unit(self.cold_accept_inlier_ratio),
-                "in [0, 1]",
+                unit,
+            ),
+            ("redetect_below_inlier", self.redetect_below_inlier, unit),
+            ("guide_reach", self.guide_reach, NonNegative),
+            // 0: never.
+            (
+                "redetect_motion_ratio",
+                self.redetect_motion_ratio,
+                NonNegative,
+            ),
+            ("guide_motion_ratio", self.guide_motion_ratio, NonNegative),
+            ("headings", count(self.headings), one_or_more),
+            ("solve_points", count(self.solve_points), one_or_more),
+            ("cold_candidates", count(self.cold_candidates), one_or_more),
+            (
+                "correspondence_every",
+                count(self.correspondence_every),
+                one_or_more,
             ),
             (
-                "redetect_below_inlier",
-                self.redetect_below_inlier,
-                unit(self.redetect_below_inlier),
-                "in [0, 1]",
+                "relinearise_every",
+                count(self.relinearise_every),
+                one_or_more,
             ),
             (
-                "guide_reach",
-                self.guide_reach,
-                non_neg(self.guide_reach),
-                "≥ 0",
+                "cold_visibility_every",
+                count(self.cold_visibility_every),
+                one_or_more,
+            ),
+            ("lost_after", count(self.lost_after), one_or_more),
+            ("min_points", count(self.min_points), one_or_more),
+            (
+                "zbuffer_downscale",
+                self.zbuffer_downscale as f32,
+                Closed(1.0, 64.0),
             ),
         ];
-        if let Some((key, v, _, want)) = reals.iter().find(|r| !r.2) {
-            return Err(format!("[register] {key} must be {want}, got {v}"));
-        }
-        for (key, v) in [
-            ("redetect_motion_ratio", self.redetect_motion_ratio),
-            ("guide_motion_ratio", self.guide_motion_ratio),
-        ] {
-            if !non_neg(v) {
-                return Err(format!("[register] {key} must be ≥ 0 (0: never), got {v}"));
-            }
+        if let Some(e) = first_out_of_range("[register] ", &checks) {
+            return Err(e);
         }
         if self.w_scan_to_model + self.w_model_to_scan <= 0.0 {
             return Err(
                 "[register] w_scan_to_model and w_model_to_scan are both 0: no data term".into(),
             );
-        }
-        let counts = [
-            ("headings", self.headings),
-            ("solve_points", self.solve_points),
-            ("cold_candidates", self.cold_candidates),
-            ("correspondence_every", self.correspondence_every),
-            ("relinearise_every", self.relinearise_every),
-            ("cold_visibility_every", self.cold_visibility_every),
-            ("lost_after", self.lost_after),
-            ("min_points", self.min_points),
-        ];
-        if let Some((key, _)) = counts.iter().find(|c| c.1 == 0) {
-            return Err(format!("[register] {key} must be at least 1, got 0"));
-        }
-        if !(1..=64).contains(&self.zbuffer_downscale) {
-            return Err(format!(
-                "[register] zbuffer_downscale must be 1..=64, got {}",
-                self.zbuffer_downscale
-            ));
         }
         Ok(())
     }

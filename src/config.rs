@@ -213,7 +213,7 @@ pub enum Range {
     Positive,
     /// Finite and ≥ 0.
     NonNegative,
-    /// In [lo, hi].
+    /// Finite and in [lo, hi] (either bound may be infinite).
     Closed(f32, f32),
     /// In (lo, hi).
     Open(f32, f32),
@@ -225,7 +225,7 @@ impl Range {
         match self {
             Range::Positive => v.is_finite() && v > 0.0,
             Range::NonNegative => v.is_finite() && v >= 0.0,
-            Range::Closed(lo, hi) => (lo..=hi).contains(&v),
+            Range::Closed(lo, hi) => v.is_finite() && (lo..=hi).contains(&v),
             Range::Open(lo, hi) => v > lo && v < hi,
         }
     }
@@ -237,6 +237,7 @@ impl std::fmt::Display for Range {
             Range::Positive => write!(f, "> 0"),
             Range::NonNegative => write!(f, "≥ 0"),
             Range::Closed(lo, hi) if hi == f32::INFINITY => write!(f, "≥ {lo}"),
+            Range::Closed(lo, hi) if lo == f32::NEG_INFINITY => write!(f, "finite and ≤ {hi}"),
             Range::Closed(lo, hi) => write!(f, "in [{lo}, {hi}]"),
             Range::Open(lo, hi) => write!(f, "in ({lo}, {hi})"),
         }
@@ -322,6 +323,24 @@ mod tests {
             load_run_config(&path).unwrap_or_else(|e| panic!("{preset}: {e}"));
         }
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn ranges_refuse_nan_and_say_what_they_want() {
+        use Range::*;
+        for r in [Positive, NonNegative, Closed(0.0, 1.0), Open(0.0, 90.0)] {
+            assert!(!r.holds(f32::NAN), "{r}");
+        }
+        assert!(!Closed(1.0, f32::INFINITY).holds(f32::INFINITY));
+        let checks = [
+            ("a", 1.0, Positive),
+            ("b", 0.5, Closed(f32::NEG_INFINITY, 0.4)),
+        ];
+        assert_eq!(
+            first_out_of_range("x.", &checks).as_deref(),
+            Some("x.b must be finite and ≤ 0.4, got 0.5")
+        );
+        assert_eq!(first_out_of_range("x.", &checks[..1]), None);
     }
 
     #[test]

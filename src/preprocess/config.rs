@@ -267,7 +267,7 @@ impl PreprocessConfig {
             (
                 "min_height_m",
                 c.min_height_m,
-                Closed(f32::MIN, c.max_height_m),
+                Closed(f32::NEG_INFINITY, c.max_height_m),
             ),
             ("max_width_m", c.max_width_m, Positive),
             ("track_gate_m", c.track_gate_m, NonNegative),

@@ -258,26 +258,23 @@ pub fn read_cloud_indexed(path: &Path) -> Result<(PointCloud, CloudReport), File
     if content.points.is_empty() {
         return Err(FileError::empty(path, "a PLY cloud with no vertices"));
     }
-    let mut points = content.points;
-    let report = CloudReport {
-        declared_points: points.len(),
-        non_finite: points.iter().filter(|p| !p.is_finite()).count(),
-        dropped: 0,
-    };
-    for p in points.iter_mut().filter(|p| !p.is_finite()) {
-        *p = Vec3::NAN;
-    }
     let cloud = PointCloud {
-        points,
+        points: content.points,
         colors: content.colors,
         organised: content.organised,
     };
-    Ok((cloud, report))
+    Ok(sanitise(cloud, true))
 }
 
 /// Counts non-finite points; drops them from unorganised clouds and turns them into NaN in
 /// organised ones (so indices stay pixel indices and "invalid" has one spelling).
-pub fn sanitise_cloud(mut cloud: PointCloud) -> (PointCloud, CloudReport) {
+pub fn sanitise_cloud(cloud: PointCloud) -> (PointCloud, CloudReport) {
+    let keep_indices = cloud.organised.is_some();
+    sanitise(cloud, keep_indices)
+}
+
+/// Counts non-finite points and drops them, or with `keep_indices` makes them NaN in place.
+fn sanitise(mut cloud: PointCloud, keep_indices: bool) -> (PointCloud, CloudReport) {
     let declared = cloud.points.len();
     let non_finite = cloud.points.iter().filter(|p| !p.is_finite()).count();
     let mut report = CloudReport {
@@ -288,7 +285,7 @@ pub fn sanitise_cloud(mut cloud: PointCloud) -> (PointCloud, CloudReport) {
     if non_finite == 0 {
         return (cloud, report);
     }
-    if cloud.organised.is_some() {
+    if keep_indices {
         for p in &mut cloud.points {
             if !p.is_finite() {
                 *p = Vec3::NAN;

@@ -78,25 +78,17 @@ pub fn serve(
             tracing::info!("live: sender connected from {peer}");
             let peer = peer.to_string();
             let before = received;
-            let served = read_frames(
-                stream,
-                &peer,
-                Senders {
-                    tx: &tx,
-                    listener: &listener,
-                    waiting: &mut waiting,
-                },
-                stop,
-                max_frames,
-                &mut received,
-            )
-            .await;
+            let served =
+                read_frames(stream, &peer, &tx, &listener, stop, max_frames, &mut received).await;
             match served {
-                Ok(()) if waiting.is_some() => tracing::warn!(
-                    "live: {peer} sent nothing for {} s while another sender waited: serving that one",
-                    IDLE_HANDOVER.as_secs()
-                ),
-                Ok(()) => tracing::info!(
+                Ok(Some(next)) => {
+                    tracing::warn!(
+                        "live: {peer} sent nothing for {} s while another sender waited: serving that one",
+                        IDLE_HANDOVER.as_secs()
+                    );
+                    waiting = Some(next);
+                }
+                Ok(None) => tracing::info!(
                     "live: {peer} disconnected after {} frames",
                     received - before
                 ),
@@ -113,24 +105,18 @@ pub fn serve(
     })
 }
 
-/// Where a sender's frames go, and the listener a waiting sender arrives on.
-struct Senders<'a> {
-    tx: &'a DropOldestSender<Frame>,
-    listener: &'a TcpListener,
-    waiting: &'a mut Option<(TcpStream, std::net::SocketAddr)>,
-}
-
-/// Reads `stream`'s frames until it closes (`Ok`), breaks the protocol (`Err`), or has sent
-/// nothing for [`IDLE_HANDOVER`] while another sender is waiting (`Ok`, with
-/// `out.waiting` set).
+/// Reads `stream`'s frames into `tx` until it closes (`Ok(None)`), breaks the protocol
+/// (`Err`), or has sent nothing for [`IDLE_HANDOVER`] while another sender is waiting on
+/// `listener` (`Ok(Some(that sender))`).
 async fn read_frames(
     mut stream: TcpStream,
     peer: &str,
-    out: Senders<'_>,
+    tx: &DropOldestSender<Frame>,
+    listener: &TcpListener,
     stop: &AtomicBool,
     max_frames: Option<usize>,
     received: &mut u64,
-) -> Result<(), String> {
+) -> Result<Option<(TcpStream, std::net::SocketAddr)>, String> {
     let mut header = [0u8; HEADER_LEN];
     let mut payload = Vec::new();
     // This sender's frames, for the messages (the listener's count runs across senders).
@@ -138,7 +124,7 @@ async fn read_frames(
     let mut idle_since = std::time::Instant::now();
     loop {
         if stop.load(Ordering::Relaxed) || max_frames.is_some_and(|m| *received >= m as u64) {
-            return Ok(());
+            return Ok(None);
         }
         // Poll with a timeout so a silent sender does not block Ctrl-C.
         match tokio::time::timeout(
@@ -151,15 +137,14 @@ async fn read_frames(
                 // Idle: a sender that has gone quiet gives way to one that is waiting.
                 if idle_since.elapsed() >= IDLE_HANDOVER {
                     if let Ok(Ok(next)) =
-                        tokio::time::timeout(Duration::from_millis(1), out.listener.accept()).await
+                        tokio::time::timeout(Duration::from_millis(1), listener.accept()).await
                     {
-                        *out.waiting = Some(next);
-                        return Ok(());
+                        return Ok(Some(next));
                     }
                 }
                 continue;
             }
-            Ok(Err(e)) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(()),
+            Ok(Err(e)) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(None),
             Ok(Err(e)) => return Err(e.to_string()),
             Ok(Ok(_)) => {}
         }
@@ -187,8 +172,8 @@ async fn read_frames(
         let frame = protocol::frame_from_payload(h, &payload, *received as usize, peer);
         *received += 1;
         n += 1;
-        if out.tx.send(frame).is_err() {
-            return Ok(());
+        if tx.send(frame).is_err() {
+            return Ok(None);
         }
         idle_since = std::time::Instant::now();
     }

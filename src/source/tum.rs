@@ -56,22 +56,34 @@ pub fn parse_list(
             line: i + 1,
         });
     }
-    let keep = longest_increasing(&out.iter().map(|e| e.timestamp).collect::<Vec<_>>());
-    let mut kept = Vec::with_capacity(out.len());
-    for (e, k) in out.into_iter().zip(keep) {
-        if k {
-            kept.push(e);
-        } else {
+    retain_increasing(
+        &mut out,
+        |e| e.timestamp,
+        |e| {
             warnings.push(format!(
                 "{}:{}: timestamp {:.6} is out of order with its neighbours; entry {} dropped",
                 path.display(),
                 e.line,
                 e.timestamp,
                 e.file
-            ));
+            ))
+        },
+    );
+    Ok(out)
+}
+
+/// Keeps the items whose times form the longest strictly increasing run
+/// ([`longest_increasing`]), calling `dropped` on each of the others.
+fn retain_increasing<T>(items: &mut Vec<T>, time: impl Fn(&T) -> f64, mut dropped: impl FnMut(&T)) {
+    let keep = longest_increasing(&items.iter().map(&time).collect::<Vec<_>>());
+    let mut k = keep.into_iter();
+    items.retain(|item| {
+        let kept = k.next().unwrap_or(true);
+        if !kept {
+            dropped(item);
         }
-    }
-    Ok(kept)
+        kept
+    });
 }
 
 /// Which entries form the longest strictly increasing subsequence of `ts`: the most entries
@@ -194,20 +206,18 @@ pub fn list_frames(root: &Path, warnings: &mut Vec<String>) -> Result<Vec<FrameR
             };
             pairs.push((td, root.join(fd), Some(root.join(fr)), apath.clone(), i + 1));
         }
-        let keep = longest_increasing(&pairs.iter().map(|p| p.0).collect::<Vec<_>>());
-        let mut k = keep.into_iter();
-        pairs.retain(|p| {
-            let kept = k.next().unwrap_or(true);
-            if !kept {
+        retain_increasing(
+            &mut pairs,
+            |p| p.0,
+            |p| {
                 warnings.push(format!(
                     "{}:{}: depth timestamp {:.6} is out of order with its neighbours; dropped",
                     apath.display(),
                     p.4,
                     p.0
-                ));
-            }
-            kept
-        });
+                ))
+            },
+        );
     } else {
         let Some((dpath, dtext)) = read("depth.txt")? else {
             return Err(SourceError::UnknownLayout {

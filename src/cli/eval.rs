@@ -83,7 +83,7 @@ fn bar(total: u64, what: &str) -> ProgressBar {
     b
 }
 
-/// The base registration configuration: the config file's [register] section or the defaults.
+/// The `--config` file (range-checked) or the defaults: the base of run, eval, bench and match.
 pub fn base_config(path: Option<&std::path::Path>) -> anyhow::Result<RunConfig> {
     Ok(match path {
         Some(p) => config::load_run_config(p)?,

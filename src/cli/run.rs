@@ -1,7 +1,6 @@
 //! `deformstream run`: replay a recording through the pipeline into the rerun viewer.
 
 use anyhow::{bail, Context};
-use deformstream::config::{self, RunConfig};
 use deformstream::pipeline::{self, PipelineOptions, RunSummary};
 use deformstream::viz::rerun_sink::{display_available, find_viewer_binary};
 use deformstream::viz::{RerunSink, ViewerTarget, VizOptions};
@@ -132,10 +131,7 @@ fn viewer_target(
 /// Runs `deformstream run`.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let recording_path = args.recording.clone().unwrap_or_else(default_recording);
-    let mut cfg: RunConfig = match &args.config {
-        Some(p) => config::load_run_config(p)?,
-        None => RunConfig::default(),
-    };
+    let mut cfg = super::eval::base_config(args.config.as_deref())?;
     if let Some(c) = &args.camera {
         cfg.camera = Some(c.clone());
     }

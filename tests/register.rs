@@ -8,7 +8,7 @@ use deformstream::model::Prior;
 use deformstream::preprocess::{PreprocessConfig, Preprocessor, Scan};
 use deformstream::register::{
     correspondence_colors, ground_truth_template_vertices, scan_colors, shipped_basis,
-    RegisterConfig, Registrar, RegistrationResult, TrackState,
+    RegisterConfig, Registrar, RegistrationResult, Solver, TrackState,
 };
 use deformstream::source;
 use deformstream::synth::groundtruth::read_frame_gt;
@@ -388,10 +388,20 @@ fn a_warm_gauss_newton_track_keeps_up_with_a_fast_arm_raise() {
 /// frame 6 and registered on its own scan first: for each later frame its index, its result and
 /// the last frame's final energy before it. Every frame must keep the track.
 fn arm_raise(cfg: RegisterConfig) -> Vec<(usize, RegistrationResult, f32)> {
-    let frames: Vec<usize> = (6..=16).collect();
-    let (scans, cam) = scans("arms-close", &frames);
+    track_from_truth("arms-close", 6..=16, cfg)
+}
+
+/// Tracks `frames` of recording `name` with `cfg` as [`arm_raise`] does, started from the true
+/// state of the first.
+fn track_from_truth(
+    name: &str,
+    frames: std::ops::RangeInclusive<usize>,
+    cfg: RegisterConfig,
+) -> Vec<(usize, RegistrationResult, f32)> {
+    let frames: Vec<usize> = frames.collect();
+    let (scans, cam) = scans(name, &frames);
     let mut reg = registrar(cfg);
-    start_at(&mut reg, &gt_vertices("arms-close", 6), &scans[0]);
+    start_at(&mut reg, &gt_vertices(name, frames[0]), &scans[0]);
     // The true state's energy on its own scan is the first frame's "last final energy".
     let mut last = reg.register(&scans[0], &cam).energy.total();
     let mut out = Vec::new();
@@ -485,6 +495,104 @@ fn fast_motion_frames_take_a_guided_start_only_within_the_shift_limit() {
     assert!(guided >= 2, "{guided} guided starts on {fast} fast frames");
     assert_eq!(run(0.0, 0.12).1, 0, "no guided start without the ratio");
     assert_eq!(run(ratio, 0.0).1, 0, "no guided start past the shift limit");
+}
+
+#[test]
+fn quiet_frames_refine_for_quiet_iterations_only() {
+    // The still start of arms-close and its arm raise, with the Adam solver: a frame whose
+    // start energy is below `quiet_motion_ratio` times the last final energy refines for
+    // `quiet_iterations`, every other frame for `max_iterations` (no re-detection, guided
+    // start or δU polish here).
+    let (full, quiet_steps, ratio) = (20, 6, 1.3);
+    let cfg = RegisterConfig {
+        solver: Solver::Adam,
+        adam_lr: 0.01,
+        max_iterations: full,
+        quiet_iterations: quiet_steps,
+        quiet_motion_ratio: ratio,
+        redetect_below_inlier: 0.0,
+        delta_u_above_median_mm: 0.0,
+        ..RegisterConfig::default()
+    };
+    let (mut quiet, mut moving) = (0, 0);
+    for (frame, res, last) in track_from_truth("arms-close", 0..=12, cfg) {
+        let is_quiet = res.initial_energy < ratio * last;
+        // The start's evaluation, the steps, and one more when the best iterate is not the last.
+        let (lo, hi) = if is_quiet {
+            (1 + quiet_steps, 2 + quiet_steps)
+        } else {
+            (1 + full, 2 + full)
+        };
+        assert!(
+            (lo..=hi).contains(&res.iterations),
+            "frame {frame}: {} evaluations, start energy {:.3e} against last {last:.3e}",
+            res.iterations,
+            res.initial_energy
+        );
+        quiet += usize::from(is_quiet);
+        moving += usize::from(!is_quiet);
+    }
+    println!("quiet ratio {ratio}: {quiet} quiet frames, {moving} moving");
+    assert!(
+        quiet >= 1 && moving >= 1,
+        "{quiet} quiet, {moving} moving frames"
+    );
+}
+
+#[test]
+fn re_detection_candidates_above_the_abandon_ratio_are_dropped_early() {
+    // A candidate on every frame of the arm raise (a motion trigger every start energy
+    // exceeds), for both solvers. An abandon ratio no candidate can exceed changes nothing; a ratio of 0 drops
+    // every candidate after `redetect_abandon_after` fine steps, so none replaces the warm fit
+    // and each costs at most its coarse steps and that many fine ones on top of the warm frame.
+    for solver in [Solver::GaussNewton, Solver::Adam] {
+        let base = RegisterConfig {
+            solver,
+            adam_lr: 0.01,
+            max_iterations: 10,
+            redetect_below_inlier: 0.0,
+            redetect_motion_ratio: 1e-6,
+            redetect_iterations: 5,
+            delta_u_above_median_mm: 0.0,
+            ..RegisterConfig::default()
+        };
+        let run = |after: usize, ratio: f32| {
+            let cfg = RegisterConfig {
+                redetect_abandon_after: after,
+                redetect_abandon_ratio: ratio,
+                ..base.clone()
+            };
+            arm_raise(cfg)
+                .into_iter()
+                .map(|(frame, r, _)| (frame, r.z, r.iterations, r.redetect_tried, r.redetected))
+                .collect::<Vec<_>>()
+        };
+        let plain = run(0, 1.0);
+        assert!(
+            plain.iter().all(|f| f.3),
+            "{solver:?}: a candidate on every frame"
+        );
+        assert!(
+            plain.iter().any(|f| f.4),
+            "{solver:?}: some candidate should win without abandonment"
+        );
+        assert_eq!(
+            run(3, 1e30),
+            plain,
+            "{solver:?}: an abandon ratio nothing exceeds"
+        );
+        let after = 3;
+        for (frame, _, iterations, tried, kept) in run(after, 0.0) {
+            assert!(tried && !kept, "{solver:?} frame {frame}: candidate kept");
+            // Warm: start + max_iterations (+1 best re-evaluation); candidate: its encoder
+            // start + coarse steps (+1), its fine start + `after` steps (+1), the warm fit again.
+            let cap = (2 + base.max_iterations) + (2 + base.redetect_iterations) + (2 + after) + 1;
+            assert!(
+                iterations <= cap,
+                "{solver:?} frame {frame}: {iterations} evaluations (cap {cap})"
+            );
+        }
+    }
 }
 
 #[test]

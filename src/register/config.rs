@@ -190,6 +190,12 @@ pub struct RegisterConfig {
     /// A warm frame whose start energy exceeds this multiple of the last frame's final energy
     /// (fast motion) tries a re-detection whatever its inlier ratio (0 = never).
     pub redetect_motion_ratio: f32,
+    /// A re-detection candidate whose lowest energy after this many of its fine steps is still
+    /// above `redetect_abandon_ratio` times the warm fit's final energy is dropped there, not
+    /// refined to the end (0 = every candidate runs its `max_iterations` fine steps).
+    pub redetect_abandon_after: usize,
+    /// See `redetect_abandon_after`.
+    pub redetect_abandon_ratio: f32,
     /// A warm frame whose start energy exceeds this multiple of the last frame's final energy
     /// (fast motion) scores `guide_starts` more starts before its refinement (0 = never).
     pub guide_motion_ratio: f32,
@@ -201,12 +207,25 @@ pub struct RegisterConfig {
     pub guide_starts: usize,
     /// How far toward the encoder's estimate the farthest guided start lies (1 = all the way).
     pub guide_reach: f32,
+    /// A warm frame whose start energy is below `quiet_motion_ratio` times the last frame's
+    /// final energy (the subject holds still; a guided start that moved does not count)
+    /// refines for this many evaluations instead of `max_iterations` (0 = always
+    /// `max_iterations`).
+    pub quiet_iterations: usize,
+    /// See `quiet_iterations`.
+    pub quiet_motion_ratio: f32,
 }
 
 /// Whether a warm frame's start energy marks fast motion: over `ratio` times the last frame's
 /// final energy (never with `ratio` 0 or no last frame).
 pub fn fast_motion(ratio: f32, start_energy: f32, last_energy: Option<f32>) -> bool {
     ratio > 0.0 && last_energy.is_some_and(|l| start_energy > ratio * l)
+}
+
+/// Whether a warm frame's start energy marks a still subject: under `ratio` times the last
+/// frame's final energy (never with no last frame).
+pub fn quiet_frame(ratio: f32, start_energy: f32, last_energy: Option<f32>) -> bool {
+    last_energy.is_some_and(|l| start_energy < ratio * l)
 }
 
 impl RegisterConfig {
@@ -264,6 +283,12 @@ impl RegisterConfig {
                 NonNegative,
             ),
             ("guide_motion_ratio", self.guide_motion_ratio, NonNegative),
+            (
+                "redetect_abandon_ratio",
+                self.redetect_abandon_ratio,
+                NonNegative,
+            ),
+            ("quiet_motion_ratio", self.quiet_motion_ratio, NonNegative),
             ("headings", count(self.headings), one_or_more),
             ("solve_points", count(self.solve_points), one_or_more),
             ("cold_candidates", count(self.cold_candidates), one_or_more),
@@ -369,9 +394,13 @@ impl Default for RegisterConfig {
             redetect_iterations: 30,
             redetect_backoff: 4,
             redetect_motion_ratio: 0.0,
+            redetect_abandon_after: 0,
+            redetect_abandon_ratio: 1.05,
             guide_motion_ratio: 0.0,
             guide_starts: 4,
             guide_reach: 0.4,
+            quiet_iterations: 0,
+            quiet_motion_ratio: 1.2,
         }
     }
 }

@@ -47,13 +47,17 @@
 //!   replaces the warm fit when its energy is lower and its median vertex stays within
 //!   `redetect_max_shift_m` of the warm fit's (a limb moved, the body was not re-identified).
 //!   A warm fit below `cold_accept_inlier_ratio` is tried against a whole cold start instead,
-//!   kept on lower energy alone.
+//!   kept on lower energy alone. With `redetect_abandon_after`, a candidate still above
+//!   `redetect_abandon_ratio` times the warm fit's energy that many fine steps in is dropped
+//!   there (most losing candidates stay above the warm fit from their first fine steps).
 //! - **Warm start**: the previous frame's (pose, z, δU), optionally extrapolated with constant
 //!   velocity. **Guided start** (with `guide_motion_ratio`, on fast-motion frames as above;
 //!   `config/guided.toml` sets it): `guide_starts` starts on the way from that state toward the
 //!   encoder's estimate for the scan (pose and code together, up to `guide_reach` of the way)
 //!   are scored too, and the refinement begins at the lowest that keeps the median vertex
-//!   within `redetect_max_shift_m`.
+//!   within `redetect_max_shift_m`. **Quiet frames** (with `quiet_iterations`): a warm start
+//!   already below `quiet_motion_ratio` times the last final energy (the subject holds
+//!   still) refines for `quiet_iterations` instead of `max_iterations`.
 //! - **Objective**: scan→model over every scan point (its nearest *visible* deformed vertex,
 //!   `scan_to_visible`: a scan point images visible surface, and the nearest vertex on the far
 //!   side of an arm or the torso is a wrong pair; measured better for every mode, e.g. the

@@ -8,7 +8,7 @@ mod starts;
 
 pub use starts::{canonical_frame, heading_rotation};
 
-use super::config::{fast_motion, RegisterConfig, Solver, StartMode};
+use super::config::{fast_motion, quiet_frame, RegisterConfig, Solver, StartMode};
 use super::correspond::{refine_hit, SurfaceHit, VertexTriangles};
 use super::geometry::{cholesky_solve, vertex_normals_into, RigidPose};
 use super::latent::LatentPrior;
@@ -157,6 +157,11 @@ struct Work {
     fixed_visibility: bool,
     /// Evaluations since the last one with new nearest neighbours.
     stale_evals: usize,
+    /// A refinement's abandonment test (a re-detection candidate's fine phase): after this
+    /// many steps, a lowest energy above this one stops it (`None`: off).
+    give_up: Option<(usize, f32)>,
+    /// The last refinement stopped at `give_up`.
+    gave_up: bool,
     cur: DataTerm,
     trial: DataTerm,
     u_dec: Vec<Vec3>,
@@ -383,7 +388,7 @@ impl Registrar {
                 // The last frame's pairs are due for renewal: new pairs for the new scan.
                 self.w.stale_evals = self.cfg.correspondence_every;
             }
-            let (solver, steps) = (self.cfg.solver, self.cfg.max_iterations);
+            let solver = self.cfg.solver;
             let relin_every = self.cfg.relinearise_every.max(1);
             let mut ctx = Ctx::new(self, &scan.points, camera);
             let e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
@@ -403,6 +408,15 @@ impl Registrar {
                 evals += n;
                 guided = moved;
             }
+            // A still subject: its warm start is already close.
+            let quiet = self.cfg.quiet_iterations > 0
+                && !guided
+                && quiet_frame(self.cfg.quiet_motion_ratio, sol.e.total(), last_energy);
+            let steps = if quiet {
+                self.cfg.quiet_iterations
+            } else {
+                self.cfg.max_iterations
+            };
             let mut ctx = Ctx::new(self, &scan.points, camera);
             // A guided start has left the frame's linearisation point.
             let relin = guided || ctx.w.jac_age + 1 >= relin_every;

@@ -238,12 +238,24 @@ impl<'a> Ctx<'a> {
                     break;
                 }
             }
+            if self.gives_up(evals, e) {
+                break;
+            }
         }
         evals
     }
 
-    /// Adam on z (paper §4.3 refinement) with a Procrustes pose step each iteration; keeps the
-    /// best iterate. Returns the energy evaluations used.
+    /// Whether a refinement `step`s in, at lowest energy `best`, stops at the abandonment
+    /// test (`Work::give_up`); records it in `Work::gave_up`.
+    fn gives_up(&mut self, step: usize, best: f32) -> bool {
+        let stop = self
+            .w
+            .give_up
+            .is_some_and(|(after, above)| step == after && best > above);
+        self.w.gave_up |= stop;
+        stop
+    }
+
     /// Evaluates `sol` afresh under this context's settings (energies of another phase are
     /// not comparable) and refines it for `steps` as a cold start does: Adam refreshing the
     /// visibility every `cold_visibility_every`-th step, or Gauss-Newton relinearised.
@@ -257,6 +269,9 @@ impl<'a> Ctx<'a> {
         }
     }
 
+    /// Adam on z (paper §4.3 refinement) with a Procrustes pose step each iteration; keeps the
+    /// best iterate. Returns the energy evaluations used.
+    ///
     /// With `refresh_every` > 1 (cold starts), the visibility test runs on every
     /// `refresh_every`-th step only and the steps in between keep it (and, per
     /// `correspondence_every`, their pairs); 1 leaves the frame's setting alone.
@@ -271,6 +286,7 @@ impl<'a> Ctx<'a> {
         let mut cur = sol.clone();
         let mut best_is_cur = true;
         let k = self.basis.n_nodes();
+        let mut done = 0;
         for t in 1..=steps {
             if refresh_every > 1 {
                 self.w.fixed_visibility = (t - 1) % refresh_every != 0;
@@ -298,9 +314,13 @@ impl<'a> Ctx<'a> {
             } else {
                 best_is_cur = false;
             }
+            done = t;
+            if self.gives_up(t, best.e.total()) {
+                break;
+            }
         }
         self.w.fixed_visibility = fixed_before;
-        let mut evals = steps;
+        let mut evals = done;
         if !best_is_cur {
             let e = self.eval_trial(&best.pose, &best.z, &best.du);
             self.accept();

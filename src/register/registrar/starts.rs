@@ -209,7 +209,9 @@ impl Registrar {
     /// solver for `redetect_iterations` coarse steps (see [`RegisterConfig::coarse`](crate::register::RegisterConfig::coarse)), then
     /// `max_iterations` fine ones. When the warm fit is `poor` (below
     /// `cold_accept_inlier_ratio`) the track may be wrong altogether: a whole cold start
-    /// (heading search included) instead. Returns the candidate when its energy under the
+    /// (heading search included) instead. A candidate whose fine phase is still above
+    /// `redetect_abandon_ratio` times the warm fit's energy after `redetect_abandon_after`
+    /// steps is dropped there (none is returned). Returns the candidate when its energy under the
     /// fine settings is lower (the current data term then holds it; else it holds `warm`
     /// again) and the evaluations used.
     pub(super) fn redetect(
@@ -237,7 +239,26 @@ impl Registrar {
             let mut evals = ctx.refine_from(fine.solver, &mut cand, fine.redetect_iterations);
             self.cfg = fine.clone();
             let mut ctx = Ctx::new(self, &scan.points, camera);
+            ctx.w.give_up = (fine.redetect_abandon_after > 0).then(|| {
+                let above = fine.redetect_abandon_ratio * warm.e.total();
+                (fine.redetect_abandon_after, above)
+            });
+            ctx.w.gave_up = false;
             evals += ctx.refine_from(fine.solver, &mut cand, fine.max_iterations);
+            ctx.w.give_up = None;
+            if std::mem::take(&mut ctx.w.gave_up) {
+                tracing::trace!(
+                    "re-detection: candidate dropped after {} fine steps (energy {:.3e}, warm {:.3e})",
+                    fine.redetect_abandon_after,
+                    cand.e.total(),
+                    warm.e.total()
+                );
+                // The warm fit's data term back in place of the candidate's.
+                ctx.w.fixed_visibility = false;
+                ctx.eval_trial(&warm.pose, &warm.z, &warm.du);
+                ctx.accept();
+                return (None, evals + 1);
+            }
             (cand, evals)
         };
         // Both scored afresh (visibility and pairs of their own) under the fine settings.

@@ -596,6 +596,79 @@ fn re_detection_candidates_above_the_abandon_ratio_are_dropped_early() {
 }
 
 #[test]
+fn a_gauss_newton_polish_ends_adam_lower_than_more_adam_steps() {
+    // Frames of the arm raise of arms-close, each registered from the true state of the frame
+    // before, its latent part (so every configuration starts from the same point and moves as
+    // a warm track does): Adam for `adam` steps, then
+    // `polish` Gauss-Newton evaluations. Gauss-Newton keeps only steps that lower the energy,
+    // so the polished fit is never above Adam's own and stays within its evaluations; and the
+    // same evaluations spent as Adam steps end higher on most frames.
+    let (adam, polish) = (12, 4);
+    let frames: Vec<usize> = (10..=18).collect();
+    let (scans, cam) = scans("arms-close", &frames);
+    let run = |steps: usize, gn: usize| {
+        let cfg = RegisterConfig {
+            solver: Solver::Adam,
+            adam_lr: 0.01,
+            max_iterations: steps,
+            gauss_newton_polish: gn,
+            redetect_below_inlier: 0.0,
+            delta_u_above_median_mm: 0.0,
+            ..RegisterConfig::default()
+        };
+        let mut reg = registrar(cfg);
+        frames[1..]
+            .iter()
+            .zip(&scans[1..])
+            .map(|(&frame, scan)| {
+                // The truth's latent part (δU dropped, as a latent track has none).
+                let (mut track, _) =
+                    reg.fit_track(&gt_vertices("arms-close", frame - 1), scan.floor.as_ref());
+                track.delta_u.iter_mut().for_each(|d| *d = Vec3::ZERO);
+                reg.set_track(track);
+                let res = reg.register(scan, &cam);
+                assert_eq!(res.state, Some(TrackState::Tracking), "frame {frame}");
+                (frame, res.energy.total(), res.iterations)
+            })
+            .collect::<Vec<_>>()
+    };
+    let plain = run(adam, 0);
+    let polished = run(adam, polish);
+    let longer = run(adam + polish, 0);
+    let (mut lower, mut beats_adam) = (0, 0);
+    for ((p, q), l) in plain.iter().zip(&polished).zip(&longer) {
+        let frame = p.0;
+        println!(
+            "frame {frame}: Adam {} {:.4e} ({}), + Gauss-Newton {:.4e} ({}), Adam {} {:.4e} ({})",
+            adam,
+            p.1,
+            p.2,
+            q.1,
+            q.2,
+            adam + polish,
+            l.1,
+            l.2
+        );
+        assert!(q.1 <= p.1, "frame {frame}: the polish raised the energy");
+        assert!(
+            q.2 <= p.2 + polish,
+            "frame {frame}: {} evaluations (Adam alone {})",
+            q.2,
+            p.2
+        );
+        lower += usize::from(q.1 < p.1 * 0.999);
+        beats_adam += usize::from(q.1 < l.1);
+    }
+    let n = plain.len();
+    assert!(lower == n, "the polish lowered {lower} of {n} frames");
+    assert!(
+        beats_adam * 3 >= n * 2,
+        "the polish beat {} more Adam steps on {beats_adam} of {n} frames",
+        polish
+    );
+}
+
+#[test]
 fn reusing_the_last_frames_visibility_changes_nothing() {
     // A warm start from the unchanged track reuses the previous frame's final visibility test
     // instead of running it again; `set_config` drops it, so the second run tests afresh.

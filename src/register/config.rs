@@ -214,6 +214,11 @@ pub struct RegisterConfig {
     pub quiet_iterations: usize,
     /// See `quiet_iterations`.
     pub quiet_motion_ratio: f32,
+    /// Adam refinements of warm frames and of re-detection candidates end with this many
+    /// Gauss-Newton evaluations (the decoder linearised at Adam's result; 0 = none). Adam's
+    /// small steps find the basin, Gauss-Newton settles in it: at a given number of
+    /// evaluations the last few are worth more as Gauss-Newton steps than as Adam ones.
+    pub gauss_newton_polish: usize,
 }
 
 /// Whether a warm frame's start energy marks fast motion: over `ratio` times the last frame's
@@ -401,6 +406,7 @@ impl Default for RegisterConfig {
             guide_reach: 0.4,
             quiet_iterations: 0,
             quiet_motion_ratio: 1.2,
+            gauss_newton_polish: 0,
         }
     }
 }

@@ -83,6 +83,10 @@
 //!   `cold_fine_steps` (100) after a cold start. On warm frames its steps are bounded by the
 //!   learning rate in every dimension and a moving subject outruns them (see
 //!   `Solver::GaussNewton`).
+//!   With `gauss_newton_polish`, a warm frame's Adam steps and a re-detection candidate's
+//!   fine ones are followed by that many Gauss-Newton evaluations from Adam's result (the
+//!   decoder linearised there): Adam finds the basin, Gauss-Newton settles in it, lower
+//!   than as many more Adam steps would (a test).
 //! - **δU polish** (`delta_u = true`): a few damped Gauss-Newton steps on δU directly (K×K
 //!   solve shared by the axes), smoothed by ARAP/volume and kept small by the δU prior.
 //! - Stop on a relative decrease below `rel_tol` or the iteration cap. Iteration counts are

@@ -269,6 +269,18 @@ impl<'a> Ctx<'a> {
         }
     }
 
+    /// `steps` Adam evaluations, then `gauss_newton_polish` Gauss-Newton ones from Adam's
+    /// result (the warm frames' and re-detection candidates' refinement). Returns the
+    /// evaluations used.
+    pub(super) fn adam_polished(&mut self, sol: &mut Sol, steps: usize) -> usize {
+        let mut evals = self.adam(sol, steps, 1);
+        let polish = self.cfg.gauss_newton_polish;
+        if polish > 0 {
+            evals += self.gauss_newton(sol, polish, true);
+        }
+        evals
+    }
+
     /// Adam on z (paper §4.3 refinement) with a Procrustes pose step each iteration; keeps the
     /// best iterate. Returns the energy evaluations used.
     ///

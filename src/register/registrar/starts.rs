@@ -259,6 +259,9 @@ impl Registrar {
                 ctx.accept();
                 return (None, evals + 1);
             }
+            if fine.solver == Solver::Adam && fine.gauss_newton_polish > 0 {
+                evals += ctx.gauss_newton(&mut cand, fine.gauss_newton_polish, true);
+            }
             (cand, evals)
         };
         // Both scored afresh (visibility and pairs of their own) under the fine settings.

@@ -422,6 +422,8 @@ mod default_file_tests {
         let d = RunConfig::default().register;
         assert_eq!(r.solver, crate::register::Solver::Adam);
         assert!(r.guide_motion_ratio > 1.0 && d.guide_motion_ratio == 0.0);
+        assert!(r.gauss_newton_polish > 0 && d.gauss_newton_polish == 0);
+        assert!(r.redetect_abandon_after > 0 && d.redetect_abandon_after == 0);
         assert_eq!(
             r.redetect_motion_ratio, 0.0,
             "no motion-triggered candidates"

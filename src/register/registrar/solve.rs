@@ -269,9 +269,9 @@ impl<'a> Ctx<'a> {
         }
     }
 
-    /// `steps` Adam evaluations, then `gauss_newton_polish` Gauss-Newton ones from Adam's
-    /// result (the warm frames' and re-detection candidates' refinement). Returns the
-    /// evaluations used.
+    /// A warm frame's Adam refinement: `steps` Adam evaluations, then `gauss_newton_polish`
+    /// Gauss-Newton ones from Adam's result (a re-detection candidate's fine phase is polished
+    /// the same way in `redetect`). Returns the evaluations used.
     pub(super) fn adam_polished(&mut self, sol: &mut Sol, steps: usize) -> usize {
         let mut evals = self.adam(sol, steps, 1);
         let polish = self.cfg.gauss_newton_polish;

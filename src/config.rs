@@ -414,6 +414,7 @@ mod default_file_tests {
         assert_eq!(r.solver, crate::register::Solver::Adam);
         assert!(r.max_iterations > d.max_iterations);
         assert!(r.redetect_motion_ratio > 1.0 && d.redetect_motion_ratio == 0.0);
+        assert!(r.gauss_newton_polish > 0);
     }
 
     #[test]

@@ -542,9 +542,10 @@ fn quiet_frames_refine_for_quiet_iterations_only() {
 #[test]
 fn re_detection_candidates_above_the_abandon_ratio_are_dropped_early() {
     // A candidate on every frame of the arm raise (a motion trigger every start energy
-    // exceeds), for both solvers. An abandon ratio no candidate can exceed changes nothing; a ratio of 0 drops
-    // every candidate after `redetect_abandon_after` fine steps, so none replaces the warm fit
-    // and each costs at most its coarse steps and that many fine ones on top of the warm frame.
+    // exceeds), for both solvers. An abandon ratio no candidate can exceed changes nothing; a
+    // ratio of 0 drops every candidate after `redetect_abandon_after` fine steps, so none
+    // replaces the warm fit and each costs at most its coarse steps and that many fine ones on
+    // top of the warm frame.
     for solver in [Solver::GaussNewton, Solver::Adam] {
         let base = RegisterConfig {
             solver,

@@ -423,7 +423,7 @@ impl Registrar {
             ctx.w.jac_age = ctx.w.jac_age.saturating_add(1);
             evals += match solver {
                 Solver::GaussNewton => ctx.gauss_newton(&mut sol, steps, relin),
-                Solver::Adam => ctx.adam_polished(&mut sol, steps),
+                Solver::Adam => ctx.adam(&mut sol, steps, 1) + ctx.polish(&mut sol),
             };
             (sol, e.total())
         };

@@ -269,16 +269,14 @@ impl<'a> Ctx<'a> {
         }
     }
 
-    /// A warm frame's Adam refinement: `steps` Adam evaluations, then `gauss_newton_polish`
-    /// Gauss-Newton ones from Adam's result (a re-detection candidate's fine phase is polished
-    /// the same way in `redetect`). Returns the evaluations used.
-    pub(super) fn adam_polished(&mut self, sol: &mut Sol, steps: usize) -> usize {
-        let mut evals = self.adam(sol, steps, 1);
-        let polish = self.cfg.gauss_newton_polish;
-        if polish > 0 {
-            evals += self.gauss_newton(sol, polish, true);
+    /// `gauss_newton_polish` Gauss-Newton evaluations from where an Adam refinement ended, the
+    /// decoder linearised there (a warm frame's, a re-detection candidate's fine phase; none
+    /// when 0). Returns the evaluations used.
+    pub(super) fn polish(&mut self, sol: &mut Sol) -> usize {
+        match self.cfg.gauss_newton_polish {
+            0 => 0,
+            n => self.gauss_newton(sol, n, true),
         }
-        evals
     }
 
     /// Adam on z (paper §4.3 refinement) with a Procrustes pose step each iteration; keeps the

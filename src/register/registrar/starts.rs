@@ -259,8 +259,8 @@ impl Registrar {
                 ctx.accept();
                 return (None, evals + 1);
             }
-            if fine.solver == Solver::Adam && fine.gauss_newton_polish > 0 {
-                evals += ctx.gauss_newton(&mut cand, fine.gauss_newton_polish, true);
+            if fine.solver == Solver::Adam {
+                evals += ctx.polish(&mut cand);
             }
             (cand, evals)
         };

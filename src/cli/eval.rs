@@ -58,7 +58,7 @@ pub struct EvalArgs {
     pub start: usize,
     /// Configuration file (TOML, see config/default.toml): its [preprocess] and [register]
     /// sections are the base every mode starts from. Presets: config/guided.toml (a tenth of
-    /// the paper's iterations), config/accurate.toml (about the paper's error), README "Presets".
+    /// the paper's iterations), config/accurate.toml (below the paper's error), README "Presets".
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Camera preset or file (overrides the recording's camera.toml).

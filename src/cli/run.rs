@@ -42,7 +42,7 @@ pub struct RunArgs {
     pub start: usize,
     /// Pipeline configuration file (TOML; see config/default.toml). Flags override it.
     /// Presets: config/guided.toml (a tenth of the paper's iterations, ≈ 17–22 fps),
-    /// config/accurate.toml (about the paper's error, ≈ 10–13 fps), README "Presets".
+    /// config/accurate.toml (below the paper's error, ≈ 10–13 fps), README "Presets".
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Camera: a preset (kinect-v1, tum, kinect-v2, azure-nfov-unbinned, azure-nfov-binned) or a

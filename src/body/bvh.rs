@@ -1,6 +1,6 @@
 //! BVH motion-capture import and retargeting onto the `cmu_mb` [`Skeleton`].
 //!
-//! Three naming families of the CMU conversions are understood (detected from the joint names,
+//! Four naming families of the CMU conversions are understood (detected from the joint names,
 //! not the file name):
 //! - **MotionBuilder** (`mb_`): the rig's own names (`Hips`, `LeftUpLeg`, `LeftForeArm`, …; the
 //!   fingers are `LFingers` or `LeftHandIndex1`), units 1/0.45 inch;
@@ -8,7 +8,12 @@
 //!   `LeftShoulder` = upper arm, `Chest`, `Chest2`, `lowerneck`, …; recognised by `LeftCollar`
 //!   together with `LeftHip`; arms hang down in its zero pose;
 //! - **Daz/Poser** (`daz_`): `hip`, `abdomen`, `chest`, `lCollar`, `lShldr`, `lThigh`, `lShin`,
-//!   `lFoot`, finger joints, no toes; roughly centimetres.
+//!   `lFoot`, finger joints, no toes; roughly centimetres;
+//! - **ASF** (`asf_`): the original CMU ASF names as direct ASF/AMC→BVH converters write them
+//!   (`hip`, `lhipjoint`, `lfemur`, `ltibia`, `lfoot`, `ltoes`, `lowerback`, `upperback`,
+//!   `thorax`, `lowerneck`, `upperneck`, `head`, `lclavicle`, `lhumerus`, `lradius`, `lwrist`,
+//!   `lhand`, `lfingers`, `lthumb`): the MotionBuilder skeleton under other names, same units,
+//!   no added T-pose frame.
 //!
 //! All are Y up and face +Z like the template frame. Rotation channels are composed in file
 //! order (`R = R_first · R_second · R_third`, degrees); global rotations `G_j = G_parent · R_j`.
@@ -103,7 +108,7 @@ pub enum BvhError {
         family: &'static str,
     },
     /// The joints match none of the known families.
-    #[error("{file}: joint names match no known BVH family (MotionBuilder: Hips/LHipJoint/LeftUpLeg; 3dsMax: LeftCollar/LeftHip; Daz: hip/lThigh)")]
+    #[error("{file}: joint names match no known BVH family (MotionBuilder: Hips/LHipJoint/LeftUpLeg; 3dsMax: LeftCollar/LeftHip; Daz: hip/lThigh; ASF: lhipjoint/lfemur)")]
     UnknownFamily {
         /// File name.
         file: String,
@@ -167,6 +172,8 @@ pub enum Family {
     Max,
     /// Daz/Poser-friendly names (`daz_`).
     Daz,
+    /// The original CMU ASF joint names (`asf_`).
+    Asf,
 }
 
 impl Family {
@@ -176,6 +183,7 @@ impl Family {
             Family::MotionBuilder => "MotionBuilder",
             Family::Max => "3dsMax",
             Family::Daz => "Daz",
+            Family::Asf => "ASF",
         }
     }
 
@@ -190,7 +198,7 @@ impl Family {
     pub fn leading_frames(self) -> usize {
         match self {
             Family::MotionBuilder => 1,
-            Family::Max => 0,
+            Family::Max | Family::Asf => 0,
             Family::Daz => 5,
         }
     }
@@ -297,13 +305,46 @@ impl Family {
                 &["rMid1"],
                 &["rThumb1"],
             ],
+            Family::Asf => [
+                &["hip"],
+                &["lhipjoint"],
+                &["lfemur"],
+                &["ltibia"],
+                &["lfoot"],
+                &["ltoes"],
+                &["rhipjoint"],
+                &["rfemur"],
+                &["rtibia"],
+                &["rfoot"],
+                &["rtoes"],
+                &["lowerback"],
+                &["upperback"],
+                &["thorax"],
+                &["lowerneck"],
+                &["upperneck"],
+                &["head"],
+                &["lclavicle"],
+                &["lhumerus"],
+                &["lradius"],
+                &["lwrist"],
+                &["lhand"],
+                &["lfingers"],
+                &["lthumb"],
+                &["rclavicle"],
+                &["rhumerus"],
+                &["rradius"],
+                &["rwrist"],
+                &["rhand"],
+                &["rfingers"],
+                &["rthumb"],
+            ],
         }
     }
 
     /// Joints of the family that have no rig counterpart (eyes, finger segments).
     fn ignored(self) -> &'static [&'static str] {
         match self {
-            Family::MotionBuilder | Family::Max => &[],
+            Family::MotionBuilder | Family::Max | Family::Asf => &[],
             Family::Daz => &[
                 "leftEye", "rightEye", "lThumb2", "lIndex1", "lIndex2", "lMid2", "lRing1",
                 "lRing2", "lPinky1", "lPinky2", "rThumb2", "rIndex1", "rIndex2", "rMid2", "rRing1",
@@ -337,6 +378,8 @@ impl Family {
             Some(Family::MotionBuilder)
         } else if has("hip") && has("lThigh") {
             Some(Family::Daz)
+        } else if has("lhipjoint") && has("lfemur") {
+            Some(Family::Asf)
         } else {
             None
         }

@@ -251,6 +251,18 @@ pub fn format_table(r: &EvalReport) -> String {
         "decode p50 {:.1} ms, preprocess p50 {:.1} ms",
         r.decode.p50_ms, r.preprocess.p50_ms
     );
+    if r.no_person_frames > 0 {
+        let _ = writeln!(
+            s,
+            "{} frames show no person ({}) and are not scored",
+            r.no_person_frames,
+            if r.ground_truth {
+                format!("under {} body pixels", r.min_body_pixels)
+            } else {
+                "no segmented person".to_string()
+            }
+        );
+    }
     if r.ground_truth {
         let _ = writeln!(
             s,

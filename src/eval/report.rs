@@ -173,7 +173,16 @@ pub struct EvalOptions {
     pub geodesic_samples: usize,
     /// Hands check: a hand counts as matched within this distance, metres.
     pub hand_tolerance_m: f32,
+    /// A frame of a recording with ground truth shows a person when at least this many of
+    /// its valid depth pixels show the body (the ground truth counts them); frames under it
+    /// are registered but not scored. Without ground truth a frame shows a person when its
+    /// segmented scan has any point.
+    pub min_body_pixels: u32,
 }
+
+/// [`EvalOptions::min_body_pixels`] by default: about a tenth of a whole body at 3 m with a
+/// Kinect v1 (a body seen whole there covers some 10,000 pixels).
+pub const MIN_BODY_PIXELS: u32 = 1000;
 
 impl Default for EvalOptions {
     fn default() -> Self {
@@ -181,6 +190,7 @@ impl Default for EvalOptions {
             truth: TruthPolicy::Auto,
             geodesic_samples: 200,
             hand_tolerance_m: 0.10,
+            min_body_pixels: MIN_BODY_PIXELS,
         }
     }
 }
@@ -190,6 +200,9 @@ impl Default for EvalOptions {
 pub struct FrameRecord {
     /// Index in the recording.
     pub index: usize,
+    /// The frame shows a person ([`EvalOptions::min_body_pixels`]); frames without one are
+    /// registered but not scored.
+    pub person: bool,
     /// Tracking state (`Tracking`, `Cold`, `Lost`, `Empty`; `Oracle` for the oracle).
     pub state: String,
     /// Solver iterations.
@@ -310,6 +323,10 @@ pub struct EvalReport {
     pub truth_policy: TruthPolicy,
     /// Frames scored with dense per-pixel truth.
     pub dense_truth_frames: usize,
+    /// Frames without a person (not scored, see [`EvalOptions::min_body_pixels`]).
+    pub no_person_frames: usize,
+    /// The body-pixel minimum that counted them.
+    pub min_body_pixels: u32,
     /// Mean scan points per frame.
     pub mean_scan_points: f64,
     /// Decode latency.
@@ -384,6 +401,47 @@ pub fn evaluate(
         .flatten()
         .filter(|(ft, _)| ft.count(TruthSource::Dense) > 0)
         .count();
+    let person: Vec<bool> = frames
+        .iter()
+        .map(|f| match truth {
+            Some(t) => t
+                .meta
+                .frames
+                .get(f.index)
+                .is_none_or(|e| e.body_pixels >= opts.min_body_pixels),
+            None => !f.scan.is_empty(),
+        })
+        .collect();
+    let no_person_frames = person.iter().filter(|&&p| !p).count();
+    if 2 * no_person_frames > frames.len() {
+        let first: Vec<String> = frames
+            .iter()
+            .zip(&person)
+            .filter(|(_, &p)| !p)
+            .take(5)
+            .map(|(f, _)| f.index.to_string())
+            .collect();
+        return Err(EvalError::NoPerson {
+            recording: recording.to_string(),
+            empty: no_person_frames,
+            frames: frames.len(),
+            first: first.join(", "),
+            criterion: if truth.is_some() {
+                format!(
+                    "fewer than {} body pixels in the ground truth",
+                    opts.min_body_pixels
+                )
+            } else {
+                "no segmented person".to_string()
+            },
+        });
+    }
+    if no_person_frames > 0 {
+        tracing::warn!(
+            "{recording}: {no_person_frames} of {} frames show no person; they are registered but not scored",
+            frames.len()
+        );
+    }
     let mut dec = LatencyRecorder::default();
     let mut pre = LatencyRecorder::default();
     for f in frames {
@@ -490,6 +548,7 @@ pub fn evaluate(
             all_res.extend_from_slice(&solved.residuals);
             let mut rec = FrameRecord {
                 index: f.index,
+                person: person[fi],
                 state: solved.state,
                 iterations: solved.iterations,
                 energy: solved.energy,
@@ -511,7 +570,9 @@ pub fn evaluate(
             };
             // Hands: the reference is the truth when there is one, else the scan.
             let pred_hands = hand_centroids(&solved.deformed, &hands_idx);
-            if let Some((ft, gt_template)) = &truths[fi] {
+            if !person[fi] {
+                // Nothing to score: no correspondence, no hands.
+            } else if let Some((ft, gt_template)) = &truths[fi] {
                 let fe = score_frame(
                     &solved.predicted,
                     ft,
@@ -611,6 +672,8 @@ pub fn evaluate(
         ground_truth: truth.is_some(),
         truth_policy: opts.truth,
         dense_truth_frames,
+        no_person_frames,
+        min_body_pixels: opts.min_body_pixels,
         mean_scan_points: frames.iter().map(|f| f.scan.len() as f64).sum::<f64>()
             / frames.len().max(1) as f64,
         decode: dec.summary(),

@@ -67,6 +67,20 @@ pub enum EvalError {
         /// What failed.
         message: String,
     },
+    /// Most frames of the recording show no person: there is nothing to score.
+    #[error("{recording}: {empty} of {frames} frames show no person ({criterion}; first: {first}); nothing to score: re-render with the subject in view (synth --framing follow, --distance, --yaw-deg)")]
+    NoPerson {
+        /// The recording.
+        recording: String,
+        /// Frames without a person.
+        empty: usize,
+        /// Frames evaluated.
+        frames: usize,
+        /// The first few of them.
+        first: String,
+        /// What counted as no person.
+        criterion: String,
+    },
     /// The registration could not be set up.
     #[error("registration: {0}")]
     Register(String),

@@ -262,6 +262,7 @@ fn sphere_spec(seed: u64) -> RecordingSpec {
         room: Room::default(),
         eye: Vec3::new(0.0, 1.1, 1.6),
         target: Vec3::new(0.0, 1.0, 0.0),
+        camera_path: Vec::new(),
         frames: 6,
         fps: 30.0,
         seed,

@@ -4,6 +4,9 @@
 use anyhow::{bail, Context, Result};
 use deformstream::body::motion::{self, BUILTIN_NAMES};
 use deformstream::body::{bvh, BodyModel, Motion, ShapeParams};
+use deformstream::synth::framing::{
+    follow_offsets, frame_ranges, placed_pose, torso_in_view, Placement, SubjectStart,
+};
 use deformstream::synth::human::{triangle_colours, MotionSource};
 use deformstream::synth::recording::{write_recording, RecordingSpec, SceneDescription};
 use deformstream::synth::shapes::{write_training_set, PoseSource, TrainingSpec};
@@ -17,9 +20,12 @@ use std::path::{Path, PathBuf};
 /// Renders a recording in TUM RGB-D layout (`rgb/`, `depth/` 16-bit PNG in millimetres,
 /// `rgb.txt`, `depth.txt`, `associations.txt`, `camera.toml`) plus `groundtruth/` (posed
 /// vertices, pose, camera pose and, per valid depth pixel, the body triangle and barycentric
-/// point it shows; layout in `groundtruth/README.md`). The body faces the camera, which
-/// stands `--distance` metres in front of it at `--height` metres. Same arguments and seed
-/// give byte-identical files.
+/// point it shows; layout in `groundtruth/README.md`). The camera is aimed at the subject: its
+/// start position and heading (a motion-capture clip starts wherever the actor stood) are
+/// moved to the origin facing the camera, which stands `--distance` metres in front of it at
+/// `--height` metres; `--yaw-deg` turns the subject from there and `--framing follow` moves
+/// the camera with it. Frames where the subject's torso leaves the view are named in a
+/// warning. Same arguments and seed give byte-identical files.
 #[derive(clap::Args, Debug)]
 #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct SynthArgs {
@@ -39,7 +45,7 @@ enum SynthCommand {
 #[derive(clap::Args, Debug)]
 struct RecordingArgs {
     /// Motion: a built-in name (arms, squat, twist, step-turn) or a BVH file (CMU `mb_`,
-    /// `max_` or `daz_` naming).
+    /// `max_`, `daz_` or `asf_` naming).
     #[arg(long, default_value = "arms")]
     motion: String,
     /// Body shape: a preset (default, female, male, heavy, thin, muscular, tall, short, old),
@@ -61,9 +67,15 @@ struct RecordingArgs {
     /// level camera).
     #[arg(long)]
     look_at_height: Option<f32>,
-    /// Turn the body about the vertical axis, degrees (positive: to its left).
+    /// Turn the subject about the vertical axis, degrees, from facing the camera at its first
+    /// frame (positive: to its left; 90 shows its right side, 180 its back).
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     yaw_deg: f32,
+    /// Camera framing: `start` aims at the subject's first frame and stays put; `follow`
+    /// moves the camera with the subject's path (smoothed over half a second), so a run or a
+    /// walk stays in view.
+    #[arg(long, value_enum, default_value_t = Framing::Start)]
+    framing: Framing,
     /// Frames to render (default: the whole motion from --start).
     #[arg(long)]
     frames: Option<usize>,
@@ -109,6 +121,18 @@ struct RecordingArgs {
     #[arg(long, required = true)]
     out: Option<PathBuf>,
 }
+
+/// How the camera frames the subject.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum Framing {
+    /// Aimed at the subject's start, static.
+    Start,
+    /// Moves with the subject's smoothed path.
+    Follow,
+}
+
+/// Seconds the following camera's path is smoothed over.
+const FOLLOW_SMOOTHING_S: f32 = 0.5;
 
 /// Colour image file format.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -223,13 +247,26 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
     let model = BodyModel::load_default().context("loading the body asset")?;
     let body = model.shape(&params);
     let motion = load_motion(&a.motion, a.duration, a.fps, &body.skeleton)?;
+    if !a.yaw_deg.is_finite() {
+        bail!("--yaw-deg must be finite, got {}", a.yaw_deg);
+    }
+    let start_pose = placed_pose(&body, &motion, &Placement::IDENTITY, a.start);
+    let start = SubjectStart::of_pose(&body, &start_pose);
+    let rest = SubjectStart::of_pose(&body, &deformstream::body::Pose::rest());
     let source = MotionSource {
         body: &body,
         motion: &motion,
         fps: a.fps,
         start_s: a.start,
-        yaw: a.yaw_deg.to_radians(),
+        placement: Placement::facing_camera(start, rest, a.yaw_deg.to_radians()),
     };
+    tracing::debug!(
+        "subject starts at ({:.2}, {:.2}) m facing {:.0}°; placed facing the camera, turned {:.0}°",
+        start.position.x,
+        start.position.z,
+        start.heading.to_degrees(),
+        a.yaw_deg
+    );
     let available = source.frame_count();
     let frames = a.frames.unwrap_or(available);
     if frames == 0 || frames > available {
@@ -260,6 +297,11 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
         albedo: Albedo::PerTriangle(&colours),
         bones: &bones,
     };
+    let poses: Vec<_> = (0..frames).map(|i| source.placed_pose(i)).collect();
+    let camera_path = match a.framing {
+        Framing::Start => Vec::new(),
+        Framing::Follow => follow_offsets(&body, &poses, a.fps, FOLLOW_SMOOTHING_S),
+    };
     let spec = RecordingSpec {
         sensor: preset,
         room: Room {
@@ -268,6 +310,7 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
         },
         eye: Vec3::new(0.0, a.height, a.distance),
         target: Vec3::new(0.0, a.look_at_height.unwrap_or(a.height), 0.0),
+        camera_path,
         frames,
         fps: a.fps,
         seed: a.seed,
@@ -286,6 +329,7 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
     let summary = write_recording(&out, &spec, &scene, &source, &|| bar.inc(1))
         .with_context(|| format!("writing the recording to {}", out.display()))?;
     bar.finish_and_clear();
+    warn_out_of_view(&body, &poses, &spec)?;
     outln!(
         "{}: {} frames of {:?} ({}), {} at {:.2} m; {:.0} body pixels and {:.1} % valid depth per frame",
         out.display(),
@@ -297,6 +341,49 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
         summary.mean_body_pixels,
         100.0 * summary.mean_valid_fraction
     );
+    Ok(())
+}
+
+/// Warns, naming the frames, where the subject's torso (pelvis, chest, neck, head) is partly
+/// or wholly outside the image or the sensor's depth range.
+fn warn_out_of_view(
+    body: &deformstream::body::ShapedBody,
+    poses: &[deformstream::body::Pose],
+    spec: &RecordingSpec,
+) -> Result<()> {
+    let range = (spec.sensor.model.min_depth_m, spec.sensor.model.max_depth_m);
+    let intr = &spec.sensor.camera.intrinsics;
+    let (mut partly, mut outside) = (Vec::new(), Vec::new());
+    for (i, pose) in poses.iter().enumerate() {
+        let view = torso_in_view(body, pose, &spec.world_to_camera(i)?, intr, range);
+        if view.none() {
+            outside.push(i as u32);
+        } else if !view.full() {
+            partly.push(i as u32);
+        }
+    }
+    let hint = "(try --framing follow, a larger --distance or another --yaw-deg)";
+    if !outside.is_empty() {
+        eprintln!(
+            "warning: the subject's torso is out of view in {} of {} frames: {} {hint}",
+            outside.len(),
+            poses.len(),
+            frame_ranges(&outside)
+        );
+    }
+    if !partly.is_empty() {
+        eprintln!(
+            "warning: the subject's torso is partly out of view in {} of {} frames: {}{}",
+            partly.len(),
+            poses.len(),
+            frame_ranges(&partly),
+            if outside.is_empty() {
+                format!(" {hint}")
+            } else {
+                String::new()
+            }
+        );
+    }
     Ok(())
 }
 

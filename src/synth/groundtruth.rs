@@ -146,7 +146,8 @@ pub struct GroundTruthMeta {
     pub sensor: String,
     /// Intrinsics and depth units (same as `camera.toml`).
     pub camera: CameraConfig,
-    /// Static camera placement.
+    /// Camera placement of frame 0 (a camera that follows the subject moves from there; each
+    /// frame's file holds its own `world_to_camera`).
     pub placement: CameraPlacement,
     /// Floor drawn at world y = 0.
     pub floor: bool,

@@ -1,9 +1,10 @@
 //! The human in front of the virtual Kinect: a shaped MakeHuman body driven by a motion,
 //! dressed in clothing-like colours per body part.
 
+use super::framing::{placed_pose, Placement};
 use super::recording::{FramePose, FrameSource};
-use crate::body::{BodyModel, Motion, ShapedBody};
-use glam::{Quat, Vec3};
+use crate::body::{BodyModel, Motion, Pose, ShapedBody};
+use glam::Vec3;
 
 /// Skin, shirt, trousers and shoes: the colours the RGB image dresses the body parts in.
 const SKIN: [u8; 3] = [214, 168, 136];
@@ -74,9 +75,8 @@ pub struct MotionSource<'a> {
     pub fps: f32,
     /// Motion time of frame 0, seconds.
     pub start_s: f32,
-    /// Extra rotation of the whole body about world +Y (radians), e.g. to face the camera
-    /// at an angle.
-    pub yaw: f32,
+    /// Where the subject is put in the world ([`Placement::facing_camera`] frames it).
+    pub placement: Placement,
 }
 
 impl MotionSource<'_> {
@@ -94,6 +94,12 @@ impl MotionSource<'_> {
             (span * self.fps + 1e-3).floor() as usize + 1
         }
     }
+
+    /// The placed pose of frame `index`.
+    pub fn placed_pose(&self, index: usize) -> Pose {
+        let t = self.start_s + index as f32 / self.fps;
+        placed_pose(self.body, self.motion, &self.placement, t)
+    }
 }
 
 impl FrameSource for MotionSource<'_> {
@@ -102,16 +108,7 @@ impl FrameSource for MotionSource<'_> {
     }
 
     fn pose(&self, index: usize, vertices: &mut Vec<Vec3>) -> FramePose {
-        let t = self.start_s + index as f32 / self.fps;
-        let mut pose = self.motion.sample(t).unwrap_or_default();
-        if self.yaw != 0.0 {
-            // Yaw about the world origin: rotate the root (first bone) and its translation.
-            let q = Quat::from_rotation_y(self.yaw);
-            if let Some(r) = pose.rotations.first_mut() {
-                *r = q * *r;
-            }
-            pose.root_translation = q * pose.root_translation;
-        }
+        let pose = self.placed_pose(index);
         self.body.pose_into(&pose, vertices);
         FramePose {
             root_translation: pose.root_translation,

@@ -7,6 +7,8 @@
 //! - [`kinect`]: the virtual Kinect that turns a posed mesh into depth, RGB and per-pixel
 //!   ground truth;
 //! - [`human`]: the MakeHuman body as the subject (clothing colours, motion playback);
+//! - [`framing`]: the subject's start and heading, its placement before the camera, a camera
+//!   that follows it, and the check that it stays in view;
 //! - [`recording`]: a whole recording, rendered in parallel, in TUM layout ([`tum`]) with
 //!   ground truth;
 //! - [`groundtruth`]: the `groundtruth/` files of a recording, writers and readers;
@@ -14,6 +16,7 @@
 //!   [`shapes`], which generates it.
 
 mod binio;
+pub mod framing;
 pub mod gaussian;
 pub mod groundtruth;
 pub mod human;

@@ -58,6 +58,10 @@ pub struct RecordingSpec {
     pub eye: Vec3,
     /// Point the camera looks at, world frame.
     pub target: Vec3,
+    /// Per-frame translation of the camera (eye and target together), world frame; empty for
+    /// a static camera. A camera that follows the subject
+    /// ([`super::framing::follow_offsets`]) has one entry per frame.
+    pub camera_path: Vec<Vec3>,
     /// Frames to render (at most the source's frame count).
     pub frames: usize,
     /// Frame rate, frames per second (timestamps are `index / fps`).
@@ -75,6 +79,20 @@ pub struct RecordingSpec {
     pub generator: String,
     /// How the colour images are stored.
     pub rgb_format: RgbFormat,
+}
+
+impl RecordingSpec {
+    /// The camera pose of frame `index`: the eye and target moved by the frame's
+    /// [`Self::camera_path`] entry (if any).
+    pub fn world_to_camera(&self, index: usize) -> Result<glam::Affine3A, SynthError> {
+        let offset = self.camera_path.get(index).copied().unwrap_or(Vec3::ZERO);
+        let (eye, target) = (self.eye + offset, self.target + offset);
+        look_at(eye, target).ok_or_else(|| {
+            SynthError::Spec(format!(
+                "camera at {eye} cannot look at {target} (same point or straight up/down)"
+            ))
+        })
+    }
 }
 
 /// What [`write_recording`] produced.
@@ -123,12 +141,14 @@ pub fn write_recording(
             source.frame_count()
         )));
     }
-    let world_to_camera = look_at(spec.eye, spec.target).ok_or_else(|| {
-        SynthError::Spec(format!(
-            "camera at {} cannot look at {} (same point or straight up/down)",
-            spec.eye, spec.target
-        ))
-    })?;
+    let world_to_camera = spec.world_to_camera(0)?;
+    if !spec.camera_path.is_empty() && spec.camera_path.len() < spec.frames {
+        return Err(SynthError::Spec(format!(
+            "the camera path has {} positions for {} frames",
+            spec.camera_path.len(),
+            spec.frames
+        )));
+    }
     let dense_every = spec.dense_every.max(1);
     let triangles = &scene.rest.triangles;
     let timestamps: Vec<f64> = (0..spec.frames)
@@ -145,6 +165,7 @@ pub fn write_recording(
                 (k, SynthFrame::new(i.width, i.height), Vec::new())
             },
             |(kinect, frame, vertices), index| {
+                let world_to_camera = spec.world_to_camera(index)?;
                 let pose = source.pose(index, vertices);
                 let mesh = SceneMesh {
                     vertices,

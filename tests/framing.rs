@@ -149,7 +149,7 @@ fn a_subject_that_runs_out_of_view_is_named_by_frame_and_a_following_camera_keep
     let last = px.len() - 1;
     let line = e
         .lines()
-        .find(|l| l.contains("torso is out of view in"))
+        .find(|l| l.contains("the subject is out of view"))
         .unwrap_or_else(|| panic!("no out-of-view warning: {e}"));
     assert!(
         line.contains(&format!("–{last} (try --framing follow")),
@@ -186,7 +186,7 @@ fn eval_counts_frames_without_a_person_and_refuses_a_recording_of_an_empty_room(
     let far = dir.path().join("far");
     // 9 m away: beyond the sensor's 4.5 m, so no pixel shows the body.
     let e = synth("arms", &far, &["--frames", "4", "--distance", "9"]);
-    assert!(e.contains("out of view in 4 of 4 frames: 0–3"), "{e}");
+    assert!(e.contains("in 4 of 4 frames: 0–3"), "{e}");
     assert!(body_pixels(&far).iter().all(|&p| p == 0));
     let o = deformstream(&["eval", far.to_str().unwrap(), "--modes", "warm"]);
     assert!(!o.status.success());

@@ -329,7 +329,7 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
     let summary = write_recording(&out, &spec, &scene, &source, &|| bar.inc(1))
         .with_context(|| format!("writing the recording to {}", out.display()))?;
     bar.finish_and_clear();
-    warn_out_of_view(&body, &poses, &spec)?;
+    warn_out_of_view(&body, &poses, &spec, &summary.body_pixels, a.framing)?;
     outln!(
         "{}: {} frames of {:?} ({}), {} at {:.2} m; {:.0} body pixels and {:.1} % valid depth per frame",
         out.display(),
@@ -345,27 +345,32 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
 }
 
 /// Warns, naming the frames, where the subject's torso (pelvis, chest, neck, head) is partly
-/// or wholly outside the image or the sensor's depth range.
+/// or wholly outside the image or the sensor's depth range, or no pixel shows the body.
 fn warn_out_of_view(
     body: &deformstream::body::ShapedBody,
     poses: &[deformstream::body::Pose],
     spec: &RecordingSpec,
+    body_pixels: &[u32],
+    framing: Framing,
 ) -> Result<()> {
     let range = (spec.sensor.model.min_depth_m, spec.sensor.model.max_depth_m);
     let intr = &spec.sensor.camera.intrinsics;
     let (mut partly, mut outside) = (Vec::new(), Vec::new());
     for (i, pose) in poses.iter().enumerate() {
         let view = torso_in_view(body, pose, &spec.world_to_camera(i)?, intr, range);
-        if view.none() {
+        if view.none() || body_pixels.get(i) == Some(&0) {
             outside.push(i as u32);
         } else if !view.full() {
             partly.push(i as u32);
         }
     }
-    let hint = "(try --framing follow, a larger --distance or another --yaw-deg)";
+    let hint = match framing {
+        Framing::Start => "(try --framing follow, a larger --distance or another --yaw-deg)",
+        Framing::Follow => "(try a larger --distance or another --yaw-deg)",
+    };
     if !outside.is_empty() {
         eprintln!(
-            "warning: the subject's torso is out of view in {} of {} frames: {} {hint}",
+            "warning: the subject is out of view (its torso outside the image or the depth range, or no body pixel) in {} of {} frames: {} {hint}",
             outside.len(),
             poses.len(),
             frame_ranges(&outside)

@@ -60,7 +60,9 @@ pub struct RecordingSpec {
     pub target: Vec3,
     /// Per-frame translation of the camera (eye and target together), world frame; empty for
     /// a static camera. A camera that follows the subject
-    /// ([`super::framing::follow_offsets`]) has one entry per frame.
+    /// ([`super::framing::follow_offsets`]) has one entry per frame; the back wall moves
+    /// with it in depth (the floor is infinite), so a subject travelling away from the camera
+    /// never walks into it.
     pub camera_path: Vec<Vec3>,
     /// Frames to render (at most the source's frame count).
     pub frames: usize,
@@ -82,6 +84,15 @@ pub struct RecordingSpec {
 }
 
 impl RecordingSpec {
+    /// The room of frame `index`: the back wall moved in depth with the camera path.
+    pub fn room_at(&self, index: usize) -> Room {
+        let offset = self.camera_path.get(index).copied().unwrap_or(Vec3::ZERO);
+        Room {
+            floor: self.room.floor,
+            back_wall_z: self.room.back_wall_z.map(|z| z + offset.z),
+        }
+    }
+
     /// The camera pose of frame `index`: the eye and target moved by the frame's
     /// [`Self::camera_path`] entry (if any).
     pub fn world_to_camera(&self, index: usize) -> Result<glam::Affine3A, SynthError> {
@@ -104,6 +115,8 @@ pub struct RecordingSummary {
     pub mean_body_pixels: f64,
     /// Mean fraction of all pixels with a valid depth.
     pub mean_valid_fraction: f64,
+    /// Valid body pixels of each frame.
+    pub body_pixels: Vec<u32>,
 }
 
 /// The seed of frame `index`'s noise: a SplitMix64 mix of the recording seed and the index,
@@ -166,6 +179,7 @@ pub fn write_recording(
             },
             |(kinect, frame, vertices), index| {
                 let world_to_camera = spec.world_to_camera(index)?;
+                kinect.room = spec.room_at(index);
                 let pose = source.pose(index, vertices);
                 let mesh = SceneMesh {
                     vertices,
@@ -271,5 +285,6 @@ pub fn write_recording(
         mean_valid_fraction: valid_total as f64
             / n
             / spec.sensor.camera.intrinsics.pixel_count() as f64,
+        body_pixels: meta.frames.iter().map(|f| f.body_pixels).collect(),
     })
 }

@@ -37,12 +37,13 @@ struct EvalArgs {
     #[arg(long)]
     model: Option<PathBuf>,
     /// A `synth shapes` set to evaluate on (default: the built-in held-out set: seed
-    /// 20261213, poses from the held-out clips daz_13_40 and mb_12_03 that the shipped model
-    /// never saw, generated on first use into the system temp folder).
+    /// 20261213, poses from the held-out clips of suite/mocap-split.txt (runs, jumps,
+    /// acrobatics, dance, walks) that no training set may use, generated on first use into
+    /// the system temp folder).
     #[arg(long)]
     data: Option<PathBuf>,
     /// Shapes in the built-in held-out set.
-    #[arg(long, default_value_t = 48)]
+    #[arg(long, default_value_t = 96)]
     count: usize,
     /// Folder of the held-out BVH clips.
     #[arg(long, default_value = "../shared/data/mocap")]
@@ -55,9 +56,18 @@ struct EvalArgs {
     json: Option<PathBuf>,
 }
 
-/// Clips held out of the shipped model's training set.
-pub const HELD_OUT_CLIPS: [&str; 2] = ["daz_13_40.bvh", "mb_12_03.bvh"];
+/// The mocap split: `held-out FILE KIND` lines name the clips no training set may use.
+const MOCAP_SPLIT: &str = include_str!("../../suite/mocap-split.txt");
 const HELD_OUT_SEED: u64 = 20_261_213;
+
+/// The held-out clips of [`MOCAP_SPLIT`], in file order.
+pub fn held_out_clips() -> Vec<&'static str> {
+    MOCAP_SPLIT
+        .lines()
+        .filter_map(|l| l.strip_prefix("held-out "))
+        .filter_map(|l| l.split_whitespace().next())
+        .collect()
+}
 
 /// Runs `deformstream model`.
 pub fn run(args: ModelArgs) -> Result<()> {
@@ -85,7 +95,8 @@ fn held_out_set(count: usize, mocap: &Path) -> Result<(PathBuf, String)> {
     let body = BodyModel::load_default().context("loading the body model")?;
     let default_body = body.shape(&deformstream::body::ShapeParams::default());
     let mut sources = Vec::new();
-    for clip in HELD_OUT_CLIPS {
+    let clips = held_out_clips();
+    for clip in &clips {
         let p = mocap.join(clip);
         if p.is_file() {
             let m = bvh::load(&p, &default_body.skeleton)
@@ -113,11 +124,11 @@ fn held_out_set(count: usize, mocap: &Path) -> Result<(PathBuf, String)> {
     } else {
         format!(
             "{count} shapes, seed {HELD_OUT_SEED}, held-out clips {}",
-            HELD_OUT_CLIPS.join(", ")
+            clips.join(", ")
         )
     };
     let dir =
-        std::env::temp_dir().join(format!("deformstream-heldout-v1-{count}-{}", sources.len()));
+        std::env::temp_dir().join(format!("deformstream-heldout-v2-{count}-{}", sources.len()));
     if !dir.join("meta.json").is_file() {
         let mut spec = TrainingSpec::new(count, HELD_OUT_SEED);
         spec.full_points = 2048;

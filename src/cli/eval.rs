@@ -68,6 +68,10 @@ pub struct EvalArgs {
     /// dense (only frames that store it), pose (always from the ground-truth pose).
     #[arg(long, default_value = "auto", value_parser = ["auto", "dense", "pose"])]
     pub truth: String,
+    /// Latent prior to register with: a model folder written by `deformstream train`
+    /// (default: the committed model, models/default).
+    #[arg(long, value_name = "DIR")]
+    pub model: Option<PathBuf>,
     /// Geodesic errors on at most N points per frame (0: Euclidean only).
     #[arg(long, value_name = "N", default_value_t = 200)]
     pub geodesic_samples: usize,
@@ -95,13 +99,18 @@ pub fn base_config(path: Option<&std::path::Path>) -> anyhow::Result<RunConfig> 
 pub type Factory =
     dyn FnMut(&RegisterConfig) -> Result<Registrar, deformstream::register::RegisterError>;
 
-/// Loads the shipped basis and default model once and returns a registrar factory.
-pub fn registrar_factory() -> anyhow::Result<
+/// Loads the shipped basis and a model (`None`: the committed default) once and returns a
+/// registrar factory.
+pub fn registrar_factory(
+    model: Option<&std::path::Path>,
+) -> anyhow::Result<
     impl FnMut(&RegisterConfig) -> Result<Registrar, deformstream::register::RegisterError>,
 > {
     let shipped = deformstream::register::shipped_basis().context("loading the shipped basis")?;
-    let prior =
-        Arc::new(Prior::load_default().context("loading the default model (models/default)")?);
+    let prior = Arc::new(match model {
+        Some(p) => Prior::load(p).with_context(|| format!("loading the model {}", p.display()))?,
+        None => Prior::load_default().context("loading the default model (models/default)")?,
+    });
     Ok(move |cfg: &RegisterConfig| Registrar::with_shipped(&shipped, prior.clone(), cfg.clone()))
 }
 
@@ -168,7 +177,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     b.finish_and_clear();
     let needs_registrar = modes.iter().any(|m| !m.oracle);
     let mut factory: Box<Factory> = if needs_registrar {
-        Box::new(registrar_factory()?)
+        Box::new(registrar_factory(args.model.as_deref())?)
     } else {
         Box::new(|_: &RegisterConfig| {
             Err(deformstream::register::RegisterError::Setup(

@@ -420,7 +420,8 @@ fn every_mocap_clip_imports_and_stays_human() {
     let mut failures: Vec<String> = Vec::new();
     macro_rules! check {
         ($c:expr, $($m:tt)+) => {
-            if !$c {
+            let ok: bool = $c;
+            if !ok {
                 failures.push(format!($($m)+));
             }
         };

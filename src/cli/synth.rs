@@ -168,6 +168,10 @@ struct ShapesArgs {
     /// (e.g. ../shared/data/mocap).
     #[arg(long = "bvh")]
     bvh: Vec<PathBuf>,
+    /// Fraction of the bodies posed from the built-in motions, the rest from the BVH clips
+    /// (default: every pose source alike; many clips then dilute the built-in poses).
+    #[arg(long, value_name = "F")]
+    builtin_share: Option<f32>,
     /// Replace an existing training set in --out.
     #[arg(long)]
     force: bool,
@@ -465,6 +469,7 @@ fn run_shapes(a: ShapesArgs) -> Result<()> {
         full_points: a.points,
         scan_points: a.scan_points,
         generator: generator(),
+        builtin_share: a.builtin_share,
         ..TrainingSpec::new(a.count, a.seed)
     };
     let bar = super::progress::counter(a.count as u64, "bodies");

@@ -48,6 +48,11 @@ pub struct TrainingSpec {
     pub camera_height_m: (f32, f32),
     /// Program and version for the metadata.
     pub generator: String,
+    /// Fraction of the bodies posed from the built-in motions (the sources named in
+    /// [`crate::body::motion::BUILTIN_NAMES`]), the rest from the other sources; `None`: every
+    /// source is drawn alike. Many motion-capture clips would otherwise dilute the built-in
+    /// poses (the shipped recordings' motions).
+    pub builtin_share: Option<f32>,
 }
 
 impl TrainingSpec {
@@ -63,6 +68,7 @@ impl TrainingSpec {
             distance_m: (1.8, 3.2),
             camera_height_m: (0.9, 1.5),
             generator: String::new(),
+            builtin_share: None,
         }
     }
 }
@@ -100,6 +106,27 @@ pub fn write_training_set(
     if sources.is_empty() {
         return Err(SynthError::Spec("no pose source with frames".into()));
     }
+    let is_builtin =
+        |s: &&PoseSource| crate::body::motion::BUILTIN_NAMES.contains(&s.name.as_str());
+    let (builtin, other): (Vec<&PoseSource>, Vec<&PoseSource>) =
+        sources.iter().copied().partition(is_builtin);
+    if let Some(share) = spec.builtin_share {
+        if !(0.0..=1.0).contains(&share) {
+            return Err(SynthError::Spec(format!(
+                "the built-in share must be in [0, 1], got {share}"
+            )));
+        }
+        if (share > 0.0 && builtin.is_empty()) || (share < 1.0 && other.is_empty()) {
+            return Err(SynthError::Spec(format!(
+                "a built-in share of {share} needs {} pose sources",
+                if builtin.is_empty() {
+                    "built-in"
+                } else {
+                    "other"
+                }
+            )));
+        }
+    }
     if spec.count == 0 {
         return Err(SynthError::Spec(
             "the training set needs at least one sample".into(),
@@ -136,7 +163,17 @@ pub fn write_training_set(
                 let mut rng = StdRng::seed_from_u64(frame_seed(spec.seed, i as u64));
                 let (shape_text, params) = random_shape(&mut rng);
                 let body = model.shape(&params);
-                let source = sources[rng.random_range(0..sources.len())];
+                let source = match spec.builtin_share {
+                    None => sources[rng.random_range(0..sources.len())],
+                    Some(share) => {
+                        let pool = if rng.random::<f32>() < share {
+                            &builtin
+                        } else {
+                            &other
+                        };
+                        pool[rng.random_range(0..pool.len())]
+                    }
+                };
                 let f = rng.random_range(0..source.motion.len());
                 let mut pose = source.motion.frames[f].clone();
                 let yaw = rng.random_range(-std::f32::consts::PI..std::f32::consts::PI);

@@ -33,7 +33,11 @@ fn builtin_samples(share: Option<f32>, count: usize) -> usize {
     let meta = write_training_set(dir.path(), &spec, &model, &sources, &|| {}).unwrap();
     meta.samples
         .iter()
-        .filter(|s| motion::BUILTIN_NAMES.contains(&s.source.as_str()))
+        .filter(|s| {
+            // A sample names its source as `name#frame`.
+            let name = s.source.split('#').next().unwrap_or("");
+            motion::BUILTIN_NAMES.contains(&name)
+        })
         .count()
 }
 

@@ -421,6 +421,66 @@ fn eval_cli_writes_table_json_and_plots() {
     }
 }
 
+/// `eval --model DIR` registers with that folder's model: the committed folder gives the
+/// embedded default's figures exactly, and a folder without a model is an error naming it.
+#[test]
+fn eval_takes_a_model_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = recording("arms");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let run = |extra: &[&str], json: &Path| {
+        let mut args = vec![
+            "-q",
+            "eval",
+            rec.to_str().unwrap(),
+            "--modes",
+            "warm",
+            "--frames",
+            "4",
+            "--json",
+            json.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let out = cli(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+        let m = r["modes"][0].clone();
+        (
+            m["geodesic"]["mean_cm"].clone(),
+            m["per_frame"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|f| (f["iterations"].clone(), f["energy"].clone()))
+                .collect::<Vec<_>>(),
+        )
+    };
+    let embedded = run(&[], &tmp.path().join("a.json"));
+    let folder = run(
+        &["--model", model.to_str().unwrap()],
+        &tmp.path().join("b.json"),
+    );
+    assert_eq!(embedded, folder);
+    let missing = tmp.path().join("no-model");
+    std::fs::create_dir_all(&missing).unwrap();
+    let out = cli(&[
+        "eval",
+        rec.to_str().unwrap(),
+        "--frames",
+        "2",
+        "--model",
+        missing.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("no-model"), "{e}");
+}
+
 /// Bad input to eval, bench and match is a clear error that names what was wrong.
 #[test]
 fn eval_bench_match_errors_name_the_input() {

@@ -13,26 +13,16 @@ import json
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from suite_table import markdown_table  # noqa: E402  (the suite's one table format)
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results"
 OUT = ROOT / "docs" / "results.md"
 
 
 def suite_table(summary):
-    lines = [
-        "| recording | frames | geo mean cm | geo median cm | < 5 cm | < 10 cm | lost | re-detections | evaluations / frame (mean, p95) | register fps |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    rows = summary["recordings"] + [summary["suite"]]
-    for r in rows:
-        name = f"**{r['name']}**" if r is summary["suite"] else r["name"]
-        redet = f"{r['redetections']} ({100 * r['redetections'] / max(r['frames'], 1):.0f} %)"
-        lines.append(
-            f"| {name} | {r['frames']} | {r['geo_mean_cm']:.2f} | {r['geo_median_cm']:.2f} | "
-            f"{100 * r['under_5cm']:.1f} % | {100 * r['under_10cm']:.1f} % | {r['lost']} | {redet} | "
-            f"{r['evaluations_mean']:.1f}, {r['evaluations_p95']:.0f} | {r['register_fps']:.1f} |"
-        )
-    return "\n".join(lines)
+    return markdown_table(summary["recordings"], summary["suite"]).rstrip("\n")
 
 
 def model_table(reports):

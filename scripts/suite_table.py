@@ -49,6 +49,24 @@ def row(name, report):
     }
 
 
+def markdown_table(rows, suite):
+    """The Markdown table of recording rows (dicts as `row` gives, or as summary.json holds
+    them) and the suite row, bold; shared with scripts/results.py."""
+    lines = [
+        "| recording | frames | geo mean cm | geo median cm | < 5 cm | < 10 cm | lost | re-detections | evaluations / frame (mean, p95) | register fps |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in list(rows) + [suite]:
+        name = f"**{r['name']}**" if r is suite else r["name"]
+        redet = f"{r['redetections']} ({100 * r['redetections'] / max(r['frames'], 1):.0f} %)"
+        lines.append(
+            f"| {name} | {r['frames']} | {r['geo_mean_cm']:.2f} | {r['geo_median_cm']:.2f} | "
+            f"{100 * r['under_5cm']:.1f} % | {100 * r['under_10cm']:.1f} % | {r['lost']} | {redet} | "
+            f"{r['evaluations_mean']:.1f}, {r['evaluations_p95']:.0f} | {r['register_fps']:.1f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def main():
     out = Path(sys.argv[1])
     rows = [row(n, json.loads((out / f"{n}.json").read_text())) for n in sys.argv[2:]]
@@ -71,19 +89,7 @@ def main():
         "evaluations_p95": percentile(its, 0.95),
         "register_fps": len(its) / (ms / 1e3) if ms > 0 else 0.0,
     }
-    lines = [
-        "| recording | frames | geo mean cm | geo median cm | < 5 cm | < 10 cm | lost | re-detections | evaluations / frame (mean, p95) | register fps |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows + [suite]:
-        name = f"**{r['name']}**" if r is suite else r["name"]
-        redet = f"{r['redetections']} ({100 * r['redetections'] / max(r['frames'], 1):.0f} %)"
-        lines.append(
-            f"| {name} | {r['frames']} | {r['geo_mean_cm']:.2f} | {r['geo_median_cm']:.2f} | "
-            f"{100 * r['under_5cm']:.1f} % | {100 * r['under_10cm']:.1f} % | {r['lost']} | {redet} | "
-            f"{r['evaluations_mean']:.1f}, {r['evaluations_p95']:.0f} | {r['register_fps']:.1f} |"
-        )
-    table = "\n".join(lines) + "\n"
+    table = markdown_table(rows, suite)
     (out / "summary.md").write_text(table)
     clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
     (out / "summary.json").write_text(json.dumps({"recordings": clean, "suite": suite}, indent=1))

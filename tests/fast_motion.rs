@@ -6,41 +6,38 @@
 //!
 //! Needs `../shared/data/mocap`; skips with a message without it.
 
-use std::path::Path;
-use std::process::Command;
+mod common;
+
+use common::{deformstream, mocap_clip};
 
 #[test]
 fn a_full_body_run_seen_from_the_side_is_tracked_without_losing_it() {
-    let clip = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mocap/daz_09_02.bvh");
-    if !clip.is_file() {
-        println!("skipping: {} is absent", clip.display());
+    let Some(clip) = mocap_clip("daz_09_02.bvh") else {
         return;
-    }
+    };
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("run");
     let json = dir.path().join("run.json");
-    let ds = env!("CARGO_BIN_EXE_deformstream");
-    let o = Command::new(ds)
-        .args(["synth", "--motion", clip.to_str().unwrap()])
-        .args(["--frames", "24", "--yaw-deg", "90", "--framing", "follow"])
-        .args(["--distance", "3.0", "--height", "1.1", "--wall", "1.6"])
-        .args([
-            "--shape",
-            "gender=0.2,weight=0.6",
-            "--seed",
-            "101",
-            "--dense-every",
-            "45",
-        ])
-        .args(["--out", rec.to_str().unwrap(), "-q"])
-        .output()
-        .unwrap();
+    let o = deformstream(
+        &[
+            &["synth", "--motion", clip.to_str().unwrap()][..],
+            &["--frames", "24", "--yaw-deg", "90", "--framing", "follow"],
+            &["--distance", "3.0", "--height", "1.1", "--wall", "1.6"],
+            &["--shape", "gender=0.2,weight=0.6", "--seed", "101"],
+            &["--dense-every", "45", "--out", rec.to_str().unwrap(), "-q"],
+        ]
+        .concat(),
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let o = Command::new(ds)
-        .args(["eval", rec.to_str().unwrap(), "--modes", "warm", "-q"])
-        .args(["--json", json.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let o = deformstream(&[
+        "eval",
+        rec.to_str().unwrap(),
+        "--modes",
+        "warm",
+        "-q",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();

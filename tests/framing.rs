@@ -8,27 +8,11 @@
 use deformstream::body::{BodyModel, Pose, ShapeParams};
 use deformstream::synth::framing::{placed_pose, Placement, SubjectStart};
 use deformstream::synth::groundtruth::{read_frame_gt, read_meta};
-use std::path::{Path, PathBuf};
+mod common;
+
+use common::{deformstream, mocap_clip as mocap};
+use std::path::Path;
 use std::process::Output;
-
-fn mocap(name: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/mocap")
-        .join(name);
-    if p.is_file() {
-        Some(p)
-    } else {
-        println!("skipping: {} is absent", p.display());
-        None
-    }
-}
-
-fn deformstream(args: &[&str]) -> Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_deformstream"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()

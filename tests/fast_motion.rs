@@ -1,8 +1,8 @@
 //! Fast-motion regression: a short full-body run (a held-out CMU clip, seen from the side by a
 //! camera that follows it, an unseen body shape) rendered and tracked with the default
-//! settings. The thresholds are the tracker's measured capability with a margin (docs/
-//! fast-motion.md has the figures): a change that breaks fast motion fails here, before the
-//! suite (`scripts/fast-motion-suite`) would show it.
+//! settings. The thresholds are the tracker's measured capability with a margin
+//! (`docs/experiments/fast-motion.md` has the figures): a change that breaks fast motion fails
+//! here, before the suite (`scripts/fast-motion-suite`) would show it.
 //!
 //! Needs `../shared/data/mocap`; skips with a message without it.
 

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 
 /// Arguments of `deformstream train`.
 ///
-/// The shipped model's recipe (README "The latent prior"):
+/// The shipped model's recipe (docs/experiments/latent-prior.md):
 /// `deformstream synth shapes --count 6000 --seed 1 --points 2048 --scan-points 2048 --bvh <13 clips> --out data/shapes`
 /// then `deformstream train --data data/shapes --out models/default`.
 #[derive(clap::Args, Debug)]

@@ -25,7 +25,7 @@ pub struct ModelSizes {
 }
 
 impl ModelSizes {
-    /// The sizes of the shipped model (chosen by measurement: README "The latent prior").
+    /// The sizes of the shipped model (chosen by measurement: docs/experiments/latent-prior.md).
     pub fn default_for(nodes: usize) -> Self {
         Self {
             fourier_frequencies: 8,

@@ -22,10 +22,10 @@ use std::path::{Path, PathBuf};
 /// vertices, pose, camera pose and, per valid depth pixel, the body triangle and barycentric
 /// point it shows; layout in `groundtruth/README.md`). The camera is aimed at the subject: its
 /// start position and heading (a motion-capture clip starts wherever the actor stood) are
-/// moved to where the rest body stands, facing the camera, which stands `--distance` metres in front of it at
-/// `--height` metres; `--yaw-deg` turns the subject from there and `--framing follow` moves
-/// the camera with it. Frames where the subject's torso leaves the view are named in a
-/// warning. Same arguments and seed give byte-identical files.
+/// moved to where the rest body stands, facing the camera, which stands `--distance` metres
+/// in front of it at `--height` metres; `--yaw-deg` turns the subject from there and
+/// `--framing follow` moves the camera with it. Frames where the subject's torso leaves the
+/// view are named in a warning. Same arguments and seed give byte-identical files.
 #[derive(clap::Args, Debug)]
 #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct SynthArgs {

@@ -1,4 +1,4 @@
-//! What registration needs from the latent prior (DESIGN §4): encode a canonical cloud, decode
+//! What registration needs from the latent prior (docs/design.md §4): encode a canonical cloud, decode
 //! z to nodal parameters U, the vector-Jacobian product and the Jacobian dU/dz.
 //!
 //! [`LatentPrior`] is implemented for the trained model (`crate::model::Prior`, see
@@ -23,6 +23,8 @@ pub trait LatentPrior: Send {
     fn backward(&mut self, grad_u: &[Vec3], grad_z: &mut [f32]);
     /// dU/dz at the z of the last `decode`: (3K × D) row-major, row = 3·node + axis.
     fn jacobian(&mut self, jac: &mut [f32]);
+    /// The same prior with work buffers of its own (a second registrar on another thread).
+    fn boxed_clone(&self) -> Box<dyn LatentPrior>;
 }
 
 /// A linear prior `U = A·z + b` (A: 3K×D). With `A = I` (D = 3K) it is "no prior": z is U.
@@ -93,5 +95,8 @@ impl LatentPrior for LinearPrior {
     }
     fn jacobian(&mut self, jac: &mut [f32]) {
         jac.copy_from_slice(&self.a);
+    }
+    fn boxed_clone(&self) -> Box<dyn LatentPrior> {
+        Box::new(self.clone())
     }
 }

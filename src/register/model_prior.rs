@@ -59,6 +59,10 @@ impl LatentPrior for ModelPrior {
     fn jacobian(&mut self, jac: &mut [f32]) {
         self.prior.decoder.jacobian(&mut self.ws, jac);
     }
+
+    fn boxed_clone(&self) -> Box<dyn LatentPrior> {
+        Box::new(Self::new(self.prior.clone()))
+    }
 }
 
 impl Registrar {

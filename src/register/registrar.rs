@@ -1,4 +1,4 @@
-//! The per-track registration state machine (DESIGN §5): one frame's flow (start, solve,
+//! The per-track registration state machine (docs/design.md §5): one frame's flow (start, solve,
 //! re-detection, quality, loss), the result types and the track's state. Where a frame's
 //! refinement starts (cold start, guided start, re-detection candidate) is in `starts`; the
 //! optimisers (energy evaluation, Gauss-Newton, Adam, δU) are in `solve`.
@@ -47,6 +47,10 @@ pub enum TrackState {
     /// Too few scan points (the person left the view): the previous state is kept and
     /// reported unchanged.
     Empty,
+    /// Not registered: a cold start for an earlier frame is still running in the background
+    /// (realtime and live input, where a cold start must not hold back the frames after it).
+    /// The result holds no template.
+    Searching,
 }
 
 /// Per-frame registration quality (scan→model, point-to-surface distances).
@@ -206,6 +210,12 @@ pub struct Registrar {
     cold_next: bool,
     /// Warm frames left before re-detection may be tried again.
     redetect_wait: usize,
+    /// A warm fit too poor for a re-detection from the encoder's code is not searched from
+    /// scratch here: [`Registrar::search_wanted`] asks the caller to run the cold start
+    /// elsewhere (the pipeline's background thread) and to offer its result back.
+    defer_searches: bool,
+    /// The last frame asked for such a search.
+    search_wanted: bool,
     /// A second result for scoring a re-detection candidate.
     spare: RegistrationResult,
     scan_tree: PointTree,
@@ -255,11 +265,80 @@ impl Registrar {
             bad_streak: 0,
             cold_next: true,
             redetect_wait: 0,
+            defer_searches: false,
+            search_wanted: false,
             spare: RegistrationResult::default(),
             scan_tree: PointTree::default(),
             solve_points: Vec::new(),
             w: Work::default(),
         })
+    }
+
+    /// A second registrar on the same prior, basis, template and configuration, with no track
+    /// and buffers of its own: the pipeline runs cold starts on one in the background.
+    pub fn twin(&self) -> Registrar {
+        Self {
+            prior: self.prior.boxed_clone(),
+            basis: self.basis.clone(),
+            triangles: self.triangles.clone(),
+            adjacency: self.adjacency.clone(),
+            smooth: self.smooth.clone(),
+            cfg: self.cfg.clone(),
+            track: None,
+            prev_track: None,
+            last: None,
+            bad_streak: 0,
+            cold_next: true,
+            redetect_wait: 0,
+            defer_searches: false,
+            search_wanted: false,
+            spare: RegistrationResult::default(),
+            scan_tree: PointTree::default(),
+            solve_points: Vec::new(),
+            w: Work::default(),
+        }
+    }
+
+    /// Whether the next frame with enough points starts cold because the track is missing or
+    /// was lost (not because the configuration asks for a cold start on every frame).
+    pub fn needs_cold_start(&self) -> bool {
+        self.track.is_none() || self.cold_next
+    }
+
+    /// With `on`, a warm fit too poor for the quick re-detection (below
+    /// `cold_accept_inlier_ratio`) does not run a whole cold start inside the frame: the
+    /// frame keeps its warm fit and [`Registrar::search_wanted`] says a cold start is due.
+    /// The caller runs it on a [`Registrar::twin`] and hands the result to
+    /// [`Registrar::offer`].
+    pub fn defer_searches(&mut self, on: bool) {
+        self.defer_searches = on;
+    }
+
+    /// The last frame's warm fit was too poor and its cold start was deferred (see
+    /// [`Registrar::defer_searches`]).
+    pub fn search_wanted(&self) -> bool {
+        self.search_wanted
+    }
+
+    /// Offers the `track` and `result` of a cold start another registrar (a
+    /// [`Registrar::twin`]) made on an earlier frame. Taken when it converged and either this
+    /// registrar has no track or the offer fits better than the last frame did; the next frame
+    /// then warm-starts from it (the offer's result becomes the last frame's: its energy is
+    /// what the next frame's motion triggers compare with). Returns whether it was taken.
+    pub fn offer(&mut self, track: Track, result: &RegistrationResult) -> bool {
+        if result.quality.bad {
+            return false;
+        }
+        let better = match &self.last {
+            _ if self.needs_cold_start() => true,
+            Some(last) => result.quality.inlier_ratio > last.quality.inlier_ratio,
+            None => true,
+        };
+        if better {
+            self.set_track(track);
+            self.last = Some(result.clone());
+        }
+        better
     }
 
     /// The configuration.
@@ -331,6 +410,7 @@ impl Registrar {
         out: &mut RegistrationResult,
     ) {
         let t0 = Instant::now();
+        self.search_wanted = false;
         if scan.len() < self.cfg.min_points.max(1) {
             self.report_empty(scan, out);
             out.timings = RegisterTimings {
@@ -461,7 +541,9 @@ impl Registrar {
         // Fast motion: the previous solution fits this scan much worse than it fitted its own.
         let motion = fast_motion(self.cfg.redetect_motion_ratio, initial_energy, last_energy);
         let weak = due && below > 0.0 && out.quality.inlier_ratio < below;
-        if !cold && !collapsed && (weak || motion) {
+        // A poor fit's re-detection is a whole cold start: elsewhere, when deferred.
+        self.search_wanted = self.defer_searches && poor && !cold && !collapsed && (weak || motion);
+        if !cold && !collapsed && (weak || motion) && !self.search_wanted {
             let tr = Instant::now();
             let before = out.quality.inlier_ratio;
             let (better, n) = self.redetect(scan, camera, &sol, poor);

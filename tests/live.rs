@@ -1,6 +1,7 @@
 //! The live path end to end: `deformstream run tcp://…` listens, `deformstream send` streams a
 //! recording of real skeltrack frames to it over loopback. Paced sending loses nothing;
-//! flooding a slow viewer-less node drops the oldest frames and counts every drop.
+//! flooding a slow viewer-less node drops the oldest frames (and the register stage passes
+//! over the ones it cannot keep up with) and counts every drop.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -86,7 +87,12 @@ fn paced_live_frames_all_arrive() {
     );
     assert!(node.wait().unwrap().success());
     let s = summary(&json);
-    assert_eq!(s["frames_processed"], total as u64, "{s}");
+    // A slow frame (a re-detection) may make the register stage pass over the next one to
+    // keep up; the live queue itself drops nothing at this rate.
+    let processed = s["frames_processed"].as_u64().unwrap();
+    let passed_over = s["frames_passed_over"].as_u64().unwrap();
+    assert_eq!(processed + passed_over, total as u64, "{s}");
+    assert!(passed_over * 10 <= total as u64, "{s}");
     assert_eq!(s["frames_dropped"], 0);
     assert_eq!(s["empty_scans"], 0, "every frame shows the person");
 }
@@ -111,8 +117,10 @@ fn a_flood_drops_the_oldest_and_counts_every_drop() {
     let s = summary(&json);
     let processed = s["frames_processed"].as_u64().unwrap();
     let dropped = s["frames_dropped"].as_u64().unwrap();
-    // Every received frame is either processed or counted as dropped: nothing vanishes.
-    assert_eq!(processed + dropped, total as u64, "{s}");
+    let passed_over = s["frames_passed_over"].as_u64().unwrap();
+    // Every received frame is processed, dropped from the live queue or passed over by the
+    // register stage, and counted: nothing vanishes.
+    assert_eq!(processed + dropped + passed_over, total as u64, "{s}");
     assert!(processed > 0, "{s}");
 }
 
@@ -144,7 +152,7 @@ fn a_sender_speaking_garbage_is_dropped_and_the_node_survives() {
 /// Connects `blocker` (a sender that misbehaves or goes quiet) to a listening node, then
 /// streams the skeltrack recording after it, and returns the node's summary. The recording's frames wait in the socket while the blocker holds the node and
 /// may then arrive at once: the live queue keeps the newest and counts the rest, so every
-/// frame is processed or counted as dropped, and some are processed.
+/// frame is processed or counted as dropped or passed over, and some are processed.
 fn serve_after(blocker: impl FnOnce(&str) -> std::net::TcpStream) -> Option<serde_json::Value> {
     let skel = skeltrack()?;
     let tmp = tempfile::tempdir().unwrap();
@@ -158,7 +166,9 @@ fn serve_after(blocker: impl FnOnce(&str) -> std::net::TcpStream) -> Option<serd
     let s = summary(&json);
     let processed = s["frames_processed"].as_u64().unwrap();
     assert_eq!(
-        processed + s["frames_dropped"].as_u64().unwrap(),
+        processed
+            + s["frames_dropped"].as_u64().unwrap()
+            + s["frames_passed_over"].as_u64().unwrap(),
         n as u64,
         "{s}"
     );

@@ -40,7 +40,7 @@ pub const IDLE_HANDOVER: Duration = Duration::from_secs(2);
 /// next one. Returns the number of frames received.
 pub fn serve(
     addr: &str,
-    tx: DropOldestSender<Frame>,
+    tx: DropOldestSender<(Frame, std::time::Instant)>,
     stop: &AtomicBool,
     max_frames: Option<usize>,
     rejected: &AtomicU64,
@@ -111,7 +111,7 @@ pub fn serve(
 async fn read_frames(
     mut stream: TcpStream,
     peer: &str,
-    tx: &DropOldestSender<Frame>,
+    tx: &DropOldestSender<(Frame, std::time::Instant)>,
     listener: &TcpListener,
     stop: &AtomicBool,
     max_frames: Option<usize>,
@@ -172,7 +172,8 @@ async fn read_frames(
         let frame = protocol::frame_from_payload(h, &payload, *received as usize, peer);
         *received += 1;
         n += 1;
-        if tx.send(frame).is_err() {
+        // Its arrival: when its last byte was read (end-to-end latency counts from here).
+        if tx.send((frame, std::time::Instant::now())).is_err() {
             return Ok(None);
         }
         idle_since = std::time::Instant::now();

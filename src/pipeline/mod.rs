@@ -1,4 +1,4 @@
-//! The streaming pipeline (DESIGN §1): each stage on its own thread, joined by bounded
+//! The streaming pipeline (docs/design.md §1): each stage on its own thread, joined by bounded
 //! crossbeam channels. Replay is lossless (back-pressure); per-stage timings travel with each
 //! frame; a frame that fails to decode or preprocess is a counted, logged skip (fatal with
 //! `strict`); a stop flag (Ctrl-C) ends the source and lets the stages drain, so sinks flush.
@@ -10,10 +10,19 @@
 //! The register stage runs when [`PipelineOptions::register`] is set (or a registrar is
 //! handed to [`run_with_registrar`]); it reuses its buffers from frame to frame and puts a
 //! [`RegistrationResult`] into every [`FrameOutput`].
+//!
+//! Paced (`realtime`) and live input must keep up with the sensor, so there the register
+//! stage never lets a frame wait behind a slow one: when it is free it takes the newest frame
+//! and passes over the older ones (counted), and a cold start runs on a second registrar in
+//! the background while the frames after it go out unregistered
+//! ([`TrackState::Searching`]); the track warm-starts from the cold start's result as soon
+//! as it is done. A re-detection that needs a whole cold start (a very poor warm fit) runs
+//! there too, while the warm track goes on.
 
 pub mod channel;
 pub mod stats;
 
+use crate::camera::Intrinsics;
 use crate::frame::Frame;
 use crate::preprocess::{PreprocessConfig, Preprocessor, Scan};
 use crate::register::{RegisterConfig, Registrar, RegistrationResult, TrackState};
@@ -95,8 +104,15 @@ pub struct FrameOutput {
     pub registration: Option<RegistrationResult>,
     /// Per-stage timings.
     pub timings: StageTimings,
-    /// When the source released this frame into the pipeline.
+    /// When the frame arrived: the source released it into the pipeline (replay) or its last
+    /// byte was read (live input).
     pub released: Instant,
+    /// Frames the register stage passed over right before this one, to take this newer one
+    /// (paced and live input only; always 0 in a lossless replay).
+    pub passed_over: u64,
+    /// A cold start made in the background on an earlier frame finished just before this
+    /// frame, whose registration warm-started from it: how long it took, milliseconds.
+    pub background_cold_ms: Option<f64>,
 }
 
 /// A frame that was not processed, and why.
@@ -119,6 +135,8 @@ pub struct LiveStats {
     pub skipped: u64,
     /// Frames whose scan held no person so far.
     pub empty_scans: u64,
+    /// Frames the register stage passed over so far to keep up (paced and live input).
+    pub passed_over: u64,
 }
 
 /// Receives the pipeline's output on the calling thread.
@@ -147,6 +165,11 @@ pub struct RunSummary {
     pub frames_skipped: u64,
     /// Live frames dropped because the pipeline was behind (drop-oldest).
     pub frames_dropped: u64,
+    /// Frames the register stage passed over to take a newer one (paced and live input: a
+    /// frame never waits behind a slow one). They do not reach the sink.
+    pub frames_passed_over: u64,
+    /// Frames that went out unregistered while a cold start ran in the background.
+    pub searching_frames: u64,
     /// Live senders dropped for breaking the protocol or stalling mid-frame.
     pub live_senders_rejected: u64,
     /// Processed frames with no person in the scan.
@@ -163,8 +186,11 @@ pub struct RunSummary {
     pub decode: LatencySummary,
     /// Preprocess latency.
     pub preprocess: LatencySummary,
-    /// Register latency (zeros without the register stage).
+    /// Register latency (zeros without the register stage; frames that went out searching
+    /// are not in it).
     pub register: LatencySummary,
+    /// Cold starts, whole (each frame's or, with paced and live input, the background's).
+    pub cold_start: LatencySummary,
     /// Registration iterations (energy evaluations) per frame.
     pub register_iterations: LatencySummary,
     /// Frames whose registration lost the track.
@@ -298,6 +324,8 @@ pub fn run_with_registrar(
     let started = Instant::now();
     let dropped = Arc::new(std::sync::atomic::AtomicU64::new(0));
     let rejected = std::sync::atomic::AtomicU64::new(0);
+    // Paced and live input keep up with the sensor: the register stage takes the newest frame.
+    let keep_up = opts.realtime || matches!(input, Input::Live { .. });
 
     std::thread::scope(|s| {
         let mut handles = Vec::new();
@@ -329,7 +357,7 @@ pub fn run_with_registrar(
                 queue,
                 on_bound,
             } => {
-                let (q_tx, q_rx) = bounded::<Frame>(queue.max(1));
+                let (q_tx, q_rx) = bounded::<(Frame, Instant)>(queue.max(1));
                 let q_tx = channel::DropOldestSender::new(q_tx, q_rx.clone());
                 let counter = q_tx.drop_counter();
                 let stop = &stop;
@@ -346,7 +374,7 @@ pub fn run_with_registrar(
                     std::thread::Builder::new()
                         .name("live-queue".into())
                         .spawn_scoped(s, move || {
-                            for (seq, frame) in (0u64..).zip(q_rx) {
+                            for (seq, (frame, arrived)) in (0u64..).zip(q_rx) {
                                 let job = Job {
                                     seq,
                                     sensor_time: frame.timestamp,
@@ -356,7 +384,7 @@ pub fn run_with_registrar(
                                         path: frame.name.clone().into(),
                                         rgb_path: None,
                                     },
-                                    sent: Instant::now(),
+                                    sent: arrived,
                                 };
                                 let d = Decoded {
                                     job,
@@ -394,7 +422,13 @@ pub fn run_with_registrar(
                     "register",
                     std::thread::Builder::new()
                         .name("register".into())
-                        .spawn_scoped(s, move || register_stage(registrar, pre_rx, out_tx))
+                        .spawn_scoped(s, move || {
+                            if keep_up {
+                                register_stage_keeping_up(registrar, pre_rx, out_tx)
+                            } else {
+                                register_stage(registrar, pre_rx, out_tx)
+                            }
+                        })
                         .map_err(spawn_err)?,
                 ));
             }
@@ -541,6 +575,8 @@ fn preprocess_stage(
                         },
                         registration: None,
                         released: d.job.sent,
+                        passed_over: 0,
+                        background_cold_ms: None,
                         frame: d.frame,
                         scan,
                     }),
@@ -584,6 +620,140 @@ fn register_stage(
     }
 }
 
+/// A cold start's outcome from the background worker: the track (when it produced one) and
+/// the result.
+type ColdDone = (Option<crate::register::Track>, RegistrationResult);
+
+/// The register stage of paced and live input: a frame never waits behind a slow one.
+///
+/// Whenever the stage is free it takes the newest frame that has arrived and passes over the
+/// older ones (counted in the next output's `passed_over`; skipped frames are still
+/// forwarded). A cold start (first frame, lost track) runs on a twin registrar on a thread
+/// of its own; until it is done, frames go out at once with a [`TrackState::Searching`]
+/// result, and the first frame after it warm-starts from its track. A warm fit too poor for
+/// the quick re-detection starts one there too, and the track goes on meanwhile; the result
+/// replaces the track only if it fits better. A cold start that did not converge is not
+/// taken; the next frame that needs one starts another.
+fn register_stage_keeping_up(
+    mut registrar: Registrar,
+    rx: Receiver<Msg<FrameOutput>>,
+    tx: Sender<Msg<FrameOutput>>,
+) {
+    let mut twin = registrar.twin();
+    registrar.defer_searches(true);
+    let (job_tx, job_rx) = bounded::<(Scan, Intrinsics)>(1);
+    let (done_tx, done_rx) = bounded::<ColdDone>(1);
+    std::thread::scope(|s| {
+        let worker = std::thread::Builder::new()
+            .name("cold-start".into())
+            .spawn_scoped(s, move || {
+                for (scan, camera) in job_rx {
+                    twin.reset();
+                    let mut res = RegistrationResult::default();
+                    twin.register_into(&scan, &camera, &mut res);
+                    if done_tx.send((twin.track().cloned(), res)).is_err() {
+                        break;
+                    }
+                }
+            });
+        if let Err(e) = worker {
+            tracing::warn!("no background cold-start thread ({e}): cold starts hold the stream");
+            return register_stage(registrar, rx, tx);
+        }
+        let min_points = registrar.config().min_points.max(1);
+        // A cold start is running in the background.
+        let mut in_flight = false;
+        let mut adopted_ms = None;
+        let mut passed_over = 0u64;
+        loop {
+            let first = crossbeam_channel::select! {
+                recv(done_rx) -> done => {
+                    if let Ok(done) = done {
+                        in_flight = false;
+                        adopted_ms = Some(adopt_cold_start(&mut registrar, done));
+                    }
+                    continue;
+                }
+                recv(rx) -> msg => match msg {
+                    Ok(msg) => msg,
+                    Err(_) => break,
+                },
+            };
+            let mut newest = None;
+            for msg in std::iter::once(first).chain(rx.try_iter()) {
+                match msg {
+                    Msg::Skipped(skip) => {
+                        if tx.send(Msg::Skipped(skip)).is_err() {
+                            return;
+                        }
+                    }
+                    Msg::Item(out) => {
+                        if newest.replace(out).is_some() {
+                            passed_over += 1;
+                        }
+                    }
+                }
+            }
+            let Some(mut out) = newest else { continue };
+            if let Ok(done) = done_rx.try_recv() {
+                in_flight = false;
+                adopted_ms = Some(adopt_cold_start(&mut registrar, done));
+            }
+            let t = Instant::now();
+            let camera = out.frame.camera.intrinsics;
+            let mut res = RegistrationResult::default();
+            let cold = registrar.needs_cold_start() && out.scan.len() >= min_points;
+            if cold {
+                res.state = Some(TrackState::Searching);
+            } else {
+                registrar.register_into(&out.scan, &camera, &mut res);
+            }
+            // A lost track, or a warm fit too poor for a quick re-detection: a cold start in
+            // the background (one at a time; the warm track goes on meanwhile).
+            if (cold || registrar.search_wanted()) && !in_flight {
+                in_flight = job_tx.send((out.scan.clone(), camera)).is_ok();
+            }
+            out.timings.register_ms = StageTimings::ms_since(t);
+            out.registration = Some(res);
+            out.passed_over = std::mem::take(&mut passed_over);
+            out.background_cold_ms = adopted_ms.take();
+            if tx.send(Msg::Item(out)).is_err() {
+                break;
+            }
+        }
+        // The worker finishes the cold start in hand (if any) and stops.
+        drop(job_tx);
+    })
+}
+
+/// Offers a background cold start to `registrar` (see [`Registrar::offer`]); returns how
+/// long the cold start took, milliseconds.
+fn adopt_cold_start(registrar: &mut Registrar, (track, res): ColdDone) -> f64 {
+    let searching = registrar.needs_cold_start();
+    let taken = track.is_some_and(|track| registrar.offer(track, &res));
+    if taken {
+        tracing::info!(
+            "registration: background cold start {} in {:.0} ms (heading {:.0}°, inlier ratio {:.2}, median {:.1} mm)",
+            if searching { "acquired the subject" } else { "replaced a poor warm fit" },
+            res.timings.total_ms,
+            res.cold_heading.unwrap_or(0.0).to_degrees(),
+            res.quality.inlier_ratio,
+            res.quality.median_mm
+        );
+    } else if searching || res.quality.bad {
+        tracing::warn!(
+            "registration: background cold start did not converge (inlier ratio {:.2}); the next frame that needs one starts another",
+            res.quality.inlier_ratio
+        );
+    } else {
+        tracing::debug!(
+            "registration: background cold start (inlier ratio {:.2}) fits worse than the warm track; kept the track",
+            res.quality.inlier_ratio
+        );
+    }
+    res.timings.total_ms as f64
+}
+
 /// The sink side, on the calling thread: hands frames to the sink, keeps the books.
 fn drain(
     rx: Receiver<Msg<FrameOutput>>,
@@ -599,6 +769,7 @@ fn drain(
         LatencyRecorder::default(),
     );
     let (mut reg, mut reg_it) = (LatencyRecorder::default(), LatencyRecorder::default());
+    let mut cold = LatencyRecorder::default();
     let mut live = LiveStats::default();
     let mut recent: std::collections::VecDeque<Instant> = Default::default();
     let mut points_total = 0u64;
@@ -647,13 +818,26 @@ fn drain(
                 dec.push(out.timings.decode_ms);
                 pre.push(out.timings.preprocess_ms);
                 e2e.push(out.timings.end_to_end_ms);
+                summary.frames_passed_over += out.passed_over;
+                live.passed_over += out.passed_over;
+                if let Some(ms) = out.background_cold_ms {
+                    summary.cold_starts += 1;
+                    cold.push(ms);
+                }
                 if let Some(r) = &out.registration {
-                    reg.push(out.timings.register_ms);
-                    reg_it.push(r.iterations as f64);
+                    if r.state == Some(TrackState::Searching) {
+                        summary.searching_frames += 1;
+                    } else {
+                        reg.push(out.timings.register_ms);
+                        reg_it.push(r.iterations as f64);
+                    }
                     summary.redetections += u64::from(r.redetected);
                     match r.state {
                         Some(TrackState::Lost) => summary.lost_frames += 1,
-                        Some(TrackState::Cold) => summary.cold_starts += 1,
+                        Some(TrackState::Cold) => {
+                            summary.cold_starts += 1;
+                            cold.push(r.timings.total_ms as f64);
+                        }
                         _ => {}
                     }
                 }
@@ -669,6 +853,7 @@ fn drain(
     summary.end_to_end = e2e.summary();
     summary.register = reg.summary();
     summary.register_iterations = reg_it.summary();
+    summary.cold_start = cold.summary();
     summary.mean_scan_points = points_total as f64 / summary.frames_processed.max(1) as f64;
     summary.peak_rss_mib = stats::peak_rss_mib();
     match strict_error {

@@ -1,5 +1,7 @@
 //! Fixtures shared by the test files that use them (`mod common;`): the binary and the CMU
 //! clips of `../shared/data/mocap`.
+// Each test crate compiles this module and uses some of it.
+#![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 use std::process::Output;

@@ -1,0 +1,98 @@
+//! Paced input keeps up with the sensor: a slow frame or a slow cold start never delays the
+//! frames after it. `bench --realtime` paces the shipped `arms` recording at 30 Hz with a
+//! configuration that makes registration slow on purpose (real solver settings, no test
+//! hook), and the figures it reports (JSON) must show the register stage taking the newest
+//! frame and the cold start running beside the stream. The bounds are structural (a frame
+//! waits for at most the one in hand), not timings of this machine.
+
+mod common;
+
+use std::path::Path;
+
+/// `deformstream bench recordings/arms --realtime` over `frames` frames with `register` as
+/// the `[register]` section; its JSON report.
+fn paced_bench(dir: &Path, register: &str, frames: usize) -> serde_json::Value {
+    let cfg = dir.join("slow.toml");
+    std::fs::write(&cfg, format!("[register]\n{register}\n")).unwrap();
+    let arms = Path::new(env!("CARGO_MANIFEST_DIR")).join("recordings/arms");
+    let out = common::deformstream(&[
+        "bench",
+        arms.to_str().unwrap(),
+        "--realtime",
+        "--frames",
+        &frames.to_string(),
+        "--config",
+        cfg.to_str().unwrap(),
+        "--json",
+        "-",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "bench failed: {stderr}");
+    eprintln!("{stderr}");
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// The `(p50, max)` of a latency row of the report, milliseconds.
+fn latency(report: &serde_json::Value, stage: &str) -> (f64, f64) {
+    let row = report["latency"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r[0] == stage)
+        .unwrap_or_else(|| panic!("no {stage} row in {report}"));
+    (
+        row[1]["p50_ms"].as_f64().unwrap(),
+        row[1]["max_ms"].as_f64().unwrap(),
+    )
+}
+
+fn state_count(report: &serde_json::Value, state: &str) -> u64 {
+    report["states"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r[0] == state)
+        .map_or(0, |r| r[1].as_u64().unwrap())
+}
+
+#[test]
+fn a_slow_cold_start_does_not_hold_back_the_frames_after_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    // 1,500 coarse Adam steps: a cold start of a second or more, 40 frames of input or more.
+    let r = paced_bench(tmp.path(), "adam_steps = 1500", 150);
+    let (cold_p50, _) = latency(&r, "register.cold_start");
+    let (_, e2e_max) = latency(&r, "end_to_end");
+    assert_eq!(r["cold_starts"], 1, "{r}");
+    // The frames during the cold start went out unregistered, not queued behind it ...
+    let searching = state_count(&r, "Searching");
+    assert!(searching > 0, "{r}");
+    assert!(
+        e2e_max < cold_p50,
+        "a frame waited {e2e_max:.0} ms, the cold start took {cold_p50:.0} ms"
+    );
+    // ... and the track took over from it: the later frames are tracked.
+    assert!(state_count(&r, "Tracking") > 0, "{r}");
+    // Nothing vanished: every frame reached the sink or was counted as passed over.
+    let seen = r["frames"].as_u64().unwrap() + r["passed_over"].as_u64().unwrap();
+    assert_eq!(seen, 150, "{r}");
+    assert_eq!(r["searching"].as_u64().unwrap(), searching, "{r}");
+}
+
+#[test]
+fn slow_frames_are_passed_over_and_latency_stays_bounded() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Every warm frame runs 60 Gauss-Newton evaluations: slower than the 33 ms frame period.
+    let r = paced_bench(tmp.path(), "max_iterations = 60\nrel_tol = 0.0", 90);
+    let (reg_p50, reg_max) = latency(&r, "register");
+    let (_, e2e_max) = latency(&r, "end_to_end");
+    assert!(reg_p50 > 34.0, "registration is not slower than the sensor: {r}");
+    let passed = r["passed_over"].as_u64().unwrap();
+    assert!(passed > 0, "{r}");
+    assert_eq!(r["frames"].as_u64().unwrap() + passed, 90, "{r}");
+    // A frame waits for the one in hand at most, then takes its own turn: latency does not
+    // accumulate over the run (a lossless queue would grow by a frame period per frame).
+    assert!(
+        e2e_max < 2.0 * reg_max + 100.0,
+        "end to end {e2e_max:.0} ms, register at most {reg_max:.0} ms"
+    );
+}

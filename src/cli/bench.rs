@@ -1,5 +1,5 @@
 //! `deformstream bench`: replay a recording through the whole pipeline as fast as possible,
-//! without a viewer, and report throughput, latency per stage and memory (DESIGN §9).
+//! without a viewer, and report throughput, latency per stage and memory (docs/design.md §9).
 
 use anyhow::Context;
 use deformstream::pipeline::stats::{LatencyRecorder, LatencySummary};
@@ -16,8 +16,10 @@ use std::sync::Arc;
 correspondence on and no viewer, then prints frames per second over the whole replay, \
 p50/p95/p99 latency end to end and per stage, iterations per frame and peak resident memory. \
 Unpaced, frames queue in front of the slowest stage, so end-to-end latency includes that \
-queueing; --realtime paces frames like the sensor and measures latency without it. The load \
-average before and after is printed too: numbers taken on a busy machine are not comparable.\n\nEXAMPLES:\n  \
+queueing; --realtime paces frames like the sensor and measures latency from each frame's \
+release: the register stage then keeps up like a live node (it takes the newest frame and \
+counts the ones it passes over; a cold start runs in the background while frames go out \
+searching). The load average before and after is printed too: numbers taken on a busy machine are not comparable.\n\nEXAMPLES:\n  \
     deformstream bench                                   # recordings/arms, 3 passes\n  \
     deformstream bench recordings/step-turn --repeat 5 --json bench.json"
 )]
@@ -39,7 +41,9 @@ pub struct BenchArgs {
     #[arg(long, value_name = "NAME|FILE")]
     pub camera: Option<String>,
     /// Pace frames like the sensor instead of as fast as possible: end-to-end latency without
-    /// the queueing an unpaced replay builds up in front of the slowest stage.
+    /// the queueing an unpaced replay builds up in front of the slowest stage, and the
+    /// register stage keeps up like a live node (newest frame first, cold starts in the
+    /// background).
     #[arg(long)]
     pub realtime: bool,
     /// Write the figures as JSON to FILE (`-` = stdout).
@@ -74,6 +78,11 @@ pub struct BenchReport {
     pub cold_starts: u64,
     /// Warm frames whose re-detection replaced the warm fit.
     pub redetections: u64,
+    /// Frames the register stage passed over to keep up (`--realtime` only).
+    pub passed_over: u64,
+    /// Frames that went out unregistered while a cold start ran in the background
+    /// (`--realtime` only).
+    pub searching: u64,
     /// Mean scan points per frame.
     pub mean_scan_points: f64,
     /// Peak resident memory, MiB.
@@ -103,7 +112,6 @@ pub struct IterationStats {
 #[derive(Default)]
 struct Collector {
     states: std::collections::BTreeMap<String, u64>,
-    cold: LatencyRecorder,
     solve: LatencyRecorder,
     delta_u: LatencyRecorder,
     correspond: LatencyRecorder,
@@ -117,10 +125,10 @@ impl FrameSink for Collect<'_> {
         if let Some(r) = &out.registration {
             let st = r.state.map_or("None".to_string(), |s| format!("{s:?}"));
             *self.0.states.entry(st).or_default() += 1;
-            let t = &r.timings;
-            if t.cold_ms > 0.0 {
-                self.0.cold.push(t.cold_ms as f64);
+            if r.state == Some(deformstream::register::TrackState::Searching) {
+                return;
             }
+            let t = &r.timings;
             self.0.solve.push(t.solve_ms as f64);
             self.0.delta_u.push(t.delta_u_ms as f64);
             self.0.correspond.push(t.correspond_ms as f64);
@@ -179,16 +187,17 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     ];
     if summary.register.count > 0 {
         latency.push(("register".to_string(), summary.register));
-        // Its parts: the cold-start heading search (cold frames only), the latent and pose
-        // solve, the δU polish, dense correspondence and quality.
-        for (name, rec) in [
-            ("register.cold_start", &c.cold),
-            ("register.solve", &c.solve),
-            ("register.delta_u", &c.delta_u),
-            ("register.correspond", &c.correspond),
+        // Its parts: the latent and pose solve of warm frames (re-detections included), the
+        // δU polish, dense correspondence and quality; then whole cold starts (in the
+        // background with --realtime, so not part of a frame's register time there).
+        for (name, l) in [
+            ("register.solve", c.solve.summary()),
+            ("register.delta_u", c.delta_u.summary()),
+            ("register.correspond", c.correspond.summary()),
+            ("register.cold_start", summary.cold_start),
         ] {
-            if rec.summary().count > 0 {
-                latency.push((name.to_string(), rec.summary()));
+            if l.count > 0 {
+                latency.push((name.to_string(), l));
             }
         }
     }
@@ -213,6 +222,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         lost_frames: summary.lost_frames,
         cold_starts: summary.cold_starts,
         redetections: summary.redetections,
+        passed_over: summary.frames_passed_over,
+        searching: summary.searching_frames,
         mean_scan_points: summary.mean_scan_points,
         peak_rss_mib: summary.peak_rss_mib,
         cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -294,6 +305,13 @@ fn format_report(r: &BenchReport) -> String {
             r.lost_frames,
             r.cold_starts,
             r.redetections
+        );
+    }
+    if r.realtime {
+        let _ = writeln!(
+            s,
+            "  keeping up: {} frames passed over for a newer one, {} went out searching (cold start in the background)",
+            r.passed_over, r.searching
         );
     }
     let _ = writeln!(

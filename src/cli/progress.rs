@@ -36,8 +36,13 @@ impl<S: FrameSink> FrameSink for Progress<S> {
     fn frame(&mut self, out: &FrameOutput, live: &LiveStats) {
         self.inner.frame(out, live);
         self.bar.inc(1);
+        let passed = if live.passed_over > 0 {
+            format!(", {} passed over", live.passed_over)
+        } else {
+            String::new()
+        };
         self.bar.set_message(format!(
-            "{:.0} fps, {} pts, {} skipped",
+            "{:.0} fps, {} pts, {} skipped{passed}",
             live.fps,
             out.scan.points.len(),
             live.skipped

@@ -29,6 +29,9 @@ pub struct RunArgs {
     #[arg(long, num_args = 1..=2, value_names = ["MODE", "ARG"])]
     pub viewer: Vec<String>,
     /// Pace frames by their timestamps (like a live sensor) instead of as fast as possible.
+    /// The register stage then keeps up as with live input: when it falls behind it takes the
+    /// newest frame (the others are counted as passed over), and a cold start runs in the
+    /// background while the frames after it go out unregistered ("searching").
     #[arg(long)]
     pub realtime: bool,
     /// Start over at the end (stop with Ctrl-C or --frames).
@@ -289,6 +292,12 @@ fn print_summary(s: &RunSummary) {
         eprintln!(
             "  registration: {:.1} iterations per frame (p50), {} cold starts, {} re-detections, {} frames lost the track",
             s.register_iterations.p50_ms, s.cold_starts, s.redetections, s.lost_frames
+        );
+    }
+    if s.frames_passed_over + s.searching_frames > 0 {
+        eprintln!(
+            "  keeping up: {} frames passed over for a newer one, {} went out unregistered while a cold start ran in the background",
+            s.frames_passed_over, s.searching_frames
         );
     }
     eprintln!("  peak memory {:.0} MiB", s.peak_rss_mib);

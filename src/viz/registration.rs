@@ -1,4 +1,4 @@
-//! Logging of the registration (DESIGN §7): the deformed template as a `Mesh3D` whose
+//! Logging of the registration (docs/design.md §7): the deformed template as a `Mesh3D` whose
 //! triangles and correspondence colours are logged once (static) and whose vertex positions
 //! are a partial update per frame, the deformed nodes, a subsample of correspondence lines,
 //! the scan in correspondence colours, and the registration metrics.
@@ -41,13 +41,15 @@ impl TemplateViz {
 }
 
 /// Numeric code of a tracking state for the `metrics/tracking_state` series:
-/// 0 tracking, 1 cold start, 2 lost, 3 empty scan (kept state).
+/// 0 tracking, 1 cold start, 2 lost, 3 empty scan (kept state), 4 searching (a cold start
+/// running in the background).
 pub fn state_code(state: Option<TrackState>) -> f64 {
     match state {
         Some(TrackState::Tracking) => 0.0,
         Some(TrackState::Cold) => 1.0,
         Some(TrackState::Lost) => 2.0,
         Some(TrackState::Empty) | None => 3.0,
+        Some(TrackState::Searching) => 4.0,
     }
 }
 

@@ -221,6 +221,12 @@ impl RerunSink {
         if self.template.is_none() {
             self.template = TemplateViz::shipped();
         }
+        if r.state == Some(TrackState::Searching) {
+            // No template this frame: a cold start runs in the background.
+            self.log_state_change(r);
+            self.scalar("tracking_state", super::registration::state_code(r.state));
+            return None;
+        }
         let tv = self.template.as_ref()?;
         if r.vertices.len() != tv.colors.len() {
             if self.log_errors == 0 {
@@ -255,22 +261,7 @@ impl RerunSink {
         for (name, v) in &log.scalars {
             self.scalar(name, *v);
         }
-        if r.state != self.last_state {
-            let level = match r.state {
-                Some(TrackState::Lost) => rerun::TextLogLevel::WARN,
-                _ => rerun::TextLogLevel::INFO,
-            };
-            let res = self.rec.log(
-                ent::LOG,
-                &rerun::TextLog::new(format!(
-                    "tracking state: {:?} -> {:?} (inlier ratio {:.2}, median residual {:.1} mm)",
-                    self.last_state, r.state, r.quality.inlier_ratio, r.quality.median_mm
-                ))
-                .with_level(level),
-            );
-            self.check(res);
-            self.last_state = r.state;
-        }
+        self.log_state_change(r);
         if r.redetected {
             let res = self.rec.log(
                 ent::LOG,
@@ -283,6 +274,32 @@ impl RerunSink {
             self.check(res);
         }
         log.scan_colors
+    }
+
+    /// A text log line when the tracking state changes.
+    fn log_state_change(&mut self, r: &RegistrationResult) {
+        if r.state == self.last_state {
+            return;
+        }
+        let level = match r.state {
+            Some(TrackState::Lost) => rerun::TextLogLevel::WARN,
+            _ => rerun::TextLogLevel::INFO,
+        };
+        let line = match r.state {
+            Some(TrackState::Searching) => format!(
+                "tracking state: {:?} -> Searching (a cold start runs in the background; frames pass unregistered)",
+                self.last_state
+            ),
+            _ => format!(
+                "tracking state: {:?} -> {:?} (inlier ratio {:.2}, median residual {:.1} mm)",
+                self.last_state, r.state, r.quality.inlier_ratio, r.quality.median_mm
+            ),
+        };
+        let res = self
+            .rec
+            .log(ent::LOG, &rerun::TextLog::new(line).with_level(level));
+        self.check(res);
+        self.last_state = r.state;
     }
 
     /// The underlying stream, for stages that log their own entities.
@@ -401,6 +418,7 @@ impl FrameSink for RerunSink {
             ("latency_ms/end_to_end", t.end_to_end_ms),
             ("scan_points", scan.points.len() as f64),
             ("skipped_frames", live.skipped as f64),
+            ("passed_over_frames", live.passed_over as f64),
         ] {
             self.scalar(name, v);
         }

@@ -335,6 +335,57 @@ fn a_teleported_subject_is_lost_and_recovered_within_three_frames() {
     );
 }
 
+/// The pipeline's keep-up mode: a registrar that defers its searches never runs a whole cold
+/// start inside a warm frame. When the subject suddenly stands 30 cm to the side, the warm fit
+/// explains too little of the scan: it asks for a search instead, a twin registrar runs that
+/// cold start, and its offer is taken because it fits better; the frames after it track.
+#[test]
+fn a_deferred_search_runs_on_a_twin_and_its_better_fit_is_taken() {
+    if !prior().1 {
+        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+        return;
+    }
+    let (mut scans, cam) = scans("arms", &(0..16).collect::<Vec<_>>());
+    for scan in &mut scans[10..] {
+        scan.points.iter_mut().for_each(|p| p.x += 0.3);
+    }
+    let mut reg = registrar(RegisterConfig::default());
+    reg.defer_searches(true);
+    let mut twin = reg.twin();
+    assert!(twin.track().is_none() && twin.needs_cold_start());
+    assert_eq!(reg.register(&scans[0], &cam).state, Some(TrackState::Cold));
+    for scan in &scans[1..10] {
+        let res = reg.register(scan, &cam);
+        assert_eq!(res.state, Some(TrackState::Tracking));
+        assert!(!reg.search_wanted());
+    }
+    // The jump: a poor warm fit, no heading search inside the frame, a search asked for.
+    let jump = reg.register(&scans[10], &cam);
+    println!(
+        "jump: {:?} inliers {:.2}, {} evaluations, {:.0} ms",
+        jump.state, jump.quality.inlier_ratio, jump.iterations, jump.timings.total_ms
+    );
+    assert!(jump.quality.bad, "the jump frame looks fine: {:?}", jump.quality);
+    assert_eq!(jump.state, Some(TrackState::Tracking));
+    assert!(jump.cold_heading.is_none() && jump.timings.cold_ms == 0.0);
+    assert!(reg.search_wanted());
+    // The twin's cold start of that frame, offered back, replaces the poor track.
+    let cold = twin.register(&scans[10], &cam);
+    assert_eq!(cold.state, Some(TrackState::Cold));
+    assert!(!cold.quality.bad, "the twin's cold start failed: {:?}", cold.quality);
+    assert!(reg.offer(twin.track().unwrap().clone(), &cold));
+    for scan in &scans[11..] {
+        let res = reg.register(scan, &cam);
+        assert_eq!(res.state, Some(TrackState::Tracking), "{:?}", res.quality);
+        assert!(!res.quality.bad, "{:?}", res.quality);
+        assert!(!reg.search_wanted());
+    }
+    // An offer that fits worse than the track's last frame is not taken.
+    let mut worse = cold.clone();
+    worse.quality.inlier_ratio = 0.8;
+    assert!(!reg.offer(twin.track().unwrap().clone(), &worse));
+}
+
 /// The arms of the close-up clip rise fastest around frames 7–16 (≈ 10 cm a frame at the
 /// hands). From the true state of frame 6, a warm track with the default solver (damped
 /// Gauss-Newton in z) keeps the scan within a few millimetres of the model, and closer than a

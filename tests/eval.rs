@@ -180,7 +180,7 @@ fn geodesic_between_hands_runs_over_the_shoulders() {
     assert!(g > 1.5 * e && g < 3.0, "geodesic {g}, straight {e}");
 }
 
-/// A registered replay logs DESIGN §7's whole layout: the template's triangles and colours
+/// A registered replay logs docs/design.md §7's whole layout: the template's triangles and colours
 /// once (static), its vertex positions, the nodes, correspondence lines and the registration
 /// metrics every frame; read back (and rendered) by the real rerun client when .venv has it.
 #[test]
@@ -560,7 +560,13 @@ fn bench_cli_reports_stages_iterations_and_memory() {
         .iter()
         .any(|s| s[0] == "register.solve"));
     assert!(r["iterations"]["mean"].as_f64().unwrap() >= 1.0);
-    assert!(r["peak_rss_mib"].as_f64().unwrap() > 10.0);
+    let (peak, end) = (
+        r["peak_rss_mib"].as_f64().unwrap(),
+        r["rss_end_mib"].as_f64().unwrap(),
+    );
+    assert!(peak > 10.0 && end > 10.0 && end <= peak, "{r}");
+    // Too short to have settled: no settled figure to compare the end with.
+    assert_eq!(r["rss_settled_mib"], 0.0, "{r}");
 }
 
 /// `paper:N` is the paper's refinement with N Adam steps (its error-against-iterations curve);

@@ -76,6 +76,9 @@ fn a_slow_cold_start_does_not_hold_back_the_frames_after_it() {
     let seen = r["frames"].as_u64().unwrap() + r["passed_over"].as_u64().unwrap();
     assert_eq!(seen, 150, "{r}");
     assert_eq!(r["searching"].as_u64().unwrap(), searching, "{r}");
+    // Over 100 frames: the settled memory is measured, and the peak bounds it.
+    let settled = r["rss_settled_mib"].as_f64().unwrap();
+    assert!(settled > 10.0 && settled <= r["peak_rss_mib"].as_f64().unwrap(), "{r}");
 }
 
 #[test]

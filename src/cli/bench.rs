@@ -87,6 +87,10 @@ pub struct BenchReport {
     pub mean_scan_points: f64,
     /// Peak resident memory, MiB.
     pub peak_rss_mib: f64,
+    /// Resident memory after the first 100 frames, MiB (0 in a shorter run).
+    pub rss_settled_mib: f64,
+    /// Resident memory at the end, MiB.
+    pub rss_end_mib: f64,
     /// CPUs available to this process.
     pub cpus: usize,
     /// 1-minute load average before and after the run.
@@ -226,6 +230,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         searching: summary.searching_frames,
         mean_scan_points: summary.mean_scan_points,
         peak_rss_mib: summary.peak_rss_mib,
+        rss_settled_mib: summary.rss_settled_mib,
+        rss_end_mib: summary.rss_end_mib,
         cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
         load_before,
         load_after,
@@ -314,9 +320,19 @@ fn format_report(r: &BenchReport) -> String {
             r.passed_over, r.searching
         );
     }
+    let growth = if r.rss_settled_mib > 0.0 {
+        format!(
+            " (resident {:.0} MiB after 100 frames, {:.0} MiB at the end: {:+.1} %)",
+            r.rss_settled_mib,
+            r.rss_end_mib,
+            100.0 * (r.rss_end_mib / r.rss_settled_mib - 1.0)
+        )
+    } else {
+        String::new()
+    };
     let _ = writeln!(
         s,
-        "  peak memory {:.0} MiB; {} CPUs, load average {:.2} before, {:.2} after",
+        "  peak memory {:.0} MiB{growth}; {} CPUs, load average {:.2} before, {:.2} after",
         r.peak_rss_mib, r.cpus, r.load_before, r.load_after
     );
     s

@@ -154,6 +154,10 @@ impl FrameSink for NullSink {
     fn frame(&mut self, _out: &FrameOutput, _live: &LiveStats) {}
 }
 
+/// Frames after which a run's memory counts as settled (buffers grown, caches filled): the
+/// reference of [`RunSummary::rss_end_mib`].
+pub const RSS_SETTLED_AFTER: u64 = 100;
+
 /// What a run did, for the closing summary and `--json`.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct RunSummary {
@@ -205,6 +209,12 @@ pub struct RunSummary {
     pub mean_scan_points: f64,
     /// Peak resident memory of the process, MiB (Linux; 0 elsewhere).
     pub peak_rss_mib: f64,
+    /// Resident memory once the run has settled (after its first [`RSS_SETTLED_AFTER`]
+    /// frames; 0 in a shorter run), MiB.
+    pub rss_settled_mib: f64,
+    /// Resident memory at the end of the run, MiB: against `rss_settled_mib`, what a long
+    /// run grew by.
+    pub rss_end_mib: f64,
 }
 
 /// Errors that end a run.
@@ -814,6 +824,9 @@ fn drain(
                     live.empty_scans += 1;
                 }
                 summary.frames_processed += 1;
+                if summary.frames_processed == RSS_SETTLED_AFTER {
+                    summary.rss_settled_mib = stats::rss_mib();
+                }
                 points_total += out.scan.points.len() as u64;
                 dec.push(out.timings.decode_ms);
                 pre.push(out.timings.preprocess_ms);
@@ -856,6 +869,7 @@ fn drain(
     summary.cold_start = cold.summary();
     summary.mean_scan_points = points_total as f64 / summary.frames_processed.max(1) as f64;
     summary.peak_rss_mib = stats::peak_rss_mib();
+    summary.rss_end_mib = stats::rss_mib();
     match strict_error {
         Some(e) => Err(e),
         None => Ok(summary),

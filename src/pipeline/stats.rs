@@ -1,4 +1,4 @@
-//! Latency and throughput bookkeeping (DESIGN §9: p50/p95/p99 per stage and end to end).
+//! Latency and throughput bookkeeping (docs/design.md §9: p50/p95/p99 per stage and end to end).
 
 use serde::Serialize;
 
@@ -69,11 +69,21 @@ pub fn percentile_sorted(sorted: &[f64], q: f64) -> f64 {
 /// Peak resident set size of this process in MiB (`VmHWM` from `/proc/self/status`);
 /// 0 where that file does not exist.
 pub fn peak_rss_mib() -> f64 {
+    proc_status_mib("VmHWM:")
+}
+
+/// Resident set size of this process now, MiB (`VmRSS`); 0 where it cannot be read.
+pub fn rss_mib() -> f64 {
+    proc_status_mib("VmRSS:")
+}
+
+/// A `kB` field of `/proc/self/status` in MiB.
+fn proc_status_mib(field: &str) -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {
             s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
+                .find(|l| l.starts_with(field))
                 .and_then(|l| l.split_whitespace().nth(1))
                 .and_then(|kb| kb.parse::<f64>().ok())
         })
@@ -83,6 +93,14 @@ pub fn peak_rss_mib() -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn resident_memory_is_read_and_within_the_peak() {
+        let (now, peak) = (rss_mib(), peak_rss_mib());
+        if std::path::Path::new("/proc/self/status").exists() {
+            assert!(now > 0.0 && now <= peak, "RSS {now} MiB, peak {peak} MiB");
+        }
+    }
 
     #[test]
     fn percentiles_of_one_to_hundred() {

@@ -335,10 +335,11 @@ fn a_teleported_subject_is_lost_and_recovered_within_three_frames() {
     );
 }
 
-/// The pipeline's keep-up mode: a registrar that defers its searches never runs a whole cold
-/// start inside a warm frame. When the subject suddenly stands 30 cm to the side, the warm fit
-/// explains too little of the scan: it asks for a search instead, a twin registrar runs that
-/// cold start, and its offer is taken because it fits better; the frames after it track.
+/// The pipeline's keep-up mode: a registrar that defers its searches never re-detects inside
+/// a frame. When the subject suddenly stands 30 cm to the side, the warm fit explains too
+/// little of the scan: the frame keeps it and asks for a search; a twin resumed from the state
+/// the frame started from registers it again, searching (for a fit this poor, a whole cold
+/// start), and its offer is taken because it fits better; the frames after it track.
 #[test]
 fn a_deferred_search_runs_on_a_twin_and_its_better_fit_is_taken() {
     if !prior().1 {
@@ -357,31 +358,44 @@ fn a_deferred_search_runs_on_a_twin_and_its_better_fit_is_taken() {
     for scan in &scans[1..10] {
         let res = reg.register(scan, &cam);
         assert_eq!(res.state, Some(TrackState::Tracking));
-        assert!(!reg.search_wanted());
+        assert!(!res.redetected);
     }
-    // The jump: a poor warm fit, no heading search inside the frame, a search asked for.
+    // The jump: a poor warm fit, no search inside the frame, a search asked for.
+    let before = reg.snapshot();
     let jump = reg.register(&scans[10], &cam);
     println!(
         "jump: {:?} inliers {:.2}, {} evaluations, {:.0} ms",
         jump.state, jump.quality.inlier_ratio, jump.iterations, jump.timings.total_ms
     );
-    assert!(jump.quality.bad, "the jump frame looks fine: {:?}", jump.quality);
+    assert!(
+        jump.quality.bad,
+        "the jump frame looks fine: {:?}",
+        jump.quality
+    );
     assert_eq!(jump.state, Some(TrackState::Tracking));
-    assert!(jump.cold_heading.is_none() && jump.timings.cold_ms == 0.0);
+    assert!(!jump.redetect_tried && jump.cold_heading.is_none());
     assert!(reg.search_wanted());
-    // The twin's cold start of that frame, offered back, replaces the poor track.
-    let cold = twin.register(&scans[10], &cam);
-    assert_eq!(cold.state, Some(TrackState::Cold));
-    assert!(!cold.quality.bad, "the twin's cold start failed: {:?}", cold.quality);
-    assert!(reg.offer(twin.track().unwrap().clone(), &cold));
+    // The twin redoes the frame from the same state and searches.
+    twin.resume(before);
+    let redo = twin.register(&scans[10], &cam);
+    println!(
+        "redone: {:?} inliers {:.2}, {} evaluations, {:.0} ms",
+        redo.state, redo.quality.inlier_ratio, redo.iterations, redo.timings.total_ms
+    );
+    assert!(
+        redo.redetected,
+        "the twin did not re-detect: {:?}",
+        redo.quality
+    );
+    assert!(!twin.search_wanted());
+    assert!(reg.offer(twin.track().unwrap().clone(), &redo));
     for scan in &scans[11..] {
         let res = reg.register(scan, &cam);
         assert_eq!(res.state, Some(TrackState::Tracking), "{:?}", res.quality);
         assert!(!res.quality.bad, "{:?}", res.quality);
-        assert!(!reg.search_wanted());
     }
     // An offer that fits worse than the track's last frame is not taken.
-    let mut worse = cold.clone();
+    let mut worse = redo.clone();
     worse.quality.inlier_ratio = 0.8;
     assert!(!reg.offer(twin.track().unwrap().clone(), &worse));
 }

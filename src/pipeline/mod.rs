@@ -16,8 +16,7 @@
 //! and passes over the older ones (counted), and a cold start runs on a second registrar in
 //! the background while the frames after it go out unregistered
 //! ([`TrackState::Searching`]); the track warm-starts from the cold start's result as soon
-//! as it is done. A re-detection that needs a whole cold start (a very poor warm fit) runs
-//! there too, while the warm track goes on.
+//! as it is done. Re-detections run there too, while the warm track goes on.
 
 pub mod channel;
 pub mod stats;
@@ -25,7 +24,7 @@ pub mod stats;
 use crate::camera::Intrinsics;
 use crate::frame::Frame;
 use crate::preprocess::{PreprocessConfig, Preprocessor, Scan};
-use crate::register::{RegisterConfig, Registrar, RegistrationResult, TrackState};
+use crate::register::{RegisterConfig, Registrar, RegistrationResult, TrackSnapshot, TrackState};
 use crate::source::{self, FrameRef, Recording};
 use crossbeam_channel::{bounded, Receiver, Sender};
 use serde::Serialize;
@@ -630,8 +629,12 @@ fn register_stage(
     }
 }
 
-/// A cold start's outcome from the background worker: the track (when it produced one) and
-/// the result.
+/// A search for the background worker: a scan, its camera, and the state to start from
+/// (`None`: a cold start).
+type Search = (Scan, Intrinsics, Option<TrackSnapshot>);
+
+/// A search's outcome from the background worker: the track (when it produced one) and the
+/// result.
 type ColdDone = (Option<crate::register::Track>, RegistrationResult);
 
 /// The register stage of paced and live input: a frame never waits behind a slow one.
@@ -640,10 +643,11 @@ type ColdDone = (Option<crate::register::Track>, RegistrationResult);
 /// older ones (counted in the next output's `passed_over`; skipped frames are still
 /// forwarded). A cold start (first frame, lost track) runs on a twin registrar on a thread
 /// of its own; until it is done, frames go out at once with a [`TrackState::Searching`]
-/// result, and the first frame after it warm-starts from its track. A warm fit too poor for
-/// the quick re-detection starts one there too, and the track goes on meanwhile; the result
-/// replaces the track only if it fits better. A cold start that did not converge is not
-/// taken; the next frame that needs one starts another.
+/// result, and the first frame after it warm-starts from its track. A warm frame that calls
+/// for a re-detection goes out with its warm fit, and the twin registers it again from the
+/// same state, searching, while the track goes on; its result replaces the track only if it
+/// fits better. One search runs at a time; a cold start that did not converge is not taken,
+/// and the next frame that needs one starts another.
 fn register_stage_keeping_up(
     mut registrar: Registrar,
     rx: Receiver<Msg<FrameOutput>>,
@@ -651,16 +655,36 @@ fn register_stage_keeping_up(
 ) {
     let mut twin = registrar.twin();
     registrar.defer_searches(true);
-    let (job_tx, job_rx) = bounded::<(Scan, Intrinsics)>(1);
+    let (job_tx, job_rx) = bounded::<Search>(1);
     let (done_tx, done_rx) = bounded::<ColdDone>(1);
     std::thread::scope(|s| {
         let worker = std::thread::Builder::new()
             .name("cold-start".into())
             .spawn_scoped(s, move || {
-                for (scan, camera) in job_rx {
-                    twin.reset();
+                // The search's parallel loops stay on this thread, below the stream's priority.
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(1)
+                    .thread_name(|_| "cold-start-work".into())
+                    .start_handler(|_| yield_to_the_stream())
+                    .build();
+                let pool = match pool {
+                    Ok(pool) => Some(pool),
+                    Err(e) => {
+                        tracing::warn!("background searches share the stream's threads: {e}");
+                        None
+                    }
+                };
+                for (scan, camera, start) in job_rx {
+                    match start {
+                        Some(state) => twin.resume(state),
+                        None => twin.reset(),
+                    }
                     let mut res = RegistrationResult::default();
-                    twin.register_into(&scan, &camera, &mut res);
+                    let mut search = || twin.register_into(&scan, &camera, &mut res);
+                    match &pool {
+                        Some(pool) => pool.install(search),
+                        None => search(),
+                    }
                     if done_tx.send((twin.track().cloned(), res)).is_err() {
                         break;
                     }
@@ -673,14 +697,14 @@ fn register_stage_keeping_up(
         let min_points = registrar.config().min_points.max(1);
         // A cold start is running in the background.
         let mut in_flight = false;
-        let mut adopted_ms = None;
+        let mut adopted = Adopted::default();
         let mut passed_over = 0u64;
         loop {
             let first = crossbeam_channel::select! {
                 recv(done_rx) -> done => {
                     if let Ok(done) = done {
                         in_flight = false;
-                        adopted_ms = Some(adopt_cold_start(&mut registrar, done));
+                        adopted = adopt_search(&mut registrar, done);
                     }
                     continue;
                 }
@@ -707,7 +731,7 @@ fn register_stage_keeping_up(
             let Some(mut out) = newest else { continue };
             if let Ok(done) = done_rx.try_recv() {
                 in_flight = false;
-                adopted_ms = Some(adopt_cold_start(&mut registrar, done));
+                adopted = adopt_search(&mut registrar, done);
             }
             let t = Instant::now();
             let camera = out.frame.camera.intrinsics;
@@ -715,18 +739,26 @@ fn register_stage_keeping_up(
             let cold = registrar.needs_cold_start() && out.scan.len() >= min_points;
             if cold {
                 res.state = Some(TrackState::Searching);
+                if !in_flight {
+                    in_flight = job_tx.send((out.scan.clone(), camera, None)).is_ok();
+                }
             } else {
+                // The state this frame starts from, for a re-detection the twin may redo.
+                let start = (!in_flight).then(|| registrar.snapshot());
                 registrar.register_into(&out.scan, &camera, &mut res);
+                // A re-detection (one at a time): the twin registers this frame again from the
+                // same state, searching; the warm track goes on meanwhile.
+                if let Some(start) = start.filter(|_| registrar.search_wanted()) {
+                    in_flight = job_tx.send((out.scan.clone(), camera, Some(start))).is_ok();
+                }
             }
-            // A lost track, or a warm fit too poor for a quick re-detection: a cold start in
-            // the background (one at a time; the warm track goes on meanwhile).
-            if (cold || registrar.search_wanted()) && !in_flight {
-                in_flight = job_tx.send((out.scan.clone(), camera)).is_ok();
-            }
+            let adopted = std::mem::take(&mut adopted);
+            // This frame warm-started from a re-detection made in the background.
+            res.redetected |= adopted.redetected;
+            out.background_cold_ms = adopted.cold_ms;
             out.timings.register_ms = StageTimings::ms_since(t);
             out.registration = Some(res);
             out.passed_over = std::mem::take(&mut passed_over);
-            out.background_cold_ms = adopted_ms.take();
             if tx.send(Msg::Item(out)).is_err() {
                 break;
             }
@@ -736,32 +768,74 @@ fn register_stage_keeping_up(
     })
 }
 
-/// Offers a background cold start to `registrar` (see [`Registrar::offer`]); returns how
-/// long the cold start took, milliseconds.
-fn adopt_cold_start(registrar: &mut Registrar, (track, res): ColdDone) -> f64 {
+/// Lowers the calling thread's scheduling priority (nice 10): a background search takes the
+/// CPU the stream's stages leave, so it never slows the frames it must not hold back.
+#[cfg(target_os = "linux")]
+fn yield_to_the_stream() {
+    // SAFETY: neither call takes a pointer; on Linux the nice value is per thread, and
+    // PRIO_PROCESS with a thread id sets that thread's. A failure leaves it as it was.
+    let done = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, 10) == 0
+    };
+    if !done {
+        tracing::debug!(
+            "background search: priority unchanged ({})",
+            std::io::Error::last_os_error()
+        );
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn yield_to_the_stream() {}
+
+/// What a background search handed to the track.
+#[derive(Default)]
+struct Adopted {
+    /// A cold start finished (taken or not): how long it took, milliseconds.
+    cold_ms: Option<f64>,
+    /// A re-detection replaced the track.
+    redetected: bool,
+}
+
+/// Offers a background search's outcome to `registrar` (see [`Registrar::offer`]): a cold
+/// start, or a re-detection when the twin's search replaced its warm fit.
+fn adopt_search(registrar: &mut Registrar, (track, res): ColdDone) -> Adopted {
+    let cold = res.state == Some(TrackState::Cold);
+    if !cold && !res.redetected {
+        tracing::debug!("registration: background re-detection kept the warm fit");
+        return Adopted::default();
+    }
     let searching = registrar.needs_cold_start();
     let taken = track.is_some_and(|track| registrar.offer(track, &res));
+    let what = if cold { "cold start" } else { "re-detection" };
     if taken {
-        tracing::info!(
-            "registration: background cold start {} in {:.0} ms (heading {:.0}°, inlier ratio {:.2}, median {:.1} mm)",
-            if searching { "acquired the subject" } else { "replaced a poor warm fit" },
+        tracing::debug!(
+            "registration: background {what} {} in {:.0} ms (inlier ratio {:.2}, median {:.1} mm)",
+            if searching {
+                "acquired the subject"
+            } else {
+                "replaced the track"
+            },
             res.timings.total_ms,
-            res.cold_heading.unwrap_or(0.0).to_degrees(),
             res.quality.inlier_ratio,
             res.quality.median_mm
         );
-    } else if searching || res.quality.bad {
+    } else if searching {
         tracing::warn!(
-            "registration: background cold start did not converge (inlier ratio {:.2}); the next frame that needs one starts another",
+            "registration: background cold start did not converge (inlier ratio {:.2}); the next frame starts another",
             res.quality.inlier_ratio
         );
     } else {
         tracing::debug!(
-            "registration: background cold start (inlier ratio {:.2}) fits worse than the warm track; kept the track",
+            "registration: background {what} (inlier ratio {:.2}) fits worse than the track now; kept the track",
             res.quality.inlier_ratio
         );
     }
-    res.timings.total_ms as f64
+    Adopted {
+        cold_ms: cold.then_some(res.timings.total_ms as f64),
+        redetected: taken && !cold,
+    }
 }
 
 /// The sink side, on the calling thread: hands frames to the sink, keeps the books.

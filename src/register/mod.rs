@@ -1,5 +1,5 @@
-//! Online registration of the deformable template to each frame's scan (DESIGN §5) and dense
-//! correspondence (DESIGN §6).
+//! Online registration of the deformable template to each frame's scan (docs/design.md §5) and dense
+//! correspondence (docs/design.md §6).
 //!
 //! # API (stable; the eval, bench, match and viewer code build on it)
 //!
@@ -138,5 +138,5 @@ pub use model_prior::{shipped_basis, ModelPrior};
 pub use objective::EnergyTerms;
 pub use registrar::{
     canonical_frame, heading_rotation, Quality, RegisterError, RegisterTimings, Registrar,
-    RegistrationResult, Track, TrackState,
+    RegistrationResult, Track, TrackSnapshot, TrackState,
 };

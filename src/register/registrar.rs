@@ -34,6 +34,17 @@ pub struct Track {
     pub delta_u: Vec<Vec3>,
 }
 
+/// A registrar's tracking state between frames ([`Registrar::snapshot`]).
+#[derive(Clone, Debug)]
+pub struct TrackSnapshot {
+    track: Option<Track>,
+    prev_track: Option<Track>,
+    last: Option<RegistrationResult>,
+    bad_streak: usize,
+    cold_next: bool,
+    redetect_wait: usize,
+}
+
 /// What happened to the track on a frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 pub enum TrackState {
@@ -210,9 +221,8 @@ pub struct Registrar {
     cold_next: bool,
     /// Warm frames left before re-detection may be tried again.
     redetect_wait: usize,
-    /// A warm fit too poor for a re-detection from the encoder's code is not searched from
-    /// scratch here: [`Registrar::search_wanted`] asks the caller to run the cold start
-    /// elsewhere (the pipeline's background thread) and to offer its result back.
+    /// Re-detections are not run here: [`Registrar::search_wanted`] asks the caller to run
+    /// them elsewhere (the pipeline's background thread) and to offer the result back.
     defer_searches: bool,
     /// The last frame asked for such a search.
     search_wanted: bool,
@@ -305,22 +315,48 @@ impl Registrar {
         self.track.is_none() || self.cold_next
     }
 
-    /// With `on`, a warm fit too poor for the quick re-detection (below
-    /// `cold_accept_inlier_ratio`) does not run a whole cold start inside the frame: the
-    /// frame keeps its warm fit and [`Registrar::search_wanted`] says a cold start is due.
-    /// The caller runs it on a [`Registrar::twin`] and hands the result to
-    /// [`Registrar::offer`].
+    /// With `on`, a warm frame whose fit calls for a re-detection (a weak fit or fast
+    /// motion; below `cold_accept_inlier_ratio` that is a whole cold start) does not run it:
+    /// the frame keeps its warm fit and [`Registrar::search_wanted`] says one is due. The
+    /// caller runs the frame again on a [`Registrar::twin`] resumed from the
+    /// [`Registrar::snapshot`] taken before it, and hands the result to [`Registrar::offer`].
     pub fn defer_searches(&mut self, on: bool) {
         self.defer_searches = on;
     }
 
-    /// The last frame's warm fit was too poor and its cold start was deferred (see
-    /// [`Registrar::defer_searches`]).
+    /// The last frame's re-detection was deferred (see [`Registrar::defer_searches`]).
     pub fn search_wanted(&self) -> bool {
         self.search_wanted
     }
 
-    /// Offers the `track` and `result` of a cold start another registrar (a
+    /// The state the next frame starts from (track, the last result, loss and re-detection
+    /// counters): with [`Registrar::resume`], a twin registers that frame as this registrar
+    /// would.
+    pub fn snapshot(&self) -> TrackSnapshot {
+        TrackSnapshot {
+            track: self.track.clone(),
+            prev_track: self.prev_track.clone(),
+            last: self.last.clone(),
+            bad_streak: self.bad_streak,
+            cold_next: self.cold_next,
+            redetect_wait: self.redetect_wait,
+        }
+    }
+
+    /// Takes over the state of a [`Registrar::snapshot`] (of this registrar or another on the
+    /// same prior and basis).
+    pub fn resume(&mut self, state: TrackSnapshot) {
+        self.track = state.track;
+        self.prev_track = state.prev_track;
+        self.last = state.last;
+        self.bad_streak = state.bad_streak;
+        self.cold_next = state.cold_next;
+        self.redetect_wait = state.redetect_wait;
+        // The visibility in the work buffers is not this state's.
+        self.w.track_visibility = None;
+    }
+
+    /// Offers the `track` and `result` of a cold start or re-detection another registrar (a
     /// [`Registrar::twin`]) made on an earlier frame. Taken when it converged and either this
     /// registrar has no track or the offer fits better than the last frame did; the next frame
     /// then warm-starts from it (the offer's result becomes the last frame's: its energy is
@@ -541,8 +577,8 @@ impl Registrar {
         // Fast motion: the previous solution fits this scan much worse than it fitted its own.
         let motion = fast_motion(self.cfg.redetect_motion_ratio, initial_energy, last_energy);
         let weak = due && below > 0.0 && out.quality.inlier_ratio < below;
-        // A poor fit's re-detection is a whole cold start: elsewhere, when deferred.
-        self.search_wanted = self.defer_searches && poor && !cold && !collapsed && (weak || motion);
+        // Elsewhere, when deferred (a poor fit's re-detection is a whole cold start).
+        self.search_wanted = self.defer_searches && !cold && !collapsed && (weak || motion);
         if !cold && !collapsed && (weak || motion) && !self.search_wanted {
             let tr = Instant::now();
             let before = out.quality.inlier_ratio;

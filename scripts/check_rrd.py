@@ -2,7 +2,7 @@
 """Real-client check of a deformstream .rrd file.
 
 1. Reads the file back with the rerun Python SDK (the same reader any user's notebook would
-   use) and checks the entity layout of DESIGN §7: static view coordinates and pinhole, and one
+   use) and checks the entity layout of docs/design.md §7: static view coordinates and pinhole, and one
    row per frame for the scan, depth image and metrics on the `frame` timeline.
 2. Renders it with the real viewer (headless, software Vulkan under Xvfb) and checks that the
    screenshot shows the scan: enough strongly coloured pixels in the 3D view, not a blank or
@@ -38,7 +38,7 @@ REGISTRATION_ENTITIES = [
 
 
 def check_registration(path, frames):
-    """The registration part of DESIGN §7: the template's triangles and colours logged once
+    """The registration part of docs/design.md §7: the template's triangles and colours logged once
     (static), its vertex positions once per frame, nodes and correspondence lines per frame."""
     import rerun as rr
 

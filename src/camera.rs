@@ -1,4 +1,4 @@
-//! Pinhole camera model and depth conventions (DESIGN §2).
+//! Pinhole camera model and depth conventions (docs/design.md §2).
 //!
 //! Camera frame: RDF (x right, y down, z forward), metres. Projection `u = fx·x/z + cx`,
 //! back-projection `x = (u − cx)·z/fx`, `y = (v − cy)·z/fy`. This is rerun's `Pinhole`

@@ -1,4 +1,4 @@
-//! The frame types that travel through the pipeline (DESIGN §1).
+//! The frame types that travel through the pipeline (docs/design.md §1).
 
 use crate::camera::CameraConfig;
 use glam::Vec3;

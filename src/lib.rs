@@ -1,7 +1,7 @@
 //! deformstream: streaming non-rigid registration of a deformable human template to live
 //! Kinect-style point clouds, with dense correspondence, streamed to the rerun viewer.
 //!
-//! The modules follow the data flow of DESIGN §1:
+//! The modules follow the data flow of docs/design.md §1:
 //! [`source`] → [`preprocess`] → register → correspond → [`viz`], joined by [`pipeline`];
 //! [`deform`] is the mesh-free deformation basis, [`body`] the human template and its
 //! motion, [`synth`] the virtual Kinect that renders recordings with ground truth.

@@ -1,4 +1,4 @@
-//! End-to-end tests of the deformation basis (DESIGN §3): node sampling on procedural limbs
+//! End-to-end tests of the deformation basis (docs/design.md §3): node sampling on procedural limbs
 //! and on the shipped template, MLS invariants, regularisers, sparse-to-dense, cache, errors.
 
 use deformstream::deform::{

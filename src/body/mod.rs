@@ -1,4 +1,4 @@
-//! The MakeHuman body: asset, shaping, skinning, motion (DESIGN §8).
+//! The MakeHuman body: asset, shaping, skinning, motion (docs/design.md §8).
 //!
 //! - [`BodyModel`] holds the project's body asset (built from the CC0 MakeHuman / MPFB2 data by
 //!   `deformstream body build`, committed under `assets/body/`, embedded in the library).

@@ -1,6 +1,6 @@
 //! Body-part segmentation: each vertex's dominant skinning bone, merged into 19 parts.
 //!
-//! The deformation basis (DESIGN §3) rejects node supports that span different parts, so the
+//! The deformation basis (docs/design.md §3) rejects node supports that span different parts, so the
 //! parts follow the joints a body bends at: fingers, palm and thumb are one hand; toes join the
 //! foot; the hip-offset bones join the pelvis; the two neck bones form the neck.
 

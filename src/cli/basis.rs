@@ -1,4 +1,4 @@
-//! `deformstream basis`: build and inspect the mesh-free deformation basis (DESIGN §3).
+//! `deformstream basis`: build and inspect the mesh-free deformation basis (docs/design.md §3).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

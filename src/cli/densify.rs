@@ -100,7 +100,7 @@ fn parse_pairs(path: &Path) -> anyhow::Result<Vec<Pair>> {
     Ok(out)
 }
 
-/// Colour of a template vertex: its normalised rest position as RGB (DESIGN §6).
+/// Colour of a template vertex: its normalised rest position as RGB (docs/design.md §6).
 fn rest_colours(vertices: &[Vec3]) -> Vec<[u8; 3]> {
     let (lo, hi) = vertices.iter().fold(
         (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),

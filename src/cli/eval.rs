@@ -1,5 +1,5 @@
 //! `deformstream eval`: registration accuracy and behaviour on a recording, in several modes
-//! side by side (DESIGN §9).
+//! side by side (docs/design.md §9).
 
 use anyhow::Context;
 use deformstream::body::BodyModel;
@@ -22,7 +22,7 @@ use std::sync::Arc;
     paper, paper:N       the paper's refinement: cold start, Adam, lr 1e-3, 300 (N) steps\n  \
     gt-init              start the track from the first frame's ground truth (no cold start)\n  \
     oracle               no registration: the ground-truth posed template (the measure's floor)\n\n\
-MEASURES (DESIGN §9):\n  \
+MEASURES (docs/design.md §9):\n  \
     correspondence error = distance on the rest template between the template point a scan point\n  \
     was matched to and the one it truly shows (Euclidean on all points, geodesic on a subsample);\n  \
     residual = scan→model point-to-surface distance; iterations; tracking state; speed.\n  \

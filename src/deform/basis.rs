@@ -1,5 +1,5 @@
 //! The precomputed basis of one template: Φ at the vertices (sparse N×K), ∇Φ at the vertices
-//! and at the nodes (DESIGN §3 "Precompute, per template"). Computed in f64, stored in f32
+//! and at the nodes (docs/design.md §3 "Precompute, per template"). Computed in f64, stored in f32
 //! for the per-frame products.
 
 use super::csr::Csr;

@@ -1,5 +1,5 @@
-//! On-disk cache of precomputed bases, keyed by (template, nodes, r) (DESIGN §3: "Cache it on
-//! disk keyed by (template, nodes, r) so start-up stays fast").
+//! On-disk cache of precomputed bases, keyed by (template, nodes, r), so that start-up loads
+//! a basis instead of building it (docs/design.md §3).
 //!
 //! Location: `$DEFORMSTREAM_CACHE_DIR`, else `$XDG_CACHE_HOME/deformstream`, else
 //! `$HOME/.cache/deformstream`. One file per key, `basis-<key>.bin`, little-endian binary

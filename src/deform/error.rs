@@ -25,7 +25,7 @@ pub enum DeformError {
         got: usize,
     },
 
-    /// A point has fewer than four non-coplanar supporting nodes (DESIGN §3: M must be invertible).
+    /// A point has fewer than four non-coplanar supporting nodes (docs/design.md §3: M must be invertible).
     #[error(
         "point ({x:.4}, {y:.4}, {z:.4}) is supported by {count} nodes with moment-matrix \
          condition {condition:.3e} (needs ≥ 4 non-coplanar nodes)"

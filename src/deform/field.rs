@@ -1,6 +1,6 @@
 //! Applying the basis: the deformation map D(x) = x + Φ(x)·U at the template vertices and
 //! nodes (paper eq. 5), the Jacobians J = I + Σ_i u_i ∇Φ_iᵀ (paper eq. 4–5), and the adjoint
-//! product Φᵀ·g that carries ∂E/∂V back to ∂E/∂U (DESIGN §5).
+//! product Φᵀ·g that carries ∂E/∂V back to ∂E/∂U (docs/design.md §5).
 
 use super::basis::Basis;
 use super::csr::Csr;
@@ -118,7 +118,7 @@ impl Basis {
         Ok(())
     }
 
-    /// ∂E/∂U = Φᵀ·∂E/∂V: back-propagates per-vertex gradients to the nodes (DESIGN §5).
+    /// ∂E/∂U = Φᵀ·∂E/∂V: back-propagates per-vertex gradients to the nodes (docs/design.md §5).
     /// `grad_vertices` has one entry per vertex, `out` one per node; overwritten.
     pub fn phi_transpose_mul_into(
         &self,

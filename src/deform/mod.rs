@@ -1,4 +1,4 @@
-//! The mesh-free MLS deformation basis (DESIGN §3, paper §3–4 and supplement).
+//! The mesh-free MLS deformation basis (docs/design.md §3, paper §3–4 and supplement).
 //!
 //! K fixed nodes q_i around the template, one support radius r, and for every template vertex
 //! the moving-least-squares shape functions Φ_i with their exact gradients. A deformation is

@@ -1,5 +1,5 @@
 //! Node sampling (paper §4.4 "Node Sampling", supplement "Positioning of nodes";
-//! DESIGN §3): candidates on and below the template surface, rejection of candidates whose
+//! docs/design.md §3): candidates on and below the template surface, rejection of candidates whose
 //! support spans different body parts (or too much geodesic distance), farthest-point
 //! sampling, then coverage repair until every vertex and every node is supported by ≥ 4
 //! nodes with a well-conditioned moment matrix.

@@ -1,4 +1,4 @@
-//! First-order regularisers at the nodes (paper eq. 8–9, DESIGN §3) with closed-form
+//! First-order regularisers at the nodes (paper eq. 8–9, docs/design.md §3) with closed-form
 //! gradients with respect to the nodal parameters U.
 //!
 //! - ARAP: Σ_i ‖J_iᵀ J_i − I‖²_F. We use the **squared** Frobenius norm, as the paper writes

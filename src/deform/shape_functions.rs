@@ -1,5 +1,5 @@
 //! MLS shape functions Φ_i(x) and their exact gradients ∇Φ_i(x) (paper eq. 2 and the
-//! supplement's eq. "fullExpansion"; DESIGN §3), evaluated in f64.
+//! supplement's eq. "fullExpansion"; docs/design.md §3), evaluated in f64.
 //!
 //! Weight w_i(x) = (1 − ‖x − q_i‖²/r²)³ inside the support, linear basis p = [1, x, y, z],
 //! moment matrix M(x) = Σ_i w_i(x) p(q_i) p(q_i)ᵀ and Φ_i(x) = p(x)ᵀ M(x)⁻¹ w_i(x) p(q_i).
@@ -24,7 +24,7 @@ use glam::DVec3;
 pub const MIN_SUPPORT: usize = 4;
 
 /// The compactly supported weight w(d²) = (1 − d²/r²)³ for d < r, else 0 (paper eq. 1 as
-/// DESIGN §3 writes it, with r the support radius in metres).
+/// docs/design.md §3 writes it, with r the support radius in metres).
 #[inline]
 pub fn weight(d2: f64, r2: f64) -> f64 {
     if d2 >= r2 {
@@ -35,7 +35,7 @@ pub fn weight(d2: f64, r2: f64) -> f64 {
     }
 }
 
-/// ∇_x w for a node at q, given `x − q` (DESIGN §3: −6 (x − q)(1 − d²/r²)²/r²).
+/// ∇_x w for a node at q, given `x − q` (docs/design.md §3: −6 (x − q)(1 − d²/r²)²/r²).
 #[inline]
 pub fn weight_gradient(x_minus_q: DVec3, r2: f64) -> DVec3 {
     let d2 = x_minus_q.length_squared();

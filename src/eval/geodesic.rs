@@ -1,4 +1,4 @@
-//! Geodesic distance between two points on the rest template (DESIGN §9's headline error):
+//! Geodesic distance between two points on the rest template (docs/design.md §9's headline error):
 //! Dijkstra on the template's edge graph, started from the three corners of the first point's
 //! triangle (each at its straight distance from the point) and stopped as soon as no shorter
 //! path to the second point's triangle can still appear (early exit).

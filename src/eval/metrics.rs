@@ -1,4 +1,4 @@
-//! The measures of DESIGN §9: correspondence error on the rest template (Euclidean and
+//! The measures of docs/design.md §9: correspondence error on the rest template (Euclidean and
 //! geodesic), registration residuals, and the per-frame scoring that feeds them.
 
 use super::geodesic::{DijkstraScratch, Geodesics};

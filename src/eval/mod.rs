@@ -1,4 +1,4 @@
-//! Evaluation against ground truth (DESIGN §9): the true template point of every scan point
+//! Evaluation against ground truth (docs/design.md §9): the true template point of every scan point
 //! of a synthetic recording ([`truth`]), correspondence error on the rest template — Euclidean
 //! and geodesic ([`geodesic`]) — residuals and their summaries ([`metrics`]), and PNG plots
 //! ([`plots`]). [`surface`] answers nearest-point-on-mesh queries for all of them.

@@ -1,4 +1,4 @@
-//! The decoder as a small hand-written kernel for the per-frame hot path (DESIGN §4): at
+//! The decoder as a small hand-written kernel for the per-frame hot path (docs/design.md §4): at
 //! batch size 1 candle's per-op overhead costs more than the arithmetic, and registration
 //! runs the decoder forward, its vector-Jacobian product (backward to z) and, for
 //! Gauss-Newton, its full Jacobian dU/dz. The same weights train in candle

@@ -1,4 +1,4 @@
-//! The learned latent prior (paper §4, DESIGN §4): a PointNet auto-encoder whose encoder maps
+//! The learned latent prior (paper §4, docs/design.md §4): a PointNet auto-encoder whose encoder maps
 //! a point cloud in the canonical frame to a latent code z ∈ R^D and whose decoder maps z to
 //! the nodal parameters U ∈ R^{K×3} of the deformation basis ([`crate::deform`]).
 //!

@@ -1,4 +1,4 @@
-//! The auto-encoder in candle, for training (DESIGN §4): Fourier features → point-wise MLP →
+//! The auto-encoder in candle, for training (docs/design.md §4): Fourier features → point-wise MLP →
 //! max-pool → z; z → MLP → U. Weights are candle `Var`s initialised from a seeded generator
 //! (candle's CPU initialisers are not seedable), stored input-major so `y = x·W + b`.
 

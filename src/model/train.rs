@@ -1,4 +1,4 @@
-//! Training the auto-encoder (paper eq. 6, DESIGN §4) on `deformstream synth shapes` sets.
+//! Training the auto-encoder (paper eq. 6, docs/design.md §4) on `deformstream synth shapes` sets.
 //!
 //! Per batch: B examples, each a partial or full cloud of `points` points in a jittered
 //! canonical frame ([`super::data`]); losses

@@ -1,4 +1,4 @@
-//! Channel policies between stages (DESIGN §1): replay is lossless (a bounded channel blocks
+//! Channel policies between stages (docs/design.md §1): replay is lossless (a bounded channel blocks
 //! the producer: back-pressure); a live source keeps only the newest frames (drop-oldest).
 
 use crossbeam_channel::{Receiver, SendError, Sender, TrySendError};

@@ -1,7 +1,7 @@
 //! Organised input (a depth image, or a cloud laid out as an image) turned into a per-pixel
 //! point buffer restricted to the working volume, with the floor removed.
 //!
-//! Back-projection follows DESIGN §2: `x = (u − cx)·z/fx`, `y = (v − cy)·z/fy`. The factors
+//! Back-projection follows docs/design.md §2: `x = (u − cx)·z/fx`, `y = (v − cy)·z/fy`. The factors
 //! `(u − cx)/fx` and `(v − cy)/fy` are tabulated once per camera, so a pixel costs a
 //! conversion and three multiplications.
 

@@ -1,11 +1,11 @@
-//! Preprocess stage (DESIGN §1): one decoded [`Frame`](crate::frame::Frame) in, the
+//! Preprocess stage (docs/design.md §1): one decoded [`Frame`](crate::frame::Frame) in, the
 //! segmented, downsampled person with normals out, as a [`Scan`].
 //!
 //! Steps, per frame (organised input, i.e. depth images and image-shaped clouds):
 //! 1. **Floor** ([`floor`]): RANSAC on every n-th pixel's point, constrained to roughly
 //!    horizontal planes with nothing underneath; the plane is tracked from frame to frame
 //!    and only re-searched when it stops fitting.
-//! 2. **Back-projection** ([`backproject`]): every pixel to a camera-frame point (DESIGN §2),
+//! 2. **Back-projection** ([`backproject`]): every pixel to a camera-frame point (docs/design.md §2),
 //!    keeping the working range and dropping the floor (rayon over rows).
 //! 3. **Person** ([`components`], [`person`]): connected components on the pixel grid with
 //!    a depth-discontinuity threshold, O(pixels); people side by side cut apart at the
@@ -19,7 +19,7 @@
 //! ([`cell_clusters`]) and k-nearest-neighbour PCA for the normals.
 //!
 //! Everything is in the camera frame (RDF, metres). The floor normal of a [`Scan`] points up,
-//! which is the up axis registration canonicalises with (DESIGN §5).
+//! which is the up axis registration canonicalises with (docs/design.md §5).
 
 pub mod backproject;
 pub mod cell_clusters;

@@ -32,7 +32,7 @@ pub enum StartMode {
     Cold,
 }
 
-/// Registration parameters. Weights follow DESIGN §5: `E = Λ₁·E_data + Λ₂·ARAP + Λ₃·vol
+/// Registration parameters. Weights follow docs/design.md §5: `E = Λ₁·E_data + Λ₂·ARAP + Λ₃·vol
 /// (+ λ_δ‖δU‖²)`, with E_data the mean robust squared distance of each direction (m²) and the
 /// regularisers the mean over the nodes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -1,4 +1,4 @@
-//! Dense correspondence (DESIGN §6) and correspondence colours.
+//! Dense correspondence (docs/design.md §6) and correspondence colours.
 
 use super::geometry::closest_point_on_triangle;
 use crate::body::Template;

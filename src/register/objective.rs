@@ -1,4 +1,4 @@
-//! The data term of one frame (DESIGN §5): correspondences in both directions, a
+//! The data term of one frame (docs/design.md §5): correspondences in both directions, a
 //! Geman-McClure kernel with a distance gate, and what the solvers need from them (per-vertex
 //! weights and targets, the energy, Φᵀ of the gradient, the Gauss-Newton matrix Φᵀ W Φ).
 

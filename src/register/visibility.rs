@@ -1,4 +1,4 @@
-//! Which deformed template vertices the camera sees (DESIGN §5): inside the image, facing the
+//! Which deformed template vertices the camera sees (docs/design.md §5): inside the image, facing the
 //! camera, and not occluded in a small z-buffer of the deformed template rasterised with the
 //! camera intrinsics at `1/downscale` resolution.
 

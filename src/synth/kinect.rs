@@ -5,13 +5,13 @@
 //! shading per triangle under a light beside the camera; θ below is the angle between the
 //! face normal and the viewing ray), then apply the sensor model ([`SensorModel`]) with one
 //! seeded RNG stream:
-//! 1. lateral noise σL(θ) (DESIGN §2): pixels at a depth discontinuity take the sample of a
+//! 1. lateral noise σL(θ) (docs/design.md §2): pixels at a depth discontinuity take the sample of a
 //!    pixel displaced by N(0, σL²) — away from edges a sub-pixel shift changes nothing a
 //!    16-bit depth image can show;
 //! 2. dropouts: out of range, projector shadow (structured light), grazing angles (random
 //!    from `grazing_start_rad`, always past `grazing_max_rad`), depth edges
 //!    (probability `edge_dropout`), random hole blobs;
-//! 3. axial noise σz(z, θ) (DESIGN §2) — spatially correlated over
+//! 3. axial noise σz(z, θ) (docs/design.md §2) — spatially correlated over
 //!    `noise_correlation_px` for structured light, see [`SensorModel`] — then disparity
 //!    steps (structured light), then quantisation to
 //!    [`DEPTH_SCALE_PER_METRE`](super::sensor::DEPTH_SCALE_PER_METRE) units.
@@ -853,7 +853,7 @@ impl VirtualKinect {
             {
                 continue;
             }
-            // σz(z, θ) of DESIGN §2: depth terms from the depth table, angle term from the
+            // σz(z, θ) of docs/design.md §2: depth terms from the depth table, angle term from the
             // angle table.
             let sigma = m.axial_noise_scale * (base + per_angle * a.axial_angle_term);
             let g = if correlated {
@@ -1036,7 +1036,7 @@ impl RayTable {
 }
 
 /// Depth terms of σz, tabulated per millimetre over the valid range:
-/// `0.0012 + 0.0019·(z − 0.4)²` and `0.0001/√z` (DESIGN §2).
+/// `0.0012 + 0.0019·(z − 0.4)²` and `0.0001/√z` (docs/design.md §2).
 struct DepthTable {
     min_m: f32,
     max_m: f32,
@@ -1080,7 +1080,7 @@ struct AngleTable {
 
 #[derive(Clone, Copy)]
 struct AngleTerms {
-    /// θ²/(π/2 − θ)² of σz (DESIGN §2).
+    /// θ²/(π/2 − θ)² of σz (docs/design.md §2).
     axial_angle_term: f32,
     /// σL(θ) in pixels, θ capped at the grazing limit (the published fit ends near 80°).
     sigma_lateral_px: f32,

@@ -1,6 +1,6 @@
-//! Synthetic recordings with ground truth from a virtual Kinect (DESIGN §8).
+//! Synthetic recordings with ground truth from a virtual Kinect (docs/design.md §8).
 //!
-//! - [`sensor`]: camera presets and the Kinect v1 noise model (DESIGN §2);
+//! - [`sensor`]: camera presets and the Kinect v1 noise model (docs/design.md §2);
 //! - [`gaussian`]: fast table-based N(0, 1) samples for the per-pixel noise;
 //! - [`primitives`]: sphere, box and rectangle meshes with known geometry;
 //! - [`raster`]: the z-buffer rasteriser (triangles and planes, exact edge functions);

@@ -1,4 +1,4 @@
-//! Virtual depth sensors: camera presets and the Kinect v1 noise model (DESIGN §2).
+//! Virtual depth sensors: camera presets and the Kinect v1 noise model (docs/design.md §2).
 //!
 //! The noise model is Nguyen, Izadi & Lovell (2012), measured on a Kinect v1:
 //! axial σz(z, θ) = 0.0012 + 0.0019·(z − 0.4)² + 0.0001/√z · θ²/(π/2 − θ)² metres and
@@ -29,7 +29,7 @@ pub enum DepthPrinciple {
 }
 
 /// Parameters of the virtual sensor's artefacts; [`SensorModel::kinect_v1`] gives the
-/// DESIGN §2 values.
+/// docs/design.md §2 values.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SensorModel {
     /// Nearest valid depth, metres.
@@ -62,7 +62,7 @@ pub struct SensorModel {
 }
 
 impl SensorModel {
-    /// The Kinect v1 model of DESIGN §2: valid 0.4–4.5 m, structured light with a 7.5 cm
+    /// The Kinect v1 model of docs/design.md §2: valid 0.4–4.5 m, structured light with a 7.5 cm
     /// baseline and 1/8-pixel disparity steps.
     pub fn kinect_v1() -> Self {
         Self {
@@ -113,7 +113,7 @@ impl SensorModel {
         }
     }
 
-    /// Axial standard deviation σz(z, θ) in metres (DESIGN §2, Nguyen et al. 2012), times
+    /// Axial standard deviation σz(z, θ) in metres (docs/design.md §2, Nguyen et al. 2012), times
     /// [`Self::axial_noise_scale`]. θ is clamped below π/2 so the model stays finite.
     #[inline]
     pub fn sigma_z(&self, z: f32, theta: f32) -> f32 {
@@ -123,7 +123,7 @@ impl SensorModel {
         self.axial_noise_scale * (0.0012 + 0.0019 * dz * dz + 0.0001 / z.max(1e-3).sqrt() * g * g)
     }
 
-    /// Lateral standard deviation σL(θ) in pixels (DESIGN §2), times
+    /// Lateral standard deviation σL(θ) in pixels (docs/design.md §2), times
     /// [`Self::lateral_noise_scale`].
     #[inline]
     pub fn sigma_lateral_px(&self, theta: f32) -> f32 {

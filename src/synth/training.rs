@@ -1,4 +1,4 @@
-//! Training set of posed bodies for the latent prior (DESIGN §4): full surfaces and
+//! Training set of posed bodies for the latent prior (docs/design.md §4): full surfaces and
 //! single-view partial scans from the virtual Kinect, with correspondences.
 //!
 //! Layout of a training-set folder (also written as its `README.md`):

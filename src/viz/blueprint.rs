@@ -8,7 +8,7 @@ use rerun::blueprint::{
     Blueprint, ContainerLike, Horizontal, Spatial2DView, Spatial3DView, TimeSeriesView, Vertical,
 };
 
-/// Builds the default blueprint of DESIGN §7's layout.
+/// Builds the default blueprint of docs/design.md §7's layout.
 pub fn default_blueprint() -> Blueprint {
     // The depth image would also show in 3D as a dense cloud under the pinhole and hide the
     // segmented scan; it has its own 2D view.

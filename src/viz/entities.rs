@@ -1,4 +1,4 @@
-//! Entity paths of the rerun layout (DESIGN §7), in one place so tests and the viewer agree.
+//! Entity paths of the rerun layout (docs/design.md §7), in one place so tests and the viewer agree.
 
 /// Root: static `ViewCoordinates` (RDF, camera-centric).
 pub const WORLD: &str = "world";

@@ -1,4 +1,4 @@
-//! Visualisation: the rerun sink (DESIGN §7). One recording per run, application id
+//! Visualisation: the rerun sink (docs/design.md §7). One recording per run, application id
 //! `deformstream`; timelines `frame` (output sequence) and `sensor_time` (the recording's clock).
 
 pub mod blueprint;

@@ -1,5 +1,5 @@
 //! The optimisers inside a frame: an evaluation of the energy, the pose step, damped
-//! Gauss-Newton and Adam on z, and the δU polish (DESIGN §5).
+//! Gauss-Newton and Adam on z, and the δU polish (docs/design.md §5).
 
 use super::{Registrar, Sol, Work};
 use crate::camera::Intrinsics;

@@ -1,6 +1,6 @@
 //! Where a frame's refinement starts: the cold start (heading search, coarse to fine), the
 //! guided start of a fast-motion frame, the encoder's estimate and the re-detection
-//! candidate (DESIGN §5).
+//! candidate (docs/design.md §5).
 
 use super::solve::Ctx;
 use super::{median_distance, Registrar, Sol};

@@ -5,6 +5,7 @@ by hand):
 - model-eval-NAME.json   `deformstream model eval --json` of model NAME
 - fast-motion-NAME.json  `scripts/fast-motion-suite` summary.json of the evaluation suite
 - dev-NAME.json          the same for the development suite (SUITE=suite/dev.tsv)
+- bench-NAME.json        `deformstream bench --json` of one run (NAME says what was run)
 
     scripts/results.py            # rewrite docs/results.md
     scripts/results.py --check    # exit 1 if docs/results.md is not what the JSON gives
@@ -40,6 +41,37 @@ def model_table(reports):
     return "\n".join(lines)
 
 
+def bench_table(reports):
+    """One row per `bench --json` report: speed, latency and what keeping up cost."""
+
+    def lat(r, stage):
+        return next((x for name, x in r["latency"] if name == stage), None)
+
+    def growth(r):
+        a, b = r.get("rss_settled_mib", 0), r.get("rss_end_mib", 0)
+        return f"{a:.0f} → {b:.0f} MiB ({100 * (b / a - 1):+.1f} %)" if a else "–"
+
+    def ms(x, key):
+        return f"{x[key]:.1f}" if x and x["count"] else "–"
+
+    lines = [
+        "| run | paced | frames | fps | end-to-end p50 / p99 / max ms | register p50 / p95 ms "
+        "| cold start p50 ms | passed over | searching | peak RSS MiB | RSS after 100 frames → end "
+        "| load before, after |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, r in reports:
+        e2e, reg, cold = lat(r, "end_to_end"), lat(r, "register"), lat(r, "register.cold_start")
+        lines.append(
+            f"| {name} | {'30 Hz' if r['realtime'] else 'no'} | {r['frames']} | {r['fps']:.1f} "
+            f"| {ms(e2e, 'p50_ms')} / {ms(e2e, 'p99_ms')} / {ms(e2e, 'max_ms')} "
+            f"| {ms(reg, 'p50_ms')} / {ms(reg, 'p95_ms')} | {ms(cold, 'p50_ms')} "
+            f"| {r['passed_over']} | {r['searching']} | {r['peak_rss_mib']:.0f} "
+            f"| {growth(r)} | {r['load_before']:.2f}, {r['load_after']:.2f} |"
+        )
+    return "\n".join(lines)
+
+
 def load(prefix):
     return [
         (p.stem[len(prefix):], json.loads(p.read_text()))
@@ -71,6 +103,16 @@ def render():
     ]:
         for name, summary in load(prefix):
             parts += [f"## {title}: {name}", "", suite_table(summary), ""]
+    benches = load("bench-")
+    if benches:
+        parts += [
+            "## Speed: `deformstream bench`",
+            "",
+            f"{benches[0][1]['cpus']} CPUs; how each was run: `docs/experiments/live-latency.md`.",
+            "",
+            bench_table(benches),
+            "",
+        ]
     return "\n".join(parts)
 
 

@@ -6,6 +6,7 @@ by hand):
 - fast-motion-NAME.json  `scripts/fast-motion-suite` summary.json of the evaluation suite
 - dev-NAME.json          the same for the development suite (SUITE=suite/dev.tsv)
 - bench-NAME.json        `deformstream bench --json` of one run (NAME says what was run)
+- peer-cpd-NAME.json     `scripts/peer-cpd` on recording NAME (deformstream beside pycpd)
 
     scripts/results.py            # rewrite docs/results.md
     scripts/results.py --check    # exit 1 if docs/results.md is not what the JSON gives
@@ -72,6 +73,21 @@ def bench_table(reports):
     return "\n".join(lines)
 
 
+def peer_table(reports):
+    lines = [
+        "| recording | tracker | frames | ms / frame p50 | mean cm | median cm | < 5 cm |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in reports:
+        for row in r["rows"]:
+            e = row["euclidean"]
+            lines.append(
+                f"| {name} | {row['tracker']} | {row['frames']} | {row['ms_p50']:.1f} "
+                f"| {e['mean_cm']:.2f} | {e['median_cm']:.2f} | {100 * e['under_5cm']:.1f} % |"
+            )
+    return "\n".join(lines)
+
+
 def load(prefix):
     return [
         (p.stem[len(prefix):], json.loads(p.read_text()))
@@ -111,6 +127,18 @@ def render():
             f"{benches[0][1]['cpus']} CPUs; how each was run: `docs/experiments/live-latency.md`.",
             "",
             bench_table(benches),
+            "",
+        ]
+    peers = load("peer-cpd-")
+    if peers:
+        parts += [
+            "## Beside a peer: pycpd non-rigid CPD (`scripts/peer-cpd`)",
+            "",
+            "Euclidean correspondence error on the rest template, as `eval` scores it; CPD "
+            "starts from the true pose, deformstream cold-starts. Setup and parameters: "
+            "`docs/experiments/live-latency.md`.",
+            "",
+            peer_table(peers),
             "",
         ]
     return "\n".join(parts)

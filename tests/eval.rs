@@ -696,3 +696,110 @@ fn closed_stdout_is_not_a_crash_and_files_are_still_written() {
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(r["frames"], 2);
 }
+
+/// `eval --export-truth` writes what another tracker needs to be scored like deformstream
+/// (`scripts/peer-cpd`): the rest template, and per frame the scan, each point's true rest
+/// position and the true template in the camera frame. They agree with each other: pairing
+/// every scan point with its nearest true template vertex scores within a centimetre, as the
+/// oracle does. A recording without ground truth is an error naming it.
+#[test]
+fn eval_exports_frames_with_their_truth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("export");
+    let rec = recording("arms");
+    let out = cli(&[
+        "-q",
+        "eval",
+        rec.to_str().unwrap(),
+        "--modes",
+        "oracle",
+        "--frames",
+        "2",
+        "--export-truth",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join(name)).unwrap()).unwrap()
+    };
+    let vec3 = |v: &serde_json::Value| {
+        let a: Vec<f32> = v
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap() as f32)
+            .collect();
+        glam::Vec3::new(a[0], a[1], a[2])
+    };
+    let template = read("template.json");
+    let rest: Vec<glam::Vec3> = template["vertices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(vec3)
+        .collect();
+    assert_eq!(rest.len(), 6000);
+    assert!(!template["triangles"].as_array().unwrap().is_empty());
+    for index in 0..2 {
+        let f = read(&format!("frame_{index:06}.json"));
+        assert_eq!(f["index"], index);
+        let scan: Vec<glam::Vec3> = f["scan"].as_array().unwrap().iter().map(vec3).collect();
+        let truth = f["truth_rest"].as_array().unwrap();
+        let posed: Vec<glam::Vec3> = f["template_in_camera"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(vec3)
+            .collect();
+        assert!(scan.len() > 1000 && truth.len() == scan.len() && posed.len() == rest.len());
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for (p, t) in scan.iter().zip(truth) {
+            if t.is_null() {
+                continue;
+            }
+            let nearest = (0..posed.len())
+                .min_by(|&a, &b| {
+                    p.distance_squared(posed[a])
+                        .total_cmp(&p.distance_squared(posed[b]))
+                })
+                .unwrap();
+            sum += rest[nearest].distance(vec3(t)) as f64;
+            n += 1;
+        }
+        assert!(
+            n > scan.len() * 9 / 10,
+            "{n} of {} points have a truth",
+            scan.len()
+        );
+        let mean_cm = 100.0 * sum / n as f64;
+        assert!(
+            mean_cm < 1.5,
+            "frame {index}: nearest true vertex {mean_cm:.2} cm off"
+        );
+    }
+    // Without ground truth there is nothing to export.
+    let bare = tmp.path().join("bare");
+    copy_dir(&rec, &bare);
+    std::fs::remove_dir_all(bare.join("groundtruth")).unwrap();
+    let out = cli(&[
+        "-q",
+        "eval",
+        bare.to_str().unwrap(),
+        "--modes",
+        "warm",
+        "--frames",
+        "1",
+        "--export-truth",
+        tmp.path().join("none").to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("--export-truth") && stderr.contains("bare"),
+        "{stderr}"
+    );
+}

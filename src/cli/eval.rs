@@ -75,6 +75,74 @@ pub struct EvalArgs {
     /// Geodesic errors on at most N points per frame (0: Euclidean only).
     #[arg(long, value_name = "N", default_value_t = 200)]
     pub geodesic_samples: usize,
+    /// Also write the evaluated frames with their truth into DIR, for another tracker to be
+    /// scored the same way (`scripts/peer-cpd`): `template.json` (the rest template's
+    /// vertices and triangles) and `frame_NNNNNN.json` per frame (its scan points, each
+    /// point's true rest-template position or null, and the true template posed in the
+    /// camera frame). Needs ground truth.
+    #[arg(long, value_name = "DIR")]
+    pub export_truth: Option<PathBuf>,
+}
+
+/// One evaluated frame as `--export-truth` writes it (metres, camera frame).
+#[derive(serde::Serialize)]
+struct ExportedFrame {
+    index: usize,
+    scan: Vec<[f32; 3]>,
+    truth_rest: Vec<Option<[f32; 3]>>,
+    template_in_camera: Vec<[f32; 3]>,
+}
+
+/// Writes `value` as JSON to `dir/name`.
+fn write_json(
+    dir: &std::path::Path,
+    name: &str,
+    value: &impl serde::Serialize,
+) -> anyhow::Result<()> {
+    let path = dir.join(name);
+    std::fs::write(&path, serde_json::to_string(value)?)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Writes `--export-truth`: the template once, then every frame with its truth.
+fn export_truth(
+    dir: &std::path::Path,
+    frames: &[report::LoadedFrame],
+    truth: &RecordingTruth,
+    policy: TruthPolicy,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mesh = &truth.template().mesh;
+    let template = serde_json::json!({
+        "vertices": mesh.vertices.iter().map(|v| v.to_array()).collect::<Vec<_>>(),
+        "triangles": mesh.triangles,
+    });
+    write_json(dir, "template.json", &template)?;
+    for f in frames {
+        let gt = truth.frame(f.index as u32)?;
+        let ft = truth.truth_from(&gt, &f.scan, policy)?;
+        let frame = ExportedFrame {
+            index: f.index,
+            scan: f.scan.points.iter().map(|p| p.to_array()).collect(),
+            truth_rest: ft
+                .points
+                .iter()
+                .map(|t| t.map(|t| t.rest.to_array()))
+                .collect(),
+            template_in_camera: truth
+                .template_in_camera(&gt)
+                .iter()
+                .map(|v| v.to_array())
+                .collect(),
+        };
+        write_json(dir, &format!("frame_{:06}.json", f.index), &frame)?;
+    }
+    eprintln!(
+        "wrote {} frames and the template to {}",
+        frames.len(),
+        dir.display()
+    );
+    Ok(())
 }
 
 fn bar(total: u64, what: &str) -> ProgressBar {
@@ -194,6 +262,15 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         geodesic_samples: args.geodesic_samples,
         ..Default::default()
     };
+    if let Some(dir) = &args.export_truth {
+        let Some(truth) = &truth else {
+            anyhow::bail!(
+                "--export-truth: {} has no groundtruth/ folder",
+                path.display()
+            );
+        };
+        export_truth(dir, &frames, truth, opts.truth)?;
+    }
     let b = bar((n * modes.len()) as u64, "");
     let name = path.display().to_string();
     let report = report::evaluate(

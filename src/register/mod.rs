@@ -3,7 +3,7 @@
 //!
 //! # API (stable; the eval, bench, match and viewer code build on it)
 //!
-//! ```ignore
+//! ```text
 //! use deformstream::register::{Registrar, RegisterConfig, correspondence_colors};
 //! let mut reg = Registrar::with_default_model(RegisterConfig::default())?; // shipped basis + model
 //! // or Registrar::new(Box::new(prior), Arc::new(basis), template.mesh.triangles.clone(), cfg)

@@ -91,6 +91,14 @@ impl Registrar {
     }
 
     /// A registrar on the shipped template, basis and default model (`models/default`).
+    ///
+    /// ```
+    /// use deformstream::register::{RegisterConfig, Registrar};
+    /// let registrar = Registrar::with_default_model(RegisterConfig::default())?;
+    /// // No track yet: the first frame with enough points cold-starts.
+    /// assert!(registrar.track().is_none() && registrar.needs_cold_start());
+    /// # Ok::<(), deformstream::register::RegisterError>(())
+    /// ```
     pub fn with_default_model(cfg: RegisterConfig) -> Result<Self, RegisterError> {
         let prior = Prior::load_default().map_err(|e| RegisterError::Setup(e.to_string()))?;
         Self::with_prior(Arc::new(prior), cfg)

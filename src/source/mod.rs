@@ -160,6 +160,17 @@ impl Recording {
 /// Opens a recording directory (or a single frame file), recognising its layout.
 /// `camera_override` (the CLI's `--camera`) beats the recording's own `camera.toml`, which
 /// beats the layout default.
+///
+/// ```
+/// use deformstream::source;
+/// let arms = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("recordings/arms");
+/// let recording = source::open(&arms, None)?;
+/// assert_eq!(recording.frames.len(), 90);
+/// // Frames are listed, not read: decode one when it is needed.
+/// let frame = source::decode(&recording.frames[0], &recording)?;
+/// assert_eq!(frame.camera.intrinsics.width, 640);
+/// # Ok::<(), deformstream::source::SourceError>(())
+/// ```
 pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recording, SourceError> {
     let meta = std::fs::metadata(path).map_err(|e| SourceError::Io {
         path: path.to_path_buf(),

@@ -48,6 +48,10 @@ def bench_table(reports):
     def lat(r, stage):
         return next((x for name, x in r["latency"] if name == stage), None)
 
+    def fit(r):
+        f = r.get("fit")
+        return f"{f['inlier_ratio_mean']:.3f}, {f['median_residual_mm_p50']:.1f}" if f else "–"
+
     def growth(r):
         a, b = r.get("rss_settled_mib", 0), r.get("rss_end_mib", 0)
         return f"{a:.0f} → {b:.0f} MiB ({100 * (b / a - 1):+.1f} %)" if a else "–"
@@ -57,9 +61,9 @@ def bench_table(reports):
 
     lines = [
         "| run | paced | frames | fps | end-to-end p50 / p99 / max ms | register p50 / p95 ms "
-        "| cold start p50 ms | passed over | searching | peak RSS MiB | RSS after 100 frames → end "
-        "| load before, after |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| cold start p50 ms | passed over | searching | fit: inlier ratio, median residual mm "
+        "| peak RSS MiB | RSS after 100 frames → end | load before, after |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in reports:
         e2e, reg, cold = lat(r, "end_to_end"), lat(r, "register"), lat(r, "register.cold_start")
@@ -67,7 +71,7 @@ def bench_table(reports):
             f"| {name} | {'30 Hz' if r['realtime'] else 'no'} | {r['frames']} | {r['fps']:.1f} "
             f"| {ms(e2e, 'p50_ms')} / {ms(e2e, 'p99_ms')} / {ms(e2e, 'max_ms')} "
             f"| {ms(reg, 'p50_ms')} / {ms(reg, 'p95_ms')} | {ms(cold, 'p50_ms')} "
-            f"| {r['passed_over']} | {r['searching']} | {r['peak_rss_mib']:.0f} "
+            f"| {r['passed_over']} | {r['searching']} | {fit(r)} | {r['peak_rss_mib']:.0f} "
             f"| {growth(r)} | {r['load_before']:.2f}, {r['load_after']:.2f} |"
         )
     return "\n".join(lines)

@@ -565,6 +565,14 @@ fn bench_cli_reports_stages_iterations_and_memory() {
         r["rss_end_mib"].as_f64().unwrap(),
     );
     assert!(peak > 10.0 && end > 10.0 && end <= peak, "{r}");
+    // Every registered frame has a fit: the shipped recording is fitted well.
+    let fit = &r["fit"];
+    assert_eq!(fit["frames"], 4, "{r}");
+    assert!(fit["inlier_ratio_mean"].as_f64().unwrap() > 0.9, "{r}");
+    assert!(
+        fit["median_residual_mm_p50"].as_f64().unwrap() < 15.0,
+        "{r}"
+    );
     // Too short to have settled: no settled figure to compare the end with.
     assert_eq!(r["rss_settled_mib"], 0.0, "{r}");
 }

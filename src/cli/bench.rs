@@ -72,6 +72,8 @@ pub struct BenchReport {
     pub iterations: Option<IterationStats>,
     /// Frames per tracking state.
     pub states: Vec<(String, u64)>,
+    /// How well the registered frames fit their scans (absent without registration).
+    pub fit: Option<FitStats>,
     /// Frames that lost the track.
     pub lost_frames: u64,
     /// Cold starts.
@@ -99,6 +101,40 @@ pub struct BenchReport {
     pub load_after: f64,
 }
 
+/// How well the registered frames fit their scans (no ground truth needed): what keeping up
+/// costs in fit, paced against lossless.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct FitStats {
+    /// Registered frames (searching ones have no fit).
+    pub frames: usize,
+    /// Mean share of scan points within the inlier distance.
+    pub inlier_ratio_mean: f64,
+    /// Median over the frames of each frame's median scan→model residual, mm.
+    pub median_residual_mm_p50: f64,
+    /// 95th percentile of the same, mm.
+    pub median_residual_mm_p95: f64,
+    /// Frames whose fit was poor (`quality.bad`).
+    pub poor_frames: usize,
+}
+
+impl FitStats {
+    fn of(fits: &[(f64, f64, bool)]) -> Option<Self> {
+        if fits.is_empty() {
+            return None;
+        }
+        let mut med: LatencyRecorder = LatencyRecorder::default();
+        fits.iter().for_each(|f| med.push(f.1));
+        let m = med.summary();
+        Some(Self {
+            frames: fits.len(),
+            inlier_ratio_mean: fits.iter().map(|f| f.0).sum::<f64>() / fits.len() as f64,
+            median_residual_mm_p50: m.p50_ms,
+            median_residual_mm_p95: m.p95_ms,
+            poor_frames: fits.iter().filter(|f| f.2).count(),
+        })
+    }
+}
+
 /// Iterations per frame.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct IterationStats {
@@ -119,6 +155,8 @@ struct Collector {
     solve: LatencyRecorder,
     delta_u: LatencyRecorder,
     correspond: LatencyRecorder,
+    /// Per registered frame: inlier ratio, median residual (mm), and whether it was poor.
+    fits: Vec<(f64, f64, bool)>,
 }
 
 /// The collector behind a borrow, so the progress bar can wrap it and it survives the run.
@@ -132,6 +170,10 @@ impl FrameSink for Collect<'_> {
             if r.state == Some(deformstream::register::TrackState::Searching) {
                 return;
             }
+            let q = &r.quality;
+            self.0
+                .fits
+                .push((q.inlier_ratio as f64, q.median_mm as f64, q.bad));
             let t = &r.timings;
             self.0.solve.push(t.solve_ms as f64);
             self.0.delta_u.push(t.delta_u_ms as f64);
@@ -223,6 +265,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         latency,
         iterations,
         states: std::mem::take(&mut c.states).into_iter().collect(),
+        fit: FitStats::of(&c.fits),
         lost_frames: summary.lost_frames,
         cold_starts: summary.cold_starts,
         redetections: summary.redetections,
@@ -311,6 +354,13 @@ fn format_report(r: &BenchReport) -> String {
             r.lost_frames,
             r.cold_starts,
             r.redetections
+        );
+    }
+    if let Some(f) = &r.fit {
+        let _ = writeln!(
+            s,
+            "  fit: inlier ratio {:.3} (mean), median residual {:.1} mm (p50 over frames, p95 {:.1}), {} poor frames of {}",
+            f.inlier_ratio_mean, f.median_residual_mm_p50, f.median_residual_mm_p95, f.poor_frames, f.frames
         );
     }
     if r.realtime {

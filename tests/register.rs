@@ -339,7 +339,8 @@ fn a_teleported_subject_is_lost_and_recovered_within_three_frames() {
 /// a frame. When the subject suddenly stands 30 cm to the side, the warm fit explains too
 /// little of the scan: the frame keeps it and asks for a search; a twin resumed from the state
 /// the frame started from registers it again, searching (for a fit this poor, a whole cold
-/// start), and its offer is taken because it fits better; the frames after it track.
+/// start), and offered back it is the next frame's start because it fits that scan better;
+/// an offer that fits worse is passed by.
 #[test]
 fn a_deferred_search_runs_on_a_twin_and_its_better_fit_is_taken() {
     if !prior().1 {
@@ -362,6 +363,7 @@ fn a_deferred_search_runs_on_a_twin_and_its_better_fit_is_taken() {
     }
     // The jump: a poor warm fit, no search inside the frame, a search asked for.
     let before = reg.snapshot();
+    let pre_jump = reg.track().unwrap().clone();
     let jump = reg.register(&scans[10], &cam);
     println!(
         "jump: {:?} inliers {:.2}, {} evaluations, {:.0} ms",
@@ -388,16 +390,29 @@ fn a_deferred_search_runs_on_a_twin_and_its_better_fit_is_taken() {
         redo.quality
     );
     assert!(!twin.search_wanted());
+    // Offered back, it is the next frame's second start, and fits that frame far better.
     assert!(reg.offer(twin.track().unwrap().clone(), &redo));
-    for scan in &scans[11..] {
+    let next = reg.register(&scans[11], &cam);
+    assert!(
+        next.redetected,
+        "the offered start was not taken: {:?}",
+        next.quality
+    );
+    assert!(!next.quality.bad, "{:?}", next.quality);
+    for scan in &scans[12..15] {
         let res = reg.register(scan, &cam);
         assert_eq!(res.state, Some(TrackState::Tracking), "{:?}", res.quality);
-        assert!(!res.quality.bad, "{:?}", res.quality);
+        assert!(!res.quality.bad && !res.redetected, "{:?}", res.quality);
     }
-    // An offer that fits worse than the track's last frame is not taken.
-    let mut worse = redo.clone();
-    worse.quality.inlier_ratio = 0.8;
-    assert!(!reg.offer(twin.track().unwrap().clone(), &worse));
+    // An offer that fits worse than the warm start (the state before the jump, 30 cm off) is
+    // not taken: the frame goes on from its own track.
+    assert!(reg.offer(pre_jump, &redo));
+    let res = reg.register(&scans[15], &cam);
+    assert!(!res.redetected && !res.quality.bad, "{:?}", res.quality);
+    // A search that did not converge is refused outright.
+    let mut failed = redo.clone();
+    failed.quality.bad = true;
+    assert!(!reg.offer(twin.track().unwrap().clone(), &failed));
 }
 
 /// The arms of the close-up clip rise fastest around frames 7–16 (≈ 10 cm a frame at the

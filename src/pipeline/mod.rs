@@ -752,10 +752,7 @@ fn register_stage_keeping_up(
                     in_flight = job_tx.send((out.scan.clone(), camera, Some(start))).is_ok();
                 }
             }
-            let adopted = std::mem::take(&mut adopted);
-            // This frame warm-started from a re-detection made in the background.
-            res.redetected |= adopted.redetected;
-            out.background_cold_ms = adopted.cold_ms;
+            out.background_cold_ms = std::mem::take(&mut adopted).cold_ms;
             out.timings.register_ms = StageTimings::ms_since(t);
             out.registration = Some(res);
             out.passed_over = std::mem::take(&mut passed_over);
@@ -794,8 +791,6 @@ fn yield_to_the_stream() {}
 struct Adopted {
     /// A cold start finished (taken or not): how long it took, milliseconds.
     cold_ms: Option<f64>,
-    /// A re-detection replaced the track.
-    redetected: bool,
 }
 
 /// Offers a background search's outcome to `registrar` (see [`Registrar::offer`]): a cold
@@ -815,7 +810,7 @@ fn adopt_search(registrar: &mut Registrar, (track, res): ColdDone) -> Adopted {
             if searching {
                 "acquired the subject"
             } else {
-                "replaced the track"
+                "offered as the next frame's second start"
             },
             res.timings.total_ms,
             res.quality.inlier_ratio,
@@ -828,13 +823,12 @@ fn adopt_search(registrar: &mut Registrar, (track, res): ColdDone) -> Adopted {
         );
     } else {
         tracing::debug!(
-            "registration: background {what} (inlier ratio {:.2}) fits worse than the track now; kept the track",
+            "registration: background {what} did not converge (inlier ratio {:.2})",
             res.quality.inlier_ratio
         );
     }
     Adopted {
         cold_ms: cold.then_some(res.timings.total_ms as f64),
-        redetected: taken && !cold,
     }
 }
 

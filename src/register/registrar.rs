@@ -226,6 +226,9 @@ pub struct Registrar {
     defer_searches: bool,
     /// The last frame asked for such a search.
     search_wanted: bool,
+    /// A state offered for the next frame to start from where it fits better
+    /// ([`Registrar::offer`]).
+    offered: Option<Track>,
     /// A second result for scoring a re-detection candidate.
     spare: RegistrationResult,
     scan_tree: PointTree,
@@ -277,6 +280,7 @@ impl Registrar {
             redetect_wait: 0,
             defer_searches: false,
             search_wanted: false,
+            offered: None,
             spare: RegistrationResult::default(),
             scan_tree: PointTree::default(),
             solve_points: Vec::new(),
@@ -302,6 +306,7 @@ impl Registrar {
             redetect_wait: 0,
             defer_searches: false,
             search_wanted: false,
+            offered: None,
             spare: RegistrationResult::default(),
             scan_tree: PointTree::default(),
             solve_points: Vec::new(),
@@ -352,29 +357,30 @@ impl Registrar {
         self.bad_streak = state.bad_streak;
         self.cold_next = state.cold_next;
         self.redetect_wait = state.redetect_wait;
+        self.offered = None;
         // The visibility in the work buffers is not this state's.
         self.w.track_visibility = None;
     }
 
     /// Offers the `track` and `result` of a cold start or re-detection another registrar (a
-    /// [`Registrar::twin`]) made on an earlier frame. Taken when it converged and either this
-    /// registrar has no track or the offer fits better than the last frame did; the next frame
-    /// then warm-starts from it (the offer's result becomes the last frame's: its energy is
-    /// what the next frame's motion triggers compare with). Returns whether it was taken.
+    /// [`Registrar::twin`]) made on an earlier frame. Refused when it did not converge. With no
+    /// track (or a lost one) it becomes the track: the next frame warm-starts from it, and its
+    /// result is the last frame's (the reference of the next frame's motion triggers).
+    /// Otherwise it is a second start for the next frame, which takes it only if it fits that
+    /// frame's scan better than the warm start does (and counts that as its re-detection):
+    /// the offer belongs to an older frame, the track has moved on since. Returns whether it
+    /// was taken either way.
     pub fn offer(&mut self, track: Track, result: &RegistrationResult) -> bool {
         if result.quality.bad {
             return false;
         }
-        let better = match &self.last {
-            _ if self.needs_cold_start() => true,
-            Some(last) => result.quality.inlier_ratio > last.quality.inlier_ratio,
-            None => true,
-        };
-        if better {
+        if self.needs_cold_start() {
             self.set_track(track);
             self.last = Some(result.clone());
+        } else {
+            self.offered = Some(track);
         }
-        better
+        true
     }
 
     /// The configuration.
@@ -407,6 +413,7 @@ impl Registrar {
     /// The last frame's result is forgotten: it belongs to the old state (an empty scan now
     /// reports this one, and the motion triggers have no last energy to compare with).
     pub fn set_track(&mut self, track: Track) {
+        self.offered = None;
         self.prev_track = None;
         self.last = None;
         self.track = Some(track);
@@ -418,6 +425,7 @@ impl Registrar {
 
     /// Forgets the track: the next frame cold-starts.
     pub fn reset(&mut self) {
+        self.offered = None;
         self.track = None;
         self.prev_track = None;
         self.last = None;
@@ -468,6 +476,8 @@ impl Registrar {
         let mut evals = 0;
         let mut heading = None;
         let mut guided = false;
+        // The frame started from an offered state.
+        let mut offered_start = false;
         // The last frame's final energy, against which a start energy marks fast motion.
         let last_energy = self.last.as_ref().map(|l| l.energy.total());
         let tc = Instant::now();
@@ -507,7 +517,7 @@ impl Registrar {
             let solver = self.cfg.solver;
             let relin_every = self.cfg.relinearise_every.max(1);
             let mut ctx = Ctx::new(self, &scan.points, camera);
-            let e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
+            let mut e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
             ctx.accept();
             ctx.w.fixed_visibility = !ctx.cfg.visibility_every_iteration;
             evals += 1;
@@ -517,6 +527,31 @@ impl Registrar {
                 du: st.delta_u,
                 e,
             };
+            // A state another registrar found for an earlier frame ([`Registrar::offer`]):
+            // the start where it fits this scan better.
+            if let Some(mut alt) = self.offered.take() {
+                if alt.delta_u.len() != k {
+                    alt.delta_u = vec![Vec3::ZERO; k];
+                }
+                let mut ctx = Ctx::new(self, &scan.points, camera);
+                let fixed = std::mem::replace(&mut ctx.w.fixed_visibility, false);
+                let e_alt = ctx.eval_trial(&alt.pose, &alt.z, &alt.delta_u);
+                evals += 1;
+                if e_alt.total() < sol.e.total() {
+                    ctx.accept();
+                    sol = Sol {
+                        pose: alt.pose,
+                        z: alt.z,
+                        du: alt.delta_u,
+                        e: e_alt,
+                    };
+                    e = e_alt;
+                    offered_start = true;
+                }
+                ctx.w.fixed_visibility = fixed;
+                // The trial buffer holds the offer's evaluation; the current one is the start.
+                ctx.w.stale_evals = ctx.cfg.correspondence_every;
+            }
             if self.cfg.guide_starts > 0
                 && fast_motion(self.cfg.guide_motion_ratio, e.total(), last_energy)
             {
@@ -534,8 +569,8 @@ impl Registrar {
                 self.cfg.max_iterations
             };
             let mut ctx = Ctx::new(self, &scan.points, camera);
-            // A guided start has left the frame's linearisation point.
-            let relin = guided || ctx.w.jac_age + 1 >= relin_every;
+            // A guided or offered start has left the frame's linearisation point.
+            let relin = guided || offered_start || ctx.w.jac_age + 1 >= relin_every;
             ctx.w.jac_age = ctx.w.jac_age.saturating_add(1);
             evals += match solver {
                 Solver::GaussNewton => ctx.gauss_newton(&mut sol, steps, relin),
@@ -558,8 +593,9 @@ impl Registrar {
         let tcor = Instant::now();
         self.finish(scan, camera, &sol, out);
         timings.correspond_ms = ms(tcor);
-        out.redetected = false;
-        out.redetect_tried = false;
+        // A start offered by a background re-detection counts as this frame's re-detection.
+        out.redetected = offered_start;
+        out.redetect_tried = offered_start;
         out.guided = guided;
         let below = self.cfg.redetect_below_inlier;
         // A fit poorer than an accepted cold start tries on every frame; a better one that

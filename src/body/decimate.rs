@@ -15,8 +15,8 @@ use std::collections::BinaryHeap;
 
 use glam::{DVec3, Vec3};
 
-use super::closest_point::closest_point_on_triangle;
 use super::template::TemplatePoint;
+use crate::geom::closest_point_on_triangle;
 
 /// Knobs of [`decimate`].
 #[derive(Clone, Debug, PartialEq)]

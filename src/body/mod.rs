@@ -17,7 +17,6 @@
 pub mod asset;
 pub mod build;
 pub mod bvh;
-pub mod closest_point;
 pub mod decimate;
 pub mod makehuman;
 mod model;

@@ -10,7 +10,7 @@
 
 use super::basis::Basis;
 use super::error::DeformError;
-use super::linalg::{cholesky_in_place, cholesky_solve};
+use crate::geom::{cholesky_factor, cholesky_substitute};
 use glam::{DMat3, DVec3, Vec3};
 use rayon::prelude::*;
 
@@ -347,12 +347,12 @@ pub fn densify(
                 let d = a[i * n + i];
                 a[i * n + i] = d + mu * (d + 1e-6 * max_diag);
             }
-            if !cholesky_in_place(&mut a, n) {
+            if !cholesky_factor(&mut a, n) {
                 mu *= 10.0;
                 continue;
             }
             step.iter_mut().zip(&g).for_each(|(s, gi)| *s = -gi);
-            cholesky_solve(&a, n, &mut step);
+            cholesky_substitute(&a, n, &mut step);
             for (j, t) in trial.iter_mut().enumerate() {
                 *t = u[j] + DVec3::new(step[3 * j], step[3 * j + 1], step[3 * j + 2]);
             }

@@ -103,49 +103,6 @@ pub(crate) fn sym_solve4(m: &Mat4d, b: [f64; 4]) -> Option<[f64; 4]> {
     Some(x)
 }
 
-/// In-place Cholesky factorisation of a dense symmetric positive definite `n × n` matrix
-/// (row-major, lower triangle used and overwritten with L). Returns false when a pivot is not
-/// positive.
-pub(crate) fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
-    let mut lj = vec![0.0f64; n];
-    for j in 0..n {
-        let row_j = &mut a[j * n..j * n + n];
-        let mut d = row_j[j];
-        for v in &row_j[..j] {
-            d -= v * v;
-        }
-        if d <= 0.0 || !d.is_finite() {
-            return false;
-        }
-        let d = d.sqrt();
-        row_j[j] = d;
-        lj[..j].copy_from_slice(&row_j[..j]);
-        // Rows below j: a[i][j] = (a[i][j] − Σ_k a[i][k] a[j][k]) / d.
-        for i in j + 1..n {
-            let row_i = &mut a[i * n..i * n + n];
-            let dot: f64 = row_i[..j].iter().zip(&lj[..j]).map(|(x, y)| x * y).sum();
-            row_i[j] = (row_i[j] - dot) / d;
-        }
-    }
-    true
-}
-
-/// Solves `L Lᵀ x = b` in place given the factor from [`cholesky_in_place`].
-pub(crate) fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
-    for i in 0..n {
-        let row = &l[i * n..i * n + i];
-        let s: f64 = row.iter().zip(&b[..i]).map(|(x, y)| x * y).sum();
-        b[i] = (b[i] - s) / l[i * n + i];
-    }
-    for i in (0..n).rev() {
-        let mut s = b[i];
-        for k in i + 1..n {
-            s -= l[k * n + i] * b[k];
-        }
-        b[i] = s / l[i * n + i];
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -181,26 +138,5 @@ mod tests {
         m[1][1] = 1.0;
         assert!(sym_condition4(&m).is_infinite());
         assert!(sym_solve4(&m, [1.0; 4]).is_none());
-    }
-
-    #[test]
-    fn dense_cholesky_solves() {
-        let n = 5;
-        let mut a = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..n {
-                a[i * n + j] =
-                    1.0 / (1.0 + (i as f64 - j as f64).abs()) + if i == j { n as f64 } else { 0.0 };
-            }
-        }
-        let orig = a.clone();
-        let mut b: Vec<f64> = (0..n).map(|i| i as f64 - 1.5).collect();
-        let rhs = b.clone();
-        assert!(cholesky_in_place(&mut a, n));
-        cholesky_solve(&a, n, &mut b);
-        for i in 0..n {
-            let r: f64 = (0..n).map(|k| orig[i * n + k] * b[k]).sum();
-            assert!((r - rhs[i]).abs() < 1e-12);
-        }
     }
 }

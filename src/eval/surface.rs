@@ -187,7 +187,7 @@ impl SurfaceLocator {
 
 /// Closest point on a triangle (barycentric coordinates and squared distance): the body
 /// module's, shared.
-pub use crate::body::closest_point::closest_point_on_triangle;
+pub use crate::geom::closest_point_on_triangle;
 
 #[cfg(test)]
 mod tests {

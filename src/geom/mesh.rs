@@ -11,18 +11,29 @@ pub struct TriMesh {
     pub triangles: Vec<[u32; 3]>,
 }
 
+/// Area-weighted unit vertex normals of `vertices` into `out` (resized; zero for isolated
+/// vertices).
+pub fn vertex_normals_into(vertices: &[Vec3], triangles: &[[u32; 3]], out: &mut Vec<Vec3>) {
+    out.clear();
+    out.resize(vertices.len(), Vec3::ZERO);
+    for t in triangles {
+        let [a, b, c] = t.map(|i| vertices[i as usize]);
+        let f = (b - a).cross(c - a);
+        for &i in t {
+            out[i as usize] += f;
+        }
+    }
+    for n in out.iter_mut() {
+        *n = n.normalize_or_zero();
+    }
+}
+
 impl TriMesh {
     /// Area-weighted vertex normals (unit length; zero for isolated vertices).
     pub fn vertex_normals(&self) -> Vec<Vec3> {
-        let mut n = vec![Vec3::ZERO; self.vertices.len()];
-        for t in &self.triangles {
-            let [a, b, c] = t.map(|i| self.vertices[i as usize]);
-            let f = (b - a).cross(c - a);
-            for &i in t {
-                n[i as usize] += f;
-            }
-        }
-        n.iter().map(|v| v.normalize_or_zero()).collect()
+        let mut n = Vec::new();
+        vertex_normals_into(&self.vertices, &self.triangles, &mut n);
+        n
     }
 
     /// Axis-aligned bounding box `(min, max)`; `None` for an empty mesh.

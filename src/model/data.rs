@@ -41,9 +41,12 @@ impl TargetFitter {
         for i in 0..k {
             a[i * k + i] += 1e-6 * mean_diag;
         }
-        let chol = cholesky(&a, k).ok_or_else(|| {
-            ModelError::Train("ΦᵀΦ is not positive definite (a node supports no vertex)".into())
-        })?;
+        let mut chol = a;
+        if !crate::geom::cholesky_factor(&mut chol, k) {
+            return Err(ModelError::Train(
+                "ΦᵀΦ is not positive definite (a node supports no vertex)".into(),
+            ));
+        }
         Ok(Self {
             k,
             gram: g.iter().map(|&v| v as f32).collect(),
@@ -68,50 +71,12 @@ impl TargetFitter {
         let mut out = vec![Vec3::ZERO; k];
         for axis in 0..3 {
             let mut b: Vec<f64> = rhs.iter().map(|r| r[axis]).collect();
-            chol_solve(&self.chol, k, &mut b);
+            crate::geom::cholesky_substitute(&self.chol, k, &mut b);
             for (o, x) in out.iter_mut().zip(b) {
                 o[axis] = x as f32;
             }
         }
         out
-    }
-}
-
-fn cholesky(a: &[f64], n: usize) -> Option<Vec<f64>> {
-    let mut l = vec![0.0; n * n];
-    for i in 0..n {
-        for j in 0..=i {
-            let mut s = a[i * n + j];
-            for k in 0..j {
-                s -= l[i * n + k] * l[j * n + k];
-            }
-            if i == j {
-                if s <= 0.0 {
-                    return None;
-                }
-                l[i * n + i] = s.sqrt();
-            } else {
-                l[i * n + j] = s / l[j * n + j];
-            }
-        }
-    }
-    Some(l)
-}
-
-fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
-    for i in 0..n {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= l[i * n + k] * b[k];
-        }
-        b[i] = s / l[i * n + i];
-    }
-    for i in (0..n).rev() {
-        let mut s = b[i];
-        for k in i + 1..n {
-            s -= l[k * n + i] * b[k];
-        }
-        b[i] = s / l[i * n + i];
     }
 }
 

@@ -1,7 +1,7 @@
 //! Dense correspondence (docs/design.md §6) and correspondence colours.
 
-use super::geometry::closest_point_on_triangle;
 use crate::body::Template;
+use crate::geom::closest_point_on_triangle_f32 as closest_point_on_triangle;
 use glam::Vec3;
 use serde::Serialize;
 

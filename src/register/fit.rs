@@ -1,9 +1,10 @@
 //! Fitting a registration state to known template vertices (ground truth): the canonical
 //! pose and the least-squares nodal parameters Φ·U ≈ pose⁻¹(V) − rest.
 
-use super::geometry::{cholesky_solve, ProcrustesAcc, RigidPose};
+use super::geometry::{ProcrustesAcc, RigidPose};
 use super::registrar::{canonical_frame, heading_rotation};
 use crate::deform::Basis;
+use crate::geom::cholesky_solve;
 use crate::preprocess::Plane;
 use glam::{Quat, Vec3};
 

@@ -3,10 +3,11 @@
 //! weights and targets, the energy, Φᵀ of the gradient, the Gauss-Newton matrix Φᵀ W Φ).
 
 use super::config::RegisterConfig;
-use super::geometry::{vertex_normals_into, ProcrustesAcc, RigidPose};
+use super::geometry::{ProcrustesAcc, RigidPose};
 use super::visibility::ZBuffer;
 use crate::camera::Intrinsics;
 use crate::deform::Basis;
+use crate::geom::vertex_normals_into;
 use glam::Vec3;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;

@@ -10,11 +10,12 @@ pub use starts::{canonical_frame, heading_rotation};
 
 use super::config::{fast_motion, quiet_frame, RegisterConfig, Solver, StartMode};
 use super::correspond::{refine_hit, SurfaceHit, VertexTriangles};
-use super::geometry::{cholesky_solve, vertex_normals_into, RigidPose};
+use super::geometry::RigidPose;
 use super::latent::LatentPrior;
 use super::objective::{DataTerm, EnergyTerms, PointTree};
 use crate::camera::Intrinsics;
 use crate::deform::Basis;
+use crate::geom::{cholesky_solve, vertex_normals_into};
 use crate::preprocess::{Plane, Scan};
 use glam::Vec3;
 use rayon::prelude::*;

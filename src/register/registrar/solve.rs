@@ -4,8 +4,9 @@
 use super::{Registrar, Sol, Work};
 use crate::camera::Intrinsics;
 use crate::deform::Basis;
+use crate::geom::{cholesky_factor, cholesky_solve, cholesky_substitute};
 use crate::register::config::{RegisterConfig, Solver};
-use crate::register::geometry::{cholesky_factor, cholesky_solve, cholesky_substitute, RigidPose};
+use crate::register::geometry::RigidPose;
 use crate::register::latent::LatentPrior;
 use crate::register::objective::{EnergyTerms, FrameData};
 use glam::Vec3;

@@ -1,6 +1,6 @@
 //! Closest point on a triangle, as barycentric coordinates.
 
-use glam::DVec3;
+use glam::{DVec3, Vec3};
 
 /// Barycentric coordinates `(u, v, w)` of the point of triangle `abc` nearest to `p`, and the
 /// squared distance. Works by Voronoi regions of the vertices, edges and face, so degenerate
@@ -52,6 +52,13 @@ pub fn closest_point_on_triangle(p: DVec3, a: DVec3, b: DVec3, c: DVec3) -> ([f6
     let v = vb / denom;
     let w = vc / denom;
     at([1.0 - v - w, v, w])
+}
+
+/// [`closest_point_on_triangle`] in f32 (computed in f64).
+pub fn closest_point_on_triangle_f32(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> ([f32; 3], f32) {
+    let (bary, d2) =
+        closest_point_on_triangle(p.as_dvec3(), a.as_dvec3(), b.as_dvec3(), c.as_dvec3());
+    (bary.map(|x| x as f32), d2 as f32)
 }
 
 #[cfg(test)]

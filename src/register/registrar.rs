@@ -3,12 +3,13 @@
 //! refinement starts (cold start, guided start, re-detection candidate) is in `starts`; the
 //! optimisers (energy evaluation, Gauss-Newton, Adam, δU) are in `solve`.
 
+mod phases;
 mod solve;
 mod starts;
 
 pub use starts::{canonical_frame, heading_rotation};
 
-use super::config::{fast_motion, quiet_frame, RegisterConfig, Solver, StartMode};
+use super::config::{fast_motion, RegisterConfig, StartMode};
 use super::correspond::{refine_hit, SurfaceHit, VertexTriangles};
 use super::geometry::RigidPose;
 use super::latent::LatentPrior;
@@ -18,9 +19,10 @@ use crate::deform::Basis;
 use crate::geom::{cholesky_solve, vertex_normals_into};
 use crate::preprocess::{Plane, Scan};
 use glam::Vec3;
+use phases::Tally;
 use rayon::prelude::*;
 use serde::Serialize;
-use solve::{smoothness_matrix, Ctx};
+use solve::smoothness_matrix;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -447,7 +449,10 @@ impl Registrar {
         out
     }
 
-    /// Registers one scan into `out` (its buffers are reused).
+    /// Registers one scan into `out` (its buffers are reused). The phases, in order: the
+    /// start (a cold start, or the warm start and its refinement), the δU polish, dense
+    /// correspondence, a re-detection when the fit calls for one, the nodal residual for a
+    /// fit the latent space cannot explain, and the track's new state.
     pub fn register_into(
         &mut self,
         scan: &Scan,
@@ -465,288 +470,36 @@ impl Registrar {
             return;
         }
         let cold = self.track.is_none() || self.cold_next || self.cfg.start == StartMode::Cold;
-        self.scan_tree.rebuild(&scan.points);
-        let stride = scan.len().div_ceil(self.cfg.solve_points.max(1)).max(1);
-        self.solve_points.clear();
-        self.solve_points
-            .extend(scan.points.iter().step_by(stride).copied());
-        self.w.fixed_visibility = false;
-        self.w.stale_evals = 0;
-        let k = self.basis.n_nodes();
-        let mut timings = RegisterTimings::default();
-        let mut evals = 0;
-        let mut heading = None;
-        let mut guided = false;
-        // The frame started from an offered state.
-        let mut offered_start = false;
+        self.prepare(scan);
+        let mut f = Tally::default();
         // The last frame's final energy, against which a start energy marks fast motion.
         let last_energy = self.last.as_ref().map(|l| l.energy.total());
         let tc = Instant::now();
         let (mut sol, initial_energy) = if cold {
             let (sol, h, n, e0) = self.cold_solve(scan, camera);
-            evals += n;
-            heading = Some(h);
-            timings.cold_ms = ms(tc);
+            f.evals += n;
+            f.heading = Some(h);
+            f.timings.cold_ms = ms(tc);
             (sol, e0)
         } else {
-            let tr = self.track.as_ref().expect("warm start has a track");
-            let mut st = tr.clone();
-            if self.cfg.start == StartMode::ConstantVelocity {
-                if let Some(prev) = &self.prev_track {
-                    st.pose = tr.pose.extrapolate(&prev.pose);
-                    for (z, (a, b)) in st.z.iter_mut().zip(tr.z.iter().zip(&prev.z)) {
-                        *z = a + (a - b);
-                    }
-                }
-            }
-            if st.delta_u.len() != k {
-                st.delta_u = vec![Vec3::ZERO; k];
-            }
-            let decay = self.cfg.delta_u_decay.clamp(0.0, 1.0);
-            // The track's vertices unchanged (no extrapolation, no δU decay) and the same
-            // camera: the last frame's final visibility test is this start's.
-            let same_start = self.cfg.start == StartMode::Warm
-                && (decay == 1.0 || st.delta_u.iter().all(|d| *d == Vec3::ZERO))
-                && self.w.track_visibility == Some(*camera);
-            st.delta_u.iter_mut().for_each(|d| *d *= decay);
-            if same_start {
-                self.w.cur.take_visibility(self.cfg.max_visible);
-                self.w.fixed_visibility = true;
-                // The last frame's pairs are due for renewal: new pairs for the new scan.
-                self.w.stale_evals = self.cfg.correspondence_every;
-            }
-            let solver = self.cfg.solver;
-            let relin_every = self.cfg.relinearise_every.max(1);
-            let mut ctx = Ctx::new(self, &scan.points, camera);
-            let mut e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
-            ctx.accept();
-            ctx.w.fixed_visibility = !ctx.cfg.visibility_every_iteration;
-            evals += 1;
-            let mut sol = Sol {
-                pose: st.pose,
-                z: st.z,
-                du: st.delta_u,
-                e,
-            };
-            // A state another registrar found for an earlier frame ([`Registrar::offer`]):
-            // the start where it fits this scan better.
-            if let Some(mut alt) = self.offered.take() {
-                if alt.delta_u.len() != k {
-                    alt.delta_u = vec![Vec3::ZERO; k];
-                }
-                let mut ctx = Ctx::new(self, &scan.points, camera);
-                let fixed = std::mem::replace(&mut ctx.w.fixed_visibility, false);
-                let e_alt = ctx.eval_trial(&alt.pose, &alt.z, &alt.delta_u);
-                evals += 1;
-                if e_alt.total() < sol.e.total() {
-                    ctx.accept();
-                    sol = Sol {
-                        pose: alt.pose,
-                        z: alt.z,
-                        du: alt.delta_u,
-                        e: e_alt,
-                    };
-                    e = e_alt;
-                    offered_start = true;
-                }
-                ctx.w.fixed_visibility = fixed;
-                // The trial buffer holds the offer's evaluation; the current one is the start.
-                ctx.w.stale_evals = ctx.cfg.correspondence_every;
-            }
-            if self.cfg.guide_starts > 0
-                && fast_motion(self.cfg.guide_motion_ratio, e.total(), last_energy)
-            {
-                let (n, moved) = self.guide_start(scan, camera, &mut sol);
-                evals += n;
-                guided = moved;
-            }
-            // A still subject: its warm start is already close.
-            let quiet = self.cfg.quiet_iterations > 0
-                && !guided
-                && quiet_frame(self.cfg.quiet_motion_ratio, sol.e.total(), last_energy);
-            let steps = if quiet {
-                self.cfg.quiet_iterations
-            } else {
-                self.cfg.max_iterations
-            };
-            let mut ctx = Ctx::new(self, &scan.points, camera);
-            // A guided or offered start has left the frame's linearisation point.
-            let relin = guided || offered_start || ctx.w.jac_age + 1 >= relin_every;
-            ctx.w.jac_age = ctx.w.jac_age.saturating_add(1);
-            evals += match solver {
-                Solver::GaussNewton => ctx.gauss_newton(&mut sol, steps, relin),
-                Solver::Adam => ctx.adam(&mut sol, steps, 1) + ctx.polish(&mut sol),
-            };
-            (sol, e.total())
+            let started = self.warm_solve(scan, camera, last_energy, &mut f);
+            f.timings.solve_ms = ms(tc);
+            started
         };
-        if !cold {
-            timings.solve_ms = ms(tc);
-        }
-        {
-            let cfg = self.cfg.clone();
-            let mut ctx = Ctx::new(self, &scan.points, camera);
-            if cfg.delta_u && cfg.delta_u_iterations > 0 {
-                let td = Instant::now();
-                evals += ctx.delta_u_polish(&mut sol, cfg.delta_u_iterations);
-                timings.delta_u_ms = ms(td);
-            }
-        }
+        self.polish(scan, camera, &mut sol, &mut f);
         let tcor = Instant::now();
         self.finish(scan, camera, &sol, out);
-        timings.correspond_ms = ms(tcor);
+        f.timings.correspond_ms = ms(tcor);
         // A start offered by a background re-detection counts as this frame's re-detection.
-        out.redetected = offered_start;
-        out.redetect_tried = offered_start;
-        out.guided = guided;
-        let below = self.cfg.redetect_below_inlier;
-        // A fit poorer than an accepted cold start tries on every frame; a better one that
-        // still falls below `redetect_below_inlier` waits out the backoff after a failed try.
-        let poor = out.quality.inlier_ratio < self.cfg.cold_accept_inlier_ratio;
-        let due = cold || poor || self.redetect_wait == 0;
-        self.redetect_wait = if cold {
-            0
-        } else {
-            self.redetect_wait.saturating_sub(1)
-        };
-        // A collapsed fit (the subject jumped) is a loss, not a re-detection: the next frame
-        // cold-starts with the full heading search.
-        let collapsed = out.quality.inlier_ratio < self.cfg.lost_inlier_ratio;
-        // Fast motion: the previous solution fits this scan much worse than it fitted its own.
+        out.redetected = f.offered_start;
+        out.redetect_tried = f.offered_start;
+        out.guided = f.guided;
         let motion = fast_motion(self.cfg.redetect_motion_ratio, initial_energy, last_energy);
-        let weak = due && below > 0.0 && out.quality.inlier_ratio < below;
-        // Elsewhere, when deferred (a poor fit's re-detection is a whole cold start).
-        self.search_wanted = self.defer_searches && !cold && !collapsed && (weak || motion);
-        if !cold && !collapsed && (weak || motion) && !self.search_wanted {
-            let tr = Instant::now();
-            let before = out.quality.inlier_ratio;
-            let (better, n) = self.redetect(scan, camera, &sol, poor);
-            evals += n;
-            let mut kept = false;
-            if let Some(c) = better {
-                // Lower energy alone is not enough: a body seen side-on fits about as well
-                // mirrored. A re-detection may re-pose limbs, not re-identify the body: most
-                // of the template (the median vertex) must stay where the warm fit put it,
-                // unless that fit is poorer than an accepted cold start.
-                let mut alt = std::mem::take(&mut self.spare);
-                self.finish(scan, camera, &c, &mut alt);
-                let shift = median_distance(&alt.vertices, &out.vertices, &mut self.w.dists);
-                tracing::trace!(
-                    "re-detection candidate: inlier ratio {:.2} (warm {before:.2}), median vertex shift {:.1} cm",
-                    alt.quality.inlier_ratio,
-                    shift * 100.0
-                );
-                if shift <= self.cfg.redetect_max_shift_m || poor {
-                    std::mem::swap(out, &mut alt);
-                    sol = c;
-                    kept = true;
-                } else {
-                    let mut ctx = Ctx::new(self, &scan.points, camera);
-                    ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
-                    ctx.accept();
-                    evals += 1;
-                }
-                self.spare = alt;
-            }
-            if kept {
-                out.redetected = true;
-                tracing::debug!(
-                    "registration: re-detection replaced the warm fit (inlier ratio {:.2} → {:.2})",
-                    before,
-                    out.quality.inlier_ratio
-                );
-            } else {
-                self.redetect_wait = self.cfg.redetect_backoff;
-            }
-            timings.solve_ms += ms(tr);
-            // Set last: a kept candidate swapped its own result into `out`.
-            out.redetect_tried = true;
-        }
-        // A fit the latent space cannot explain gets the nodal residual after all.
-        let limit = self.cfg.delta_u_above_median_mm;
-        if !self.cfg.delta_u
-            && limit > 0.0
-            && self.cfg.delta_u_iterations > 0
-            && out.quality.median_mm > limit
-        {
-            let td = Instant::now();
-            let iterations = self.cfg.delta_u_iterations;
-            let mut ctx = Ctx::new(self, &scan.points, camera);
-            evals += ctx.delta_u_polish(&mut sol, iterations);
-            timings.delta_u_ms = ms(td);
-            let tcor = Instant::now();
-            self.finish(scan, camera, &sol, out);
-            timings.correspond_ms += ms(tcor);
-        }
-        // Tracking quality and loss.
-        // A cold start must fit better than a tracked frame to be kept.
-        if cold && out.quality.inlier_ratio < self.cfg.cold_accept_inlier_ratio {
-            out.quality.bad = true;
-        }
-        let bad = out.quality.bad;
-        self.bad_streak = if bad { self.bad_streak + 1 } else { 0 };
-        let catastrophic = out.quality.inlier_ratio < self.cfg.lost_inlier_ratio;
-        let state = if cold {
-            TrackState::Cold
-        } else if self.bad_streak >= self.cfg.lost_after.max(1) || catastrophic {
-            TrackState::Lost
-        } else {
-            TrackState::Tracking
-        };
-        let was_cold_next = self.cold_next;
-        self.cold_next = state == TrackState::Lost || (cold && bad);
-        match state {
-            TrackState::Lost => tracing::warn!(
-                "registration: track lost after {} bad frames (inlier ratio {:.2}, median {:.1} mm); next frame cold-starts",
-                self.bad_streak,
-                out.quality.inlier_ratio,
-                out.quality.median_mm
-            ),
-            TrackState::Cold if !bad => tracing::info!(
-                "registration: cold start {} (heading {:.0}°, inlier ratio {:.2}, median {:.1} mm)",
-                if was_cold_next && self.track.is_some() { "recovered the track" } else { "acquired the subject" },
-                heading.unwrap_or(0.0).to_degrees(),
-                out.quality.inlier_ratio,
-                out.quality.median_mm
-            ),
-            TrackState::Cold => tracing::warn!(
-                "registration: cold start did not converge (inlier ratio {:.2}, median {:.1} mm); retrying next frame",
-                out.quality.inlier_ratio,
-                out.quality.median_mm
-            ),
-            _ => {}
-        }
-        out.state = Some(state);
-        out.iterations = evals;
-        out.initial_energy = initial_energy;
-        out.cold_heading = heading;
-        out.bad_streak = self.bad_streak;
-        self.prev_track = if cold { None } else { self.track.take() };
-        self.track = Some(Track {
-            pose: sol.pose,
-            z: sol.z,
-            delta_u: sol.du,
-        });
-        if tracing::enabled!(tracing::Level::DEBUG) {
-            // The pose and z share a gauge (the decoder can tilt and shift the body too); the
-            // model answers for upright frames at the floor under the scan's centroid.
-            let (up, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
-            let track = self.track.as_ref().expect("just set");
-            let tilt = (track.pose.rotation * Vec3::Y)
-                .dot(up)
-                .clamp(-1.0, 1.0)
-                .acos();
-            let z_norm = track.z.iter().map(|v| v * v).sum::<f32>().sqrt();
-            tracing::debug!(
-                "registration gauge: tilt {:.2}° from the up axis, translation {:.1} cm from the canonical origin, |z| {z_norm:.2}",
-                tilt.to_degrees(),
-                (track.pose.translation - origin).length() * 100.0
-            );
-        }
-        // Every path above ends with the current data term at the final solution and its
-        // visibility fresh (the last `finish`, or a fresh evaluation of the same vertices).
-        self.w.track_visibility = Some(*camera);
-        timings.total_ms = ms(t0);
-        out.timings = timings;
+        self.redetect_if_called_for(scan, camera, cold, motion, &mut sol, out, &mut f);
+        self.explain_the_rest(scan, camera, &mut sol, out, &mut f);
+        self.update_state(scan, camera, cold, sol, initial_energy, out, &mut f);
+        f.timings.total_ms = ms(t0);
+        out.timings = f.timings;
         self.last = Some(out.clone());
     }
 

@@ -1,7 +1,8 @@
-//! The per-track registration state machine (docs/design.md §5): one frame's flow (start, solve,
-//! re-detection, quality, loss), the result types and the track's state. Where a frame's
-//! refinement starts (cold start, guided start, re-detection candidate) is in `starts`; the
-//! optimisers (energy evaluation, Gauss-Newton, Adam, δU) are in `solve`.
+//! The per-track registration state machine (docs/design.md §5): the result types, the
+//! track's state and [`Registrar::register_into`], one frame's flow. Its phases (warm solve,
+//! polish, re-detection, the nodal residual, the state update) are in `phases`; where a
+//! frame's refinement starts (cold start, guided start, re-detection candidate) is in
+//! `starts`; the optimisers (energy evaluation, Gauss-Newton, Adam, δU) are in `solve`.
 
 mod phases;
 mod solve;

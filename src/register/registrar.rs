@@ -169,7 +169,7 @@ pub enum RegisterError {
 
 /// Buffers reused across iterations and frames.
 #[derive(Default)]
-struct Work {
+struct Buffers {
     /// `jac` holds a valid Jacobian.
     jac_valid: bool,
     /// Evaluations reuse the visible vertices of the current data term.
@@ -237,12 +237,12 @@ pub struct Registrar {
     spare: RegistrationResult,
     scan_tree: PointTree,
     solve_points: Vec<Vec3>,
-    w: Work,
+    buffers: Buffers,
 }
 
 /// The current solution inside a frame.
 #[derive(Clone)]
-struct Sol {
+struct Solution {
     pose: RigidPose,
     z: Vec<f32>,
     du: Vec<Vec3>,
@@ -288,7 +288,7 @@ impl Registrar {
             spare: RegistrationResult::default(),
             scan_tree: PointTree::default(),
             solve_points: Vec::new(),
-            w: Work::default(),
+            buffers: Buffers::default(),
         })
     }
 
@@ -314,7 +314,7 @@ impl Registrar {
             spare: RegistrationResult::default(),
             scan_tree: PointTree::default(),
             solve_points: Vec::new(),
-            w: Work::default(),
+            buffers: Buffers::default(),
         }
     }
 
@@ -363,7 +363,7 @@ impl Registrar {
         self.redetect_wait = state.redetect_wait;
         self.offered = None;
         // The visibility in the work buffers is not this state's.
-        self.w.track_visibility = None;
+        self.buffers.track_visibility = None;
     }
 
     /// Offers the `track` and `result` of a cold start or re-detection another registrar (a
@@ -395,7 +395,7 @@ impl Registrar {
     /// Replaces the configuration (takes effect on the next frame).
     pub fn set_config(&mut self, cfg: RegisterConfig) {
         self.cfg = cfg;
-        self.w.track_visibility = None;
+        self.buffers.track_visibility = None;
     }
 
     /// The basis.
@@ -421,7 +421,7 @@ impl Registrar {
         self.prev_track = None;
         self.last = None;
         self.track = Some(track);
-        self.w.track_visibility = None;
+        self.buffers.track_visibility = None;
         self.cold_next = false;
         self.bad_streak = 0;
         self.redetect_wait = 0;
@@ -542,10 +542,10 @@ impl Registrar {
         &mut self,
         scan: &Scan,
         camera: &Intrinsics,
-        sol: &Sol,
+        sol: &Solution,
         out: &mut RegistrationResult,
     ) {
-        let w = &mut self.w;
+        let w = &mut self.buffers;
         let cur = &mut w.cur;
         let tris = &self.triangles;
         let adj = &self.adjacency;

@@ -3,9 +3,10 @@
 //! weak fit or fast motion calls for, the nodal residual for what the latent space cannot
 //! explain, and the update of the track's state.
 
-use super::solve::Ctx;
+use super::solve::FrameSolver;
 use super::{
-    canonical_frame, median_distance, ms, Registrar, RegistrationResult, Sol, Track, TrackState,
+    canonical_frame, median_distance, ms, Registrar, RegistrationResult, Solution, Track,
+    TrackState,
 };
 use crate::camera::Intrinsics;
 use crate::preprocess::Scan;
@@ -37,8 +38,8 @@ impl Registrar {
         self.solve_points.clear();
         self.solve_points
             .extend(scan.points.iter().step_by(stride).copied());
-        self.w.fixed_visibility = false;
-        self.w.stale_evals = 0;
+        self.buffers.fixed_visibility = false;
+        self.buffers.stale_evals = 0;
     }
 
     /// The warm start from the track (extrapolated with `start = "cv"`, δU decayed), or an
@@ -51,7 +52,7 @@ impl Registrar {
         camera: &Intrinsics,
         last_energy: Option<f32>,
         f: &mut Tally,
-    ) -> (Sol, f32) {
+    ) -> (Solution, f32) {
         let k = self.basis.n_nodes();
         let tr = self.track.as_ref().expect("warm start has a track");
         let mut st = tr.clone();
@@ -71,22 +72,22 @@ impl Registrar {
         // camera: the last frame's final visibility test is this start's.
         let same_start = self.cfg.start == StartMode::Warm
             && (decay == 1.0 || st.delta_u.iter().all(|d| *d == Vec3::ZERO))
-            && self.w.track_visibility == Some(*camera);
+            && self.buffers.track_visibility == Some(*camera);
         st.delta_u.iter_mut().for_each(|d| *d *= decay);
         if same_start {
-            self.w.cur.take_visibility(self.cfg.max_visible);
-            self.w.fixed_visibility = true;
+            self.buffers.cur.take_visibility(self.cfg.max_visible);
+            self.buffers.fixed_visibility = true;
             // The last frame's pairs are due for renewal: new pairs for the new scan.
-            self.w.stale_evals = self.cfg.correspondence_every;
+            self.buffers.stale_evals = self.cfg.correspondence_every;
         }
         let solver = self.cfg.solver;
         let relin_every = self.cfg.relinearise_every.max(1);
-        let mut ctx = Ctx::new(self, &scan.points, camera);
+        let mut ctx = FrameSolver::new(self, &scan.points, camera);
         let mut e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
         ctx.accept();
-        ctx.w.fixed_visibility = !ctx.cfg.visibility_every_iteration;
+        ctx.buffers.fixed_visibility = !ctx.cfg.visibility_every_iteration;
         f.evals += 1;
-        let mut sol = Sol {
+        let mut sol = Solution {
             pose: st.pose,
             z: st.z,
             du: st.delta_u,
@@ -98,13 +99,13 @@ impl Registrar {
             if alt.delta_u.len() != k {
                 alt.delta_u = vec![Vec3::ZERO; k];
             }
-            let mut ctx = Ctx::new(self, &scan.points, camera);
-            let fixed = std::mem::replace(&mut ctx.w.fixed_visibility, false);
+            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            let fixed = std::mem::replace(&mut ctx.buffers.fixed_visibility, false);
             let e_alt = ctx.eval_trial(&alt.pose, &alt.z, &alt.delta_u);
             f.evals += 1;
             if e_alt.total() < sol.e.total() {
                 ctx.accept();
-                sol = Sol {
+                sol = Solution {
                     pose: alt.pose,
                     z: alt.z,
                     du: alt.delta_u,
@@ -113,9 +114,9 @@ impl Registrar {
                 e = e_alt;
                 f.offered_start = true;
             }
-            ctx.w.fixed_visibility = fixed;
+            ctx.buffers.fixed_visibility = fixed;
             // The trial buffer holds the offer's evaluation; the current one is the start.
-            ctx.w.stale_evals = ctx.cfg.correspondence_every;
+            ctx.buffers.stale_evals = ctx.cfg.correspondence_every;
         }
         if self.cfg.guide_starts > 0
             && fast_motion(self.cfg.guide_motion_ratio, e.total(), last_energy)
@@ -133,10 +134,10 @@ impl Registrar {
         } else {
             self.cfg.max_iterations
         };
-        let mut ctx = Ctx::new(self, &scan.points, camera);
+        let mut ctx = FrameSolver::new(self, &scan.points, camera);
         // A guided or offered start has left the frame's linearisation point.
-        let relin = f.guided || f.offered_start || ctx.w.jac_age + 1 >= relin_every;
-        ctx.w.jac_age = ctx.w.jac_age.saturating_add(1);
+        let relin = f.guided || f.offered_start || ctx.buffers.jac_age + 1 >= relin_every;
+        ctx.buffers.jac_age = ctx.buffers.jac_age.saturating_add(1);
         f.evals += match solver {
             Solver::GaussNewton => ctx.gauss_newton(&mut sol, steps, relin),
             Solver::Adam => ctx.adam(&mut sol, steps, 1) + ctx.polish(&mut sol),
@@ -149,13 +150,13 @@ impl Registrar {
         &mut self,
         scan: &Scan,
         camera: &Intrinsics,
-        sol: &mut Sol,
+        sol: &mut Solution,
         f: &mut Tally,
     ) {
         let iterations = self.cfg.delta_u_iterations;
         if self.cfg.delta_u && iterations > 0 {
             let td = Instant::now();
-            let mut ctx = Ctx::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, &scan.points, camera);
             f.evals += ctx.delta_u_polish(sol, iterations);
             f.timings.delta_u_ms = ms(td);
         }
@@ -172,7 +173,7 @@ impl Registrar {
         camera: &Intrinsics,
         cold: bool,
         motion: bool,
-        sol: &mut Sol,
+        sol: &mut Solution,
         out: &mut RegistrationResult,
         f: &mut Tally,
     ) {
@@ -205,7 +206,7 @@ impl Registrar {
                 // unless that fit is poorer than an accepted cold start.
                 let mut alt = std::mem::take(&mut self.spare);
                 self.finish(scan, camera, &c, &mut alt);
-                let shift = median_distance(&alt.vertices, &out.vertices, &mut self.w.dists);
+                let shift = median_distance(&alt.vertices, &out.vertices, &mut self.buffers.dists);
                 tracing::trace!(
                     "re-detection candidate: inlier ratio {:.2} (warm {before:.2}), median vertex shift {:.1} cm",
                     alt.quality.inlier_ratio,
@@ -216,7 +217,7 @@ impl Registrar {
                     *sol = c;
                     kept = true;
                 } else {
-                    let mut ctx = Ctx::new(self, &scan.points, camera);
+                    let mut ctx = FrameSolver::new(self, &scan.points, camera);
                     ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
                     ctx.accept();
                     f.evals += 1;
@@ -245,7 +246,7 @@ impl Registrar {
         &mut self,
         scan: &Scan,
         camera: &Intrinsics,
-        sol: &mut Sol,
+        sol: &mut Solution,
         out: &mut RegistrationResult,
         f: &mut Tally,
     ) {
@@ -258,7 +259,7 @@ impl Registrar {
         {
             let td = Instant::now();
             let iterations = self.cfg.delta_u_iterations;
-            let mut ctx = Ctx::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, &scan.points, camera);
             f.evals += ctx.delta_u_polish(sol, iterations);
             f.timings.delta_u_ms = ms(td);
             let tcor = Instant::now();
@@ -275,7 +276,7 @@ impl Registrar {
         scan: &Scan,
         camera: &Intrinsics,
         cold: bool,
-        sol: Sol,
+        sol: Solution,
         initial_energy: f32,
         out: &mut RegistrationResult,
         f: &mut Tally,
@@ -347,6 +348,6 @@ impl Registrar {
         }
         // Every path above ends with the current data term at the final solution and its
         // visibility fresh (the last `finish`, or a fresh evaluation of the same vertices).
-        self.w.track_visibility = Some(*camera);
+        self.buffers.track_visibility = Some(*camera);
     }
 }

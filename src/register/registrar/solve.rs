@@ -1,7 +1,7 @@
 //! The optimisers inside a frame: an evaluation of the energy, the pose step, damped
 //! Gauss-Newton and Adam on z, and the δU polish (docs/design.md §5).
 
-use super::{Registrar, Sol, Work};
+use super::{Buffers, Registrar, Solution};
 use crate::camera::Intrinsics;
 use crate::deform::Basis;
 use crate::geom::{cholesky_factor, cholesky_solve, cholesky_substitute};
@@ -12,18 +12,19 @@ use crate::register::objective::{EnergyTerms, FrameData};
 use glam::Vec3;
 use rayon::prelude::*;
 
-/// The solver's view of a frame.
-pub(super) struct Ctx<'a> {
+/// The solver's view of one frame: the prior, basis and configuration, the frame's scan and
+/// camera, and the registrar's buffers.
+pub(super) struct FrameSolver<'a> {
     pub(super) prior: &'a mut dyn LatentPrior,
     pub(super) basis: &'a Basis,
     pub(super) smooth: &'a [f32],
     pub(super) tris: &'a [[u32; 3]],
     pub(super) cfg: &'a RegisterConfig,
     pub(super) frame: FrameData<'a>,
-    pub(super) w: &'a mut Work,
+    pub(super) buffers: &'a mut Buffers,
 }
 
-impl<'a> Ctx<'a> {
+impl<'a> FrameSolver<'a> {
     pub(super) fn new(
         r: &'a mut Registrar,
         all_points: &'a [Vec3],
@@ -34,13 +35,13 @@ impl<'a> Ctx<'a> {
             basis,
             triangles,
             cfg,
-            w,
+            buffers,
             scan_tree,
             solve_points,
             smooth,
             ..
         } = r;
-        Ctx {
+        FrameSolver {
             prior: prior.as_mut(),
             basis,
             smooth,
@@ -52,14 +53,14 @@ impl<'a> Ctx<'a> {
                 tree: scan_tree,
                 camera,
             },
-            w,
+            buffers,
         }
     }
 
     /// Evaluates (pose, z, δU) into the trial buffers.
     pub(super) fn eval_trial(&mut self, pose: &RigidPose, z: &[f32], du: &[Vec3]) -> EnergyTerms {
         let k = self.basis.n_nodes();
-        let w = &mut *self.w;
+        let w = &mut *self.buffers;
         w.t_u_dec.resize(k, Vec3::ZERO);
         self.prior.decode(z, &mut w.t_u_dec);
         w.t_u.clear();
@@ -107,7 +108,7 @@ impl<'a> Ctx<'a> {
 
     /// Makes the trial evaluation the current one.
     pub(super) fn accept(&mut self) {
-        let w = &mut *self.w;
+        let w = &mut *self.buffers;
         std::mem::swap(&mut w.cur, &mut w.trial);
         std::mem::swap(&mut w.u_dec, &mut w.t_u_dec);
         std::mem::swap(&mut w.u, &mut w.t_u);
@@ -116,8 +117,8 @@ impl<'a> Ctx<'a> {
     /// The pose step (weighted Procrustes on the current correspondences, a fraction `alpha`
     /// of the way from the current pose) and ∂E/∂U at the current U for that pose (data +
     /// regularisers; δU prior not included).
-    pub(super) fn pose_and_gradient(&mut self, sol: &Sol, alpha: f32) -> RigidPose {
-        let w = &mut *self.w;
+    pub(super) fn pose_and_gradient(&mut self, sol: &Solution, alpha: f32) -> RigidPose {
+        let w = &mut *self.buffers;
         let target = w
             .cur
             .procrustes()
@@ -145,13 +146,13 @@ impl<'a> Ctx<'a> {
     /// Returns the energy evaluations used.
     pub(super) fn gauss_newton(
         &mut self,
-        sol: &mut Sol,
+        sol: &mut Solution,
         max_evals: usize,
         relinearise: bool,
     ) -> usize {
         let d = self.prior.latent_dim();
         let k = self.basis.n_nodes();
-        let w = &mut *self.w;
+        let w = &mut *self.buffers;
         if relinearise || !w.jac_valid || w.jac.len() != 3 * k * d {
             w.jac.resize(3 * k * d, 0.0);
             w.t_u_dec.resize(k, Vec3::ZERO);
@@ -170,13 +171,13 @@ impl<'a> Ctx<'a> {
         let mut mean_curvature = 1.0;
         while evals < max_evals {
             // The last decode must be at sol.z for backward.
-            self.w.t_u_dec.resize(k, Vec3::ZERO);
-            self.prior.decode(&sol.z, &mut self.w.t_u_dec);
+            self.buffers.t_u_dec.resize(k, Vec3::ZERO);
+            self.prior.decode(&sol.z, &mut self.buffers.t_u_dec);
             let pose = self.pose_and_gradient(sol, alpha);
             // The decoder keeps the latent step smooth; the curvature proxy only stiffens it
             // (measured: worse correspondence), so the latent Hessian is the data term's.
             let reg_c = 0.0;
-            let w = &mut *self.w;
+            let w = &mut *self.buffers;
             w.grad_z.resize(d, 0.0);
             self.prior.backward(&w.grad_u, &mut w.grad_z);
             if !have_h || self.cfg.refresh_hessian {
@@ -247,13 +248,13 @@ impl<'a> Ctx<'a> {
     }
 
     /// Whether a refinement `step`s in, at lowest energy `best`, stops at the abandonment
-    /// test (`Work::give_up`); records it in `Work::gave_up`.
+    /// test (`Buffers::give_up`); records it in `Buffers::gave_up`.
     fn gives_up(&mut self, step: usize, best: f32) -> bool {
         let stop = self
-            .w
+            .buffers
             .give_up
             .is_some_and(|(after, above)| step == after && best > above);
-        self.w.gave_up |= stop;
+        self.buffers.gave_up |= stop;
         stop
     }
 
@@ -261,7 +262,12 @@ impl<'a> Ctx<'a> {
     /// not comparable) and refines it for `steps` as a cold start does: Adam refreshing the
     /// visibility every `cold_visibility_every`-th step, or Gauss-Newton relinearised.
     /// Returns the evaluations used.
-    pub(super) fn refine_from(&mut self, solver: Solver, sol: &mut Sol, steps: usize) -> usize {
+    pub(super) fn refine_from(
+        &mut self,
+        solver: Solver,
+        sol: &mut Solution,
+        steps: usize,
+    ) -> usize {
         sol.e = self.eval_trial(&sol.pose, &sol.z, &sol.du);
         self.accept();
         1 + match solver {
@@ -273,7 +279,7 @@ impl<'a> Ctx<'a> {
     /// `gauss_newton_polish` Gauss-Newton evaluations from where an Adam refinement ended, the
     /// decoder linearised there (a warm frame's, a re-detection candidate's fine phase; none
     /// when 0). Returns the evaluations used.
-    pub(super) fn polish(&mut self, sol: &mut Sol) -> usize {
+    pub(super) fn polish(&mut self, sol: &mut Solution) -> usize {
         match self.cfg.gauss_newton_polish {
             0 => 0,
             n => self.gauss_newton(sol, n, true),
@@ -286,8 +292,8 @@ impl<'a> Ctx<'a> {
     /// With `refresh_every` > 1 (cold starts), the visibility test runs on every
     /// `refresh_every`-th step only and the steps in between keep it (and, per
     /// `correspondence_every`, their pairs); 1 leaves the frame's setting alone.
-    pub(super) fn adam(&mut self, sol: &mut Sol, steps: usize, refresh_every: usize) -> usize {
-        let fixed_before = self.w.fixed_visibility;
+    pub(super) fn adam(&mut self, sol: &mut Solution, steps: usize, refresh_every: usize) -> usize {
+        let fixed_before = self.buffers.fixed_visibility;
         let d = self.prior.latent_dim();
         let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
         let lr = self.cfg.adam_lr;
@@ -300,12 +306,12 @@ impl<'a> Ctx<'a> {
         let mut done = 0;
         for t in 1..=steps {
             if refresh_every > 1 {
-                self.w.fixed_visibility = (t - 1) % refresh_every != 0;
+                self.buffers.fixed_visibility = (t - 1) % refresh_every != 0;
             }
-            self.w.t_u_dec.resize(k, Vec3::ZERO);
-            self.prior.decode(&cur.z, &mut self.w.t_u_dec);
+            self.buffers.t_u_dec.resize(k, Vec3::ZERO);
+            self.prior.decode(&cur.z, &mut self.buffers.t_u_dec);
             let pose = self.pose_and_gradient(&cur, 1.0);
-            let w = &mut *self.w;
+            let w = &mut *self.buffers;
             w.grad_z.resize(d, 0.0);
             self.prior.backward(&w.grad_u, &mut w.grad_z);
             let (c1, c2) = (1.0 - b1.powi(t as i32), 1.0 - b2.powi(t as i32));
@@ -330,7 +336,7 @@ impl<'a> Ctx<'a> {
                 break;
             }
         }
-        self.w.fixed_visibility = fixed_before;
+        self.buffers.fixed_visibility = fixed_before;
         let mut evals = done;
         if !best_is_cur {
             let e = self.eval_trial(&best.pose, &best.z, &best.du);
@@ -346,7 +352,7 @@ impl<'a> Ctx<'a> {
     /// small): one damped K×K matrix from the first correspondences, factored once and shared
     /// by the three axes; a step that does not lower the energy is halved once, then the
     /// polish stops. Returns the evaluations used.
-    pub(super) fn delta_u_polish(&mut self, sol: &mut Sol, iterations: usize) -> usize {
+    pub(super) fn delta_u_polish(&mut self, sol: &mut Solution, iterations: usize) -> usize {
         let k = self.basis.n_nodes();
         if sol.du.len() != k {
             sol.du = vec![Vec3::ZERO; k];
@@ -358,7 +364,7 @@ impl<'a> Ctx<'a> {
         for it in 0..iterations {
             let pose = self.pose_and_gradient(sol, 1.0);
             let reg_c = self.reg_curvature();
-            let w = &mut *self.w;
+            let w = &mut *self.buffers;
             for (g, du) in w.grad_u.iter_mut().zip(&sol.du) {
                 *g += *du * prior_w as f32;
             }

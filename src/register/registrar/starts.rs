@@ -2,8 +2,8 @@
 //! guided start of a fast-motion frame, the encoder's estimate and the re-detection
 //! candidate (docs/design.md §5).
 
-use super::solve::Ctx;
-use super::{median_distance, Registrar, Sol};
+use super::solve::FrameSolver;
+use super::{median_distance, Registrar, Solution};
 use crate::camera::Intrinsics;
 use crate::preprocess::{Plane, Scan};
 use crate::register::config::Solver;
@@ -21,15 +21,15 @@ impl Registrar {
         &mut self,
         scan: &Scan,
         camera: &Intrinsics,
-    ) -> (Sol, f32, usize, f32) {
+    ) -> (Solution, f32, usize, f32) {
         let fine = self.cfg.clone();
         self.cfg = fine.coarse();
-        self.w.fixed_visibility = false;
+        self.buffers.fixed_visibility = false;
         let (mut sol, heading, mut evals) = self.cold_start(scan, camera);
         let initial = sol.e.total();
         let solver = fine.cold_solver.unwrap_or(fine.solver);
         {
-            let mut ctx = Ctx::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, &scan.points, camera);
             evals += match solver {
                 Solver::GaussNewton => ctx.gauss_newton(&mut sol, fine.cold_iterations, true),
                 Solver::Adam => ctx.adam(&mut sol, fine.adam_steps, fine.cold_visibility_every),
@@ -38,7 +38,7 @@ impl Registrar {
         let fine_steps = fine.cold_fine_steps;
         self.cfg = fine;
         if fine_steps > 0 {
-            let mut ctx = Ctx::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, &scan.points, camera);
             evals += ctx.refine_from(solver, &mut sol, fine_steps);
         }
         (sol, heading, evals, initial)
@@ -47,12 +47,16 @@ impl Registrar {
     /// Cold start: canonicalise (floor up axis, centroid on the floor), encode at each
     /// heading, keep the heading with the lowest data term. Returns the solution (evaluated
     /// into the current data term), its heading and the evaluations used.
-    pub(super) fn cold_start(&mut self, scan: &Scan, camera: &Intrinsics) -> (Sol, f32, usize) {
+    pub(super) fn cold_start(
+        &mut self,
+        scan: &Scan,
+        camera: &Intrinsics,
+    ) -> (Solution, f32, usize) {
         let (up, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
         let k = self.basis.n_nodes();
         let headings = self.cfg.headings.max(1);
         let zero = vec![Vec3::ZERO; k];
-        let mut candidates: Vec<(Sol, f32)> = Vec::with_capacity(headings);
+        let mut candidates: Vec<(Solution, f32)> = Vec::with_capacity(headings);
         for h in 0..headings {
             let theta = std::f32::consts::TAU * h as f32 / headings as f32;
             let pose = RigidPose {
@@ -61,7 +65,7 @@ impl Registrar {
                 scale: 1.0,
             };
             let z = self.encode_at(&scan.points, &pose);
-            let mut ctx = Ctx::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, &scan.points, camera);
             let e = ctx.eval_trial(&pose, &z, &zero);
             tracing::debug!(
                 "cold start heading {:.0}°: data term {:.3e}",
@@ -69,7 +73,7 @@ impl Registrar {
                 e.data()
             );
             candidates.push((
-                Sol {
+                Solution {
                     pose,
                     z,
                     du: zero.clone(),
@@ -84,10 +88,10 @@ impl Registrar {
         // a body have similar data terms before the latent code has adapted.
         let n_refine = self.cfg.cold_candidates.clamp(1, candidates.len());
         let iters = self.cfg.cold_candidate_iterations;
-        let mut best: Option<(Sol, f32)> = None;
+        let mut best: Option<(Solution, f32)> = None;
         let mut best_is_cur = false;
         for (mut sol, theta) in candidates.into_iter().take(n_refine) {
-            let mut ctx = Ctx::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, &scan.points, camera);
             if n_refine > 1 && iters > 0 {
                 sol.e = ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
                 ctx.accept();
@@ -110,7 +114,7 @@ impl Registrar {
         }
         let (mut sol, theta) = best.expect("at least one heading");
         if !best_is_cur {
-            let mut ctx = Ctx::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, &scan.points, camera);
             sol.e = ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
             ctx.accept();
             evals += 1;
@@ -129,14 +133,14 @@ impl Registrar {
         &mut self,
         scan: &Scan,
         camera: &Intrinsics,
-        sol: &mut Sol,
+        sol: &mut Solution,
     ) -> (usize, bool) {
         let (target, z_enc) = self.encoder_estimate(scan, &sol.pose);
         let (n, reach) = (self.cfg.guide_starts, self.cfg.guide_reach);
-        let mut ctx = Ctx::new(self, &scan.points, camera);
+        let mut ctx = FrameSolver::new(self, &scan.points, camera);
         // The encoder's point buffer is free again: it holds the warm start's vertices.
-        let mut start_verts = std::mem::take(&mut ctx.w.canon);
-        start_verts.clone_from(&ctx.w.cur.verts);
+        let mut start_verts = std::mem::take(&mut ctx.buffers.canon);
+        start_verts.clone_from(&ctx.buffers.cur.verts);
         let (pose0, z0) = (sol.pose, sol.z.clone());
         let mut moved = false;
         for j in 1..=n {
@@ -148,13 +152,13 @@ impl Registrar {
                 .map(|(a, b)| a + t * (b - a))
                 .collect();
             // New pairs for every start: reused ones would score it on the warm start's.
-            ctx.w.stale_evals = ctx.cfg.correspondence_every;
+            ctx.buffers.stale_evals = ctx.cfg.correspondence_every;
             let e = ctx.eval_trial(&pose, &z, &sol.du);
-            let w = &mut *ctx.w;
+            let w = &mut *ctx.buffers;
             let shift = median_distance(&w.trial.verts, &start_verts, &mut w.dists);
             if e.total() < sol.e.total() && shift <= ctx.cfg.redetect_max_shift_m {
                 ctx.accept();
-                *sol = Sol {
+                *sol = Solution {
                     pose,
                     z,
                     du: std::mem::take(&mut sol.du),
@@ -163,7 +167,7 @@ impl Registrar {
                 moved = true;
             }
         }
-        ctx.w.canon = start_verts;
+        ctx.buffers.canon = start_verts;
         tracing::trace!(
             "guided start: {} (energy {:.3e})",
             if moved {
@@ -197,11 +201,11 @@ impl Registrar {
     /// rotation and translation; the encoder sees unscaled metres).
     pub(super) fn encode_at(&mut self, points: &[Vec3], pose: &RigidPose) -> Vec<f32> {
         let inv = pose.rotation.inverse();
-        self.w.canon.clear();
-        self.w
+        self.buffers.canon.clear();
+        self.buffers
             .canon
             .extend(points.iter().map(|&p| inv * (p - pose.translation)));
-        self.prior.encode(&self.w.canon)
+        self.prior.encode(&self.buffers.canon)
     }
 
     /// Re-detection on a warm frame. Normally the encoder's code for the scan canonicalised
@@ -218,35 +222,35 @@ impl Registrar {
         &mut self,
         scan: &Scan,
         camera: &Intrinsics,
-        warm: &Sol,
+        warm: &Solution,
         poor: bool,
-    ) -> (Option<Sol>, usize) {
+    ) -> (Option<Solution>, usize) {
         let fine = self.cfg.clone();
         let (mut cand, mut evals) = if poor {
             let (sol, _, n, _) = self.cold_solve(scan, camera);
             (sol, n)
         } else {
             let (pose, z) = self.encoder_estimate(scan, &warm.pose);
-            let mut cand = Sol {
+            let mut cand = Solution {
                 pose,
                 z,
                 du: vec![Vec3::ZERO; self.basis.n_nodes()],
                 e: EnergyTerms::default(),
             };
             self.cfg = fine.coarse();
-            let mut ctx = Ctx::new(self, &scan.points, camera);
-            ctx.w.fixed_visibility = false;
+            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            ctx.buffers.fixed_visibility = false;
             let mut evals = ctx.refine_from(fine.solver, &mut cand, fine.redetect_iterations);
             self.cfg = fine.clone();
-            let mut ctx = Ctx::new(self, &scan.points, camera);
-            ctx.w.give_up = (fine.redetect_abandon_after > 0).then(|| {
+            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            ctx.buffers.give_up = (fine.redetect_abandon_after > 0).then(|| {
                 let above = fine.redetect_abandon_ratio * warm.e.total();
                 (fine.redetect_abandon_after, above)
             });
-            ctx.w.gave_up = false;
+            ctx.buffers.gave_up = false;
             evals += ctx.refine_from(fine.solver, &mut cand, fine.max_iterations);
-            ctx.w.give_up = None;
-            if std::mem::take(&mut ctx.w.gave_up) {
+            ctx.buffers.give_up = None;
+            if std::mem::take(&mut ctx.buffers.gave_up) {
                 tracing::trace!(
                     "re-detection: candidate dropped after {} fine steps (energy {:.3e}, warm {:.3e})",
                     fine.redetect_abandon_after,
@@ -254,7 +258,7 @@ impl Registrar {
                     warm.e.total()
                 );
                 // The warm fit's data term back in place of the candidate's.
-                ctx.w.fixed_visibility = false;
+                ctx.buffers.fixed_visibility = false;
                 ctx.eval_trial(&warm.pose, &warm.z, &warm.du);
                 ctx.accept();
                 return (None, evals + 1);
@@ -265,8 +269,8 @@ impl Registrar {
             (cand, evals)
         };
         // Both scored afresh (visibility and pairs of their own) under the fine settings.
-        let mut ctx = Ctx::new(self, &scan.points, camera);
-        ctx.w.fixed_visibility = false;
+        let mut ctx = FrameSolver::new(self, &scan.points, camera);
+        ctx.buffers.fixed_visibility = false;
         let e_warm = ctx.eval_trial(&warm.pose, &warm.z, &warm.du);
         ctx.accept();
         let e_cand = ctx.eval_trial(&cand.pose, &cand.z, &cand.du);
@@ -277,7 +281,7 @@ impl Registrar {
             e_cand.total()
         );
         // Gauss-Newton candidates left their own linearisation behind.
-        ctx.w.jac_valid = false;
+        ctx.buffers.jac_valid = false;
         if e_cand.total() < e_warm.total() {
             ctx.accept();
             cand.e = e_cand;

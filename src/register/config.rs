@@ -68,9 +68,6 @@ pub struct RegisterConfig {
     /// Scale of the regularisers' curvature proxy in the Gauss-Newton matrices (0: data term
     /// only; 1: the small-strain bound (8Λ₂ + 6Λ₃)/K · Σ_i ‖∇δu(q_i)‖²).
     pub reg_curvature: f32,
-    /// Rebuild the Gauss-Newton matrix (Jᵀ·ΦᵀWΦ·J) every iteration; off: once per frame from
-    /// the first correspondences (the gradient is exact every iteration either way).
-    pub refresh_hessian: bool,
     /// Frames one decoder Jacobian dU/dz is reused for (1 = relinearise every frame; cold
     /// starts always relinearise).
     pub relinearise_every: usize,
@@ -110,8 +107,6 @@ pub struct RegisterConfig {
     pub delta_u_above_median_mm: f32,
     /// Prior weight λ_δ on the mean ‖δU‖² per node (m⁻² relative to the data term).
     pub w_delta_u: f32,
-    /// The δU residual decays by this factor per frame when warm starting (1 = keep).
-    pub delta_u_decay: f32,
     /// The z-buffer of the visibility test is the image downscaled by this factor.
     pub zbuffer_downscale: u32,
     /// A vertex counts as unoccluded within this depth of the z-buffer, metres.
@@ -128,9 +123,6 @@ pub struct RegisterConfig {
     /// so a nearest vertex on the far side of the body is a wrong pair. Off: every vertex.
     /// The dense correspondence of the result always searches every vertex.
     pub scan_to_visible: bool,
-    /// Redo the visibility test at every iteration of a warm frame (off: once per frame, at
-    /// the warm start; cold starts always redo it).
-    pub visibility_every_iteration: bool,
     /// New nearest neighbours every this many evaluations of a warm frame (in between, the
     /// pairs are kept and only their distances updated: no tree build, no queries).
     pub correspondence_every: usize,
@@ -271,7 +263,6 @@ impl RegisterConfig {
                 self.delta_u_above_median_mm,
                 NonNegative,
             ),
-            ("delta_u_decay", self.delta_u_decay, unit),
             ("bad_inlier_ratio", self.bad_inlier_ratio, unit),
             ("lost_inlier_ratio", self.lost_inlier_ratio, unit),
             (
@@ -357,7 +348,6 @@ impl Default for RegisterConfig {
             lm_damping: 1.0,
             lm_damping_min: 0.3,
             reg_curvature: 1.0,
-            refresh_hessian: false,
             relinearise_every: 1,
             w_scan_to_model: 1.0,
             w_model_to_scan: 0.5,
@@ -371,13 +361,11 @@ impl Default for RegisterConfig {
             delta_u_iterations: 2,
             delta_u_above_median_mm: 15.0,
             w_delta_u: 0.05,
-            delta_u_decay: 1.0,
             zbuffer_downscale: 4,
             zbuffer_tolerance_m: 0.03,
             solve_points: 1500,
             max_visible: 0,
             scan_to_visible: true,
-            visibility_every_iteration: false,
             correspondence_every: 2,
             headings: 8,
             cold_candidates: 3,

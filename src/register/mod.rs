@@ -93,7 +93,7 @@
 //!   energy evaluations.
 //! - **Cost per warm frame**: the solve uses an even subsample of the scan (`solve_points`;
 //!   `max_visible` can subsample the visible vertices too, off by default), the visibility of
-//!   the warm start for the whole frame (`visibility_every_iteration`), and new nearest
+//!   the warm start for the whole frame, and new nearest
 //!   neighbours every `correspondence_every`-th evaluation (in between the pairs are kept and
 //!   their distances updated: an upper bound of the energy, so an accepted step is still a
 //!   descent step); the decoder Jacobian is reused for `relinearise_every` frames (the

@@ -67,13 +67,10 @@ impl Registrar {
         if st.delta_u.len() != k {
             st.delta_u = vec![Vec3::ZERO; k];
         }
-        let decay = self.cfg.delta_u_decay.clamp(0.0, 1.0);
-        // The track's vertices unchanged (no extrapolation, no δU decay) and the same
-        // camera: the last frame's final visibility test is this start's.
-        let same_start = self.cfg.start == StartMode::Warm
-            && (decay == 1.0 || st.delta_u.iter().all(|d| *d == Vec3::ZERO))
-            && self.buffers.track_visibility == Some(*camera);
-        st.delta_u.iter_mut().for_each(|d| *d *= decay);
+        // The track's vertices unchanged (no extrapolation) and the same camera: the last
+        // frame's final visibility test is this start's.
+        let same_start =
+            self.cfg.start == StartMode::Warm && self.buffers.track_visibility == Some(*camera);
         if same_start {
             self.buffers.cur.take_visibility(self.cfg.max_visible);
             self.buffers.fixed_visibility = true;
@@ -85,7 +82,8 @@ impl Registrar {
         let mut ctx = FrameSolver::new(self, &scan.points, camera);
         let mut e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
         ctx.accept();
-        ctx.buffers.fixed_visibility = !ctx.cfg.visibility_every_iteration;
+        // The warm start's visibility holds for the whole frame.
+        ctx.buffers.fixed_visibility = true;
         f.evals += 1;
         let mut sol = Solution {
             pose: st.pose,

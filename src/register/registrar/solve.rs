@@ -180,7 +180,7 @@ impl<'a> FrameSolver<'a> {
             let w = &mut *self.buffers;
             w.grad_z.resize(d, 0.0);
             self.prior.backward(&w.grad_u, &mut w.grad_z);
-            if !have_h || self.cfg.refresh_hessian {
+            if !have_h {
                 let s2 = pose.scale * pose.scale;
                 w.cur.normal_matrix(self.basis, 2.0 * s2, &mut w.m);
                 add_scaled(&mut w.m, self.smooth, reg_c);

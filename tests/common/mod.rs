@@ -1,5 +1,5 @@
-//! Fixtures shared by the test files that use them (`mod common;`): the binary and the CMU
-//! clips of `../shared/data/mocap`.
+//! Fixtures shared by the test files that use them (`mod common;`): the binary, the shipped
+//! recordings, the CMU clips of `../shared/data/mocap`, and a directory copy.
 // Each test crate compiles this module and uses some of it.
 #![allow(dead_code)]
 
@@ -24,5 +24,26 @@ pub fn mocap_clip(name: &str) -> Option<PathBuf> {
     } else {
         println!("skipping: {} is absent", p.display());
         None
+    }
+}
+
+/// A shipped recording under `recordings/`.
+pub fn recording(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("recordings")
+        .join(name)
+}
+
+/// Copies the directory `from` to `to`, recursively.
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
     }
 }

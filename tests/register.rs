@@ -578,48 +578,6 @@ fn fast_motion_frames_take_a_guided_start_only_within_the_shift_limit() {
 }
 
 #[test]
-fn quiet_frames_refine_for_quiet_iterations_only() {
-    // The still start of arms-close and its arm raise, with the Adam solver: a frame whose
-    // start energy is below `quiet_motion_ratio` times the last final energy refines for
-    // `quiet_iterations`, every other frame for `max_iterations` (no re-detection, guided
-    // start or δU polish here).
-    let (full, quiet_steps, ratio) = (20, 6, 1.3);
-    let cfg = RegisterConfig {
-        solver: Solver::Adam,
-        adam_lr: 0.01,
-        max_iterations: full,
-        quiet_iterations: quiet_steps,
-        quiet_motion_ratio: ratio,
-        redetect_below_inlier: 0.0,
-        delta_u_above_median_mm: 0.0,
-        ..RegisterConfig::default()
-    };
-    let (mut quiet, mut moving) = (0, 0);
-    for (frame, res, last) in track_from_truth("arms-close", 0..=12, cfg) {
-        let is_quiet = res.initial_energy < ratio * last;
-        // The start's evaluation, the steps, and one more when the best iterate is not the last.
-        let (lo, hi) = if is_quiet {
-            (1 + quiet_steps, 2 + quiet_steps)
-        } else {
-            (1 + full, 2 + full)
-        };
-        assert!(
-            (lo..=hi).contains(&res.iterations),
-            "frame {frame}: {} evaluations, start energy {:.3e} against last {last:.3e}",
-            res.iterations,
-            res.initial_energy
-        );
-        quiet += usize::from(is_quiet);
-        moving += usize::from(!is_quiet);
-    }
-    println!("quiet ratio {ratio}: {quiet} quiet frames, {moving} moving");
-    assert!(
-        quiet >= 1 && moving >= 1,
-        "{quiet} quiet, {moving} moving frames"
-    );
-}
-
-#[test]
 fn re_detection_candidates_above_the_abandon_ratio_are_dropped_early() {
     // A candidate on every frame of the arm raise (a motion trigger every start energy
     // exceeds), for both solvers. An abandon ratio no candidate can exceed changes nothing; a

@@ -68,9 +68,6 @@ pub struct RegisterConfig {
     /// Scale of the regularisers' curvature proxy in the Gauss-Newton matrices (0: data term
     /// only; 1: the small-strain bound (8Λ₂ + 6Λ₃)/K · Σ_i ‖∇δu(q_i)‖²).
     pub reg_curvature: f32,
-    /// Frames one decoder Jacobian dU/dz is reused for (1 = relinearise every frame; cold
-    /// starts always relinearise).
-    pub relinearise_every: usize,
     /// Λ₁ of the scan→model direction (every scan point to its nearest deformed vertex).
     pub w_scan_to_model: f32,
     /// Λ₁ of the model→scan direction (visible template vertices to their nearest scan point).
@@ -199,13 +196,6 @@ pub struct RegisterConfig {
     pub guide_starts: usize,
     /// How far toward the encoder's estimate the farthest guided start lies (1 = all the way).
     pub guide_reach: f32,
-    /// A warm frame whose start energy is below `quiet_motion_ratio` times the last frame's
-    /// final energy (the subject holds still; a guided start that moved does not count)
-    /// refines for this many evaluations instead of `max_iterations` (0 = always
-    /// `max_iterations`).
-    pub quiet_iterations: usize,
-    /// See `quiet_iterations`.
-    pub quiet_motion_ratio: f32,
     /// Adam refinements of warm frames and of re-detection candidates end with this many
     /// Gauss-Newton evaluations (the decoder linearised at Adam's result; 0 = none). Adam's
     /// small steps find the basin, Gauss-Newton settles in it: at a given number of
@@ -217,12 +207,6 @@ pub struct RegisterConfig {
 /// final energy (never with `ratio` 0 or no last frame).
 pub fn fast_motion(ratio: f32, start_energy: f32, last_energy: Option<f32>) -> bool {
     ratio > 0.0 && last_energy.is_some_and(|l| start_energy > ratio * l)
-}
-
-/// Whether a warm frame's start energy marks a still subject: under `ratio` times the last
-/// frame's final energy (never with no last frame).
-pub fn quiet_frame(ratio: f32, start_energy: f32, last_energy: Option<f32>) -> bool {
-    last_energy.is_some_and(|l| start_energy < ratio * l)
 }
 
 impl RegisterConfig {
@@ -284,18 +268,12 @@ impl RegisterConfig {
                 self.redetect_abandon_ratio,
                 NonNegative,
             ),
-            ("quiet_motion_ratio", self.quiet_motion_ratio, NonNegative),
             ("headings", count(self.headings), one_or_more),
             ("solve_points", count(self.solve_points), one_or_more),
             ("cold_candidates", count(self.cold_candidates), one_or_more),
             (
                 "correspondence_every",
                 count(self.correspondence_every),
-                one_or_more,
-            ),
-            (
-                "relinearise_every",
-                count(self.relinearise_every),
                 one_or_more,
             ),
             (
@@ -348,7 +326,6 @@ impl Default for RegisterConfig {
             lm_damping: 1.0,
             lm_damping_min: 0.3,
             reg_curvature: 1.0,
-            relinearise_every: 1,
             w_scan_to_model: 1.0,
             w_model_to_scan: 0.5,
             w_arap: 1e-4,
@@ -392,8 +369,6 @@ impl Default for RegisterConfig {
             guide_motion_ratio: 0.0,
             guide_starts: 4,
             guide_reach: 0.4,
-            quiet_iterations: 0,
-            quiet_motion_ratio: 1.2,
             gauss_newton_polish: 0,
         }
     }

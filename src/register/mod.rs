@@ -55,9 +55,7 @@
 //!   `config/guided.toml` sets it): `guide_starts` starts on the way from that state toward the
 //!   encoder's estimate for the scan (pose and code together, up to `guide_reach` of the way)
 //!   are scored too, and the refinement begins at the lowest that keeps the median vertex
-//!   within `redetect_max_shift_m`. **Quiet frames** (with `quiet_iterations`): a warm start
-//!   already below `quiet_motion_ratio` times the last final energy (the subject holds
-//!   still) refines for `quiet_iterations` instead of `max_iterations`.
+//!   within `redetect_max_shift_m`.
 //! - **Objective**: scan→model over every scan point (its nearest *visible* deformed vertex,
 //!   `scan_to_visible`: a scan point images visible surface, and the nearest vertex on the far
 //!   side of an arm or the torso is a wrong pair; measured better for every mode, e.g. the
@@ -96,7 +94,7 @@
 //!   the warm start for the whole frame, and new nearest
 //!   neighbours every `correspondence_every`-th evaluation (in between the pairs are kept and
 //!   their distances updated: an upper bound of the energy, so an accepted step is still a
-//!   descent step); the decoder Jacobian is reused for `relinearise_every` frames (the
+//!   descent step); the decoder Jacobian is computed once per frame, at its start (the
 //!   gradient is always the decoder's exact backward pass). The dense correspondence and the
 //!   quality at the end use every scan point, a fresh visibility test and fresh trees (the
 //!   correspondence over every vertex: restricted to the visible ones it measured better on

@@ -170,8 +170,6 @@ pub enum RegisterError {
 /// Buffers reused across iterations and frames.
 #[derive(Default)]
 struct Buffers {
-    /// `jac` holds a valid Jacobian.
-    jac_valid: bool,
     /// Evaluations reuse the visible vertices of the current data term.
     fixed_visibility: bool,
     /// Evaluations since the last one with new nearest neighbours.
@@ -192,8 +190,6 @@ struct Buffers {
     reg_scratch: Vec<Vec3>,
     grad_z: Vec<f32>,
     jac: Vec<f32>,
-    /// Frames since `jac` was computed (`usize::MAX`: invalid).
-    jac_age: usize,
     hz: Vec<f64>,
     a: Vec<f64>,
     rhs: Vec<f64>,

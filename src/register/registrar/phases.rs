@@ -10,7 +10,7 @@ use super::{
 };
 use crate::camera::Intrinsics;
 use crate::preprocess::Scan;
-use crate::register::config::{fast_motion, quiet_frame, Solver, StartMode};
+use crate::register::config::{fast_motion, Solver, StartMode};
 use crate::register::RegisterTimings;
 use glam::Vec3;
 use std::time::Instant;
@@ -44,7 +44,7 @@ impl Registrar {
 
     /// The warm start from the track (extrapolated with `start = "cv"`, δU decayed), or an
     /// offered state where it fits this scan better, or a guided start on fast motion; then
-    /// `max_iterations` (`quiet_iterations` for a still subject) of the warm solver. Returns
+    /// `max_iterations` of the warm solver. Returns
     /// the solution and the start's energy.
     pub(super) fn warm_solve(
         &mut self,
@@ -78,7 +78,6 @@ impl Registrar {
             self.buffers.stale_evals = self.cfg.correspondence_every;
         }
         let solver = self.cfg.solver;
-        let relin_every = self.cfg.relinearise_every.max(1);
         let mut ctx = FrameSolver::new(self, &scan.points, camera);
         let mut e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
         ctx.accept();
@@ -123,21 +122,10 @@ impl Registrar {
             f.evals += n;
             f.guided = moved;
         }
-        // A still subject: its warm start is already close.
-        let quiet = self.cfg.quiet_iterations > 0
-            && !f.guided
-            && quiet_frame(self.cfg.quiet_motion_ratio, sol.e.total(), last_energy);
-        let steps = if quiet {
-            self.cfg.quiet_iterations
-        } else {
-            self.cfg.max_iterations
-        };
+        let steps = self.cfg.max_iterations;
         let mut ctx = FrameSolver::new(self, &scan.points, camera);
-        // A guided or offered start has left the frame's linearisation point.
-        let relin = f.guided || f.offered_start || ctx.buffers.jac_age + 1 >= relin_every;
-        ctx.buffers.jac_age = ctx.buffers.jac_age.saturating_add(1);
         f.evals += match solver {
-            Solver::GaussNewton => ctx.gauss_newton(&mut sol, steps, relin),
+            Solver::GaussNewton => ctx.gauss_newton(&mut sol, steps),
             Solver::Adam => ctx.adam(&mut sol, steps, 1) + ctx.polish(&mut sol),
         };
         (sol, e.total())

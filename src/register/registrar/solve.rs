@@ -144,23 +144,14 @@ impl<'a> FrameSolver<'a> {
 
     /// Gauss-Newton / Levenberg-Marquardt in z with the decoder linearised once per frame.
     /// Returns the energy evaluations used.
-    pub(super) fn gauss_newton(
-        &mut self,
-        sol: &mut Solution,
-        max_evals: usize,
-        relinearise: bool,
-    ) -> usize {
+    pub(super) fn gauss_newton(&mut self, sol: &mut Solution, max_evals: usize) -> usize {
         let d = self.prior.latent_dim();
         let k = self.basis.n_nodes();
         let w = &mut *self.buffers;
-        if relinearise || !w.jac_valid || w.jac.len() != 3 * k * d {
-            w.jac.resize(3 * k * d, 0.0);
-            w.t_u_dec.resize(k, Vec3::ZERO);
-            self.prior.decode(&sol.z, &mut w.t_u_dec);
-            self.prior.jacobian(&mut w.jac);
-            w.jac_valid = true;
-            w.jac_age = 0;
-        }
+        w.jac.resize(3 * k * d, 0.0);
+        w.t_u_dec.resize(k, Vec3::ZERO);
+        self.prior.decode(&sol.z, &mut w.t_u_dec);
+        self.prior.jacobian(&mut w.jac);
         let mut mu = self.cfg.lm_damping as f64;
         // Fraction of the Procrustes pose step taken: shrinks with rejected steps like the
         // latent step does (a joint Levenberg-Marquardt), grows back on accepted ones.
@@ -272,7 +263,7 @@ impl<'a> FrameSolver<'a> {
         self.accept();
         1 + match solver {
             Solver::Adam => self.adam(sol, steps, self.cfg.cold_visibility_every),
-            Solver::GaussNewton => self.gauss_newton(sol, steps, true),
+            Solver::GaussNewton => self.gauss_newton(sol, steps),
         }
     }
 
@@ -282,7 +273,7 @@ impl<'a> FrameSolver<'a> {
     pub(super) fn polish(&mut self, sol: &mut Solution) -> usize {
         match self.cfg.gauss_newton_polish {
             0 => 0,
-            n => self.gauss_newton(sol, n, true),
+            n => self.gauss_newton(sol, n),
         }
     }
 

@@ -31,7 +31,7 @@ impl Registrar {
         {
             let mut ctx = FrameSolver::new(self, &scan.points, camera);
             evals += match solver {
-                Solver::GaussNewton => ctx.gauss_newton(&mut sol, fine.cold_iterations, true),
+                Solver::GaussNewton => ctx.gauss_newton(&mut sol, fine.cold_iterations),
                 Solver::Adam => ctx.adam(&mut sol, fine.adam_steps, fine.cold_visibility_every),
             };
         }
@@ -95,7 +95,7 @@ impl Registrar {
             if n_refine > 1 && iters > 0 {
                 sol.e = ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
                 ctx.accept();
-                evals += 1 + ctx.gauss_newton(&mut sol, iters, true);
+                evals += 1 + ctx.gauss_newton(&mut sol, iters);
             }
             tracing::debug!(
                 "cold start heading {:.0}° refined: energy {:.3e}",
@@ -280,8 +280,6 @@ impl Registrar {
             e_warm.total(),
             e_cand.total()
         );
-        // Gauss-Newton candidates left their own linearisation behind.
-        ctx.buffers.jac_valid = false;
         if e_cand.total() < e_warm.total() {
             ctx.accept();
             cand.e = e_cand;

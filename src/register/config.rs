@@ -82,10 +82,6 @@ pub struct RegisterConfig {
     pub w_arap: f32,
     /// Λ₃: volume at the nodes (mean over nodes; paper: 1e-3).
     pub w_volume: f32,
-    /// Weight of the tangential part of each pair's distance: 1 = point-to-point, 0 =
-    /// point-to-plane along the deformed template's vertex normal (the tangential part lets
-    /// the template slide along the surface, which the correspondence then inherits).
-    pub tangent_weight: f32,
     /// Geman-McClure scale σ of the data term, metres.
     pub robust_sigma_m: f32,
     /// Pairs farther apart than this are ignored, metres.
@@ -111,12 +107,8 @@ pub struct RegisterConfig {
     /// Scan points of the scan→model term at most (an even subsample; the dense
     /// correspondence and the quality always use every point).
     pub solve_points: usize,
-    /// Visible template vertices of the model→scan term at most (an even subsample; 0: all of
-    /// them). All of them measured a better track than 1,500 with `scan_to_visible`, for
-    /// ≈ 3 % of the frame rate.
-    pub max_visible: usize,
-    /// Pair scan points only with template vertices that pass the visibility test (all of
-    /// them, not the `max_visible` subsample): a scan point is an image of visible surface,
+    /// Pair scan points only with template vertices that pass the visibility test: a scan
+    /// point is an image of visible surface,
     /// so a nearest vertex on the far side of the body is a wrong pair. Off: every vertex.
     /// The dense correspondence of the result always searches every vertex.
     pub scan_to_visible: bool,
@@ -229,7 +221,6 @@ impl RegisterConfig {
             ("w_arap", self.w_arap, NonNegative),
             ("w_volume", self.w_volume, NonNegative),
             ("w_delta_u", self.w_delta_u, NonNegative),
-            ("tangent_weight", self.tangent_weight, unit),
             ("robust_sigma_m", self.robust_sigma_m, Positive),
             ("gate_m", self.gate_m, Positive),
             ("cold_sigma_m", self.cold_sigma_m, Positive),
@@ -330,7 +321,6 @@ impl Default for RegisterConfig {
             w_model_to_scan: 0.5,
             w_arap: 1e-4,
             w_volume: 1e-3,
-            tangent_weight: 1.0,
             robust_sigma_m: 0.06,
             gate_m: 0.2,
             scale: false,
@@ -341,7 +331,6 @@ impl Default for RegisterConfig {
             zbuffer_downscale: 4,
             zbuffer_tolerance_m: 0.03,
             solve_points: 1500,
-            max_visible: 0,
             scan_to_visible: true,
             correspondence_every: 2,
             headings: 8,

@@ -89,9 +89,8 @@
 //!   solve shared by the axes), smoothed by ARAP/volume and kept small by the δU prior.
 //! - Stop on a relative decrease below `rel_tol` or the iteration cap. Iteration counts are
 //!   energy evaluations.
-//! - **Cost per warm frame**: the solve uses an even subsample of the scan (`solve_points`;
-//!   `max_visible` can subsample the visible vertices too, off by default), the visibility of
-//!   the warm start for the whole frame, and new nearest
+//! - **Cost per warm frame**: the solve uses an even subsample of the scan (`solve_points`),
+//!   the visibility of the warm start for the whole frame, and new nearest
 //!   neighbours every `correspondence_every`-th evaluation (in between the pairs are kept and
 //!   their distances updated: an upper bound of the energy, so an accepted step is still a
 //!   descent step); the decoder Jacobian is computed once per frame, at its start (the
@@ -100,8 +99,8 @@
 //!   correspondence over every vertex: restricted to the visible ones it measured better on
 //!   `arms` and far worse on the turning `step-turn`).
 //! - **Measured defaults** (`deformstream eval`, shipped recordings, first trained models):
-//!   point-to-point pairs (`tangent_weight = 1`; point-to-plane weighting lowered the
-//!   residual but raised the correspondence error), σ = 6 cm, δU polish off (it fits the
+//!   point-to-point pairs (point-to-plane weighting lowered the residual but raised the
+//!   correspondence error), σ = 6 cm, δU polish off (it fits the
 //!   surface to ~5 mm and matches raised hands, but the template slides along the surface and
 //!   the correspondence error grows by 1–4 cm; turn it on with `delta_u = true` where the
 //!   surface fit matters more than the correspondence).

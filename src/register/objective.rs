@@ -95,8 +95,7 @@ pub(crate) struct DataTerm {
     /// Indices of every visible vertex: the vertices scan points are paired with (with
     /// `scan_to_visible`).
     pub visible_all: Vec<u32>,
-    /// The visible vertices of the model→scan term (`visible_all`, evenly subsampled to at
-    /// most `max_visible` unless that is 0).
+    /// The visible vertices of the model→scan term (all of `visible_all`).
     pub visible_idx: Vec<u32>,
     pub zbuffer: ZBuffer,
     pub template_tree: PointTree,
@@ -114,10 +113,6 @@ pub(crate) struct DataTerm {
     pub energy: (f32, f32),
     /// Inliers of the scan→model direction (nearest-vertex distance within the gate).
     pub gated_s2m: usize,
-    /// Rotation of the pose the last evaluation used (normals are in its camera frame).
-    pub eval_rotation: glam::Quat,
-    /// β of the last evaluation (1: point-to-point).
-    pub tangent_weight: f32,
     /// `template_tree` was built over all of this evaluation's vertices (not only the
     /// visible ones).
     pub tree_fresh: bool,
@@ -158,16 +153,12 @@ impl DataTerm {
         self.verts.clear();
         self.verts
             .extend(self.verts_c.iter().map(|&v| pose.apply(v)));
-        self.eval_rotation = pose.rotation;
         match reuse_visibility {
             Some((idx, all)) => {
                 self.visible_idx.clear();
                 self.visible_idx.extend_from_slice(idx);
                 self.visible_all.clear();
                 self.visible_all.extend_from_slice(all);
-                if cfg.tangent_weight < 1.0 {
-                    vertex_normals_into(&self.verts, triangles, &mut self.normals);
-                }
             }
             None => {
                 vertex_normals_into(&self.verts, triangles, &mut self.normals);
@@ -180,7 +171,7 @@ impl DataTerm {
                     cfg.zbuffer_tolerance_m,
                     &mut self.visible,
                 );
-                self.take_visibility(cfg.max_visible);
+                self.take_visibility();
             }
         }
         match reuse_pairs {
@@ -247,18 +238,6 @@ impl DataTerm {
         let sigma2 = cfg.robust_sigma_m * cfg.robust_sigma_m;
         let gate2 = cfg.gate_m * cfg.gate_m;
         let rho_gate = geman_mcclure(gate2, sigma2).0;
-        let beta = cfg.tangent_weight.clamp(0.0, 1.0);
-        let normals = &self.normals;
-        let verts = &self.verts;
-        // Squared distance of a pair for the kernel: normal part plus β times the tangential
-        // part (β = 1: point-to-point).
-        let dist2 = |vi: u32, p: Vec3, d2: f32| {
-            if beta >= 1.0 {
-                return d2;
-            }
-            let dn = normals[vi as usize].dot(p - verts[vi as usize]);
-            dn * dn + beta * (d2 - dn * dn).max(0.0)
-        };
         let mut e_s2m = 0.0f64;
         let ws = cfg.w_scan_to_model / frame.points.len().max(1) as f32;
         let mut gated = 0;
@@ -268,7 +247,7 @@ impl DataTerm {
                 continue;
             }
             gated += 1;
-            let (rho, w) = geman_mcclure(dist2(vi, *p, d2), sigma2);
+            let (rho, w) = geman_mcclure(d2, sigma2);
             e_s2m += rho as f64;
             self.weight[vi as usize] += ws * w;
             self.target[vi as usize] += *p * (ws * w);
@@ -280,7 +259,7 @@ impl DataTerm {
                 e_m2s += rho_gate as f64;
                 continue;
             }
-            let (rho, w) = geman_mcclure(dist2(vi, frame.all_points[si as usize], d2), sigma2);
+            let (rho, w) = geman_mcclure(d2, sigma2);
             e_m2s += rho as f64;
             self.weight[vi as usize] += wm * w;
             self.target[vi as usize] += frame.all_points[si as usize] * (wm * w);
@@ -289,23 +268,16 @@ impl DataTerm {
         self.active
             .extend((0..n as u32).filter(|&i| self.weight[i as usize] > 0.0));
         self.gated_s2m = gated;
-        self.tangent_weight = beta;
         self.energy = (ws * e_s2m as f32, wm * e_m2s as f32);
     }
 
     /// `visible_all` and `visible_idx` from `visible` as a fresh visibility test derives them
     /// (for reuse of a test made outside [`DataTerm::evaluate`]).
-    pub fn take_visibility(&mut self, max_visible: usize) {
+    pub fn take_visibility(&mut self) {
         self.visible_all.clear();
         self.visible_all
             .extend((0..self.visible.len() as u32).filter(|&i| self.visible[i as usize]));
-        let stride = match max_visible {
-            0 => 1,
-            m => self.visible_all.len().div_ceil(m).max(1),
-        };
-        self.visible_idx.clear();
-        self.visible_idx
-            .extend(self.visible_all.iter().step_by(stride).copied());
+        self.visible_idx.clone_from(&self.visible_all);
     }
 
     /// Weighted Procrustes pairs (canonical deformed vertex → its mean camera target).
@@ -327,19 +299,11 @@ impl DataTerm {
         grad.resize(self.verts_c.len(), Vec3::ZERO);
         let s2 = pose.scale * pose.scale;
         let mut e = 0.0f64;
-        let beta = self.tangent_weight;
-        let to_canonical = self.eval_rotation.inverse();
         for &i in &self.active {
             let i = i as usize;
             let w = self.weight[i];
             let a = pose.inverse_apply(self.target[i] / w);
-            let mut r = self.verts_c[i] - a;
-            if beta < 1.0 {
-                // (nnᵀ + β(I − nnᵀ)) r with the vertex normal in the canonical frame.
-                let n = to_canonical * self.normals[i];
-                let rn = n * n.dot(r);
-                r = rn + (r - rn) * beta;
-            }
+            let r = self.verts_c[i] - a;
             grad[i] = r * (2.0 * s2 * w);
             e += (s2 * w * r.length_squared()) as f64;
         }

@@ -72,7 +72,7 @@ impl Registrar {
         let same_start =
             self.cfg.start == StartMode::Warm && self.buffers.track_visibility == Some(*camera);
         if same_start {
-            self.buffers.cur.take_visibility(self.cfg.max_visible);
+            self.buffers.cur.take_visibility();
             self.buffers.fixed_visibility = true;
             // The last frame's pairs are due for renewal: new pairs for the new scan.
             self.buffers.stale_evals = self.cfg.correspondence_every;

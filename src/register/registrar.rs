@@ -265,39 +265,41 @@ impl Registrar {
         }
         let adjacency = VertexTriangles::new(n, &triangles);
         let smooth = smoothness_matrix(&basis);
-        Ok(Self {
+        Ok(Self::untracked(
+            prior, basis, triangles, adjacency, smooth, cfg,
+        ))
+    }
+
+    /// A second registrar on the same prior, basis, template and configuration, with no track
+    /// and buffers of its own: the pipeline runs cold starts on one in the background.
+    pub fn twin(&self) -> Registrar {
+        Self::untracked(
+            self.prior.boxed_clone(),
+            self.basis.clone(),
+            self.triangles.clone(),
+            self.adjacency.clone(),
+            self.smooth.clone(),
+            self.cfg.clone(),
+        )
+    }
+
+    /// A registrar on these parts with no track yet (the first frame cold-starts) and empty
+    /// buffers.
+    fn untracked(
+        prior: Box<dyn LatentPrior>,
+        basis: Arc<Basis>,
+        triangles: Vec<[u32; 3]>,
+        adjacency: VertexTriangles,
+        smooth: Vec<f32>,
+        cfg: RegisterConfig,
+    ) -> Self {
+        Self {
             prior,
             basis,
             triangles,
             adjacency,
             smooth,
             cfg,
-            track: None,
-            prev_track: None,
-            last: None,
-            bad_streak: 0,
-            cold_next: true,
-            redetect_wait: 0,
-            defer_searches: false,
-            search_wanted: false,
-            offered: None,
-            spare: RegistrationResult::default(),
-            scan_tree: PointTree::default(),
-            solve_points: Vec::new(),
-            buffers: Buffers::default(),
-        })
-    }
-
-    /// A second registrar on the same prior, basis, template and configuration, with no track
-    /// and buffers of its own: the pipeline runs cold starts on one in the background.
-    pub fn twin(&self) -> Registrar {
-        Self {
-            prior: self.prior.boxed_clone(),
-            basis: self.basis.clone(),
-            triangles: self.triangles.clone(),
-            adjacency: self.adjacency.clone(),
-            smooth: self.smooth.clone(),
-            cfg: self.cfg.clone(),
             track: None,
             prev_track: None,
             last: None,

@@ -43,7 +43,7 @@ pub struct Track {
 pub struct TrackSnapshot {
     track: Option<Track>,
     prev_track: Option<Track>,
-    last: Option<RegistrationResult>,
+    last: Option<Arc<RegistrationResult>>,
     bad_streak: usize,
     cold_next: bool,
     redetect_wait: usize,
@@ -216,7 +216,9 @@ pub struct Registrar {
     cfg: RegisterConfig,
     track: Option<Track>,
     prev_track: Option<Track>,
-    last: Option<RegistrationResult>,
+    /// The last frame's result, shared: a [`TrackSnapshot`] (taken before every paced frame)
+    /// copies no result.
+    last: Option<Arc<RegistrationResult>>,
     bad_streak: usize,
     cold_next: bool,
     /// Warm frames left before re-detection may be tried again.
@@ -378,7 +380,7 @@ impl Registrar {
         }
         if self.needs_cold_start() {
             self.set_track(track);
-            self.last = Some(result.clone());
+            self.last = Some(Arc::new(result.clone()));
         } else {
             self.offered = Some(track);
         }
@@ -499,7 +501,7 @@ impl Registrar {
         self.update_state(scan, camera, cold, sol, initial_energy, out, &mut f);
         f.timings.total_ms = ms(t0);
         out.timings = f.timings;
-        self.last = Some(out.clone());
+        self.last = Some(Arc::new(out.clone()));
     }
 
     /// An empty or tiny scan: keep everything, report the previous frame's result.

@@ -413,6 +413,10 @@ fn a_deferred_search_runs_on_a_twin_and_its_better_fit_is_taken() {
     let mut failed = redo.clone();
     failed.quality.bad = true;
     assert!(!reg.offer(twin.track().unwrap().clone(), &failed));
+    // So is a warm frame whose re-detection kept its warm fit: there is nothing new.
+    let mut kept = redo.clone();
+    kept.redetected = false;
+    assert!(!reg.offer(twin.track().unwrap().clone(), &kept));
 }
 
 /// The arms of the close-up clip rise fastest around frames 7–16 (≈ 10 cm a frame at the

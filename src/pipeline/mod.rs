@@ -797,10 +797,6 @@ struct Adopted {
 /// start, or a re-detection when the twin's search replaced its warm fit.
 fn adopt_search(registrar: &mut Registrar, (track, res): ColdDone) -> Adopted {
     let cold = res.state == Some(TrackState::Cold);
-    if !cold && !res.redetected {
-        tracing::debug!("registration: background re-detection kept the warm fit");
-        return Adopted::default();
-    }
     let searching = registrar.needs_cold_start();
     let taken = track.is_some_and(|track| registrar.offer(track, &res));
     let what = if cold { "cold start" } else { "re-detection" };
@@ -816,14 +812,19 @@ fn adopt_search(registrar: &mut Registrar, (track, res): ColdDone) -> Adopted {
             res.quality.inlier_ratio,
             res.quality.median_mm
         );
-    } else if searching {
+    } else if cold && searching {
         tracing::warn!(
             "registration: background cold start did not converge (inlier ratio {:.2}); the next frame starts another",
             res.quality.inlier_ratio
         );
     } else {
         tracing::debug!(
-            "registration: background {what} did not converge (inlier ratio {:.2})",
+            "registration: background {what} not taken: {} (inlier ratio {:.2})",
+            if res.quality.bad {
+                "it did not converge"
+            } else {
+                "it kept the warm fit"
+            },
             res.quality.inlier_ratio
         );
     }

@@ -367,7 +367,8 @@ impl Registrar {
     }
 
     /// Offers the `track` and `result` of a cold start or re-detection another registrar (a
-    /// [`Registrar::twin`]) made on an earlier frame. Refused when it did not converge. With no
+    /// [`Registrar::twin`]) made on an earlier frame. Refused when it did not converge, or when
+    /// it is a warm frame whose re-detection kept the warm fit (nothing new to offer). With no
     /// track (or a lost one) it becomes the track: the next frame warm-starts from it, and its
     /// result is the last frame's (the reference of the next frame's motion triggers).
     /// Otherwise it is a second start for the next frame, which takes it only if it fits that
@@ -375,7 +376,8 @@ impl Registrar {
     /// the offer belongs to an older frame, the track has moved on since. Returns whether it
     /// was taken either way.
     pub fn offer(&mut self, track: Track, result: &RegistrationResult) -> bool {
-        if result.quality.bad {
+        let searched = result.state == Some(TrackState::Cold) || result.redetected;
+        if result.quality.bad || !searched {
             return false;
         }
         if self.needs_cold_start() {

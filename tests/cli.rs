@@ -14,7 +14,7 @@ fn eval_cli_writes_table_json_and_plots() {
     let rec = common::recording("arms");
     let json = tmp.path().join("eval.json");
     let plots = tmp.path().join("plots");
-    let out = common::deformstream(&[
+    let out = common::succeed(&[
         "-q",
         "eval",
         rec.to_str().unwrap(),
@@ -31,16 +31,10 @@ fn eval_cli_writes_table_json_and_plots() {
     ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
-        out.status.success(),
-        "{stdout}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(
         stdout.contains("geo mean") && stdout.contains("oracle"),
         "{stdout}"
     );
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let r: serde_json::Value = common::read_json(&json);
     assert_eq!(r["frames"], 20);
     assert_eq!(r["ground_truth"], true);
     assert_eq!(r["dense_truth_frames"], 1, "frame 45 stores dense truth");
@@ -81,14 +75,8 @@ fn eval_takes_a_model_folder() {
             json.to_str().unwrap(),
         ];
         args.extend_from_slice(extra);
-        let out = common::deformstream(&args);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let r: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+        common::succeed(&args);
+        let r: serde_json::Value = common::read_json(json);
         let m = r["modes"][0].clone();
         (
             m["geodesic"]["mean_cm"].clone(),
@@ -164,7 +152,7 @@ fn eval_bench_match_errors_name_the_input() {
 fn bench_cli_reports_stages_iterations_and_memory() {
     let tmp = tempfile::tempdir().unwrap();
     let json = tmp.path().join("bench.json");
-    let out = common::deformstream(&[
+    let out = common::succeed(&[
         "-q",
         "bench",
         "--frames",
@@ -174,16 +162,10 @@ fn bench_cli_reports_stages_iterations_and_memory() {
     ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
-        out.status.success(),
-        "{stdout}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(
         stdout.contains("fps") && stdout.contains("register"),
         "{stdout}"
     );
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let r: serde_json::Value = common::read_json(&json);
     assert_eq!(r["frames"], 4);
     assert!(r["fps"].as_f64().unwrap() > 0.0);
     let stages: Vec<&str> = r["latency"]
@@ -301,8 +283,7 @@ fn closed_stdout_is_not_a_crash_and_files_are_still_written() {
             "{args:?}: {err}"
         );
     }
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let r: serde_json::Value = common::read_json(&json);
     assert_eq!(r["frames"], 2);
 }
 
@@ -316,7 +297,7 @@ fn eval_exports_frames_with_their_truth() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("export");
     let rec = common::recording("arms");
-    let out = common::deformstream(&[
+    common::succeed(&[
         "-q",
         "eval",
         rec.to_str().unwrap(),
@@ -327,14 +308,7 @@ fn eval_exports_frames_with_their_truth() {
         "--export-truth",
         dir.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let read = |name: &str| -> serde_json::Value {
-        serde_json::from_str(&std::fs::read_to_string(dir.join(name)).unwrap()).unwrap()
-    };
+    let read = |name: &str| -> serde_json::Value { common::read_json(&dir.join(name)) };
     let vec3 = |v: &serde_json::Value| {
         let a: Vec<f32> = v
             .as_array()

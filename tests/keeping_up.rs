@@ -31,7 +31,7 @@ fn paced_bench_of(
     let _alone = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let cfg = dir.join("slow.toml");
     std::fs::write(&cfg, format!("[register]\n{register}\n")).unwrap();
-    let out = common::deformstream(&[
+    let out = common::succeed(&[
         "bench",
         recording.to_str().unwrap(),
         "--realtime",
@@ -42,9 +42,7 @@ fn paced_bench_of(
         "--json",
         "-",
     ]);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "bench failed: {stderr}");
-    eprintln!("{stderr}");
+    eprintln!("{}", String::from_utf8_lossy(&out.stderr));
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
@@ -60,6 +58,13 @@ fn latency(report: &serde_json::Value, stage: &str) -> (f64, f64) {
         row[1]["p50_ms"].as_f64().unwrap(),
         row[1]["max_ms"].as_f64().unwrap(),
     )
+}
+
+/// Nothing vanished: every one of the `frames` that came in reached the sink or was counted
+/// as passed over.
+fn assert_every_frame_accounted_for(report: &serde_json::Value, frames: u64) {
+    let seen = report["frames"].as_u64().unwrap() + report["passed_over"].as_u64().unwrap();
+    assert_eq!(seen, frames, "{report}");
 }
 
 fn state_count(report: &serde_json::Value, state: &str) -> u64 {
@@ -89,9 +94,7 @@ fn a_slow_cold_start_does_not_hold_back_the_frames_after_it() {
     );
     // ... and the track took over from it: the later frames are tracked.
     assert!(state_count(&r, "Tracking") > 0, "{r}");
-    // Nothing vanished: every frame reached the sink or was counted as passed over.
-    let seen = r["frames"].as_u64().unwrap() + r["passed_over"].as_u64().unwrap();
-    assert_eq!(seen, 300, "{r}");
+    assert_every_frame_accounted_for(&r, 300);
     assert_eq!(r["searching"].as_u64().unwrap(), searching, "{r}");
     // Over 100 frames: the settled memory is measured, and the peak bounds it.
     let settled = r["rss_settled_mib"].as_f64().unwrap();
@@ -114,7 +117,7 @@ fn slow_frames_are_passed_over_and_latency_stays_bounded() {
     );
     let passed = r["passed_over"].as_u64().unwrap();
     assert!(passed > 0, "{r}");
-    assert_eq!(r["frames"].as_u64().unwrap() + passed, 90, "{r}");
+    assert_every_frame_accounted_for(&r, 90);
     // A frame waits for the one in hand at most, then takes its own turn: latency does not
     // accumulate over the run (a lossless queue would grow by a frame period per frame).
     assert!(
@@ -135,6 +138,5 @@ fn re_detections_run_beside_the_stream_not_inside_a_frame() {
         max < 30.0,
         "a frame of the stream searched itself: {max} evaluations; {r}"
     );
-    let seen = r["frames"].as_u64().unwrap() + r["passed_over"].as_u64().unwrap();
-    assert_eq!(seen, 180, "{r}");
+    assert_every_frame_accounted_for(&r, 180);
 }

@@ -14,6 +14,26 @@ pub fn deformstream(args: &[&str]) -> Output {
         .unwrap()
 }
 
+/// Runs the binary and asserts that it succeeded (the message carries both streams); its
+/// output.
+pub fn succeed(args: &[&str]) -> Output {
+    let out = deformstream(args);
+    assert!(
+        out.status.success(),
+        "deformstream {args:?} failed:\n{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// A JSON file, parsed.
+pub fn read_json(path: &Path) -> serde_json::Value {
+    let text =
+        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
 /// A CMU clip of `../shared/data/mocap`, or `None` (with a message) when it is absent.
 pub fn mocap_clip(name: &str) -> Option<PathBuf> {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -697,14 +697,15 @@ fn register_stage_keeping_up(
         let min_points = registrar.config().min_points.max(1);
         // A cold start is running in the background.
         let mut in_flight = false;
-        let mut adopted = Adopted::default();
+        // A background cold start that finished since the last frame went out: its time.
+        let mut cold_ms = None;
         let mut passed_over = 0u64;
         loop {
             let first = crossbeam_channel::select! {
                 recv(done_rx) -> done => {
                     if let Ok(done) = done {
                         in_flight = false;
-                        adopted = adopt_search(&mut registrar, done);
+                        cold_ms = adopt_search(&mut registrar, done).or(cold_ms);
                     }
                     continue;
                 }
@@ -731,7 +732,7 @@ fn register_stage_keeping_up(
             let Some(mut out) = newest else { continue };
             if let Ok(done) = done_rx.try_recv() {
                 in_flight = false;
-                adopted = adopt_search(&mut registrar, done);
+                cold_ms = adopt_search(&mut registrar, done).or(cold_ms);
             }
             let t = Instant::now();
             let camera = out.frame.camera.intrinsics;
@@ -752,7 +753,7 @@ fn register_stage_keeping_up(
                     in_flight = job_tx.send((out.scan.clone(), camera, Some(start))).is_ok();
                 }
             }
-            out.background_cold_ms = std::mem::take(&mut adopted).cold_ms;
+            out.background_cold_ms = cold_ms.take();
             out.timings.register_ms = StageTimings::ms_since(t);
             out.registration = Some(res);
             out.passed_over = std::mem::take(&mut passed_over);
@@ -786,16 +787,10 @@ fn yield_to_the_stream() {
 #[cfg(not(target_os = "linux"))]
 fn yield_to_the_stream() {}
 
-/// What a background search handed to the track.
-#[derive(Default)]
-struct Adopted {
-    /// A cold start finished (taken or not): how long it took, milliseconds.
-    cold_ms: Option<f64>,
-}
-
 /// Offers a background search's outcome to `registrar` (see [`Registrar::offer`]): a cold
-/// start, or a re-detection when the twin's search replaced its warm fit.
-fn adopt_search(registrar: &mut Registrar, (track, res): ColdDone) -> Adopted {
+/// start, or a re-detection when the twin's search replaced its warm fit. Returns how long a
+/// cold start took (taken or not), milliseconds; `None` for a re-detection.
+fn adopt_search(registrar: &mut Registrar, (track, res): ColdDone) -> Option<f64> {
     let cold = res.state == Some(TrackState::Cold);
     let searching = registrar.needs_cold_start();
     let taken = track.is_some_and(|track| registrar.offer(track, &res));
@@ -828,9 +823,7 @@ fn adopt_search(registrar: &mut Registrar, (track, res): ColdDone) -> Adopted {
             res.quality.inlier_ratio
         );
     }
-    Adopted {
-        cold_ms: cold.then_some(res.timings.total_ms as f64),
-    }
+    cold.then_some(res.timings.total_ms as f64)
 }
 
 /// The sink side, on the calling thread: hands frames to the sink, keeps the books.

@@ -12,6 +12,7 @@ pub mod camera;
 pub mod config;
 pub mod deform;
 pub mod eval;
+pub mod export;
 pub mod frame;
 pub mod geom;
 pub mod io;

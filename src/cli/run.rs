@@ -1,7 +1,9 @@
 //! `deformstream run`: replay a recording through the pipeline into the rerun viewer.
 
 use anyhow::{bail, Context};
-use deformstream::pipeline::{self, PipelineOptions, RunSummary};
+use deformstream::export::ExportSink;
+use deformstream::pipeline::{self, PipelineOptions, RunSummary, Tee};
+use deformstream::viz::registration::TemplateViz;
 use deformstream::viz::rerun_sink::{display_available, find_viewer_binary};
 use deformstream::viz::{RerunSink, ViewerTarget, VizOptions};
 use std::path::PathBuf;
@@ -64,6 +66,13 @@ pub struct RunArgs {
     /// Write the run summary as JSON to this file.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+    /// Also write every frame's registration as files into DIR (created; refused if it holds
+    /// an earlier export): frame_N.ply (the deformed template in correspondence colours),
+    /// frame_N.npy (the scan→template map: xyz, vertex, triangle, bary, distance_m) and
+    /// frames.jsonl (pose, latent code, fit quality, timings; one line per frame). README
+    /// "Export".
+    #[arg(long, value_name = "DIR")]
+    pub export: Option<PathBuf>,
     /// Do not log depth and colour images (smaller .rrd files).
     #[arg(long)]
     pub no_images: bool,
@@ -194,21 +203,39 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             }),
         },
     };
+    let mut export = match &args.export {
+        Some(dir) => {
+            let template = TemplateViz::shipped()
+                .context("--export: the shipped body template does not load")?;
+            Some(ExportSink::create(dir, template)?)
+        }
+        None => None,
+    };
     let summary = match &target {
         Some(t) => {
-            let mut sink = super::progress::Progress::new(RerunSink::open(t, &name, viz)?, total);
+            let viewer = RerunSink::open(t, &name, viz)?;
+            let mut sink = super::progress::Progress::new(Tee(viewer, export.as_mut()), total);
             let s = pipeline::run(input(), &opts, &mut sink, stop)?;
             sink.finish();
             s
         }
         None => {
-            let mut sink = super::progress::Progress::new(pipeline::NullSink, total);
+            let mut sink = super::progress::Progress::new(export.as_mut(), total);
             let s = pipeline::run(input(), &opts, &mut sink, stop)?;
             sink.finish();
             s
         }
     };
     print_summary(&summary);
+    if let (Some(sink), Some(dir)) = (export, &args.export) {
+        let r = sink.finish()?;
+        eprintln!(
+            "exported {} frames ({} registered) to {} (frames.jsonl, frame_N.ply, frame_N.npy)",
+            r.lines,
+            r.registered,
+            dir.display()
+        );
+    }
     if let Some(ViewerTarget::Save(p)) = &target {
         eprintln!(
             "saved {} — open it with `rerun {}`",

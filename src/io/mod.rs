@@ -5,6 +5,7 @@
 pub mod cloud_report;
 pub mod error;
 pub mod lzf;
+pub mod npy;
 pub mod pcd;
 pub mod ply;
 pub mod png_depth;

@@ -504,6 +504,17 @@ pub fn write_mesh(
     write_mesh_as(path, mesh, colors, PlyFormat::Binary)
 }
 
+/// Writes a triangle mesh given as its parts (binary little-endian), with per-vertex colours
+/// when given: for meshes whose triangles are shared between many vertex sets.
+pub fn write_mesh_parts(
+    path: &Path,
+    vertices: &[Vec3],
+    triangles: &[[u32; 3]],
+    colors: Option<&[[u8; 3]]>,
+) -> Result<(), FileError> {
+    write_ply(path, vertices, colors, triangles, None, PlyFormat::Binary)
+}
+
 /// Writes a triangle mesh in the chosen encoding.
 pub fn write_mesh_as(
     path: &Path,

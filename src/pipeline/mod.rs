@@ -146,6 +146,47 @@ pub trait FrameSink {
     fn skipped(&mut self, _skip: &SkippedFrame) {}
 }
 
+/// Two sinks fed the same frames, the first before the second (the viewer and an export).
+pub struct Tee<A, B>(pub A, pub B);
+
+impl<A: FrameSink, B: FrameSink> FrameSink for Tee<A, B> {
+    fn frame(&mut self, out: &FrameOutput, live: &LiveStats) {
+        self.0.frame(out, live);
+        self.1.frame(out, live);
+    }
+
+    fn skipped(&mut self, skip: &SkippedFrame) {
+        self.0.skipped(skip);
+        self.1.skipped(skip);
+    }
+}
+
+/// A sink that may be absent.
+impl<S: FrameSink> FrameSink for Option<S> {
+    fn frame(&mut self, out: &FrameOutput, live: &LiveStats) {
+        if let Some(s) = self {
+            s.frame(out, live);
+        }
+    }
+
+    fn skipped(&mut self, skip: &SkippedFrame) {
+        if let Some(s) = self {
+            s.skipped(skip);
+        }
+    }
+}
+
+/// A borrowed sink (to use it again after the run).
+impl<S: FrameSink + ?Sized> FrameSink for &mut S {
+    fn frame(&mut self, out: &FrameOutput, live: &LiveStats) {
+        (**self).frame(out, live);
+    }
+
+    fn skipped(&mut self, skip: &SkippedFrame) {
+        (**self).skipped(skip);
+    }
+}
+
 /// A sink that ignores everything (benchmarks, `--viewer none`).
 pub struct NullSink;
 

@@ -1,0 +1,123 @@
+//! `run --export DIR`: the files other tools read, checked by an independent reader
+//! (`scripts/check_export.py`, numpy alone) and against bad input (a corrupt frame, an
+//! earlier export in the way).
+
+mod common;
+
+use common::{copy_dir, deformstream, recording, succeed};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The project's Python (scripts/setup-viewer-check.sh installs numpy into it), or `None`
+/// with a message where it is absent and the check is not required.
+fn python() -> Option<PathBuf> {
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
+    if python.is_file() {
+        return Some(python);
+    }
+    assert!(
+        std::env::var_os("DEFORMSTREAM_REQUIRE_VIEWER_CHECK").is_none(),
+        "DEFORMSTREAM_REQUIRE_VIEWER_CHECK is set but {} is missing: run scripts/setup-viewer-check.sh",
+        python.display()
+    );
+    eprintln!("skipping the numpy check: run scripts/setup-viewer-check.sh to enable it");
+    None
+}
+
+fn check_export(python: &Path, dir: &Path) -> (bool, String) {
+    let out = Command::new(python)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_export.py"))
+        .arg(dir)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+#[test]
+fn an_export_holds_every_frame_and_numpy_reads_maps_that_match_their_templates() {
+    let tmp = tempfile::tempdir().unwrap();
+    // The shipped recording with its second depth image corrupted: a skip, not a loss.
+    let rec = tmp.path().join("arms");
+    copy_dir(&recording("arms"), &rec);
+    let mut depth: Vec<_> = std::fs::read_dir(rec.join("depth"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    depth.sort();
+    std::fs::write(&depth[1], b"not a png").unwrap();
+    let bad = depth[1].file_name().unwrap().to_string_lossy().into_owned();
+
+    let dir = tmp.path().join("export");
+    let rec_s = rec.to_str().unwrap();
+    let dir_s = dir.to_str().unwrap();
+    let run = ["run", rec_s, "--frames", "4", "--viewer", "none"];
+    let out = succeed(&[&run[..], &["--export", dir_s]].concat());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("exported"), "{stderr}");
+
+    let text = std::fs::read_to_string(dir.join("frames.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let skipped: Vec<_> = lines
+        .iter()
+        .filter(|l| l.get("skipped").is_some())
+        .collect();
+    assert_eq!(skipped.len(), 1, "one skipped frame: {text}");
+    assert!(skipped[0]["name"].as_str().unwrap().contains(&bad));
+    let registered: Vec<_> = lines.iter().filter(|l| l["files"].is_object()).collect();
+    // `--frames 4` counts the skipped frame: three frames registered.
+    assert_eq!(
+        registered.len(),
+        3,
+        "every processed frame registered: {text}"
+    );
+    assert_eq!(registered[0]["state"], "Cold");
+    for l in &registered {
+        for key in ["template", "scan_map"] {
+            let f = dir.join(l["files"][key].as_str().unwrap());
+            assert!(f.is_file(), "{} is missing", f.display());
+        }
+        assert_eq!(l["latent"].as_array().unwrap().len(), 64);
+    }
+
+    // An earlier export is not overwritten.
+    let again = deformstream(&[&run[..], &["--export", dir_s]].concat());
+    assert!(!again.status.success());
+    let msg = String::from_utf8_lossy(&again.stderr);
+    assert!(msg.contains("frames.jsonl") && msg.contains(dir_s), "{msg}");
+    assert_eq!(
+        std::fs::read_to_string(dir.join("frames.jsonl")).unwrap(),
+        text
+    );
+
+    let Some(python) = python() else {
+        return;
+    };
+    let (ok, report) = check_export(&python, &dir);
+    eprintln!("{report}");
+    assert!(
+        ok && report.contains("export ok: 3 registered frames"),
+        "{report}"
+    );
+
+    // The reader is a check that can fail: a scan map whose distances are off by 5 cm.
+    let map = dir.join(registered[1]["files"]["scan_map"].as_str().unwrap());
+    let mut bytes = std::fs::read(&map).unwrap();
+    let header = 10 + u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    let record = 3 * 4 + 4 + 4 + 3 * 4 + 4;
+    for r in (header..bytes.len()).step_by(record) {
+        let d = r + record - 4;
+        let v = f32::from_le_bytes(bytes[d..d + 4].try_into().unwrap()) + 0.05;
+        bytes[d..d + 4].copy_from_slice(&v.to_le_bytes());
+    }
+    std::fs::write(&map, bytes).unwrap();
+    let (ok, report) = check_export(&python, &dir);
+    assert!(!ok && report.contains("off the PLY's surface"), "{report}");
+}

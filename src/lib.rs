@@ -21,6 +21,7 @@ pub mod model;
 pub mod pipeline;
 pub mod preprocess;
 pub mod register;
+pub mod ros2;
 pub mod source;
 pub mod synth;
 pub mod viz;

@@ -4,53 +4,12 @@
 
 mod common;
 
-use common::{copy_dir, deformstream, recording, succeed};
-use std::path::{Path, PathBuf};
-use std::process::Command;
-
-/// The project's Python (scripts/setup-viewer-check.sh installs numpy into it), or `None`
-/// with a message where it is absent and the check is not required.
-fn python() -> Option<PathBuf> {
-    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
-    if python.is_file() {
-        return Some(python);
-    }
-    assert!(
-        std::env::var_os("DEFORMSTREAM_REQUIRE_VIEWER_CHECK").is_none(),
-        "DEFORMSTREAM_REQUIRE_VIEWER_CHECK is set but {} is missing: run scripts/setup-viewer-check.sh",
-        python.display()
-    );
-    eprintln!("skipping the numpy check: run scripts/setup-viewer-check.sh to enable it");
-    None
-}
-
-fn check_export(python: &Path, dir: &Path) -> (bool, String) {
-    let out = Command::new(python)
-        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_export.py"))
-        .arg(dir)
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    (out.status.success(), text)
-}
+use common::{arms_with_a_corrupt_frame, deformstream, project_python, run_check, succeed};
 
 #[test]
 fn an_export_holds_every_frame_and_numpy_reads_maps_that_match_their_templates() {
     let tmp = tempfile::tempdir().unwrap();
-    // The shipped recording with its second depth image corrupted: a skip, not a loss.
-    let rec = tmp.path().join("arms");
-    copy_dir(&recording("arms"), &rec);
-    let mut depth: Vec<_> = std::fs::read_dir(rec.join("depth"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    depth.sort();
-    std::fs::write(&depth[1], b"not a png").unwrap();
-    let bad = depth[1].file_name().unwrap().to_string_lossy().into_owned();
+    let (rec, bad) = arms_with_a_corrupt_frame(tmp.path());
 
     let dir = tmp.path().join("export");
     let rec_s = rec.to_str().unwrap();
@@ -97,10 +56,10 @@ fn an_export_holds_every_frame_and_numpy_reads_maps_that_match_their_templates()
         text
     );
 
-    let Some(python) = python() else {
+    let Some(python) = project_python() else {
         return;
     };
-    let (ok, report) = check_export(&python, &dir);
+    let (ok, report) = run_check(&python, "check_export.py", &[dir_s]);
     eprintln!("{report}");
     assert!(
         ok && report.contains("export ok: 3 registered frames"),
@@ -118,6 +77,6 @@ fn an_export_holds_every_frame_and_numpy_reads_maps_that_match_their_templates()
         bytes[d..d + 4].copy_from_slice(&v.to_le_bytes());
     }
     std::fs::write(&map, bytes).unwrap();
-    let (ok, report) = check_export(&python, &dir);
+    let (ok, report) = run_check(&python, "check_export.py", &[dir_s]);
     assert!(!ok && report.contains("off the PLY's surface"), "{report}");
 }

@@ -3,6 +3,7 @@
 use anyhow::{bail, Context};
 use deformstream::export::ExportSink;
 use deformstream::pipeline::{self, PipelineOptions, RunSummary, Tee};
+use deformstream::ros2::McapSink;
 use deformstream::viz::registration::TemplateViz;
 use deformstream::viz::rerun_sink::{display_available, find_viewer_binary};
 use deformstream::viz::{RerunSink, ViewerTarget, VizOptions};
@@ -73,6 +74,12 @@ pub struct RunArgs {
     /// "Export".
     #[arg(long, value_name = "DIR")]
     pub export: Option<PathBuf>,
+    /// Also record the results as ROS 2 messages into an MCAP file (replaced if it exists):
+    /// the scan with its correspondence and the deformed template (PointCloud2), the pose
+    /// (/tf) and the tracking state (DiagnosticArray). Foxglove, rerun and rosbags read it.
+    /// README "ROS 2".
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
     /// Do not log depth and colour images (smaller .rrd files).
     #[arg(long)]
     pub no_images: bool,
@@ -203,30 +210,44 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             }),
         },
     };
+    let template = || {
+        TemplateViz::shipped().context("--export/--record: the shipped body template does not load")
+    };
     let mut export = match &args.export {
-        Some(dir) => {
-            let template = TemplateViz::shipped()
-                .context("--export: the shipped body template does not load")?;
-            Some(ExportSink::create(dir, template)?)
-        }
+        Some(dir) => Some(ExportSink::create(dir, template()?)?),
+        None => None,
+    };
+    let mut record = match &args.record {
+        Some(path) => Some(McapSink::create(path, template()?)?),
         None => None,
     };
     let summary = match &target {
         Some(t) => {
             let viewer = RerunSink::open(t, &name, viz)?;
-            let mut sink = super::progress::Progress::new(Tee(viewer, export.as_mut()), total);
+            let files = Tee(export.as_mut(), record.as_mut());
+            let mut sink = super::progress::Progress::new(Tee(viewer, files), total);
             let s = pipeline::run(input(), &opts, &mut sink, stop)?;
             sink.finish();
             s
         }
         None => {
-            let mut sink = super::progress::Progress::new(export.as_mut(), total);
+            let files = Tee(export.as_mut(), record.as_mut());
+            let mut sink = super::progress::Progress::new(files, total);
             let s = pipeline::run(input(), &opts, &mut sink, stop)?;
             sink.finish();
             s
         }
     };
     print_summary(&summary);
+    if let (Some(sink), Some(path)) = (record, &args.record) {
+        let r = sink.finish()?;
+        eprintln!(
+            "recorded {} ROS 2 messages ({} registered frames) to {}",
+            r.messages,
+            r.registered,
+            path.display()
+        );
+    }
     if let (Some(sink), Some(dir)) = (export, &args.export) {
         let r = sink.finish()?;
         eprintln!(

@@ -67,3 +67,53 @@ pub fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+/// A copy of the shipped `arms` recording in `dir` whose second depth image is corrupt (a
+/// skip, not a loss), and that file's name.
+pub fn arms_with_a_corrupt_frame(dir: &Path) -> (PathBuf, String) {
+    let rec = dir.join("arms");
+    copy_dir(&recording("arms"), &rec);
+    let mut depth: Vec<_> = std::fs::read_dir(rec.join("depth"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    depth.sort();
+    std::fs::write(&depth[1], b"not a png").unwrap();
+    let bad = depth[1].file_name().unwrap().to_string_lossy().into_owned();
+    (rec, bad)
+}
+
+/// The project's Python (`scripts/setup-viewer-check.sh` installs the independent clients
+/// into it), or `None` with a message where it is absent and the check is not required.
+pub fn project_python() -> Option<PathBuf> {
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
+    if python.is_file() {
+        return Some(python);
+    }
+    assert!(
+        std::env::var_os("DEFORMSTREAM_REQUIRE_VIEWER_CHECK").is_none(),
+        "DEFORMSTREAM_REQUIRE_VIEWER_CHECK is set but {} is missing: run scripts/setup-viewer-check.sh",
+        python.display()
+    );
+    eprintln!("skipping the Python client check: run scripts/setup-viewer-check.sh to enable it");
+    None
+}
+
+/// Runs `scripts/NAME` with the project's Python; whether it succeeded, and its output.
+pub fn run_check(python: &Path, name: &str, args: &[&str]) -> (bool, String) {
+    let out = std::process::Command::new(python)
+        .arg(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("scripts")
+                .join(name),
+        )
+        .args(args)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}

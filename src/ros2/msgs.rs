@@ -1,0 +1,213 @@
+//! The ROS 2 messages the node writes: their `.msg` definitions (embedded as MCAP schemas,
+//! encoding `ros2msg`: the type's own definition, then each type it uses after a line of 80
+//! `=` and `MSG: package/Type`) and their CDR encoders.
+//!
+//! The definitions are those of ROS 2's `common_interfaces` (Humble and later), comments
+//! left out.
+
+use super::cdr::CdrWriter;
+use glam::{Quat, Vec3};
+
+const HEADER: &str = "builtin_interfaces/Time stamp\nstring frame_id\n";
+const TIME: &str = "int32 sec\nuint32 nanosec\n";
+const POINT_FIELD: &str = "uint8 INT8    = 1\nuint8 UINT8   = 2\nuint8 INT16   = 3\n\
+uint8 UINT16  = 4\nuint8 INT32   = 5\nuint8 UINT32  = 6\nuint8 FLOAT32 = 7\nuint8 FLOAT64 = 8\n\
+string name\nuint32 offset\nuint8  datatype\nuint32 count\n";
+const POINT_CLOUD2: &str = "std_msgs/Header header\nuint32 height\nuint32 width\n\
+PointField[] fields\nbool    is_bigendian\nuint32  point_step\nuint32  row_step\n\
+uint8[] data\nbool is_dense\n";
+const TF_MESSAGE: &str = "geometry_msgs/TransformStamped[] transforms\n";
+const TRANSFORM_STAMPED: &str =
+    "std_msgs/Header header\nstring child_frame_id\nTransform transform\n";
+const TRANSFORM: &str = "Vector3 translation\nQuaternion rotation\n";
+const VECTOR3: &str = "float64 x\nfloat64 y\nfloat64 z\n";
+const QUATERNION: &str = "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n";
+const DIAGNOSTIC_ARRAY: &str = "std_msgs/Header header\nDiagnosticStatus[] status\n";
+const DIAGNOSTIC_STATUS: &str = "byte OK=0\nbyte WARN=1\nbyte ERROR=2\nbyte STALE=3\n\
+byte level\nstring name\nstring message\nstring hardware_id\nKeyValue[] values\n";
+const KEY_VALUE: &str = "string key\nstring value\n";
+
+/// A message type: its ROS 2 name and its MCAP schema text.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MsgType {
+    /// `package/msg/Type`.
+    pub name: &'static str,
+    definition: &'static str,
+    dependencies: &'static [(&'static str, &'static str)],
+}
+
+impl MsgType {
+    /// The `ros2msg` schema: the definition, then every dependency's.
+    pub fn schema(&self) -> String {
+        let mut s = self.definition.to_string();
+        for (name, def) in self.dependencies {
+            s.push_str(&"=".repeat(80));
+            s.push_str("\nMSG: ");
+            s.push_str(name);
+            s.push('\n');
+            s.push_str(def);
+        }
+        s
+    }
+}
+
+/// `sensor_msgs/msg/PointCloud2`.
+pub const POINT_CLOUD2_TYPE: MsgType = MsgType {
+    name: "sensor_msgs/msg/PointCloud2",
+    definition: POINT_CLOUD2,
+    dependencies: &[
+        ("std_msgs/Header", HEADER),
+        ("builtin_interfaces/Time", TIME),
+        ("sensor_msgs/PointField", POINT_FIELD),
+    ],
+};
+
+/// `tf2_msgs/msg/TFMessage`.
+pub const TF_MESSAGE_TYPE: MsgType = MsgType {
+    name: "tf2_msgs/msg/TFMessage",
+    definition: TF_MESSAGE,
+    dependencies: &[
+        ("geometry_msgs/TransformStamped", TRANSFORM_STAMPED),
+        ("std_msgs/Header", HEADER),
+        ("builtin_interfaces/Time", TIME),
+        ("geometry_msgs/Transform", TRANSFORM),
+        ("geometry_msgs/Vector3", VECTOR3),
+        ("geometry_msgs/Quaternion", QUATERNION),
+    ],
+};
+
+/// `diagnostic_msgs/msg/DiagnosticArray`.
+pub const DIAGNOSTIC_ARRAY_TYPE: MsgType = MsgType {
+    name: "diagnostic_msgs/msg/DiagnosticArray",
+    definition: DIAGNOSTIC_ARRAY,
+    dependencies: &[
+        ("std_msgs/Header", HEADER),
+        ("builtin_interfaces/Time", TIME),
+        ("diagnostic_msgs/DiagnosticStatus", DIAGNOSTIC_STATUS),
+        ("diagnostic_msgs/KeyValue", KEY_VALUE),
+    ],
+};
+
+/// `sensor_msgs/msg/PointField` datatypes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum PointType {
+    /// `UINT32`.
+    U32 = 6,
+    /// `FLOAT32`.
+    F32 = 7,
+}
+
+/// One field of a point record: name, byte offset, type.
+pub type PointFieldDef = (&'static str, u32, PointType);
+
+/// An unorganised `PointCloud2` (height 1) of `width` packed little-endian records of
+/// `point_step` bytes, laid out as `fields` says.
+pub fn point_cloud2(
+    w: &mut CdrWriter,
+    stamp_s: f64,
+    frame_id: &str,
+    fields: &[PointFieldDef],
+    point_step: u32,
+    data: &[u8],
+) {
+    let width = data.len() as u32 / point_step.max(1);
+    w.put_header(stamp_s, frame_id);
+    w.put_u32(1);
+    w.put_u32(width);
+    w.put_len(fields.len());
+    for &(name, offset, ty) in fields {
+        w.put_str(name);
+        w.put_u32(offset);
+        w.put_u8(ty as u8);
+        w.put_u32(1);
+    }
+    w.put_bool(false);
+    w.put_u32(point_step);
+    w.put_u32(point_step * width);
+    w.put_bytes(data);
+    w.put_bool(true);
+}
+
+/// A `TFMessage` with one transform: `child` in `parent` (p_parent = R·p_child + t).
+pub fn tf_message(
+    w: &mut CdrWriter,
+    stamp_s: f64,
+    parent: &str,
+    child: &str,
+    rotation: Quat,
+    translation: Vec3,
+) {
+    w.put_len(1);
+    w.put_header(stamp_s, parent);
+    w.put_str(child);
+    for v in translation.to_array() {
+        w.put_f64(v as f64);
+    }
+    for v in rotation.normalize().to_array() {
+        w.put_f64(v as f64);
+    }
+}
+
+/// `diagnostic_msgs/DiagnosticStatus` levels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Level {
+    /// `OK`.
+    Ok = 0,
+    /// `WARN`.
+    Warn = 1,
+    /// `ERROR`.
+    Error = 2,
+    /// `STALE`.
+    Stale = 3,
+}
+
+/// A `DiagnosticArray` with one status of `values`.
+pub fn diagnostic_array(
+    w: &mut CdrWriter,
+    stamp_s: f64,
+    frame_id: &str,
+    level: Level,
+    name: &str,
+    message: &str,
+    values: &[(&str, String)],
+) {
+    w.put_header(stamp_s, frame_id);
+    w.put_len(1);
+    w.put_u8(level as u8);
+    w.put_str(name);
+    w.put_str(message);
+    w.put_str("deformstream");
+    w.put_len(values.len());
+    for (k, v) in values {
+        w.put_str(k);
+        w.put_str(v);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schemas_name_every_dependency_after_a_separator() {
+        let s = TF_MESSAGE_TYPE.schema();
+        assert!(s.starts_with("geometry_msgs/TransformStamped[] transforms\n"));
+        assert_eq!(s.matches(&"=".repeat(80)).count(), 6);
+        assert!(s.contains("\nMSG: geometry_msgs/Quaternion\nfloat64 x 0\n"));
+    }
+
+    #[test]
+    fn a_point_cloud_counts_its_points_from_the_data() {
+        let mut w = CdrWriter::new();
+        let fields = [("x", 0, PointType::F32), ("vertex", 4, PointType::U32)];
+        point_cloud2(&mut w, 1.0, "camera", &fields, 8, &[0u8; 24]);
+        let b = w.finish();
+        // Header: stamp (8), frame_id "camera" (4 + 7), then height 1 and width 3.
+        let at = 4 + 8 + 4 + 7 + 1; // aligned to 4 after the string
+        assert_eq!(&b[at..at + 4], &1u32.to_le_bytes());
+        assert_eq!(&b[at + 4..at + 8], &3u32.to_le_bytes());
+        assert_eq!(*b.last().unwrap(), 1, "is_dense");
+    }
+}

@@ -1,0 +1,312 @@
+//! `run --record OUT.mcap`: the node's results as ROS 2 messages in an MCAP file (profile
+//! `ros2`, CDR messages, `ros2msg` schemas embedded), which Foxglove, rerun, the Python
+//! `mcap-ros2-support` decoder and `rosbags` read without a ROS install.
+//!
+//! Topics (all stamped with the frame's sensor time, in the camera's optical frame
+//! `camera`: x right, y down, z forward):
+//!
+//! | topic | type | content |
+//! |---|---|---|
+//! | `/deformstream/scan` | `sensor_msgs/msg/PointCloud2` | the segmented scan: `x y z` (m), `rgb` (its correspondence colour, packed as PCL does), `vertex` (nearest template vertex), `distance` (m, to the template surface) |
+//! | `/deformstream/template` | `sensor_msgs/msg/PointCloud2` | the deformed template's vertices in template order: `x y z`, `rgb` |
+//! | `/tf` | `tf2_msgs/msg/TFMessage` | `camera` → `deformstream/template`: the canonical template frame (scale left out; it is 1 unless `scale` is on) |
+//! | `/deformstream/diagnostics` | `diagnostic_msgs/msg/DiagnosticArray` | tracking state (level OK tracking, WARN cold/lost, STALE empty/searching, ERROR a skipped frame, with the reason), inlier ratio, residuals, evaluations |
+//!
+//! Frames without a registration (empty scans, `Searching`) get their diagnostics only.
+
+use super::cdr::CdrWriter;
+use super::msgs::{
+    diagnostic_array, point_cloud2, tf_message, Level, MsgType, PointFieldDef, PointType,
+    DIAGNOSTIC_ARRAY_TYPE, POINT_CLOUD2_TYPE, TF_MESSAGE_TYPE,
+};
+use crate::pipeline::{FrameOutput, FrameSink, LiveStats, SkippedFrame};
+use crate::register::{scan_colors, RegistrationResult, TrackState};
+use crate::viz::registration::TemplateViz;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+/// The camera's frame id.
+pub const CAMERA_FRAME: &str = "camera";
+/// The template's canonical frame id.
+pub const TEMPLATE_FRAME: &str = "deformstream/template";
+
+/// Topic names.
+pub const SCAN_TOPIC: &str = "/deformstream/scan";
+/// The deformed template.
+pub const TEMPLATE_TOPIC: &str = "/deformstream/template";
+/// The pose.
+pub const TF_TOPIC: &str = "/tf";
+/// Tracking state and fit.
+pub const DIAGNOSTICS_TOPIC: &str = "/deformstream/diagnostics";
+
+const SCAN_FIELDS: [PointFieldDef; 6] = [
+    ("x", 0, PointType::F32),
+    ("y", 4, PointType::F32),
+    ("z", 8, PointType::F32),
+    ("rgb", 12, PointType::F32),
+    ("vertex", 16, PointType::U32),
+    ("distance", 20, PointType::F32),
+];
+const TEMPLATE_FIELDS: [PointFieldDef; 4] = [
+    ("x", 0, PointType::F32),
+    ("y", 4, PointType::F32),
+    ("z", 8, PointType::F32),
+    ("rgb", 12, PointType::F32),
+];
+
+/// Errors of a recording.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The file could not be created or written.
+    #[error("MCAP recording {path}: {message}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        message: String,
+    },
+}
+
+/// What a recording wrote.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RecordReport {
+    /// Messages written, all topics.
+    pub messages: u64,
+    /// Frames with a registration on the point-cloud and tf topics.
+    pub registered: u64,
+}
+
+/// A [`FrameSink`] writing the topics of the module documentation into an MCAP file.
+pub struct McapSink {
+    path: PathBuf,
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    template: TemplateViz,
+    channels: Channels,
+    report: RecordReport,
+    sequence: u32,
+    last_stamp_s: f64,
+    first_error: Option<String>,
+    colors: Vec<[u8; 3]>,
+    data: Vec<u8>,
+    msg: Vec<u8>,
+}
+
+#[derive(Clone, Copy)]
+struct Channels {
+    scan: u16,
+    template: u16,
+    tf: u16,
+    diagnostics: u16,
+}
+
+impl McapSink {
+    /// Creates `path` (replacing a file there) for frames registered on `template`.
+    pub fn create(path: &Path, template: TemplateViz) -> Result<Self, RecordError> {
+        let err = |message: String| RecordError::Write {
+            path: path.to_path_buf(),
+            message,
+        };
+        let file = File::create(path).map_err(|e| err(e.to_string()))?;
+        let mut writer = mcap::WriteOptions::new()
+            .profile("ros2")
+            .library(concat!("deformstream ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .map_err(|e| err(e.to_string()))?;
+        let mut channel = |topic: &str, ty: &MsgType| -> Result<u16, RecordError> {
+            let schema = writer
+                .add_schema(ty.name, "ros2msg", ty.schema().as_bytes())
+                .map_err(|e| err(e.to_string()))?;
+            writer
+                .add_channel(schema, topic, "cdr", &BTreeMap::new())
+                .map_err(|e| err(e.to_string()))
+        };
+        let channels = Channels {
+            scan: channel(SCAN_TOPIC, &POINT_CLOUD2_TYPE)?,
+            template: channel(TEMPLATE_TOPIC, &POINT_CLOUD2_TYPE)?,
+            tf: channel(TF_TOPIC, &TF_MESSAGE_TYPE)?,
+            diagnostics: channel(DIAGNOSTICS_TOPIC, &DIAGNOSTIC_ARRAY_TYPE)?,
+        };
+        Ok(Self {
+            path: path.to_path_buf(),
+            writer: Some(writer),
+            template,
+            channels,
+            report: RecordReport::default(),
+            sequence: 0,
+            last_stamp_s: 0.0,
+            first_error: None,
+            colors: Vec::new(),
+            data: Vec::new(),
+            msg: Vec::new(),
+        })
+    }
+
+    /// Writes the summary and closes the file. Fails when any message could not be written.
+    pub fn finish(mut self) -> Result<RecordReport, RecordError> {
+        if let Some(mut w) = self.writer.take() {
+            if let Err(e) = w.finish() {
+                self.first_error.get_or_insert(e.to_string());
+            }
+        }
+        match self.first_error {
+            None => Ok(self.report),
+            Some(message) => Err(RecordError::Write {
+                path: self.path,
+                message,
+            }),
+        }
+    }
+
+    fn write(&mut self, channel: u16, stamp_s: f64, message: Vec<u8>) -> Vec<u8> {
+        let Some(w) = self.writer.as_mut() else {
+            return message;
+        };
+        let time = (stamp_s.max(0.0) * 1e9) as u64;
+        self.sequence = self.sequence.wrapping_add(1);
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: self.sequence,
+            log_time: time,
+            publish_time: time,
+        };
+        match w.write_to_known_channel(&header, &message) {
+            Ok(()) => self.report.messages += 1,
+            Err(e) => {
+                // The stream is unusable after a failed write: stop, and say so at the end.
+                tracing::warn!(
+                    "MCAP recording {}: {e}; no more messages are written",
+                    self.path.display()
+                );
+                self.first_error.get_or_insert(e.to_string());
+                self.writer = None;
+            }
+        }
+        message
+    }
+
+    fn registered(&mut self, out: &FrameOutput, r: &RegistrationResult) {
+        let t = out.sensor_time;
+        // The scan with its correspondence.
+        let hits = &r.scan_to_template;
+        if hits.len() == out.scan.points.len() {
+            let tv = &self.template;
+            scan_colors(hits, &tv.triangles, &tv.colors, &mut self.colors);
+            self.data.clear();
+            for ((p, h), c) in out.scan.points.iter().zip(hits).zip(&self.colors) {
+                for v in p.to_array() {
+                    self.data.extend_from_slice(&v.to_le_bytes());
+                }
+                self.data.extend_from_slice(&packed_rgb(*c).to_le_bytes());
+                self.data.extend_from_slice(&h.vertex.to_le_bytes());
+                self.data.extend_from_slice(&h.distance.to_le_bytes());
+            }
+            let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
+            point_cloud2(&mut w, t, CAMERA_FRAME, &SCAN_FIELDS, 24, &self.data);
+            self.msg = self.write(self.channels.scan, t, w.finish());
+        }
+        // The deformed template.
+        if r.vertices.len() == self.template.colors.len() {
+            self.data.clear();
+            for (p, c) in r.vertices.iter().zip(&self.template.colors) {
+                for v in p.to_array() {
+                    self.data.extend_from_slice(&v.to_le_bytes());
+                }
+                self.data.extend_from_slice(&packed_rgb(*c).to_le_bytes());
+            }
+            let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
+            point_cloud2(&mut w, t, CAMERA_FRAME, &TEMPLATE_FIELDS, 16, &self.data);
+            self.msg = self.write(self.channels.template, t, w.finish());
+        }
+        let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
+        tf_message(
+            &mut w,
+            t,
+            CAMERA_FRAME,
+            TEMPLATE_FRAME,
+            r.pose.rotation,
+            r.pose.translation,
+        );
+        self.msg = self.write(self.channels.tf, t, w.finish());
+        self.report.registered += 1;
+    }
+}
+
+/// An RGB colour as PCL packs it into a `float32` field: the bits of `0x00RRGGBB`.
+pub fn packed_rgb(c: [u8; 3]) -> f32 {
+    f32::from_bits(((c[0] as u32) << 16) | ((c[1] as u32) << 8) | c[2] as u32)
+}
+
+impl FrameSink for McapSink {
+    fn frame(&mut self, out: &FrameOutput, live: &LiveStats) {
+        let t = out.sensor_time;
+        self.last_stamp_s = t;
+        let state = out.registration.as_ref().and_then(|r| r.state);
+        if let Some(r) = &out.registration {
+            if matches!(
+                state,
+                Some(TrackState::Tracking | TrackState::Cold | TrackState::Lost)
+            ) {
+                self.registered(out, r);
+            }
+        }
+        let (level, message) = match state {
+            Some(TrackState::Tracking) => (Level::Ok, "tracking"),
+            Some(TrackState::Cold) => (Level::Warn, "cold start"),
+            Some(TrackState::Lost) => (Level::Warn, "track lost"),
+            Some(TrackState::Empty) => (Level::Stale, "no person in view"),
+            Some(TrackState::Searching) => (Level::Stale, "searching"),
+            None => (Level::Stale, "not registered"),
+        };
+        let mut values = vec![
+            ("frame", out.frame.name.clone()),
+            ("scan_points", out.scan.points.len().to_string()),
+            ("passed_over", out.passed_over.to_string()),
+            ("skipped_so_far", live.skipped.to_string()),
+        ];
+        if let Some(r) = out.registration.as_ref().filter(|_| level != Level::Stale) {
+            let q = r.quality;
+            values.extend([
+                ("inlier_ratio", format!("{:.4}", q.inlier_ratio)),
+                ("median_residual_mm", format!("{:.2}", q.median_mm)),
+                ("p95_residual_mm", format!("{:.2}", q.p95_mm)),
+                ("evaluations", r.iterations.to_string()),
+                ("energy", format!("{:.6e}", r.energy.total())),
+                ("redetected", r.redetected.to_string()),
+                ("register_ms", format!("{:.2}", r.timings.total_ms)),
+            ]);
+        }
+        let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
+        diagnostic_array(
+            &mut w,
+            t,
+            CAMERA_FRAME,
+            level,
+            "deformstream: registration",
+            message,
+            &values,
+        );
+        self.msg = self.write(self.channels.diagnostics, t, w.finish());
+    }
+
+    fn skipped(&mut self, skip: &SkippedFrame) {
+        // A skipped frame has no sensor time of its own: it goes out at the last one.
+        let t = self.last_stamp_s;
+        let values = [
+            ("frame", skip.name.clone()),
+            ("index", skip.index.to_string()),
+        ];
+        let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
+        diagnostic_array(
+            &mut w,
+            t,
+            CAMERA_FRAME,
+            Level::Error,
+            "deformstream: registration",
+            &format!("frame skipped: {}", skip.reason),
+            &values,
+        );
+        self.msg = self.write(self.channels.diagnostics, t, w.finish());
+    }
+}

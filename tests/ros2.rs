@@ -94,3 +94,200 @@ fn a_recording_that_cannot_be_created_is_an_error_naming_the_path() {
     );
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
+
+/// A bag of the first `frames` frames of `arms`, written by an independent writer
+/// (`scripts/make_test_bag.py`: rosbags, or Foxglove's mcap-ros2-support); `None` without the
+/// project's Python.
+fn test_bag(out: &std::path::Path, frames: usize, extra: &[&str]) -> Option<std::path::PathBuf> {
+    let python = project_python()?;
+    let arms = common::recording("arms");
+    let n = frames.to_string();
+    let mut args = vec![
+        arms.to_str().unwrap(),
+        out.to_str().unwrap(),
+        "--frames",
+        n.as_str(),
+    ];
+    args.extend_from_slice(extra);
+    let (ok, report) = run_check(&python, "make_test_bag.py", &args);
+    assert!(ok, "{report}");
+    Some(out.to_path_buf())
+}
+
+/// `frames.jsonl` of an export, parsed.
+fn export_lines(dir: &std::path::Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("frames.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// Registers `recording` (at most `frames`) into an export and returns its lines.
+fn registered(
+    recording: &std::path::Path,
+    frames: usize,
+    dir: &std::path::Path,
+) -> Vec<serde_json::Value> {
+    succeed(&[
+        "run",
+        recording.to_str().unwrap(),
+        "--frames",
+        &frames.to_string(),
+        "--viewer",
+        "none",
+        "--export",
+        dir.to_str().unwrap(),
+    ]);
+    export_lines(dir)
+}
+
+#[test]
+fn a_bag_replays_exactly_like_the_recording_it_was_written_from() {
+    let tmp = tempfile::tempdir().unwrap();
+    let Some(bag) = test_bag(&tmp.path().join("bag"), 6, &[]) else {
+        return;
+    };
+    // `info` finds the topics and takes the intrinsics from CameraInfo.
+    let out = succeed(&["info", bag.to_str().unwrap(), "--json"]);
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(info["format"], "Mcap");
+    assert_eq!(info["frames"], 6);
+    assert_eq!(info["frames_with_colour"], 6);
+    assert_eq!(info["intrinsics_assumed"], false);
+    assert_eq!(info["fx"], 525.0);
+    let roles: Vec<_> = info["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| {
+            (
+                t["name"].as_str().unwrap(),
+                t["role"].as_str(),
+                t["count"].as_u64(),
+            )
+        })
+        .collect();
+    assert!(
+        roles.contains(&("/camera/depth/image_raw", Some("depth"), Some(6))),
+        "{roles:?}"
+    );
+    assert!(
+        roles.contains(&("/camera/depth/camera_info", Some("intrinsics"), Some(6))),
+        "{roles:?}"
+    );
+    assert!(
+        roles.contains(&("/camera/color/image_raw", Some("colour"), Some(6))),
+        "{roles:?}"
+    );
+
+    // The same frames, the same registration, bit for bit.
+    let from_bag = registered(&bag, 6, &tmp.path().join("from-bag"));
+    let from_folder = registered(
+        &common::recording("arms"),
+        6,
+        &tmp.path().join("from-folder"),
+    );
+    assert_eq!(from_bag.len(), 6);
+    for (b, f) in from_bag.iter().zip(&from_folder) {
+        assert_eq!(b["scan_points"], f["scan_points"]);
+        assert_eq!(b["latent"], f["latent"], "frame {}", b["seq"]);
+        assert_eq!(b["energy"], f["energy"], "frame {}", b["seq"]);
+    }
+    assert_eq!(from_bag[2]["name"], "/camera/depth/image_raw #2");
+}
+
+#[test]
+fn float_depth_in_a_zstd_bag_from_another_writer_replays_too() {
+    let tmp = tempfile::tempdir().unwrap();
+    let extra = [
+        "--writer",
+        "mcap",
+        "--compression",
+        "zstd",
+        "--encoding",
+        "32FC1",
+    ];
+    let Some(bag) = test_bag(&tmp.path().join("float.mcap"), 4, &extra) else {
+        return;
+    };
+    let from_bag = registered(&bag, 4, &tmp.path().join("from-bag"));
+    let from_folder = registered(
+        &common::recording("arms"),
+        4,
+        &tmp.path().join("from-folder"),
+    );
+    for (b, f) in from_bag.iter().zip(&from_folder) {
+        // Metres in float32 round back to the same millimetres.
+        assert_eq!(b["scan_points"], f["scan_points"]);
+        assert_eq!(b["energy"], f["energy"], "frame {}", b["seq"]);
+    }
+}
+
+#[test]
+fn damaged_bags_are_errors_or_counted_skips_naming_the_topic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let extra = ["--writer", "mcap", "--compression", "none"];
+    let Some(bag) = test_bag(&tmp.path().join("crc.mcap"), 4, &extra) else {
+        return;
+    };
+    let bytes = std::fs::read(&bag).unwrap();
+
+    // Cut off: an error before any frame, naming the file.
+    let cut = tmp.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let out = deformstream(&["info", cut.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let msg = String::from_utf8_lossy(&out.stderr);
+    assert!(msg.contains("cut.mcap") && msg.contains("cut off"), "{msg}");
+    assert!(!msg.contains("panicked"), "{msg}");
+
+    // A damaged chunk (its CRC no longer matches): that frame is a counted skip naming the
+    // topic and message; the others register.
+    // Walk the records (opcode, u64 length, body) to the third chunk (opcode 0x06); this
+    // writer puts one frame's depth, CameraInfo and colour in each.
+    let mut at = 8;
+    let mut chunks = Vec::new();
+    while at + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if bytes[at] == 0x06 {
+            chunks.push((at, len));
+        }
+        at += 9 + len;
+    }
+    assert!(chunks.len() >= 3, "chunks {chunks:?}");
+    let (start, len) = chunks[2];
+    let mut damaged = bytes.clone();
+    let mid = start + len / 2;
+    damaged[mid..mid + 16].iter_mut().for_each(|b| *b = !*b);
+    let bad = tmp.path().join("bad.mcap");
+    std::fs::write(&bad, &damaged).unwrap();
+    let json = tmp.path().join("summary.json");
+    succeed(&[
+        "run",
+        bad.to_str().unwrap(),
+        "--viewer",
+        "none",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let summary = common::read_json(&json);
+    assert_eq!(summary["frames_skipped"], 1, "{summary}");
+    assert_eq!(summary["frames_processed"], 3, "{summary}");
+    let reason = summary["skips"][0]["reason"].as_str().unwrap();
+    assert!(
+        reason.contains("/camera/depth/image_raw message") && reason.contains("CRC"),
+        "{reason}"
+    );
+
+    // No CameraInfo: the intrinsics are assumed, and said so.
+    let Some(bag) = test_bag(&tmp.path().join("noinfo"), 2, &["--no-camera-info"]) else {
+        return;
+    };
+    let out = succeed(&["info", bag.to_str().unwrap(), "--json"]);
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(info["intrinsics_assumed"], true);
+    assert!(info["warnings"]
+        .to_string()
+        .contains("no sensor_msgs/msg/CameraInfo"));
+}

@@ -29,6 +29,9 @@ pub struct InfoArgs {
 #[derive(serde::Serialize)]
 struct Report {
     recording: String,
+    /// A bag's topics: name, type, count and what the node reads from it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    topics: Option<Vec<deformstream::source::mcap_bag::TopicInfo>>,
     format: RecordingFormat,
     format_description: &'static str,
     frames: usize,
@@ -99,7 +102,8 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
         format: rec.format,
         format_description: rec.format.describe(),
         frames: n,
-        frames_with_colour: rec.frames.iter().filter(|f| f.rgb_path.is_some()).count(),
+        frames_with_colour: rec.frames.iter().filter(|f| rec.has_colour(f)).count(),
+        topics: rec.bag.as_ref().map(|b| b.topics.clone()),
         width: i.width,
         height: i.height,
         organised_cloud: organised,
@@ -131,6 +135,15 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
 fn print_text(r: &Report) {
     outln!("recording   {}", r.recording);
     outln!("format      {}", r.format_description);
+    for t in r.topics.iter().flatten() {
+        let role = t.role.map(|r| format!("  ← {r}")).unwrap_or_default();
+        outln!(
+            "topic       {} ({}, {} messages){role}",
+            t.name,
+            t.msg_type,
+            t.count
+        );
+    }
     match r.cloud_colours {
         Some(true) => outln!("frames      {} (coloured clouds)", r.frames),
         Some(false) => outln!("frames      {} (clouds without colour)", r.frames),
@@ -158,6 +171,7 @@ fn print_text(r: &Report) {
         CameraSource::LayoutDefault => {
             "ASSUMED: layout default; no camera.toml in the recording, no --camera".to_string()
         }
+        CameraSource::Topic(t) => format!("from the CameraInfo on {t}"),
     };
     outln!("camera      {} ({from})", r.camera_name);
     outln!(

@@ -115,6 +115,146 @@ impl CdrWriter {
     }
 }
 
+/// What is wrong with a CDR message.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CdrError {
+    /// The message ends inside a field.
+    #[error("truncated: {field} needs {need} bytes at offset {at}, the message has {len}")]
+    Truncated {
+        /// The field being read.
+        field: &'static str,
+        /// Bytes it needs.
+        need: usize,
+        /// Where it starts.
+        at: usize,
+        /// The message length.
+        len: usize,
+    },
+    /// Not little- or big-endian plain CDR.
+    #[error("encapsulation {0:02x?} is not plain CDR (00 00 or 00 01)")]
+    Encapsulation([u8; 2]),
+    /// A string that is not NUL-terminated UTF-8.
+    #[error("{0} is not a NUL-terminated UTF-8 string")]
+    BadString(&'static str),
+}
+
+/// Decodes one message written as [`CdrWriter`] writes (either byte order). Every read
+/// names its field, so a damaged message says which field it ends in.
+#[derive(Clone, Debug)]
+pub struct CdrReader<'a> {
+    buf: &'a [u8],
+    pos: usize,
+    little: bool,
+}
+
+impl<'a> CdrReader<'a> {
+    /// A reader after the encapsulation header.
+    pub fn new(buf: &'a [u8]) -> Result<Self, CdrError> {
+        if buf.len() < 4 {
+            return Err(CdrError::Truncated {
+                field: "encapsulation header",
+                need: 4,
+                at: 0,
+                len: buf.len(),
+            });
+        }
+        let little = match [buf[0], buf[1]] {
+            [0, 1] => true,
+            [0, 0] => false,
+            other => return Err(CdrError::Encapsulation(other)),
+        };
+        Ok(Self {
+            buf,
+            pos: 4,
+            little,
+        })
+    }
+
+    fn take(&mut self, field: &'static str, n: usize, align: usize) -> Result<&'a [u8], CdrError> {
+        let offset = self.pos - 4;
+        let start = self.pos + (offset.next_multiple_of(align) - offset);
+        let end = start.checked_add(n).filter(|&e| e <= self.buf.len());
+        let Some(end) = end else {
+            return Err(CdrError::Truncated {
+                field,
+                need: n,
+                at: start,
+                len: self.buf.len(),
+            });
+        };
+        self.pos = end;
+        Ok(&self.buf[start..end])
+    }
+
+    fn array<const N: usize>(&mut self, field: &'static str) -> Result<[u8; N], CdrError> {
+        let mut a = [0u8; N];
+        a.copy_from_slice(self.take(field, N, N)?);
+        if !self.little {
+            a.reverse();
+        }
+        Ok(a)
+    }
+
+    /// `uint8`, `byte`, `bool` (as 0/1).
+    pub fn u8(&mut self, field: &'static str) -> Result<u8, CdrError> {
+        Ok(self.take(field, 1, 1)?[0])
+    }
+
+    /// `uint32`.
+    pub fn u32(&mut self, field: &'static str) -> Result<u32, CdrError> {
+        self.array(field).map(u32::from_le_bytes)
+    }
+
+    /// `int32`.
+    pub fn i32(&mut self, field: &'static str) -> Result<i32, CdrError> {
+        self.array(field).map(i32::from_le_bytes)
+    }
+
+    /// `float64`.
+    pub fn f64(&mut self, field: &'static str) -> Result<f64, CdrError> {
+        self.array(field).map(f64::from_le_bytes)
+    }
+
+    /// `string`.
+    pub fn string(&mut self, field: &'static str) -> Result<&'a str, CdrError> {
+        let n = self.u32(field)? as usize;
+        let bytes = self.take(field, n, 1)?;
+        match bytes.split_last() {
+            Some((0, s)) => std::str::from_utf8(s).map_err(|_| CdrError::BadString(field)),
+            None => Ok(""),
+            _ => Err(CdrError::BadString(field)),
+        }
+    }
+
+    /// `uint8[]`: the bytes, borrowed.
+    pub fn bytes(&mut self, field: &'static str) -> Result<&'a [u8], CdrError> {
+        let n = self.u32(field)? as usize;
+        self.take(field, n, 1)
+    }
+
+    /// `float64[N]` (fixed size).
+    pub fn f64_array<const N: usize>(&mut self, field: &'static str) -> Result<[f64; N], CdrError> {
+        let mut a = [0.0; N];
+        for v in &mut a {
+            *v = self.f64(field)?;
+        }
+        Ok(a)
+    }
+
+    /// `builtin_interfaces/Time` as seconds.
+    pub fn time(&mut self, field: &'static str) -> Result<f64, CdrError> {
+        let sec = self.i32(field)?;
+        let nanosec = self.u32(field)?;
+        Ok(sec as f64 + nanosec as f64 * 1e-9)
+    }
+
+    /// Whether the message is little-endian (its multi-byte payloads, such as image data,
+    /// keep their own `is_bigendian` flag).
+    pub fn little_endian(&self) -> bool {
+        self.little
+    }
+}
+
 /// Seconds as ROS 2 `(sec, nanosec)`, clamped to what `int32` seconds hold.
 pub fn split_time(seconds: f64) -> (i32, u32) {
     if !seconds.is_finite() || seconds <= 0.0 {
@@ -152,6 +292,36 @@ mod tests {
         assert_eq!(&b[28..32], &3u32.to_le_bytes());
         assert_eq!(&b[32..35], b"ab\0");
         assert_eq!(b.len(), 35);
+    }
+
+    #[test]
+    fn what_the_writer_writes_the_reader_reads_and_a_cut_message_names_its_field() {
+        let mut w = CdrWriter::new();
+        w.put_header(12.25, "camera");
+        w.put_u32(480);
+        w.put_bytes(&[1, 2, 3]);
+        w.put_f64(-0.5);
+        let b = w.finish();
+        let mut r = CdrReader::new(&b).unwrap();
+        assert!((r.time("stamp").unwrap() - 12.25).abs() < 1e-9);
+        assert_eq!(r.string("frame_id").unwrap(), "camera");
+        assert_eq!(r.u32("height").unwrap(), 480);
+        assert_eq!(r.bytes("data").unwrap(), &[1, 2, 3]);
+        assert_eq!(r.f64("k").unwrap(), -0.5);
+        let mut r = CdrReader::new(&b[..b.len() - 3]).unwrap();
+        r.time("stamp").unwrap();
+        r.string("frame_id").unwrap();
+        r.u32("height").unwrap();
+        r.bytes("data").unwrap();
+        let e = r.f64("k").unwrap_err();
+        assert!(
+            e.to_string().starts_with("truncated: k needs 8 bytes"),
+            "{e}"
+        );
+        assert!(matches!(
+            CdrReader::new(&[0, 7, 0, 0]),
+            Err(CdrError::Encapsulation([0, 7]))
+        ));
     }
 
     #[test]

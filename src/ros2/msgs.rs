@@ -5,7 +5,7 @@
 //! The definitions are those of ROS 2's `common_interfaces` (Humble and later), comments
 //! left out.
 
-use super::cdr::CdrWriter;
+use super::cdr::{CdrError, CdrReader, CdrWriter};
 use glam::{Quat, Vec3};
 
 const HEADER: &str = "builtin_interfaces/Time stamp\nstring frame_id\n";
@@ -184,6 +184,76 @@ pub fn diagnostic_array(
         w.put_str(k);
         w.put_str(v);
     }
+}
+
+/// A decoded `sensor_msgs/msg/Image` (its pixels borrowed from the message).
+#[derive(Clone, Debug)]
+pub struct Image<'a> {
+    /// Header stamp, seconds.
+    pub stamp_s: f64,
+    /// Header frame id.
+    pub frame_id: &'a str,
+    /// Rows.
+    pub height: u32,
+    /// Columns.
+    pub width: u32,
+    /// `16UC1`, `32FC1`, `rgb8`, `bgr8`, …
+    pub encoding: &'a str,
+    /// Pixel data byte order.
+    pub is_bigendian: bool,
+    /// Bytes per row.
+    pub step: u32,
+    /// The pixels.
+    pub data: &'a [u8],
+}
+
+/// Decodes a `sensor_msgs/msg/Image`.
+pub fn decode_image(msg: &[u8]) -> Result<Image<'_>, CdrError> {
+    let mut r = CdrReader::new(msg)?;
+    Ok(Image {
+        stamp_s: r.time("header.stamp")?,
+        frame_id: r.string("header.frame_id")?,
+        height: r.u32("height")?,
+        width: r.u32("width")?,
+        encoding: r.string("encoding")?,
+        is_bigendian: r.u8("is_bigendian")? != 0,
+        step: r.u32("step")?,
+        data: r.bytes("data")?,
+    })
+}
+
+/// The parts of a `sensor_msgs/msg/CameraInfo` the node uses.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CameraInfo {
+    /// Header stamp, seconds.
+    pub stamp_s: f64,
+    /// Image rows.
+    pub height: u32,
+    /// Image columns.
+    pub width: u32,
+    /// The intrinsic matrix K, row-major: fx 0 cx / 0 fy cy / 0 0 1.
+    pub k: [f64; 9],
+}
+
+/// Decodes a `sensor_msgs/msg/CameraInfo` (up to K; the rest is not needed).
+pub fn decode_camera_info(msg: &[u8]) -> Result<CameraInfo, CdrError> {
+    let mut r = CdrReader::new(msg)?;
+    let stamp_s = r.time("header.stamp")?;
+    r.string("header.frame_id")?;
+    let height = r.u32("height")?;
+    let width = r.u32("width")?;
+    r.string("distortion_model")?;
+    let nd = r.u32("d")?;
+    for _ in 0..nd {
+        r.f64("d")?;
+    }
+    let k = r.f64_array::<9>("k")?;
+    Ok(CameraInfo {
+        stamp_s,
+        height,
+        width,
+        k,
+    })
 }
 
 #[cfg(test)]

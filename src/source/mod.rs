@@ -25,6 +25,7 @@
 
 pub mod camera_file;
 pub mod depth_stats;
+pub mod mcap_bag;
 pub mod natural_order;
 pub mod redwood;
 pub mod tum;
@@ -65,6 +66,8 @@ pub enum RecordingFormat {
     Ply,
     /// A directory of PCD point-cloud frames.
     Pcd,
+    /// A ROS 2 bag in MCAP storage (a `.mcap` file or a rosbag2 folder).
+    Mcap,
 }
 
 impl RecordingFormat {
@@ -77,6 +80,7 @@ impl RecordingFormat {
             Self::DepthPng => "16-bit depth PNG images",
             Self::Ply => "PLY point clouds",
             Self::Pcd => "PCD point clouds",
+            Self::Mcap => "ROS 2 bag (MCAP)",
         }
     }
 
@@ -95,6 +99,8 @@ pub enum CameraSource {
     RecordingFile(PathBuf),
     /// The layout's default intrinsics: assumed, not known.
     LayoutDefault,
+    /// A bag's `sensor_msgs/msg/CameraInfo` topic.
+    Topic(String),
 }
 
 impl CameraSource {
@@ -133,6 +139,8 @@ pub struct Recording {
     /// Non-fatal problems found while listing (e.g. an unmatched depth image, an
     /// out-of-order timestamp whose entry was dropped, a file that does not exist).
     pub warnings: Vec<String>,
+    /// The opened bag of an MCAP recording (its index of frames), `None` otherwise.
+    pub bag: Option<std::sync::Arc<mcap_bag::Bag>>,
 }
 
 impl Recording {
@@ -144,8 +152,20 @@ impl Recording {
         }
     }
 
-    /// The frame's path relative to the recording root (for names and messages).
+    /// Whether `frame` has a colour image to go with its depth.
+    pub fn has_colour(&self, frame: &FrameRef) -> bool {
+        match &self.bag {
+            Some(bag) => bag.has_colour(frame.index),
+            None => frame.rgb_path.is_some(),
+        }
+    }
+
+    /// The frame's path relative to the recording root (for names and messages); for a
+    /// bag, its depth topic and message number.
     pub fn frame_name(&self, frame: &FrameRef) -> String {
+        if let Some(bag) = &self.bag {
+            return format!("{} #{}", bag.depth_topic, frame.index);
+        }
         match frame.path.strip_prefix(&self.root) {
             Ok(rel) if !rel.as_os_str().is_empty() => rel.display().to_string(),
             // A single-file recording: its root is the file itself.
@@ -176,6 +196,11 @@ pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recor
         path: path.to_path_buf(),
         source: e,
     })?;
+    if mcap_bag::is_bag(path) {
+        let recording = mcap_bag::open(path, camera_override)?;
+        check_first_frame(&recording)?;
+        return Ok(recording);
+    }
     let camera_dir = if meta.is_dir() {
         path.to_path_buf()
     } else {
@@ -233,6 +258,7 @@ pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recor
         camera_source,
         frames,
         warnings,
+        bag: None,
     };
     check_first_frame(&recording)?;
     Ok(recording)
@@ -434,7 +460,7 @@ fn check_first_frame(rec: &Recording) -> Result<(), SourceError> {
     check_depth_size(rec, &first.path, header.width, header.height)
 }
 
-fn check_depth_size(
+pub(super) fn check_depth_size(
     rec: &Recording,
     path: &Path,
     width: u32,
@@ -484,6 +510,16 @@ pub fn decode_with_report(
     };
     let mut report = None;
     let data = match rec.format {
+        RecordingFormat::Mcap => match &rec.bag {
+            Some(bag) => mcap_bag::decode(frame, rec, bag)?,
+            None => {
+                return Err(SourceError::format(
+                    &frame.path,
+                    "an opened bag",
+                    "a recording of format MCAP without one",
+                ))
+            }
+        },
         RecordingFormat::Tum | RecordingFormat::Redwood | RecordingFormat::DepthPng => {
             let mut depth = DepthImage {
                 width: 0,

@@ -1,0 +1,153 @@
+#!/usr/bin/env python3
+"""Writes a ROS 2 bag (rosbag2 layout: metadata.yaml + MCAP storage) from a deformstream
+TUM-layout recording with `rosbags` (or, with --writer mcap, a bare .mcap file with Foxglove's
+`mcap-ros2-support`, chunk CRCs on and compression as chosen), implementations independent of
+deformstream: the depth
+PNGs as sensor_msgs/Image 16UC1 (millimetres, REP 118) or 32FC1 (metres), the camera.toml
+intrinsics as sensor_msgs/CameraInfo, the colour JPEGs as rgb8 Images. Used by the tests of
+`deformstream run BAG`.
+
+    make_test_bag.py RECORDING OUT [--frames N] [--encoding 16UC1|32FC1] [--no-camera-info]
+                     [--writer rosbags|mcap] [--compression none|zstd|lz4]
+"""
+import argparse
+import tomllib
+from pathlib import Path
+
+import numpy as np
+from PIL import Image as PilImage
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+DEPTH, INFO, COLOR = "/camera/depth/image_raw", "/camera/depth/camera_info", "/camera/color/image_raw"
+
+
+class RosbagsBag:
+    """A rosbag2 folder through rosbags' Writer."""
+
+    def __init__(self, out, ts):
+        self.ts, self.w = ts, Writer(out, version=8, storage_plugin=StoragePlugin.MCAP)
+
+    def __enter__(self):
+        self.w.open()
+        return self
+
+    def __exit__(self, *exc):
+        self.w.close()
+
+    def add_connection(self, topic, msgtype):
+        return self.w.add_connection(topic, msgtype, typestore=self.ts)
+
+    def write(self, conn, ns, msg):
+        self.w.write(conn, ns, self.ts.serialize_cdr(msg, msg.__msgtype__))
+
+
+class McapBag:
+    """A bare .mcap file through mcap-ros2-support's Writer (its own CDR encoder)."""
+
+    def __init__(self, out, ts, compression):
+        from mcap.writer import CompressionType
+        from mcap_ros2.writer import Writer as McapWriter
+        self.ts, self.file = ts, open(out, "wb")
+        kind = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD,
+                "lz4": CompressionType.LZ4}[compression]
+        self.w = McapWriter(self.file, compression=kind, enable_crcs=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.w.finish()
+        self.file.close()
+
+    def add_connection(self, topic, msgtype):
+        text, _ = self.ts.generate_msgdef(msgtype, ros_version=2)
+        return topic, self.w.register_msgdef(msgtype, text)
+
+    def write(self, conn, ns, msg):
+        topic, schema = conn
+        self.w.write_message(topic, schema, as_dict(msg), log_time=ns, publish_time=ns)
+
+
+def as_dict(msg):
+    """A rosbags message as the nested dicts mcap-ros2-support encodes."""
+    if hasattr(msg, "__msgtype__"):
+        return {k: as_dict(getattr(msg, k)) for k in msg.__dataclass_fields__}
+    if isinstance(msg, np.ndarray):
+        return msg.tobytes() if msg.dtype == np.uint8 else msg.tolist()
+    return msg
+
+
+def open_bag(a, ts):
+    if a.writer == "rosbags":
+        return RosbagsBag(a.out, ts)
+    return McapBag(a.out, ts, a.compression)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("recording", type=Path)
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--encoding", default="16UC1", choices=["16UC1", "32FC1"])
+    ap.add_argument("--no-camera-info", action="store_true")
+    ap.add_argument("--writer", default="rosbags", choices=["rosbags", "mcap"])
+    ap.add_argument("--compression", default="none", choices=["none", "zstd", "lz4"])
+    a = ap.parse_args()
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    cam = tomllib.loads((a.recording / "camera.toml").read_text())
+    rows = [l.split() for l in (a.recording / "associations.txt").read_text().splitlines()
+            if l.strip() and not l.startswith("#")][: a.frames]
+
+    def header(t, frame):
+        sec = int(t)
+        return T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((t - sec) * 1e9))),
+            frame_id=frame)
+
+    def image(t, frame, arr, encoding):
+        h, w = arr.shape[:2]
+        data = np.ascontiguousarray(arr).view(np.uint8).reshape(-1)
+        return T["sensor_msgs/msg/Image"](header=header(t, frame), height=h, width=w,
+                                           encoding=encoding, is_bigendian=0,
+                                           step=data.size // h, data=data)
+
+    # A start time like a real bag's (Unix seconds), so stamps are not near zero.
+    t0 = 1_766_000_000.0
+    with open_bag(a, ts) as bag:
+        depth_c = bag.add_connection(DEPTH, "sensor_msgs/msg/Image")
+        info_c = None if a.no_camera_info else bag.add_connection(
+            INFO, "sensor_msgs/msg/CameraInfo")
+        color_c = bag.add_connection(COLOR, "sensor_msgs/msg/Image")
+        for rgb_t, rgb_f, depth_t, depth_f in rows:
+            t = t0 + float(depth_t)
+            ns = int(round(t * 1e9))
+            mm = np.asarray(PilImage.open(a.recording / depth_f)).astype(np.uint16)
+            scale = cam["depth_scale_per_metre"] / 1000.0
+            mm = np.round(mm / scale).astype(np.uint16) if scale != 1.0 else mm
+            if a.encoding == "16UC1":
+                depth = image(t, "camera_depth_optical_frame", mm.astype("<u2"), "16UC1")
+            else:
+                metres = np.where(mm > 0, mm.astype(np.float32) / 1000.0, np.nan).astype("<f4")
+                depth = image(t, "camera_depth_optical_frame", metres, "32FC1")
+            bag.write(depth_c, ns, depth)
+            if info_c is not None:
+                k = np.array([cam["fx"], 0, cam["cx"], 0, cam["fy"], cam["cy"], 0, 0, 1], float)
+                p = np.array([cam["fx"], 0, cam["cx"], 0, 0, cam["fy"], cam["cy"], 0, 0, 0, 1, 0], float)
+                info = T["sensor_msgs/msg/CameraInfo"](
+                    header=header(t, "camera_depth_optical_frame"), height=cam["height"],
+                    width=cam["width"], distortion_model="plumb_bob", d=np.zeros(5), k=k,
+                    r=np.eye(3).reshape(-1), p=p, binning_x=0, binning_y=0,
+                    roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0,
+                                                              width=0, do_rectify=False))
+                bag.write(info_c, ns, info)
+            rgb = np.asarray(PilImage.open(a.recording / rgb_f).convert("RGB"))
+            color = image(t0 + float(rgb_t), "camera_color_optical_frame", rgb, "rgb8")
+            bag.write(color_c, int(round((t0 + float(rgb_t)) * 1e9)), color)
+    print(f"wrote {a.out} ({len(rows)} frames, depth {a.encoding})")
+
+
+if __name__ == "__main__":
+    main()

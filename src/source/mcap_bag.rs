@@ -1,0 +1,607 @@
+//! ROS 2 bags in MCAP storage: a `.mcap` file, or a rosbag2 folder (`metadata.yaml` beside
+//! one `.mcap` file). Frames are the depth `sensor_msgs/msg/Image` messages (`16UC1` in
+//! millimetres or `32FC1` in metres, REP 118), in log-time order; the intrinsics are the
+//! first `sensor_msgs/msg/CameraInfo`'s K; colour is the `rgb8`/`bgr8` Image nearest in log
+//! time (within 20 ms), when the bag has one.
+//!
+//! Topics are found by type and encoding: the one depth Image topic (where there are several,
+//! the one named `depth`), the CameraInfo topic sharing most of its name, the colour topic.
+//! Listing reads only the file's summary and message indexes; [`decode`] seeks one message
+//! (decompressing its chunk) per frame, so a bag is never held in memory. A bag without a
+//! summary (not closed, truncated) is an error naming the file; a damaged chunk or message is
+//! an error of that frame, which the pipeline counts as a skip.
+
+use super::{CameraSource, FrameRef, Recording, RecordingFormat, SourceError};
+use crate::camera::{CameraConfig, Intrinsics};
+use crate::frame::{DepthImage, FrameData, RgbImage};
+use crate::ros2::msgs::{decode_camera_info, decode_image, Image};
+use mcap::records::{ChunkIndex, MessageIndexEntry};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Colour within this many seconds of a depth frame pairs with it (as TUM's association).
+pub const COLOR_PAIR_S: f64 = 0.02;
+
+/// One topic of a bag, for `info`.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct TopicInfo {
+    /// Topic name.
+    pub name: String,
+    /// Message type (`sensor_msgs/msg/Image`).
+    pub msg_type: String,
+    /// Messages in the bag.
+    pub count: u64,
+    /// What the node uses it for, if anything.
+    pub role: Option<&'static str>,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Loc {
+    chunk: usize,
+    entry: MessageIndexEntry,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct BagFrame {
+    depth: Loc,
+    color: Option<Loc>,
+}
+
+/// An opened bag: the mapped file, its summary and where each frame's messages are.
+pub struct Bag {
+    /// The `.mcap` file.
+    pub file: PathBuf,
+    /// Every topic, with its type, count and role.
+    pub topics: Vec<TopicInfo>,
+    /// The depth topic the frames come from.
+    pub depth_topic: String,
+    /// The colour topic, if one pairs with the depth.
+    pub color_topic: Option<String>,
+    map: memmap2::Mmap,
+    summary: mcap::Summary,
+    frames: Vec<BagFrame>,
+}
+
+impl std::fmt::Debug for Bag {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Bag")
+            .field("file", &self.file)
+            .field("depth_topic", &self.depth_topic)
+            .field("color_topic", &self.color_topic)
+            .field("frames", &self.frames.len())
+            .finish()
+    }
+}
+
+impl Bag {
+    /// Whether frame `index` has a colour image paired with its depth.
+    pub fn has_colour(&self, index: usize) -> bool {
+        self.frames.get(index).is_some_and(|f| f.color.is_some())
+    }
+}
+
+/// Whether `path` is a bag: a `.mcap` file, or a folder with `metadata.yaml` and a `.mcap`.
+pub fn is_bag(path: &Path) -> bool {
+    if path.is_file() {
+        return crate::io::extension_lowercase(path).as_deref() == Some("mcap");
+    }
+    path.join("metadata.yaml").is_file() && mcap_files(path).is_ok_and(|f| !f.is_empty())
+}
+
+fn mcap_files(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && crate::io::extension_lowercase(p).as_deref() == Some("mcap"))
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+fn format_error(path: &Path, expected: impl Into<String>, got: impl Into<String>) -> SourceError {
+    SourceError::format(path, expected, got)
+}
+
+/// Opens a bag as a [`Recording`] of format [`RecordingFormat::Mcap`]. `camera_override`
+/// beats the bag's CameraInfo, which beats the Kinect v1 default (reported as assumed).
+pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recording, SourceError> {
+    let file = if path.is_dir() {
+        let files = mcap_files(path).map_err(|e| SourceError::io(path, e))?;
+        match files.as_slice() {
+            [one] => one.clone(),
+            _ => {
+                return Err(SourceError::UnknownLayout {
+                    path: path.to_path_buf(),
+                    why: format!(
+                        "a rosbag2 folder with {} .mcap files: split bags are not read yet (open one file)",
+                        files.len()
+                    ),
+                })
+            }
+        }
+    } else {
+        path.to_path_buf()
+    };
+    let handle = std::fs::File::open(&file).map_err(|e| SourceError::io(&file, e))?;
+    const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+    // Safety: the map is read-only and the file is not expected to change while it is read;
+    // a bag being rewritten under the node is outside what any reader can guard against.
+    let map = unsafe { memmap2::Mmap::map(&handle) }.map_err(|e| SourceError::io(&file, e))?;
+    if !map.starts_with(MAGIC) {
+        return Err(format_error(
+            &file,
+            "an MCAP file (magic 89 4D 43 41 50 30)",
+            "another kind of file",
+        ));
+    }
+    if !map.ends_with(MAGIC) {
+        return Err(format_error(
+            &file,
+            "an MCAP file ending in its footer",
+            "a file cut off (truncated, or still being written; `mcap recover` can rebuild it)",
+        ));
+    }
+    let summary = match mcap::Summary::read(&map) {
+        Ok(Some(s)) => s,
+        Ok(None) => return Err(format_error(
+            &file,
+            "an MCAP file with a summary section",
+            "none (the recording was not closed or is truncated; `mcap recover` can rebuild it)",
+        )),
+        Err(e) => return Err(format_error(&file, "an MCAP file", e.to_string())),
+    };
+    let mut warnings = Vec::new();
+
+    // Topics: name, type, count.
+    let counts: BTreeMap<u16, u64> = summary
+        .stats
+        .as_ref()
+        .map(|s| s.channel_message_counts.clone())
+        .unwrap_or_default();
+    let mut channels: Vec<(u16, String, String)> = summary
+        .channels
+        .values()
+        .map(|c| {
+            let ty = c
+                .schema
+                .as_ref()
+                .map(|s| s.name.clone())
+                .unwrap_or_default();
+            (c.id, c.topic.clone(), ty)
+        })
+        .collect();
+    channels.sort_by(|a, b| a.1.cmp(&b.1));
+    let of_type = |ty: &str| -> Vec<(u16, String)> {
+        channels
+            .iter()
+            .filter(|c| c.2 == ty)
+            .map(|c| (c.0, c.1.clone()))
+            .collect()
+    };
+
+    // Where every message of a channel is, in log-time order.
+    let mut locations: BTreeMap<u16, Vec<Loc>> = BTreeMap::new();
+    for (chunk, index) in summary.chunk_indexes.iter().enumerate() {
+        let indexes = summary
+            .read_message_indexes(&map, index)
+            .map_err(|e| format_error(&file, "readable message indexes", e.to_string()))?;
+        for (channel, entries) in indexes {
+            locations
+                .entry(channel.id)
+                .or_default()
+                .extend(entries.into_iter().map(|entry| Loc { chunk, entry }));
+        }
+    }
+    for v in locations.values_mut() {
+        v.sort_by_key(|l| l.entry.log_time);
+    }
+    let first_message = |id: u16| -> Option<Vec<u8>> {
+        let loc = locations.get(&id)?.first()?;
+        seek(&map, &summary, &file, loc, "a first message").ok()
+    };
+
+    // Depth and colour topics by their first message's encoding.
+    let images = of_type("sensor_msgs/msg/Image");
+    let mut depth_topics = Vec::new();
+    let mut color_topics = Vec::new();
+    for (id, topic) in &images {
+        let Some(msg) = first_message(*id) else {
+            continue;
+        };
+        match decode_image(&msg) {
+            Ok(img) if matches!(img.encoding, "16UC1" | "32FC1" | "mono16") => {
+                depth_topics.push((*id, topic.clone()))
+            }
+            Ok(img) if matches!(img.encoding, "rgb8" | "bgr8") => {
+                color_topics.push((*id, topic.clone()))
+            }
+            Ok(img) => warnings.push(format!(
+                "{topic}: Image encoding {} is neither depth (16UC1, 32FC1) nor colour (rgb8, bgr8); left out",
+                img.encoding
+            )),
+            Err(e) => warnings.push(format!("{topic}: first message does not decode ({e}); left out")),
+        }
+    }
+    let named_depth: Vec<_> = depth_topics
+        .iter()
+        .filter(|(_, t)| t.contains("depth"))
+        .cloned()
+        .collect();
+    let (depth_id, depth_topic) = match (depth_topics.as_slice(), named_depth.as_slice()) {
+        ([one], _) | (_, [one]) => one.clone(),
+        ([], _) => {
+            let list: Vec<String> = channels
+                .iter()
+                .map(|c| format!("{} ({})", c.1, c.2))
+                .collect();
+            return Err(format_error(
+                &file,
+                "a sensor_msgs/msg/Image topic with depth (16UC1 or 32FC1)",
+                format!("topics: {}", list.join(", ")),
+            ));
+        }
+        (many, _) => {
+            let list: Vec<&str> = many.iter().map(|(_, t)| t.as_str()).collect();
+            return Err(format_error(
+                &file,
+                "one depth Image topic",
+                format!("several: {}", list.join(", ")),
+            ));
+        }
+    };
+    let color = match color_topics.as_slice() {
+        [] => None,
+        [one] => Some(one.clone()),
+        many => {
+            // The one sharing most of the depth topic's name.
+            many.iter()
+                .max_by_key(|(_, t)| common_prefix(t, &depth_topic))
+                .cloned()
+        }
+    };
+
+    // Intrinsics from CameraInfo.
+    let infos = of_type("sensor_msgs/msg/CameraInfo");
+    let info = infos
+        .iter()
+        .max_by_key(|(_, t)| common_prefix(t, &depth_topic))
+        .cloned();
+    let mut info_camera = None;
+    if let Some((id, topic)) = &info {
+        match first_message(*id).map(|m| decode_camera_info(&m)) {
+            Some(Ok(ci)) if ci.k[0] > 0.0 && ci.k[4] > 0.0 => {
+                info_camera = Some((
+                    CameraConfig {
+                        name: format!("CameraInfo {topic}"),
+                        intrinsics: Intrinsics {
+                            width: ci.width,
+                            height: ci.height,
+                            fx: ci.k[0] as f32,
+                            fy: ci.k[4] as f32,
+                            cx: ci.k[2] as f32,
+                            cy: ci.k[5] as f32,
+                        },
+                        depth_scale_per_metre: 1000.0,
+                    },
+                    topic.clone(),
+                ))
+            }
+            Some(Ok(ci)) => warnings.push(format!(
+                "{topic}: CameraInfo K has no focal length ({:?}); intrinsics assumed",
+                ci.k
+            )),
+            Some(Err(e)) => warnings.push(format!("{topic}: CameraInfo does not decode ({e})")),
+            None => {}
+        }
+    }
+    let (camera, camera_source) = match (camera_override, info_camera) {
+        (Some(c), _) => (c.clone(), CameraSource::Override),
+        (None, Some((c, topic))) => (c, CameraSource::Topic(topic)),
+        (None, None) => {
+            warnings.push("no sensor_msgs/msg/CameraInfo in the bag: Kinect v1 intrinsics assumed (--camera sets them)".into());
+            (CameraConfig::kinect_v1_mm(), CameraSource::LayoutDefault)
+        }
+    };
+    // The depth is converted to millimetres whatever the camera file says.
+    let camera = CameraConfig {
+        depth_scale_per_metre: 1000.0,
+        ..camera
+    };
+
+    // Frames: every depth message, colour paired by log time.
+    let depth_locs = locations.get(&depth_id).cloned().unwrap_or_default();
+    let color_locs = color
+        .as_ref()
+        .and_then(|(id, _)| locations.get(id).cloned())
+        .unwrap_or_default();
+    let mut frames = Vec::with_capacity(depth_locs.len());
+    let mut refs = Vec::with_capacity(depth_locs.len());
+    let mut unpaired = 0usize;
+    for (index, d) in depth_locs.iter().enumerate() {
+        let t = d.entry.log_time;
+        let nearest = nearest_by_time(&color_locs, t);
+        let color_loc =
+            nearest.filter(|c| (c.entry.log_time.abs_diff(t) as f64) * 1e-9 <= COLOR_PAIR_S);
+        if color.is_some() && color_loc.is_none() {
+            unpaired += 1;
+        }
+        frames.push(BagFrame {
+            depth: *d,
+            color: color_loc,
+        });
+        refs.push(FrameRef {
+            index,
+            timestamp: t as f64 * 1e-9,
+            path: file.clone(),
+            rgb_path: None,
+        });
+    }
+    if unpaired > 0 {
+        warnings.push(format!(
+            "{unpaired} depth frames have no colour within {:.0} ms",
+            COLOR_PAIR_S * 1e3
+        ));
+    }
+    let role = |topic: &str| -> Option<&'static str> {
+        if topic == depth_topic {
+            Some("depth")
+        } else if color.as_ref().is_some_and(|(_, t)| t == topic) {
+            Some("colour")
+        } else if info.as_ref().is_some_and(|(_, t)| t == topic) {
+            Some("intrinsics")
+        } else {
+            None
+        }
+    };
+    let topics = channels
+        .iter()
+        .map(|(id, name, ty)| TopicInfo {
+            name: name.clone(),
+            msg_type: ty.clone(),
+            count: counts
+                .get(id)
+                .copied()
+                .unwrap_or_else(|| locations.get(id).map_or(0, |v| v.len() as u64)),
+            role: role(name),
+        })
+        .collect();
+    let bag = Bag {
+        file: file.clone(),
+        topics,
+        depth_topic,
+        color_topic: color.map(|(_, t)| t),
+        map,
+        summary,
+        frames,
+    };
+    Ok(Recording {
+        root: path.to_path_buf(),
+        format: RecordingFormat::Mcap,
+        camera,
+        camera_source,
+        frames: refs,
+        warnings,
+        bag: Some(Arc::new(bag)),
+    })
+}
+
+fn common_prefix(a: &str, b: &str) -> usize {
+    a.bytes().zip(b.bytes()).take_while(|(x, y)| x == y).count()
+}
+
+fn nearest_by_time(locs: &[Loc], t: u64) -> Option<Loc> {
+    let i = locs.partition_point(|l| l.entry.log_time < t);
+    [i.checked_sub(1), Some(i)]
+        .into_iter()
+        .flatten()
+        .filter_map(|j| locs.get(j))
+        .min_by_key(|l| l.entry.log_time.abs_diff(t))
+        .copied()
+}
+
+/// The data of the message at `loc`; `what` names it in errors (topic and number).
+fn seek(
+    map: &[u8],
+    summary: &mcap::Summary,
+    file: &Path,
+    loc: &Loc,
+    what: &str,
+) -> Result<Vec<u8>, SourceError> {
+    let index: &ChunkIndex = &summary.chunk_indexes[loc.chunk];
+    let at = index.chunk_start_offset;
+    check_chunk_crc(map, index).map_err(|got| {
+        format_error(
+            file,
+            format!("{what}: its chunk at byte {at} to match its CRC"),
+            got,
+        )
+    })?;
+    let msg = summary.seek_message(map, index, &loc.entry).map_err(|e| {
+        format_error(
+            file,
+            format!("{what}: a readable message in the chunk at byte {at}"),
+            e.to_string(),
+        )
+    })?;
+    Ok(msg.data.into_owned())
+}
+
+/// Checks an uncompressed chunk's records against the CRC its header states (a compressed
+/// chunk is checked by its decompressor). A damaged chunk is an error, not corrupt depth.
+fn check_chunk_crc(map: &[u8], index: &ChunkIndex) -> Result<(), String> {
+    let start = index.chunk_start_offset as usize;
+    let end = start.saturating_add(index.chunk_length as usize);
+    let chunk = map
+        .get(start..end)
+        .ok_or("a chunk past the end of the file")?;
+    // opcode (1), record length (8), start and end time (16), uncompressed size (8), CRC (4),
+    // compression (u32 length + name), records (u64 length + bytes).
+    let u32_at = |at: usize| {
+        chunk
+            .get(at..at + 4)
+            .map(|b| u32::from_le_bytes(b.try_into().unwrap()))
+    };
+    let u64_at = |at: usize| {
+        chunk
+            .get(at..at + 8)
+            .map(|b| u64::from_le_bytes(b.try_into().unwrap()))
+    };
+    let crc = u32_at(33).ok_or("a cut-off chunk header")?;
+    let name_len = u32_at(37).ok_or("a cut-off chunk header")? as usize;
+    if name_len != 0 || crc == 0 {
+        return Ok(());
+    }
+    let len = u64_at(41).ok_or("a cut-off chunk header")? as usize;
+    let records = chunk
+        .get(49..49 + len)
+        .ok_or("records past the end of the chunk")?;
+    let actual = crc32fast::hash(records);
+    if actual == crc {
+        Ok(())
+    } else {
+        Err(format!(
+            "CRC {actual:08x}, the header says {crc:08x} (the chunk is damaged)"
+        ))
+    }
+}
+
+/// Decodes frame `frame` of a bag: its depth message (and colour, when paired).
+pub fn decode(frame: &FrameRef, rec: &Recording, bag: &Bag) -> Result<FrameData, SourceError> {
+    let f = bag.frames.get(frame.index).ok_or_else(|| {
+        format_error(&bag.file, format!("frame {}", frame.index), "no such frame")
+    })?;
+    let what = |topic: &str| format!("{topic} message {}", frame.index);
+    let raw = seek(
+        &bag.map,
+        &bag.summary,
+        &bag.file,
+        &f.depth,
+        &what(&bag.depth_topic),
+    )?;
+    let img = decode_image(&raw).map_err(|e| {
+        format_error(
+            &bag.file,
+            format!("a sensor_msgs/Image on {}", what(&bag.depth_topic)),
+            e.to_string(),
+        )
+    })?;
+    let depth = depth_image(&img).map_err(|got| {
+        format_error(
+            &bag.file,
+            format!("depth on {}", what(&bag.depth_topic)),
+            got,
+        )
+    })?;
+    super::check_depth_size(rec, &bag.file, depth.width, depth.height)?;
+    let rgb = match (&f.color, &bag.color_topic) {
+        (Some(loc), Some(topic)) => {
+            let raw = seek(&bag.map, &bag.summary, &bag.file, loc, &what(topic))?;
+            let img = decode_image(&raw).map_err(|e| {
+                format_error(
+                    &bag.file,
+                    format!("a sensor_msgs/Image on {topic}"),
+                    e.to_string(),
+                )
+            })?;
+            let rgb = rgb_image(&img)
+                .map_err(|got| format_error(&bag.file, format!("colour on {topic}"), got))?;
+            if (rgb.width, rgb.height) != (depth.width, depth.height) {
+                return Err(format_error(
+                    &bag.file,
+                    format!(
+                        "colour on {topic} of the depth's size {}×{}",
+                        depth.width, depth.height
+                    ),
+                    format!("{}×{}", rgb.width, rgb.height),
+                ));
+            }
+            Some(rgb)
+        }
+        _ => None,
+    };
+    Ok(FrameData::Rgbd { depth, rgb })
+}
+
+/// A depth Image as millimetres: `16UC1`/`mono16` as they are, `32FC1` metres rounded to
+/// millimetres (NaN, infinite and non-positive values are no measurement: 0).
+fn depth_image(img: &Image<'_>) -> Result<DepthImage, String> {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let bytes_per = match img.encoding {
+        "16UC1" | "mono16" => 2,
+        "32FC1" => 4,
+        other => return Err(format!("encoding {other} (expected 16UC1 or 32FC1)")),
+    };
+    let step = img.step as usize;
+    if step < w * bytes_per || img.data.len() < step * h.saturating_sub(1) + w * bytes_per {
+        return Err(format!(
+            "{} bytes for {w}×{h} {} with step {step}",
+            img.data.len(),
+            img.encoding
+        ));
+    }
+    let mut data = Vec::with_capacity(w * h);
+    for row in 0..h {
+        let r = &img.data[row * step..row * step + w * bytes_per];
+        if bytes_per == 2 {
+            data.extend(r.chunks_exact(2).map(|b| {
+                let b = [b[0], b[1]];
+                if img.is_bigendian {
+                    u16::from_be_bytes(b)
+                } else {
+                    u16::from_le_bytes(b)
+                }
+            }));
+        } else {
+            data.extend(r.chunks_exact(4).map(|b| {
+                let b = [b[0], b[1], b[2], b[3]];
+                let m = if img.is_bigendian {
+                    f32::from_be_bytes(b)
+                } else {
+                    f32::from_le_bytes(b)
+                };
+                if m.is_finite() && m > 0.0 {
+                    (m * 1000.0).round().min(u16::MAX as f32) as u16
+                } else {
+                    0
+                }
+            }));
+        }
+    }
+    Ok(DepthImage {
+        width: img.width,
+        height: img.height,
+        data,
+    })
+}
+
+/// A colour Image as RGB bytes.
+fn rgb_image(img: &Image<'_>) -> Result<RgbImage, String> {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let bgr = match img.encoding {
+        "rgb8" => false,
+        "bgr8" => true,
+        other => return Err(format!("encoding {other} (expected rgb8 or bgr8)")),
+    };
+    let step = img.step as usize;
+    if step < w * 3 || img.data.len() < step * h.saturating_sub(1) + w * 3 {
+        return Err(format!(
+            "{} bytes for {w}×{h} {} with step {step}",
+            img.data.len(),
+            img.encoding
+        ));
+    }
+    let mut data = Vec::with_capacity(w * h * 3);
+    for row in 0..h {
+        let r = &img.data[row * step..row * step + w * 3];
+        if bgr {
+            data.extend(r.chunks_exact(3).flat_map(|p| [p[2], p[1], p[0]]));
+        } else {
+            data.extend_from_slice(r);
+        }
+    }
+    Ok(RgbImage {
+        width: img.width,
+        height: img.height,
+        data,
+    })
+}

@@ -8,7 +8,7 @@ intrinsics as sensor_msgs/CameraInfo, the colour JPEGs as rgb8 Images. Used by t
 `deformstream run BAG`.
 
     make_test_bag.py RECORDING OUT [--frames N] [--encoding 16UC1|32FC1] [--no-camera-info]
-                     [--writer rosbags|mcap] [--compression none|zstd|lz4]
+                     [--writer rosbags|mcap] [--compression none|zstd|lz4] [--second-depth]
 """
 import argparse
 import tomllib
@@ -20,6 +20,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 DEPTH, INFO, COLOR = "/camera/depth/image_raw", "/camera/depth/camera_info", "/camera/color/image_raw"
+ALIGNED = "/camera/aligned_depth_to_color/image_raw"
 
 
 class RosbagsBag:
@@ -91,6 +92,8 @@ def main():
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--encoding", default="16UC1", choices=["16UC1", "32FC1"])
     ap.add_argument("--no-camera-info", action="store_true")
+    ap.add_argument("--second-depth", action="store_true",
+                    help="the depth again on /camera/aligned_depth_to_color/image_raw (as RealSense bags have)")
     ap.add_argument("--writer", default="rosbags", choices=["rosbags", "mcap"])
     ap.add_argument("--compression", default="none", choices=["none", "zstd", "lz4"])
     a = ap.parse_args()
@@ -121,6 +124,7 @@ def main():
         info_c = None if a.no_camera_info else bag.add_connection(
             INFO, "sensor_msgs/msg/CameraInfo")
         color_c = bag.add_connection(COLOR, "sensor_msgs/msg/Image")
+        aligned_c = bag.add_connection(ALIGNED, "sensor_msgs/msg/Image") if a.second_depth else None
         for rgb_t, rgb_f, depth_t, depth_f in rows:
             t = t0 + float(depth_t)
             ns = int(round(t * 1e9))
@@ -133,6 +137,8 @@ def main():
                 metres = np.where(mm > 0, mm.astype(np.float32) / 1000.0, np.nan).astype("<f4")
                 depth = image(t, "camera_depth_optical_frame", metres, "32FC1")
             bag.write(depth_c, ns, depth)
+            if aligned_c is not None:
+                bag.write(aligned_c, ns, depth)
             if info_c is not None:
                 k = np.array([cam["fx"], 0, cam["cx"], 0, cam["fy"], cam["cy"], 0, 0, 1], float)
                 p = np.array([cam["fx"], 0, cam["cx"], 0, 0, cam["fy"], cam["cy"], 0, 0, 0, 1, 0], float)

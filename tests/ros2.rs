@@ -291,3 +291,49 @@ fn damaged_bags_are_errors_or_counted_skips_naming_the_topic() {
         .to_string()
         .contains("no sensor_msgs/msg/CameraInfo"));
 }
+
+#[test]
+fn a_bag_with_two_depth_streams_asks_which_and_takes_the_named_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let Some(bag) = test_bag(&tmp.path().join("two"), 2, &["--second-depth"]) else {
+        return;
+    };
+    let bag_s = bag.to_str().unwrap();
+    let out = deformstream(&["info", bag_s]);
+    assert!(!out.status.success());
+    let msg = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        msg.contains("--depth-topic")
+            && msg.contains("/camera/depth/image_raw")
+            && msg.contains("/camera/aligned_depth_to_color/image_raw"),
+        "{msg}"
+    );
+    let aligned = "/camera/aligned_depth_to_color/image_raw";
+    let out = succeed(&[
+        "info",
+        bag_s,
+        "--json",
+        "--depth-topic",
+        aligned,
+        "--color-topic",
+        "none",
+    ]);
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(info["frames"], 2);
+    assert_eq!(info["frames_with_colour"], 0);
+    let depth: Vec<_> = info["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| t["role"] == "depth")
+        .map(|t| t["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(depth, [aligned]);
+    let out = deformstream(&["info", bag_s, "--depth-topic", "/nope"]);
+    assert!(!out.status.success());
+    let msg = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        msg.contains("--depth-topic /nope") && msg.contains(aligned),
+        "{msg}"
+    );
+}

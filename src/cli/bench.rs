@@ -40,6 +40,8 @@ pub struct BenchArgs {
     /// Camera preset or file (overrides the recording's camera.toml).
     #[arg(long, value_name = "NAME|FILE")]
     pub camera: Option<String>,
+    #[command(flatten)]
+    pub topics: super::BagTopicArgs,
     /// Pace frames like the sensor instead of as fast as possible: end-to-end latency without
     /// the queueing an unpaced replay builds up in front of the slowest stage, and the
     /// register stage keeps up like a live node (newest frame first, cold starts in the
@@ -200,7 +202,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         cfg.camera = Some(c.clone());
     }
     let camera = cfg.camera.as_deref().map(super::camera_arg).transpose()?;
-    let recording = super::run::open_recording(&path, camera.as_ref())?;
+    let recording = super::run::open_recording(&path, camera.as_ref(), &args.topics)?;
     let total = args
         .frames
         .unwrap_or(recording.frames.len() * args.repeat.max(1));

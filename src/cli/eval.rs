@@ -64,6 +64,8 @@ pub struct EvalArgs {
     /// Camera preset or file (overrides the recording's camera.toml).
     #[arg(long, value_name = "NAME|FILE")]
     pub camera: Option<String>,
+    #[command(flatten)]
+    pub topics: super::BagTopicArgs,
     /// Ground truth to score against: auto (dense per-pixel where stored, else from the pose),
     /// dense (only frames that store it), pose (always from the ground-truth pose).
     #[arg(long, default_value = "auto", value_parser = ["auto", "dense", "pose"])]
@@ -202,7 +204,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     if modes.is_empty() {
         anyhow::bail!("--modes: give at least one of {}", MODE_SWITCHES.join(", "));
     }
-    let recording = super::run::open_recording(&path, camera.as_ref())?;
+    let recording = super::run::open_recording(&path, camera.as_ref(), &args.topics)?;
     let model = BodyModel::load_default().context("loading the body asset")?;
     let has_gt = deformstream::synth::groundtruth::groundtruth_dir(&recording.root).is_dir();
     let truth = if has_gt {

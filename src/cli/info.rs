@@ -18,6 +18,8 @@ pub struct InfoArgs {
     /// intrinsics .json).
     #[arg(long, value_name = "PRESET|FILE")]
     pub camera: Option<String>,
+    #[command(flatten)]
+    pub topics: super::BagTopicArgs,
     /// Number of frames (evenly spread) to decode for depth statistics; 0 skips decoding.
     #[arg(long, value_name = "N", default_value_t = 10)]
     pub sample: usize,
@@ -61,7 +63,7 @@ struct Report {
 /// Runs `deformstream info`.
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
     let camera = args.camera.as_deref().map(super::camera_arg).transpose()?;
-    let rec = source::open(&args.recording, camera.as_ref())
+    let rec = source::open_with(&args.recording, camera.as_ref(), &args.topics.topics())
         .with_context(|| format!("opening recording {}", args.recording.display()))?;
 
     let n = rec.frames.len();

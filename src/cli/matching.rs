@@ -102,7 +102,7 @@ fn load_side(
     } = *setup;
     let (triangles, rest_vertices) = (&template.mesh.triangles, &template.mesh.vertices);
     let (path, index) = parse_frame_spec(spec)?;
-    let rec = super::run::open_recording(&path, camera)?;
+    let rec = super::run::open_recording(&path, camera, &super::BagTopicArgs::default())?;
     let Some(fr) = rec.frames.get(index) else {
         bail!(
             "{}: no frame {index} (the recording has {} frames, 0-based)",

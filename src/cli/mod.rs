@@ -166,3 +166,29 @@ fn init_logging(verbose: u8, quiet: bool) {
         .with_target(false)
         .init();
 }
+
+/// Which topics of a ROS 2 bag to read, for the commands that read recordings (flattened
+/// into their arguments). Unset, each is found by type and encoding (`info` shows which).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct BagTopicArgs {
+    /// ROS 2 bags: the depth sensor_msgs/Image topic (16UC1 or 32FC1).
+    #[arg(long, value_name = "TOPIC")]
+    pub depth_topic: Option<String>,
+    /// ROS 2 bags: the colour Image topic (rgb8 or bgr8); `none` reads no colour.
+    #[arg(long, value_name = "TOPIC")]
+    pub color_topic: Option<String>,
+    /// ROS 2 bags: the sensor_msgs/CameraInfo topic the intrinsics come from.
+    #[arg(long, value_name = "TOPIC")]
+    pub camera_info_topic: Option<String>,
+}
+
+impl BagTopicArgs {
+    /// The library's form.
+    pub fn topics(&self) -> deformstream::source::BagTopics {
+        deformstream::source::BagTopics {
+            depth: self.depth_topic.clone(),
+            color: self.color_topic.clone(),
+            camera_info: self.camera_info_topic.clone(),
+        }
+    }
+}

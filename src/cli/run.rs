@@ -55,6 +55,8 @@ pub struct RunArgs {
     /// camera TOML file. Overrides the recording's own camera.toml.
     #[arg(long, value_name = "NAME|FILE")]
     pub camera: Option<String>,
+    #[command(flatten)]
+    pub topics: super::BagTopicArgs,
     /// Stop at the first bad frame instead of skipping it.
     #[arg(long)]
     pub strict: bool,
@@ -161,7 +163,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         .map(str::to_string);
     let recording = match &live_addr {
         Some(_) => None,
-        None => Some(open_recording(&recording_path, camera.as_ref())?),
+        None => Some(open_recording(
+            &recording_path,
+            camera.as_ref(),
+            &args.topics,
+        )?),
     };
     let opts = PipelineOptions {
         start: args.start,
@@ -287,8 +293,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
 pub fn open_recording(
     path: &std::path::Path,
     camera: Option<&deformstream::CameraConfig>,
+    topics: &super::BagTopicArgs,
 ) -> anyhow::Result<deformstream::source::Recording> {
-    let recording = deformstream::source::open(path, camera)
+    let recording = deformstream::source::open_with(path, camera, &topics.topics())
         .with_context(|| format!("opening recording {}", path.display()))?;
     for w in &recording.warnings {
         tracing::warn!("{w}");

@@ -31,13 +31,15 @@ pub struct SendArgs {
     /// Camera preset or TOML file overriding the recording's.
     #[arg(long)]
     pub camera: Option<String>,
+    #[command(flatten)]
+    pub topics: super::BagTopicArgs,
 }
 
 /// Runs `deformstream send`.
 pub fn run(args: SendArgs) -> anyhow::Result<()> {
     let camera = args.camera.as_deref().map(super::camera_arg).transpose()?;
     // The same opening as `run`, so the recording's warnings (dropped index entries) are logged.
-    let rec = super::run::open_recording(&args.recording, camera.as_ref())?;
+    let rec = super::run::open_recording(&args.recording, camera.as_ref(), &args.topics)?;
     let mut stream = std::net::TcpStream::connect(&args.to).with_context(|| {
         format!(
             "connecting to {} (is `deformstream run tcp://{}` listening?)",

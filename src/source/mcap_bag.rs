@@ -11,7 +11,7 @@
 //! summary (not closed, truncated) is an error naming the file; a damaged chunk or message is
 //! an error of that frame, which the pipeline counts as a skip.
 
-use super::{CameraSource, FrameRef, Recording, RecordingFormat, SourceError};
+use super::{BagTopics, CameraSource, FrameRef, Recording, RecordingFormat, SourceError};
 use crate::camera::{CameraConfig, Intrinsics};
 use crate::frame::{DepthImage, FrameData, RgbImage};
 use crate::ros2::msgs::{decode_camera_info, decode_image, Image};
@@ -103,8 +103,13 @@ fn format_error(path: &Path, expected: impl Into<String>, got: impl Into<String>
 }
 
 /// Opens a bag as a [`Recording`] of format [`RecordingFormat::Mcap`]. `camera_override`
-/// beats the bag's CameraInfo, which beats the Kinect v1 default (reported as assumed).
-pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recording, SourceError> {
+/// beats the bag's CameraInfo, which beats the Kinect v1 default (reported as assumed);
+/// `topics` names topics instead of finding them.
+pub fn open(
+    path: &Path,
+    camera_override: Option<&CameraConfig>,
+    topics: &BagTopics,
+) -> Result<Recording, SourceError> {
     let file = if path.is_dir() {
         let files = mcap_files(path).map_err(|e| SourceError::io(path, e))?;
         match files.as_slice() {
@@ -179,6 +184,24 @@ pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recor
             .collect()
     };
 
+    // A topic named on the command line: it must exist with the right type.
+    let named = |topic: &str, ty: &str, flag: &str| -> Result<(u16, String), SourceError> {
+        of_type(ty)
+            .into_iter()
+            .find(|(_, t)| t == topic)
+            .ok_or_else(|| {
+                let list: Vec<String> = of_type(ty).into_iter().map(|(_, t)| t).collect();
+                format_error(
+                    &file,
+                    format!("{flag} {topic}: a {ty} topic"),
+                    format!(
+                        "none by that name (the bag's {ty} topics: {})",
+                        list.join(", ")
+                    ),
+                )
+            })
+    };
+
     // Where every message of a channel is, in log-time order.
     let mut locations: BTreeMap<u16, Vec<Loc>> = BTreeMap::new();
     for (chunk, index) in summary.chunk_indexes.iter().enumerate() {
@@ -227,7 +250,12 @@ pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recor
         .filter(|(_, t)| t.contains("depth"))
         .cloned()
         .collect();
+    let chosen_depth = match &topics.depth {
+        Some(t) => Some(named(t, "sensor_msgs/msg/Image", "--depth-topic")?),
+        None => None,
+    };
     let (depth_id, depth_topic) = match (depth_topics.as_slice(), named_depth.as_slice()) {
+        _ if chosen_depth.is_some() => chosen_depth.clone().expect("checked"),
         ([one], _) | (_, [one]) => one.clone(),
         ([], _) => {
             let list: Vec<String> = channels
@@ -244,15 +272,17 @@ pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recor
             let list: Vec<&str> = many.iter().map(|(_, t)| t.as_str()).collect();
             return Err(format_error(
                 &file,
-                "one depth Image topic",
+                "one depth Image topic (or --depth-topic)",
                 format!("several: {}", list.join(", ")),
             ));
         }
     };
-    let color = match color_topics.as_slice() {
-        [] => None,
-        [one] => Some(one.clone()),
-        many => {
+    let color = match (topics.color.as_deref(), color_topics.as_slice()) {
+        (Some("none"), _) => None,
+        (Some(t), _) => Some(named(t, "sensor_msgs/msg/Image", "--color-topic")?),
+        (None, []) => None,
+        (None, [one]) => Some(one.clone()),
+        (None, many) => {
             // The one sharing most of the depth topic's name.
             many.iter()
                 .max_by_key(|(_, t)| common_prefix(t, &depth_topic))
@@ -262,10 +292,17 @@ pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recor
 
     // Intrinsics from CameraInfo.
     let infos = of_type("sensor_msgs/msg/CameraInfo");
-    let info = infos
-        .iter()
-        .max_by_key(|(_, t)| common_prefix(t, &depth_topic))
-        .cloned();
+    let info = match &topics.camera_info {
+        Some(t) => Some(named(
+            t,
+            "sensor_msgs/msg/CameraInfo",
+            "--camera-info-topic",
+        )?),
+        None => infos
+            .iter()
+            .max_by_key(|(_, t)| common_prefix(t, &depth_topic))
+            .cloned(),
+    };
     let mut info_camera = None;
     if let Some((id, topic)) = &info {
         match first_message(*id).map(|m| decode_camera_info(&m)) {

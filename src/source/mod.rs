@@ -177,6 +177,31 @@ impl Recording {
     }
 }
 
+/// Which topics of a ROS 2 bag to read; `None` finds each by type and encoding.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct BagTopics {
+    /// The depth `sensor_msgs/msg/Image` topic.
+    pub depth: Option<String>,
+    /// The colour `Image` topic; `Some("none")` leaves colour out.
+    pub color: Option<String>,
+    /// The `sensor_msgs/msg/CameraInfo` topic.
+    pub camera_info: Option<String>,
+}
+
+/// [`open`] with a choice of a bag's topics (ignored by the other layouts).
+pub fn open_with(
+    path: &Path,
+    camera_override: Option<&CameraConfig>,
+    topics: &BagTopics,
+) -> Result<Recording, SourceError> {
+    if mcap_bag::is_bag(path) {
+        let recording = mcap_bag::open(path, camera_override, topics)?;
+        check_first_frame(&recording)?;
+        return Ok(recording);
+    }
+    open(path, camera_override)
+}
+
 /// Opens a recording directory (or a single frame file), recognising its layout.
 /// `camera_override` (the CLI's `--camera`) beats the recording's own `camera.toml`, which
 /// beats the layout default.
@@ -197,7 +222,7 @@ pub fn open(path: &Path, camera_override: Option<&CameraConfig>) -> Result<Recor
         source: e,
     })?;
     if mcap_bag::is_bag(path) {
-        let recording = mcap_bag::open(path, camera_override)?;
+        let recording = mcap_bag::open(path, camera_override, &BagTopics::default())?;
         check_first_frame(&recording)?;
         return Ok(recording);
     }

@@ -8,6 +8,10 @@ also has the rerun viewer's own MCAP loader (`rerun mcap convert`) turn the clou
 Points3D and /tf into Transform3D, one per registered frame.
 
     check_mcap.py FILE.mcap [--frames N] [--registered N] [--skipped N] [--rerun BIN]
+                  [--screenshot OUT.png]
+
+--screenshot opens the file in the real viewer (headless, as check_rrd.py does for .rrd) and
+checks that the 3D view shows the point clouds.
 
 Prints one line per check and exits non-zero on the first failure.
 """
@@ -74,6 +78,7 @@ def main():
     ap.add_argument("--registered", type=int, help="frames with a registration")
     ap.add_argument("--skipped", type=int, default=0, help="skipped frames")
     ap.add_argument("--rerun", help="the rerun binary: also load the file with rerun's MCAP loader")
+    ap.add_argument("--screenshot", type=Path, help="with --rerun: render it in the viewer into this PNG")
     a = ap.parse_args()
 
     with open(a.file, "rb") as f:
@@ -148,6 +153,12 @@ def main():
             fail(f"{t1}: the decoders disagree on the values")
     if a.rerun:
         check_with_rerun(a.rerun, a.file, len(scans))
+        if a.screenshot:
+            sys.path.insert(0, str(Path(__file__).parent))
+            import check_rrd
+
+            check_rrd.screenshot(a.file, a.screenshot, a.rerun)
+            check_rrd.check_screenshot(a.screenshot, 0.005)
     print(f"mcap ok: {len(scans)} registered frames, {len(diags)} diagnostics "
           f"(levels {dict(levels)}), both decoders agree")
 

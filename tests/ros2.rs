@@ -49,11 +49,17 @@ fn a_recording_decodes_with_two_independent_ros2_readers() {
         "--rerun",
         rerun_s,
     ];
-    let (ok, report) = run_check(&python, "check_mcap.py", &args);
+    let shot = tmp.path().join("mcap.png");
+    let with_shot = [&args[..], &["--screenshot", shot.to_str().unwrap()]].concat();
+    let (ok, report) = run_check(&python, "check_mcap.py", &with_shot);
     eprintln!("{report}");
     assert!(
         ok && report.contains("mcap ok: 4 registered frames"),
         "{report}"
+    );
+    assert!(
+        report.contains("screenshot ok"),
+        "the viewer shows the clouds: {report}"
     );
     assert!(
         report.contains("rerun: the clouds load as Points3D"),

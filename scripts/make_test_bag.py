@@ -21,6 +21,7 @@ from rosbags.typesys import Stores, get_typestore
 
 DEPTH, INFO, COLOR = "/camera/depth/image_raw", "/camera/depth/camera_info", "/camera/color/image_raw"
 ALIGNED = "/camera/aligned_depth_to_color/image_raw"
+POINTS = "/camera/depth/points"
 
 
 class RosbagsBag:
@@ -92,6 +93,8 @@ def main():
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--encoding", default="16UC1", choices=["16UC1", "32FC1"])
     ap.add_argument("--no-camera-info", action="store_true")
+    ap.add_argument("--points", action="store_true",
+                    help="PointCloud2 on /camera/depth/points (organised, x y z rgb) instead of depth images")
     ap.add_argument("--second-depth", action="store_true",
                     help="the depth again on /camera/aligned_depth_to_color/image_raw (as RealSense bags have)")
     ap.add_argument("--writer", default="rosbags", choices=["rosbags", "mcap"])
@@ -117,10 +120,28 @@ def main():
                                            encoding=encoding, is_bigendian=0,
                                            step=data.size // h, data=data)
 
+    def cloud(t, mm, rgb_img, cam):
+        h, w = mm.shape
+        v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+        z = np.where(mm > 0, mm.astype(np.float32) / 1000.0, np.nan)
+        x = (u - cam["cx"]) * z / cam["fx"]
+        y = (v - cam["cy"]) * z / cam["fy"]
+        packed = ((rgb_img[..., 0].astype(np.uint32) << 16) | (rgb_img[..., 1].astype(np.uint32) << 8)
+                  | rgb_img[..., 2].astype(np.uint32)).view(np.float32)
+        rec = np.zeros((h, w), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4")])
+        rec["x"], rec["y"], rec["z"], rec["rgb"] = x, y, z, packed
+        F = T["sensor_msgs/msg/PointField"]
+        fields = [F(name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate(["x", "y", "z", "rgb"])]
+        return T["sensor_msgs/msg/PointCloud2"](
+            header=header(t, "camera_depth_optical_frame"), height=h, width=w, fields=fields,
+            is_bigendian=False, point_step=16, row_step=16 * w,
+            data=rec.reshape(-1).view(np.uint8), is_dense=False)
+
     # A start time like a real bag's (Unix seconds), so stamps are not near zero.
     t0 = 1_766_000_000.0
     with open_bag(a, ts) as bag:
-        depth_c = bag.add_connection(DEPTH, "sensor_msgs/msg/Image")
+        depth_c = bag.add_connection(POINTS if a.points else DEPTH,
+                                     "sensor_msgs/msg/PointCloud2" if a.points else "sensor_msgs/msg/Image")
         info_c = None if a.no_camera_info else bag.add_connection(
             INFO, "sensor_msgs/msg/CameraInfo")
         color_c = bag.add_connection(COLOR, "sensor_msgs/msg/Image")
@@ -136,6 +157,9 @@ def main():
             else:
                 metres = np.where(mm > 0, mm.astype(np.float32) / 1000.0, np.nan).astype("<f4")
                 depth = image(t, "camera_depth_optical_frame", metres, "32FC1")
+            if a.points:
+                rgb_img = np.asarray(PilImage.open(a.recording / rgb_f).convert("RGB"))
+                depth = cloud(t, mm, rgb_img, cam)
             bag.write(depth_c, ns, depth)
             if aligned_c is not None:
                 bag.write(aligned_c, ns, depth)
@@ -149,6 +173,8 @@ def main():
                     roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0,
                                                               width=0, do_rectify=False))
                 bag.write(info_c, ns, info)
+            if a.points:
+                continue
             rgb = np.asarray(PilImage.open(a.recording / rgb_f).convert("RGB"))
             color = image(t0 + float(rgb_t), "camera_color_optical_frame", rgb, "rgb8")
             bag.write(color_c, int(round((t0 + float(rgb_t)) * 1e9)), color)

@@ -343,3 +343,35 @@ fn a_bag_with_two_depth_streams_asks_which_and_takes_the_named_one() {
         "{msg}"
     );
 }
+
+#[test]
+fn a_bag_of_point_clouds_registers_like_the_depth_it_was_made_from() {
+    let tmp = tempfile::tempdir().unwrap();
+    let Some(bag) = test_bag(&tmp.path().join("points"), 4, &["--points"]) else {
+        return;
+    };
+    let out = succeed(&["info", bag.to_str().unwrap(), "--json"]);
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(info["cloud_colours"], true);
+    assert_eq!(info["organised_cloud"], serde_json::json!([640, 480]));
+    let from_bag = registered(&bag, 4, &tmp.path().join("from-bag"));
+    let from_folder = registered(
+        &common::recording("arms"),
+        4,
+        &tmp.path().join("from-folder"),
+    );
+    assert_eq!(from_bag.len(), 4);
+    for (b, f) in from_bag.iter().zip(&from_folder) {
+        // The same pixels, back-projected by another implementation (float32 rounding apart).
+        assert_eq!(b["scan_points"], f["scan_points"], "frame {}", b["seq"]);
+        let (mb, mf) = (
+            b["quality"]["median_mm"].as_f64().unwrap(),
+            f["quality"]["median_mm"].as_f64().unwrap(),
+        );
+        assert!(
+            (mb - mf).abs() < 0.3,
+            "median residual {mb} against {mf} mm"
+        );
+        assert!(b["quality"]["inlier_ratio"].as_f64().unwrap() > 0.99);
+    }
+}

@@ -171,7 +171,7 @@ fn init_logging(verbose: u8, quiet: bool) {
 /// into their arguments). Unset, each is found by type and encoding (`info` shows which).
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct BagTopicArgs {
-    /// ROS 2 bags: the depth sensor_msgs/Image topic (16UC1 or 32FC1).
+    /// ROS 2 bags: the depth sensor_msgs/Image topic (16UC1 or 32FC1), or a PointCloud2 topic.
     #[arg(long, value_name = "TOPIC")]
     pub depth_topic: Option<String>,
     /// ROS 2 bags: the colour Image topic (rgb8 or bgr8); `none` reads no colour.

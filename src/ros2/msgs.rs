@@ -256,6 +256,55 @@ pub fn decode_camera_info(msg: &[u8]) -> Result<CameraInfo, CdrError> {
     })
 }
 
+/// A decoded `sensor_msgs/msg/PointCloud2` (its data borrowed from the message).
+#[derive(Clone, Debug)]
+pub struct PointCloud2<'a> {
+    /// Header stamp, seconds.
+    pub stamp_s: f64,
+    /// Rows (1 for an unorganised cloud).
+    pub height: u32,
+    /// Points per row.
+    pub width: u32,
+    /// `(name, offset, datatype, count)` of every field.
+    pub fields: Vec<(&'a str, u32, u8, u32)>,
+    /// Data byte order.
+    pub is_bigendian: bool,
+    /// Bytes per point.
+    pub point_step: u32,
+    /// Bytes per row.
+    pub row_step: u32,
+    /// The points.
+    pub data: &'a [u8],
+}
+
+/// Decodes a `sensor_msgs/msg/PointCloud2`.
+pub fn decode_point_cloud2(msg: &[u8]) -> Result<PointCloud2<'_>, CdrError> {
+    let mut r = CdrReader::new(msg)?;
+    let stamp_s = r.time("header.stamp")?;
+    r.string("header.frame_id")?;
+    let height = r.u32("height")?;
+    let width = r.u32("width")?;
+    let n = r.u32("fields")?;
+    let mut fields = Vec::with_capacity(n.min(64) as usize);
+    for _ in 0..n {
+        let name = r.string("fields.name")?;
+        let offset = r.u32("fields.offset")?;
+        let datatype = r.u8("fields.datatype")?;
+        let count = r.u32("fields.count")?;
+        fields.push((name, offset, datatype, count));
+    }
+    Ok(PointCloud2 {
+        stamp_s,
+        height,
+        width,
+        fields,
+        is_bigendian: r.u8("is_bigendian")? != 0,
+        point_step: r.u32("point_step")?,
+        row_step: r.u32("row_step")?,
+        data: r.bytes("data")?,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -266,6 +315,19 @@ mod tests {
         assert!(s.starts_with("geometry_msgs/TransformStamped[] transforms\n"));
         assert_eq!(s.matches(&"=".repeat(80)).count(), 6);
         assert!(s.contains("\nMSG: geometry_msgs/Quaternion\nfloat64 x 0\n"));
+    }
+
+    #[test]
+    fn a_point_cloud_decodes_as_it_was_encoded() {
+        let mut w = CdrWriter::new();
+        let fields = [("x", 0, PointType::F32), ("vertex", 4, PointType::U32)];
+        point_cloud2(&mut w, 2.5, "camera", &fields, 8, &[7u8; 16]);
+        let b = w.finish();
+        let c = decode_point_cloud2(&b).unwrap();
+        assert_eq!((c.height, c.width, c.point_step, c.row_step), (1, 2, 8, 16));
+        assert_eq!(c.fields, [("x", 0, 7, 1), ("vertex", 4, 6, 1)]);
+        assert_eq!(c.data, &[7u8; 16]);
+        assert!((c.stamp_s - 2.5).abs() < 1e-9);
     }
 
     #[test]

@@ -2,7 +2,9 @@
 //! one `.mcap` file). Frames are the depth `sensor_msgs/msg/Image` messages (`16UC1` in
 //! millimetres or `32FC1` in metres, REP 118), in log-time order; the intrinsics are the
 //! first `sensor_msgs/msg/CameraInfo`'s K; colour is the `rgb8`/`bgr8` Image nearest in log
-//! time (within 20 ms), when the bag has one.
+//! time (within 20 ms), when the bag has one. A bag without depth images but with one
+//! `sensor_msgs/msg/PointCloud2` topic (or one named by `--depth-topic`) gives point-cloud
+//! frames: float `x y z` in metres, colour from an `rgb`/`rgba` field packed as PCL packs it.
 //!
 //! Topics are found by type and encoding: the one depth Image topic (where there are several,
 //! the one named `depth`), the CameraInfo topic sharing most of its name, the colour topic.
@@ -13,8 +15,11 @@
 
 use super::{BagTopics, CameraSource, FrameRef, Recording, RecordingFormat, SourceError};
 use crate::camera::{CameraConfig, Intrinsics};
-use crate::frame::{DepthImage, FrameData, RgbImage};
-use crate::ros2::msgs::{decode_camera_info, decode_image, Image};
+use crate::frame::{DepthImage, FrameData, PointCloud, RgbImage};
+use crate::ros2::msgs::{
+    decode_camera_info, decode_image, decode_point_cloud2, Image, PointCloud2,
+};
+use glam::Vec3;
 use mcap::records::{ChunkIndex, MessageIndexEntry};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -58,6 +63,8 @@ pub struct Bag {
     pub depth_topic: String,
     /// The colour topic, if one pairs with the depth.
     pub color_topic: Option<String>,
+    /// The frames are `PointCloud2` messages, not depth images.
+    pub clouds: bool,
     map: memmap2::Mmap,
     summary: mcap::Summary,
     frames: Vec<BagFrame>,
@@ -250,13 +257,27 @@ pub fn open(
         .filter(|(_, t)| t.contains("depth"))
         .cloned()
         .collect();
+    let clouds_of = of_type("sensor_msgs/msg/PointCloud2");
     let chosen_depth = match &topics.depth {
-        Some(t) => Some(named(t, "sensor_msgs/msg/Image", "--depth-topic")?),
+        Some(t) => match clouds_of.iter().find(|(_, c)| c == t) {
+            Some(c) => Some((c.clone(), true)),
+            None => Some((named(t, "sensor_msgs/msg/Image", "--depth-topic")?, false)),
+        },
         None => None,
     };
-    let (depth_id, depth_topic) = match (depth_topics.as_slice(), named_depth.as_slice()) {
+    let ((depth_id, depth_topic), clouds) = match (depth_topics.as_slice(), named_depth.as_slice())
+    {
         _ if chosen_depth.is_some() => chosen_depth.clone().expect("checked"),
-        ([one], _) | (_, [one]) => one.clone(),
+        ([one], _) | (_, [one]) => (one.clone(), false),
+        ([], _) if clouds_of.len() == 1 => (clouds_of[0].clone(), true),
+        ([], _) if clouds_of.len() > 1 => {
+            let list: Vec<&str> = clouds_of.iter().map(|(_, t)| t.as_str()).collect();
+            return Err(format_error(
+                &file,
+                "one PointCloud2 topic (or --depth-topic)",
+                format!("several: {}", list.join(", ")),
+            ));
+        }
         ([], _) => {
             let list: Vec<String> = channels
                 .iter()
@@ -264,7 +285,7 @@ pub fn open(
                 .collect();
             return Err(format_error(
                 &file,
-                "a sensor_msgs/msg/Image topic with depth (16UC1 or 32FC1)",
+                "a sensor_msgs/msg/Image topic with depth (16UC1 or 32FC1) or a PointCloud2 topic",
                 format!("topics: {}", list.join(", ")),
             ));
         }
@@ -278,6 +299,8 @@ pub fn open(
         }
     };
     let color = match (topics.color.as_deref(), color_topics.as_slice()) {
+        // A cloud carries its own colour.
+        _ if clouds => None,
         (Some("none"), _) => None,
         (Some(t), _) => Some(named(t, "sensor_msgs/msg/Image", "--color-topic")?),
         (None, []) => None,
@@ -407,6 +430,7 @@ pub fn open(
         topics,
         depth_topic,
         color_topic: color.map(|(_, t)| t),
+        clouds,
         map,
         summary,
         frames,
@@ -515,6 +539,27 @@ pub fn decode(frame: &FrameRef, rec: &Recording, bag: &Bag) -> Result<FrameData,
         &f.depth,
         &what(&bag.depth_topic),
     )?;
+    if bag.clouds {
+        let msg = decode_point_cloud2(&raw).map_err(|e| {
+            format_error(
+                &bag.file,
+                format!("a sensor_msgs/PointCloud2 on {}", what(&bag.depth_topic)),
+                e.to_string(),
+            )
+        })?;
+        let cloud = cloud_points(&msg).map_err(|got| {
+            format_error(
+                &bag.file,
+                format!("x, y, z floats on {}", what(&bag.depth_topic)),
+                got,
+            )
+        })?;
+        let (cloud, report) = crate::io::ply::sanitise_cloud(cloud);
+        if report.non_finite > 0 {
+            tracing::trace!("{}: {}", what(&bag.depth_topic), report.summary());
+        }
+        return Ok(FrameData::Cloud(cloud));
+    }
     let img = decode_image(&raw).map_err(|e| {
         format_error(
             &bag.file,
@@ -608,6 +653,88 @@ fn depth_image(img: &Image<'_>) -> Result<DepthImage, String> {
         width: img.width,
         height: img.height,
         data,
+    })
+}
+
+/// A PointCloud2's points (FLOAT32 or FLOAT64 `x y z`, metres) and, where it has an
+/// `rgb`/`rgba` field, colours. An organised cloud (height > 1) keeps its grid.
+fn cloud_points(c: &PointCloud2<'_>) -> Result<PointCloud, String> {
+    let field = |name: &str| {
+        c.fields
+            .iter()
+            .find(|f| f.0 == name)
+            .map(|f| (f.1 as usize, f.2))
+    };
+    let (Some(x), Some(y), Some(z)) = (field("x"), field("y"), field("z")) else {
+        let names: Vec<&str> = c.fields.iter().map(|f| f.0).collect();
+        return Err(format!("fields {}", names.join(", ")));
+    };
+    let step = c.point_step as usize;
+    let (w, h) = (c.width as usize, c.height as usize);
+    let row = c.row_step as usize;
+    for (name, (off, t)) in [("x", x), ("y", y), ("z", z)] {
+        let s = match t {
+            7 => 4,
+            8 => 8,
+            _ => {
+                return Err(format!(
+                    "{name} of datatype {t} (expected FLOAT32 or FLOAT64)"
+                ))
+            }
+        };
+        if off + s > step {
+            return Err(format!("{name} at offset {off} past the point step {step}"));
+        }
+    }
+    if row < step * w || c.data.len() < row * h.saturating_sub(1) + step * w {
+        return Err(format!(
+            "{} bytes for {w}×{h} points of {step} bytes",
+            c.data.len()
+        ));
+    }
+    let big = c.is_bigendian;
+    let read = |p: &[u8], (off, t): (usize, u8)| -> f32 {
+        if t == 7 {
+            let b: [u8; 4] = p[off..off + 4].try_into().expect("checked");
+            if big {
+                f32::from_be_bytes(b)
+            } else {
+                f32::from_le_bytes(b)
+            }
+        } else {
+            let b: [u8; 8] = p[off..off + 8].try_into().expect("checked");
+            (if big {
+                f64::from_be_bytes(b)
+            } else {
+                f64::from_le_bytes(b)
+            }) as f32
+        }
+    };
+    let rgb = field("rgb")
+        .or(field("rgba"))
+        .filter(|&(off, t)| matches!(t, 6 | 7) && off + 4 <= step);
+    let mut points = Vec::with_capacity(w * h);
+    let mut colors = rgb.map(|_| Vec::with_capacity(w * h));
+    for r in 0..h {
+        for i in 0..w {
+            let at = r * row + i * step;
+            let p = &c.data[at..at + step];
+            points.push(Vec3::new(read(p, x), read(p, y), read(p, z)));
+            if let (Some((off, _)), Some(cs)) = (rgb, colors.as_mut()) {
+                let b: [u8; 4] = p[off..off + 4].try_into().expect("checked");
+                let v = if big {
+                    u32::from_be_bytes(b)
+                } else {
+                    u32::from_le_bytes(b)
+                };
+                cs.push([(v >> 16) as u8, (v >> 8) as u8, v as u8]);
+            }
+        }
+    }
+    Ok(PointCloud {
+        points,
+        colors,
+        organised: (h > 1).then_some((c.width, c.height)),
     })
 }
 

@@ -95,6 +95,8 @@ def main():
     ap.add_argument("--no-camera-info", action="store_true")
     ap.add_argument("--points", action="store_true",
                     help="PointCloud2 on /camera/depth/points (organised, x y z rgb) instead of depth images")
+    ap.add_argument("--compressed-color", action="store_true",
+                    help="colour as the recording's JPEG bytes in a CompressedImage on .../compressed")
     ap.add_argument("--second-depth", action="store_true",
                     help="the depth again on /camera/aligned_depth_to_color/image_raw (as RealSense bags have)")
     ap.add_argument("--writer", default="rosbags", choices=["rosbags", "mcap"])
@@ -144,7 +146,8 @@ def main():
                                      "sensor_msgs/msg/PointCloud2" if a.points else "sensor_msgs/msg/Image")
         info_c = None if a.no_camera_info else bag.add_connection(
             INFO, "sensor_msgs/msg/CameraInfo")
-        color_c = bag.add_connection(COLOR, "sensor_msgs/msg/Image")
+        color_c = (bag.add_connection(COLOR + "/compressed", "sensor_msgs/msg/CompressedImage")
+                   if a.compressed_color else bag.add_connection(COLOR, "sensor_msgs/msg/Image"))
         aligned_c = bag.add_connection(ALIGNED, "sensor_msgs/msg/Image") if a.second_depth else None
         for rgb_t, rgb_f, depth_t, depth_f in rows:
             t = t0 + float(depth_t)
@@ -174,6 +177,13 @@ def main():
                                                               width=0, do_rectify=False))
                 bag.write(info_c, ns, info)
             if a.points:
+                continue
+            if a.compressed_color:
+                jpeg = np.frombuffer((a.recording / rgb_f).read_bytes(), dtype=np.uint8)
+                color = T["sensor_msgs/msg/CompressedImage"](
+                    header=header(t0 + float(rgb_t), "camera_color_optical_frame"),
+                    format="jpeg", data=jpeg)
+                bag.write(color_c, int(round((t0 + float(rgb_t)) * 1e9)), color)
                 continue
             rgb = np.asarray(PilImage.open(a.recording / rgb_f).convert("RGB"))
             color = image(t0 + float(rgb_t), "camera_color_optical_frame", rgb, "rgb8")

@@ -375,3 +375,34 @@ fn a_bag_of_point_clouds_registers_like_the_depth_it_was_made_from() {
         assert!(b["quality"]["inlier_ratio"].as_f64().unwrap() > 0.99);
     }
 }
+
+#[test]
+fn compressed_colour_in_a_bag_reaches_the_viewer() {
+    let tmp = tempfile::tempdir().unwrap();
+    let Some(bag) = test_bag(&tmp.path().join("jpeg"), 3, &["--compressed-color"]) else {
+        return;
+    };
+    let out = succeed(&["info", bag.to_str().unwrap(), "--json"]);
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(info["frames_with_colour"], 3, "{info}");
+    let rrd = tmp.path().join("jpeg.rrd");
+    succeed(&[
+        "run",
+        bag.to_str().unwrap(),
+        "--viewer",
+        "save",
+        rrd.to_str().unwrap(),
+    ]);
+    let python = project_python().expect("test_bag needed it");
+    let rrd_s = rrd.to_str().unwrap();
+    let args = [
+        rrd_s,
+        "--frames",
+        "3",
+        "--require",
+        "/world/camera/rgb",
+        "/world/scan",
+    ];
+    let (ok, report) = run_check(&python, "check_rrd.py", &args);
+    assert!(ok && report.contains("layout ok"), "{report}");
+}

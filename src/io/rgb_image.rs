@@ -31,6 +31,22 @@ pub fn read_rgb(path: &Path) -> Result<RgbImage, FileError> {
     })
 }
 
+/// Decodes JPEG or PNG bytes (a ROS `CompressedImage`'s data) as 8-bit RGB; the error is
+/// what is wrong with the data, for the caller to name its source.
+pub fn decode_rgb(bytes: &[u8]) -> Result<RgbImage, String> {
+    let img = image::load_from_memory(bytes).map_err(|e| format!("undecodable data ({e})"))?;
+    let rgb = img.into_rgb8();
+    let (width, height) = rgb.dimensions();
+    if width == 0 || height == 0 {
+        return Err("a 0-pixel image".into());
+    }
+    Ok(RgbImage {
+        width,
+        height,
+        data: rgb.into_raw(),
+    })
+}
+
 /// Writes an RGB image as PNG (tests and synthetic recordings).
 pub fn write_rgb_png(path: &Path, rgb: &RgbImage) -> Result<(), FileError> {
     image::save_buffer_with_format(

@@ -222,6 +222,16 @@ pub fn decode_image(msg: &[u8]) -> Result<Image<'_>, CdrError> {
     })
 }
 
+/// Decodes a `sensor_msgs/msg/CompressedImage`: its `format` (`jpeg`, `png`, `rgb8; jpeg
+/// compressed bgr8`, …) and the compressed bytes.
+pub fn decode_compressed_image(msg: &[u8]) -> Result<(&str, &[u8]), CdrError> {
+    let mut r = CdrReader::new(msg)?;
+    r.time("header.stamp")?;
+    r.string("header.frame_id")?;
+    let format = r.string("format")?;
+    Ok((format, r.bytes("data")?))
+}
+
 /// The parts of a `sensor_msgs/msg/CameraInfo` the node uses.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CameraInfo {

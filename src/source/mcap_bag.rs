@@ -2,7 +2,8 @@
 //! one `.mcap` file). Frames are the depth `sensor_msgs/msg/Image` messages (`16UC1` in
 //! millimetres or `32FC1` in metres, REP 118), in log-time order; the intrinsics are the
 //! first `sensor_msgs/msg/CameraInfo`'s K; colour is the `rgb8`/`bgr8` Image nearest in log
-//! time (within 20 ms), when the bag has one. A bag without depth images but with one
+//! time (within 20 ms), when the bag has one (a JPEG/PNG `CompressedImage` where there is no
+//! raw colour). A bag without depth images but with one
 //! `sensor_msgs/msg/PointCloud2` topic (or one named by `--depth-topic`) gives point-cloud
 //! frames: float `x y z` in metres, colour from an `rgb`/`rgba` field packed as PCL packs it.
 //!
@@ -17,7 +18,8 @@ use super::{BagTopics, CameraSource, FrameRef, Recording, RecordingFormat, Sourc
 use crate::camera::{CameraConfig, Intrinsics};
 use crate::frame::{DepthImage, FrameData, PointCloud, RgbImage};
 use crate::ros2::msgs::{
-    decode_camera_info, decode_image, decode_point_cloud2, Image, PointCloud2,
+    decode_camera_info, decode_compressed_image, decode_image, decode_point_cloud2, Image,
+    PointCloud2,
 };
 use glam::Vec3;
 use mcap::records::{ChunkIndex, MessageIndexEntry};
@@ -65,6 +67,8 @@ pub struct Bag {
     pub color_topic: Option<String>,
     /// The frames are `PointCloud2` messages, not depth images.
     pub clouds: bool,
+    /// The colour topic is a `CompressedImage` (JPEG/PNG).
+    pub color_compressed: bool,
     map: memmap2::Mmap,
     summary: mcap::Summary,
     frames: Vec<BagFrame>,
@@ -298,11 +302,27 @@ pub fn open(
             ));
         }
     };
+    // Compressed colour (JPEG/PNG) where the bag has no raw colour, or where it is named.
+    let compressed = of_type("sensor_msgs/msg/CompressedImage");
+    if color_topics.is_empty() {
+        color_topics.extend(
+            compressed
+                .iter()
+                .filter(|(_, t)| !t.contains("depth"))
+                .cloned(),
+        );
+    }
+    let named_color = |t: &str| -> Result<(u16, String), SourceError> {
+        match compressed.iter().find(|(_, c)| c == t) {
+            Some(c) => Ok(c.clone()),
+            None => named(t, "sensor_msgs/msg/Image", "--color-topic"),
+        }
+    };
     let color = match (topics.color.as_deref(), color_topics.as_slice()) {
         // A cloud carries its own colour.
         _ if clouds => None,
         (Some("none"), _) => None,
-        (Some(t), _) => Some(named(t, "sensor_msgs/msg/Image", "--color-topic")?),
+        (Some(t), _) => Some(named_color(t)?),
         (None, []) => None,
         (None, [one]) => Some(one.clone()),
         (None, many) => {
@@ -425,12 +445,16 @@ pub fn open(
             role: role(name),
         })
         .collect();
+    let color_compressed = color
+        .as_ref()
+        .is_some_and(|(id, _)| compressed.iter().any(|(c, _)| c == id));
     let bag = Bag {
         file: file.clone(),
         topics,
         depth_topic,
         color_topic: color.map(|(_, t)| t),
         clouds,
+        color_compressed,
         map,
         summary,
         frames,
@@ -578,15 +602,33 @@ pub fn decode(frame: &FrameRef, rec: &Recording, bag: &Bag) -> Result<FrameData,
     let rgb = match (&f.color, &bag.color_topic) {
         (Some(loc), Some(topic)) => {
             let raw = seek(&bag.map, &bag.summary, &bag.file, loc, &what(topic))?;
-            let img = decode_image(&raw).map_err(|e| {
-                format_error(
-                    &bag.file,
-                    format!("a sensor_msgs/Image on {topic}"),
-                    e.to_string(),
-                )
-            })?;
-            let rgb = rgb_image(&img)
-                .map_err(|got| format_error(&bag.file, format!("colour on {topic}"), got))?;
+            let rgb = if bag.color_compressed {
+                let (_, bytes) = decode_compressed_image(&raw).map_err(|e| {
+                    format_error(
+                        &bag.file,
+                        format!("a sensor_msgs/CompressedImage on {}", what(topic)),
+                        e.to_string(),
+                    )
+                })?;
+                crate::io::rgb_image::decode_rgb(bytes).map_err(|got| {
+                    format_error(
+                        &bag.file,
+                        format!("JPEG or PNG colour on {}", what(topic)),
+                        got,
+                    )
+                })?
+            } else {
+                let img = decode_image(&raw).map_err(|e| {
+                    format_error(
+                        &bag.file,
+                        format!("a sensor_msgs/Image on {}", what(topic)),
+                        e.to_string(),
+                    )
+                })?;
+                rgb_image(&img).map_err(|got| {
+                    format_error(&bag.file, format!("colour on {}", what(topic)), got)
+                })?
+            };
             if (rgb.width, rgb.height) != (depth.width, depth.height) {
                 return Err(format_error(
                     &bag.file,

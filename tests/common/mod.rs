@@ -3,6 +3,8 @@
 // Each test crate compiles this module and uses some of it.
 #![allow(dead_code)]
 
+pub mod registration;
+
 use std::path::{Path, PathBuf};
 use std::process::Output;
 

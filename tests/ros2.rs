@@ -374,6 +374,21 @@ fn a_bag_of_point_clouds_registers_like_the_depth_it_was_made_from() {
         );
         assert!(b["quality"]["inlier_ratio"].as_f64().unwrap() > 0.99);
     }
+    // Recorded with its inputs, a cloud bag keeps its grid and replays the same.
+    let mcap = tmp.path().join("points.mcap");
+    succeed(&[
+        "run",
+        bag.to_str().unwrap(),
+        "--viewer",
+        "none",
+        "--record",
+        mcap.to_str().unwrap(),
+        "--record-inputs",
+    ]);
+    let again = registered(&mcap, 4, &tmp.path().join("again"));
+    for (a, b) in again.iter().zip(&from_bag) {
+        assert_eq!(a["energy"], b["energy"], "frame {}", a["seq"]);
+    }
 }
 
 #[test]
@@ -405,4 +420,47 @@ fn compressed_colour_in_a_bag_reaches_the_viewer() {
     ];
     let (ok, report) = run_check(&python, "check_rrd.py", &args);
     assert!(ok && report.contains("layout ok"), "{report}");
+}
+
+#[test]
+fn a_recording_with_its_inputs_replays_to_the_same_results() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mcap = tmp.path().join("session.mcap");
+    let arms = common::recording("arms");
+    let first = tmp.path().join("first");
+    succeed(&[
+        "run",
+        arms.to_str().unwrap(),
+        "--frames",
+        "4",
+        "--viewer",
+        "none",
+        "--record",
+        mcap.to_str().unwrap(),
+        "--record-inputs",
+        "--export",
+        first.to_str().unwrap(),
+    ]);
+    // The recording is a bag: its inputs are found among its results.
+    let out = succeed(&["info", mcap.to_str().unwrap(), "--json"]);
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(info["frames"], 4);
+    assert_eq!(info["frames_with_colour"], 4);
+    assert_eq!(info["intrinsics_assumed"], false);
+    let again = registered(&mcap, 4, &tmp.path().join("again"));
+    for (a, f) in again.iter().zip(&export_lines(&first)) {
+        assert_eq!(a["scan_points"], f["scan_points"]);
+        assert_eq!(a["energy"], f["energy"], "frame {}", a["seq"]);
+    }
+    // --record-inputs means nothing without --record.
+    let out = deformstream(&[
+        "run",
+        "--frames",
+        "1",
+        "--viewer",
+        "none",
+        "--record-inputs",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--record"));
 }

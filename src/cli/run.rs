@@ -82,6 +82,11 @@ pub struct RunArgs {
     /// README "ROS 2".
     #[arg(long, value_name = "FILE.mcap")]
     pub record: Option<PathBuf>,
+    /// With --record: the frames as they came in too (depth Image + CameraInfo, colour, or
+    /// PointCloud2), so the recording replays through the node like any bag (a live session
+    /// kept for later).
+    #[arg(long, requires = "record")]
+    pub record_inputs: bool,
     /// Do not log depth and colour images (smaller .rrd files).
     #[arg(long)]
     pub no_images: bool,
@@ -224,7 +229,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         None => None,
     };
     let mut record = match &args.record {
-        Some(path) => Some(McapSink::create(path, template()?)?),
+        Some(path) => Some(McapSink::create(path, template()?, args.record_inputs)?),
         None => None,
     };
     let summary = match &target {

@@ -26,6 +26,13 @@ const DIAGNOSTIC_ARRAY: &str = "std_msgs/Header header\nDiagnosticStatus[] statu
 const DIAGNOSTIC_STATUS: &str = "byte OK=0\nbyte WARN=1\nbyte ERROR=2\nbyte STALE=3\n\
 byte level\nstring name\nstring message\nstring hardware_id\nKeyValue[] values\n";
 const KEY_VALUE: &str = "string key\nstring value\n";
+const IMAGE: &str = "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n\
+uint8 is_bigendian\nuint32 step\nuint8[] data\n";
+const CAMERA_INFO: &str = "std_msgs/Header header\nuint32 height\nuint32 width\n\
+string distortion_model\nfloat64[] d\nfloat64[9]  k\nfloat64[9]  r\nfloat64[12] p\n\
+uint32 binning_x\nuint32 binning_y\nRegionOfInterest roi\n";
+const REGION_OF_INTEREST: &str =
+    "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify\n";
 
 /// A message type: its ROS 2 name and its MCAP schema text.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -88,6 +95,76 @@ pub const DIAGNOSTIC_ARRAY_TYPE: MsgType = MsgType {
     ],
 };
 
+/// `sensor_msgs/msg/Image`.
+pub const IMAGE_TYPE: MsgType = MsgType {
+    name: "sensor_msgs/msg/Image",
+    definition: IMAGE,
+    dependencies: &[
+        ("std_msgs/Header", HEADER),
+        ("builtin_interfaces/Time", TIME),
+    ],
+};
+
+/// `sensor_msgs/msg/CameraInfo`.
+pub const CAMERA_INFO_TYPE: MsgType = MsgType {
+    name: "sensor_msgs/msg/CameraInfo",
+    definition: CAMERA_INFO,
+    dependencies: &[
+        ("std_msgs/Header", HEADER),
+        ("builtin_interfaces/Time", TIME),
+        ("sensor_msgs/RegionOfInterest", REGION_OF_INTEREST),
+    ],
+};
+
+/// An `Image` of `height` rows of `step` bytes (little-endian pixels).
+#[allow(clippy::too_many_arguments)]
+pub fn image(
+    w: &mut CdrWriter,
+    stamp_s: f64,
+    frame_id: &str,
+    width: u32,
+    height: u32,
+    encoding: &str,
+    step: u32,
+    data: &[u8],
+) {
+    w.put_header(stamp_s, frame_id);
+    w.put_u32(height);
+    w.put_u32(width);
+    w.put_str(encoding);
+    w.put_u8(0);
+    w.put_u32(step);
+    w.put_bytes(data);
+}
+
+/// A `CameraInfo` of an undistorted pinhole camera (`plumb_bob`, zero distortion).
+pub fn camera_info(w: &mut CdrWriter, stamp_s: f64, frame_id: &str, i: &crate::Intrinsics) {
+    let (fx, fy, cx, cy) = (i.fx as f64, i.fy as f64, i.cx as f64, i.cy as f64);
+    w.put_header(stamp_s, frame_id);
+    w.put_u32(i.height);
+    w.put_u32(i.width);
+    w.put_str("plumb_bob");
+    w.put_len(5);
+    for _ in 0..5 {
+        w.put_f64(0.0);
+    }
+    for v in [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0] {
+        w.put_f64(v);
+    }
+    for v in [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0] {
+        w.put_f64(v);
+    }
+    for v in [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0] {
+        w.put_f64(v);
+    }
+    w.put_u32(0);
+    w.put_u32(0);
+    for _ in 0..4 {
+        w.put_u32(0);
+    }
+    w.put_bool(false);
+}
+
 /// `sensor_msgs/msg/PointField` datatypes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u8)]
@@ -112,8 +189,23 @@ pub fn point_cloud2(
     data: &[u8],
 ) {
     let width = data.len() as u32 / point_step.max(1);
+    point_cloud2_grid(w, stamp_s, frame_id, fields, point_step, (width, 1), data);
+}
+
+/// A `PointCloud2` of `grid` = (width, height) points, row-major (an organised cloud when
+/// the height is above 1: invalid points stay in place as NaN).
+pub fn point_cloud2_grid(
+    w: &mut CdrWriter,
+    stamp_s: f64,
+    frame_id: &str,
+    fields: &[PointFieldDef],
+    point_step: u32,
+    grid: (u32, u32),
+    data: &[u8],
+) {
+    let (width, height) = grid;
     w.put_header(stamp_s, frame_id);
-    w.put_u32(1);
+    w.put_u32(height);
     w.put_u32(width);
     w.put_len(fields.len());
     for &(name, offset, ty) in fields {
@@ -126,7 +218,7 @@ pub fn point_cloud2(
     w.put_u32(point_step);
     w.put_u32(point_step * width);
     w.put_bytes(data);
-    w.put_bool(true);
+    w.put_bool(height == 1);
 }
 
 /// A `TFMessage` with one transform: `child` in `parent` (p_parent = R·p_child + t).
@@ -325,6 +417,25 @@ mod tests {
         assert!(s.starts_with("geometry_msgs/TransformStamped[] transforms\n"));
         assert_eq!(s.matches(&"=".repeat(80)).count(), 6);
         assert!(s.contains("\nMSG: geometry_msgs/Quaternion\nfloat64 x 0\n"));
+    }
+
+    #[test]
+    fn camera_info_and_image_decode_as_they_were_encoded() {
+        let i = crate::Intrinsics::KINECT_V1;
+        let mut w = CdrWriter::new();
+        camera_info(&mut w, 3.0, "camera", &i);
+        let ci = decode_camera_info(&w.finish()).unwrap();
+        assert_eq!((ci.width, ci.height), (640, 480));
+        assert_eq!(ci.k, [525.0, 0.0, 319.5, 0.0, 525.0, 239.5, 0.0, 0.0, 1.0]);
+        let mut w = CdrWriter::new();
+        image(&mut w, 3.0, "camera", 2, 1, "16UC1", 4, &[1, 0, 2, 0]);
+        let b = w.finish();
+        let img = decode_image(&b).unwrap();
+        assert_eq!(
+            (img.width, img.height, img.step, img.encoding),
+            (2, 1, 4, "16UC1")
+        );
+        assert_eq!(img.data, &[1, 0, 2, 0]);
     }
 
     #[test]

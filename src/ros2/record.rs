@@ -13,12 +13,20 @@
 //! | `/deformstream/diagnostics` | `diagnostic_msgs/msg/DiagnosticArray` | tracking state (level OK tracking, WARN cold/lost, STALE empty/searching, ERROR a skipped frame, with the reason), inlier ratio, residuals, evaluations |
 //!
 //! Frames without a registration (empty scans, `Searching`) get their diagnostics only.
+//!
+//! With the inputs ([`McapSink::create`]'s `inputs`, `run --record-inputs`) every frame also
+//! goes out as it came in, on the topics a bag is read from: `/camera/depth/image_raw`
+//! (`Image`, 16UC1 millimetres), `/camera/depth/camera_info`, `/camera/color/image_raw`
+//! (rgb8) where there is colour, or `/camera/depth/points` (`PointCloud2`) for cloud frames.
+//! Such a recording replays through the node like any bag.
 
 use super::cdr::CdrWriter;
 use super::msgs::{
-    diagnostic_array, point_cloud2, tf_message, Level, MsgType, PointFieldDef, PointType,
-    DIAGNOSTIC_ARRAY_TYPE, POINT_CLOUD2_TYPE, TF_MESSAGE_TYPE,
+    camera_info, diagnostic_array, image, point_cloud2, point_cloud2_grid, tf_message, Level,
+    MsgType, PointFieldDef, PointType, CAMERA_INFO_TYPE, DIAGNOSTIC_ARRAY_TYPE, IMAGE_TYPE,
+    POINT_CLOUD2_TYPE, TF_MESSAGE_TYPE,
 };
+use crate::frame::FrameData;
 use crate::pipeline::{FrameOutput, FrameSink, LiveStats, SkippedFrame};
 use crate::register::{scan_colors, RegistrationResult, TrackState};
 use crate::viz::registration::TemplateViz;
@@ -99,11 +107,30 @@ struct Channels {
     template: u16,
     tf: u16,
     diagnostics: u16,
+    inputs: Option<InputChannels>,
 }
 
+#[derive(Clone, Copy)]
+struct InputChannels {
+    depth: u16,
+    info: u16,
+    color: u16,
+    points: u16,
+}
+
+/// The input topics of a recording with its inputs (those a bag is read from).
+pub const DEPTH_TOPIC: &str = "/camera/depth/image_raw";
+/// The intrinsics of the recorded depth.
+pub const CAMERA_INFO_TOPIC: &str = "/camera/depth/camera_info";
+/// Recorded colour.
+pub const COLOR_TOPIC: &str = "/camera/color/image_raw";
+/// Recorded cloud frames.
+pub const POINTS_TOPIC: &str = "/camera/depth/points";
+
 impl McapSink {
-    /// Creates `path` (replacing a file there) for frames registered on `template`.
-    pub fn create(path: &Path, template: TemplateViz) -> Result<Self, RecordError> {
+    /// Creates `path` (replacing a file there) for frames registered on `template`; with
+    /// `inputs` the frames themselves are recorded too.
+    pub fn create(path: &Path, template: TemplateViz, inputs: bool) -> Result<Self, RecordError> {
         let err = |message: String| RecordError::Write {
             path: path.to_path_buf(),
             message,
@@ -127,7 +154,17 @@ impl McapSink {
             template: channel(TEMPLATE_TOPIC, &POINT_CLOUD2_TYPE)?,
             tf: channel(TF_TOPIC, &TF_MESSAGE_TYPE)?,
             diagnostics: channel(DIAGNOSTICS_TOPIC, &DIAGNOSTIC_ARRAY_TYPE)?,
+            inputs: None,
         };
+        let mut channels = channels;
+        if inputs {
+            channels.inputs = Some(InputChannels {
+                depth: channel(DEPTH_TOPIC, &IMAGE_TYPE)?,
+                info: channel(CAMERA_INFO_TOPIC, &CAMERA_INFO_TYPE)?,
+                color: channel(COLOR_TOPIC, &IMAGE_TYPE)?,
+                points: channel(POINTS_TOPIC, &POINT_CLOUD2_TYPE)?,
+            });
+        }
         Ok(Self {
             path: path.to_path_buf(),
             writer: Some(writer),
@@ -186,6 +223,83 @@ impl McapSink {
         message
     }
 
+    /// The frame as it came in, on the input topics.
+    fn input(&mut self, out: &FrameOutput, ch: InputChannels) {
+        let t = out.sensor_time;
+        let cam = &out.frame.camera;
+        match &out.frame.data {
+            FrameData::Rgbd { depth, rgb } => {
+                // Millimetres, whatever the recording's raw units.
+                let to_mm = 1000.0 / cam.depth_scale_per_metre.max(f32::MIN_POSITIVE);
+                self.data.clear();
+                for &d in &depth.data {
+                    let mm = if to_mm == 1.0 {
+                        d
+                    } else {
+                        (d as f32 * to_mm).round().min(u16::MAX as f32) as u16
+                    };
+                    self.data.extend_from_slice(&mm.to_le_bytes());
+                }
+                let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
+                image(
+                    &mut w,
+                    t,
+                    CAMERA_FRAME,
+                    depth.width,
+                    depth.height,
+                    "16UC1",
+                    2 * depth.width,
+                    &self.data,
+                );
+                self.msg = self.write(ch.depth, t, w.finish());
+                if let Some(rgb) = rgb {
+                    let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
+                    image(
+                        &mut w,
+                        t,
+                        CAMERA_FRAME,
+                        rgb.width,
+                        rgb.height,
+                        "rgb8",
+                        3 * rgb.width,
+                        &rgb.data,
+                    );
+                    self.msg = self.write(ch.color, t, w.finish());
+                }
+            }
+            FrameData::Cloud(c) => {
+                self.data.clear();
+                for (i, p) in c.points.iter().enumerate() {
+                    for v in p.to_array() {
+                        self.data.extend_from_slice(&v.to_le_bytes());
+                    }
+                    let col = c
+                        .colors
+                        .as_ref()
+                        .and_then(|cs| cs.get(i))
+                        .copied()
+                        .unwrap_or([255; 3]);
+                    self.data.extend_from_slice(&packed_rgb(col).to_le_bytes());
+                }
+                let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
+                let grid = c.organised.unwrap_or((c.points.len() as u32, 1));
+                point_cloud2_grid(
+                    &mut w,
+                    t,
+                    CAMERA_FRAME,
+                    &TEMPLATE_FIELDS,
+                    16,
+                    grid,
+                    &self.data,
+                );
+                self.msg = self.write(ch.points, t, w.finish());
+            }
+        }
+        let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
+        camera_info(&mut w, t, CAMERA_FRAME, &cam.intrinsics);
+        self.msg = self.write(ch.info, t, w.finish());
+    }
+
     fn registered(&mut self, out: &FrameOutput, r: &RegistrationResult) {
         let t = out.sensor_time;
         // The scan with its correspondence.
@@ -242,6 +356,9 @@ impl FrameSink for McapSink {
     fn frame(&mut self, out: &FrameOutput, live: &LiveStats) {
         let t = out.sensor_time;
         self.last_stamp_s = t;
+        if let Some(ch) = self.channels.inputs {
+            self.input(out, ch);
+        }
         let state = out.registration.as_ref().and_then(|r| r.state);
         if let Some(r) = &out.registration {
             if matches!(

@@ -261,7 +261,11 @@ pub fn open(
         .filter(|(_, t)| t.contains("depth"))
         .cloned()
         .collect();
-    let clouds_of = of_type("sensor_msgs/msg/PointCloud2");
+    // deformstream's own results (`run --record`) are not inputs.
+    let clouds_of: Vec<_> = of_type("sensor_msgs/msg/PointCloud2")
+        .into_iter()
+        .filter(|(_, t)| !t.starts_with("/deformstream/"))
+        .collect();
     let chosen_depth = match &topics.depth {
         Some(t) => match clouds_of.iter().find(|(_, c)| c == t) {
             Some(c) => Some((c.clone(), true)),

@@ -95,6 +95,36 @@ fn paced_live_frames_all_arrive() {
     assert!(passed_over * 10 <= total as u64, "{s}");
     assert_eq!(s["frames_dropped"], 0);
     assert_eq!(s["empty_scans"], 0, "every frame shows the person");
+    // The recording's own clock starts at zero: no latency from the stamp.
+    assert_eq!(s["end_to_end_from_stamp"]["count"], 0, "{s}");
+}
+
+#[test]
+fn frames_stamped_by_the_wall_clock_report_latency_from_the_stamp() {
+    let Some(skel) = skeltrack() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let n = recording(&tmp.path().join("rec"), &skel);
+    let json = tmp.path().join("s.json");
+    let (mut node, addr) = listen(&["--frames", &n.to_string()], &json);
+    send(
+        &tmp.path().join("rec"),
+        &addr,
+        &["--fps", "10", "--frames", &n.to_string(), "--stamp-now"],
+    );
+    assert!(node.wait().unwrap().success());
+    let s = summary(&json);
+    let (stamp, arrival) = (&s["end_to_end_from_stamp"], &s["end_to_end"]);
+    assert_eq!(stamp["count"], s["frames_processed"], "{s}");
+    let (p50_stamp, p50_arrival) = (
+        stamp["p50_ms"].as_f64().unwrap(),
+        arrival["p50_ms"].as_f64().unwrap(),
+    );
+    // A frame is stamped before it is sent and arrives after: the stamp is the earlier start.
+    assert!(
+        p50_stamp + 1.0 >= p50_arrival,
+        "from the stamp {p50_stamp} ms, from arrival {p50_arrival} ms"
+    );
+    assert!(p50_stamp < 5_000.0, "from the stamp {p50_stamp} ms");
 }
 
 #[test]

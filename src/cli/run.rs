@@ -339,6 +339,7 @@ fn print_summary(s: &RunSummary) {
         ("preprocess", &s.preprocess),
         ("register", &s.register),
         ("end-to-end", &s.end_to_end),
+        ("from stamp", &s.end_to_end_from_stamp),
     ] {
         if l.count == 0 {
             continue;

@@ -28,6 +28,11 @@ pub struct SendArgs {
     /// Send at most N frames.
     #[arg(long)]
     pub frames: Option<usize>,
+    /// Stamp each frame with the wall clock as it is sent (Unix seconds, as a camera driver
+    /// stamps its frames) instead of the recording's time: the node then also reports latency
+    /// from the sensor stamp.
+    #[arg(long)]
+    pub stamp_now: bool,
     /// Camera preset or TOML file overriding the recording's.
     #[arg(long)]
     pub camera: Option<String>,
@@ -81,13 +86,14 @@ pub fn run(args: SendArgs) -> anyhow::Result<()> {
                     std::thread::sleep(wait);
                 }
             }
-            protocol::encode(
-                fr.timestamp + lap as f64 * span,
-                &frame.camera,
-                depth,
-                rgb.as_ref(),
-                &mut buf,
-            );
+            let stamp = if args.stamp_now {
+                std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0.0, |d| d.as_secs_f64())
+            } else {
+                fr.timestamp + lap as f64 * span
+            };
+            protocol::encode(stamp, &frame.camera, depth, rgb.as_ref(), &mut buf);
             if let Err(e) = stream.write_all(&buf) {
                 eprintln!("the node closed the connection after {sent} frames: {e}");
                 break 'outer;

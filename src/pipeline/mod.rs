@@ -245,6 +245,10 @@ pub struct RunSummary {
     pub redetections: u64,
     /// Source-to-sink latency.
     pub end_to_end: LatencySummary,
+    /// Live input whose frames carry wall-clock stamps (Unix seconds, as a camera driver or
+    /// `send --stamp-now` stamps them): from the stamp to the frame's output, milliseconds.
+    /// It holds what the sensor and the link add before the frame arrives; empty otherwise.
+    pub end_to_end_from_stamp: LatencySummary,
     /// Mean number of scan points per processed frame.
     pub mean_scan_points: f64,
     /// Peak resident memory of the process, MiB (Linux; 0 elsewhere).
@@ -375,7 +379,8 @@ pub fn run_with_registrar(
     let dropped = Arc::new(std::sync::atomic::AtomicU64::new(0));
     let rejected = std::sync::atomic::AtomicU64::new(0);
     // Paced and live input keep up with the sensor: the register stage takes the newest frame.
-    let keep_up = opts.realtime || matches!(input, Input::Live { .. });
+    let live_input = matches!(input, Input::Live { .. });
+    let keep_up = opts.realtime || live_input;
 
     std::thread::scope(|s| {
         let mut handles = Vec::new();
@@ -490,7 +495,7 @@ pub fn run_with_registrar(
                     .map_err(spawn_err)?,
             )),
         }
-        let summary = drain(out_rx, opts, sink, &stop, started);
+        let summary = drain(out_rx, opts, sink, &stop, started, live_input);
         let read = read_count();
         for (name, h) in handles {
             h.join().map_err(|_| PipelineError::StagePanicked(name))?;
@@ -867,6 +872,17 @@ fn adopt_search(registrar: &mut Registrar, (track, res): ColdDone) -> Option<f64
     cold.then_some(res.timings.total_ms as f64)
 }
 
+/// Milliseconds from a sensor stamp to now, when the stamp is wall-clock time (Unix seconds
+/// within a day of now; recordings' own clocks, which start near zero, are not).
+fn since_sensor_stamp_ms(stamp_s: f64) -> Option<f64> {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .ok()?
+        .as_secs_f64();
+    let age = now - stamp_s;
+    (stamp_s.is_finite() && age.abs() < 86_400.0).then_some(age * 1e3)
+}
+
 /// The sink side, on the calling thread: hands frames to the sink, keeps the books.
 fn drain(
     rx: Receiver<Msg<FrameOutput>>,
@@ -874,8 +890,10 @@ fn drain(
     sink: &mut dyn FrameSink,
     stop: &AtomicBool,
     started: Instant,
+    live_input: bool,
 ) -> Result<RunSummary, PipelineError> {
     let mut summary = RunSummary::default();
+    let mut from_stamp = LatencyRecorder::default();
     let (mut dec, mut pre, mut e2e) = (
         LatencyRecorder::default(),
         LatencyRecorder::default(),
@@ -934,6 +952,11 @@ fn drain(
                 dec.push(out.timings.decode_ms);
                 pre.push(out.timings.preprocess_ms);
                 e2e.push(out.timings.end_to_end_ms);
+                if live_input {
+                    if let Some(ms) = since_sensor_stamp_ms(out.frame.timestamp) {
+                        from_stamp.push(ms);
+                    }
+                }
                 summary.frames_passed_over += out.passed_over;
                 live.passed_over += out.passed_over;
                 if let Some(ms) = out.background_cold_ms {
@@ -967,6 +990,7 @@ fn drain(
     summary.decode = dec.summary();
     summary.preprocess = pre.summary();
     summary.end_to_end = e2e.summary();
+    summary.end_to_end_from_stamp = from_stamp.summary();
     summary.register = reg.summary();
     summary.register_iterations = reg_it.summary();
     summary.cold_start = cold.summary();

@@ -29,8 +29,10 @@ from rosbags.highlevel import AnyReader
 
 SCAN, TEMPLATE, TF, DIAG = ("/deformstream/scan", "/deformstream/template", "/tf",
                             "/deformstream/diagnostics")
+MESH = "/deformstream/template_mesh"
 TYPES = {SCAN: "sensor_msgs/msg/PointCloud2", TEMPLATE: "sensor_msgs/msg/PointCloud2",
-         TF: "tf2_msgs/msg/TFMessage", DIAG: "diagnostic_msgs/msg/DiagnosticArray"}
+         TF: "tf2_msgs/msg/TFMessage", DIAG: "diagnostic_msgs/msg/DiagnosticArray",
+         MESH: "visualization_msgs/msg/Marker"}
 NUMPY = {7: "<f4", 6: "<u4"}
 
 
@@ -134,6 +136,22 @@ def main():
             fail(f"scan at {t}: the template is not where the scan is")
         if len(np.unique(s["rgb"].view("<u4"))) < 100:
             fail(f"scan at {t}: fewer than 100 correspondence colours")
+    meshes = [(t, d) for topic, _, t, d in foxglove if topic == MESH]
+    if meshes:
+        if a.registered is not None and len(meshes) != a.registered:
+            fail(f"{MESH}: {len(meshes)} messages for {a.registered} registered frames")
+        for t, m in meshes:
+            tpl = cloud(templates[t])
+            verts = np.stack([tpl["x"], tpl["y"], tpl["z"]], axis=1).astype(np.float64)
+            corners = np.array([[p.x, p.y, p.z] for p in m.points])
+            if m.type != 11 or len(corners) % 3 or len(m.colors) != len(corners):
+                fail(f"{MESH}: not a coloured TRIANGLE_LIST ({m.type}, {len(corners)} points)")
+            # Every corner is one of the template's vertices at that instant.
+            sample = corners[:: max(1, len(corners) // 500)]
+            d = np.min(np.linalg.norm(sample[:, None, :] - verts[None, :, :], axis=2), axis=1)
+            if d.max() > 1e-5:
+                fail(f"{MESH} at {t}: a corner {d.max() * 1e3:.3f} mm from every template vertex")
+        print(f"mesh: {len(meshes)} TRIANGLE_LIST markers of {len(meshes[0][1].points) // 3} triangles")
     for _, tf in ((t, d) for topic, _, t, d in foxglove if topic == TF):
         tr = tf.transforms[0]
         q = tr.transform.rotation

@@ -22,12 +22,13 @@ fn a_recording_decodes_with_two_independent_ros2_readers() {
         "none",
         "--record",
         mcap_s,
+        "--record-mesh",
     ]);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    // Five frames read, one of them skipped: four registered, 3 messages each plus the
-    // diagnostics of every frame (the skipped one's names the file).
+    // Five frames read, one of them skipped: four registered, 4 messages each (scan,
+    // template, mesh, tf) plus the diagnostics of every frame (the skipped one's names it).
     assert!(
-        stderr.contains("recorded 17 ROS 2 messages (4 registered frames)"),
+        stderr.contains("recorded 21 ROS 2 messages (4 registered frames)"),
         "{stderr}"
     );
     let bytes = std::fs::read(&mcap).unwrap();
@@ -61,6 +62,7 @@ fn a_recording_decodes_with_two_independent_ros2_readers() {
         report.contains("screenshot ok"),
         "the viewer shows the clouds: {report}"
     );
+    assert!(report.contains("mesh: 4 TRIANGLE_LIST markers"), "{report}");
     assert!(
         report.contains("rerun: the clouds load as Points3D"),
         "{report}"

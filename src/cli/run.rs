@@ -87,6 +87,10 @@ pub struct RunArgs {
     /// kept for later).
     #[arg(long, requires = "record")]
     pub record_inputs: bool,
+    /// With --record: the deformed template also as a mesh (visualization_msgs/Marker
+    /// TRIANGLE_LIST in correspondence colours; about 1.4 MB a frame before compression).
+    #[arg(long, requires = "record")]
+    pub record_mesh: bool,
     /// Do not log depth and colour images (smaller .rrd files).
     #[arg(long)]
     pub no_images: bool,
@@ -229,7 +233,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         None => None,
     };
     let mut record = match &args.record {
-        Some(path) => Some(McapSink::create(path, template()?, args.record_inputs)?),
+        Some(path) => Some(McapSink::create(
+            path,
+            template()?,
+            args.record_inputs,
+            args.record_mesh,
+        )?),
         None => None,
     };
     let summary = match &target {

@@ -31,6 +31,23 @@ uint8 is_bigendian\nuint32 step\nuint8[] data\n";
 const CAMERA_INFO: &str = "std_msgs/Header header\nuint32 height\nuint32 width\n\
 string distortion_model\nfloat64[] d\nfloat64[9]  k\nfloat64[9]  r\nfloat64[12] p\n\
 uint32 binning_x\nuint32 binning_y\nRegionOfInterest roi\n";
+const MARKER: &str = "int32 ARROW=0\nint32 CUBE=1\nint32 SPHERE=2\nint32 CYLINDER=3\n\
+int32 LINE_STRIP=4\nint32 LINE_LIST=5\nint32 CUBE_LIST=6\nint32 SPHERE_LIST=7\nint32 POINTS=8\n\
+int32 TEXT_VIEW_FACING=9\nint32 MESH_RESOURCE=10\nint32 TRIANGLE_LIST=11\n\
+int32 ADD=0\nint32 MODIFY=0\nint32 DELETE=2\nint32 DELETEALL=3\n\
+std_msgs/Header header\nstring ns\nint32 id\nint32 type\nint32 action\n\
+geometry_msgs/Pose pose\ngeometry_msgs/Vector3 scale\nstd_msgs/ColorRGBA color\n\
+builtin_interfaces/Duration lifetime\nbool frame_locked\ngeometry_msgs/Point[] points\n\
+std_msgs/ColorRGBA[] colors\nstring texture_resource\nsensor_msgs/CompressedImage texture\n\
+UVCoordinate[] uv_coordinates\nstring text\nstring mesh_resource\nMeshFile mesh_file\n\
+bool mesh_use_embedded_materials\n";
+const POSE: &str = "Point position\nQuaternion orientation\n";
+const POINT: &str = "float64 x\nfloat64 y\nfloat64 z\n";
+const COLOR_RGBA: &str = "float32 r\nfloat32 g\nfloat32 b\nfloat32 a\n";
+const DURATION: &str = "int32 sec\nuint32 nanosec\n";
+const COMPRESSED_IMAGE: &str = "std_msgs/Header header\nstring format\nuint8[] data\n";
+const UV_COORDINATE: &str = "float32 u\nfloat32 v\n";
+const MESH_FILE: &str = "string filename\nuint8[] data\n";
 const REGION_OF_INTEREST: &str =
     "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify\n";
 
@@ -163,6 +180,84 @@ pub fn camera_info(w: &mut CdrWriter, stamp_s: f64, frame_id: &str, i: &crate::I
         w.put_u32(0);
     }
     w.put_bool(false);
+}
+
+/// `visualization_msgs/msg/Marker` (Humble and later: with the texture and mesh-file fields).
+pub const MARKER_TYPE: MsgType = MsgType {
+    name: "visualization_msgs/msg/Marker",
+    definition: MARKER,
+    dependencies: &[
+        ("std_msgs/Header", HEADER),
+        ("builtin_interfaces/Time", TIME),
+        ("geometry_msgs/Pose", POSE),
+        ("geometry_msgs/Point", POINT),
+        ("geometry_msgs/Quaternion", QUATERNION),
+        ("geometry_msgs/Vector3", VECTOR3),
+        ("std_msgs/ColorRGBA", COLOR_RGBA),
+        ("builtin_interfaces/Duration", DURATION),
+        ("sensor_msgs/CompressedImage", COMPRESSED_IMAGE),
+        ("visualization_msgs/UVCoordinate", UV_COORDINATE),
+        ("visualization_msgs/MeshFile", MESH_FILE),
+    ],
+};
+
+/// A `Marker` of type `TRIANGLE_LIST` in `frame_id` (identity pose): every triangle's three
+/// corners in order, each with its vertex colour.
+pub fn triangle_list_marker(
+    w: &mut CdrWriter,
+    stamp_s: f64,
+    frame_id: &str,
+    ns: &str,
+    vertices: &[Vec3],
+    triangles: &[[u32; 3]],
+    colors: &[[u8; 3]],
+) {
+    w.put_header(stamp_s, frame_id);
+    w.put_str(ns);
+    w.put_i32(0); // id
+    w.put_i32(11); // TRIANGLE_LIST
+    w.put_i32(0); // ADD
+    for v in [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0] {
+        w.put_f64(v); // pose: position, orientation
+    }
+    for v in [1.0, 1.0, 1.0] {
+        w.put_f64(v); // scale
+    }
+    for v in [1.0, 1.0, 1.0, 1.0] {
+        w.put_f32(v); // color
+    }
+    w.put_i32(0); // lifetime: forever
+    w.put_u32(0);
+    w.put_bool(false); // frame_locked
+    let corner = |i: u32| vertices.get(i as usize).copied().unwrap_or(Vec3::NAN);
+    w.put_len(3 * triangles.len());
+    for t in triangles {
+        for &i in t {
+            for c in corner(i).to_array() {
+                w.put_f64(c as f64);
+            }
+        }
+    }
+    w.put_len(3 * triangles.len());
+    for t in triangles {
+        for &i in t {
+            let c = colors.get(i as usize).copied().unwrap_or([255; 3]);
+            for v in c {
+                w.put_f32(v as f32 / 255.0);
+            }
+            w.put_f32(1.0);
+        }
+    }
+    w.put_str(""); // texture_resource
+    w.put_header(0.0, ""); // texture: an empty CompressedImage
+    w.put_str("");
+    w.put_len(0);
+    w.put_len(0); // uv_coordinates
+    w.put_str(""); // text
+    w.put_str(""); // mesh_resource
+    w.put_str(""); // mesh_file
+    w.put_len(0);
+    w.put_bool(false); // mesh_use_embedded_materials
 }
 
 /// `sensor_msgs/msg/PointField` datatypes.

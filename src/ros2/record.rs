@@ -10,6 +10,7 @@
 //! | `/deformstream/scan` | `sensor_msgs/msg/PointCloud2` | the segmented scan: `x y z` (m), `rgb` (its correspondence colour, packed as PCL does), `vertex` (nearest template vertex), `distance` (m, to the template surface) |
 //! | `/deformstream/template` | `sensor_msgs/msg/PointCloud2` | the deformed template's vertices in template order: `x y z`, `rgb` |
 //! | `/tf` | `tf2_msgs/msg/TFMessage` | `camera` → `deformstream/template`: the canonical template frame (scale left out; it is 1 unless `scale` is on) |
+//! | `/deformstream/template_mesh` | `visualization_msgs/msg/Marker` | with `--record-mesh` only (about 1.4 MB a frame before compression): the deformed template as a `TRIANGLE_LIST` in correspondence colours |
 //! | `/deformstream/diagnostics` | `diagnostic_msgs/msg/DiagnosticArray` | tracking state (level OK tracking, WARN cold/lost, STALE empty/searching, ERROR a skipped frame, with the reason), inlier ratio, residuals, evaluations |
 //!
 //! Frames without a registration (empty scans, `Searching`) get their diagnostics only.
@@ -22,9 +23,9 @@
 
 use super::cdr::CdrWriter;
 use super::msgs::{
-    camera_info, diagnostic_array, image, point_cloud2, point_cloud2_grid, tf_message, Level,
-    MsgType, PointFieldDef, PointType, CAMERA_INFO_TYPE, DIAGNOSTIC_ARRAY_TYPE, IMAGE_TYPE,
-    POINT_CLOUD2_TYPE, TF_MESSAGE_TYPE,
+    camera_info, diagnostic_array, image, point_cloud2, point_cloud2_grid, tf_message,
+    triangle_list_marker, Level, MsgType, PointFieldDef, PointType, CAMERA_INFO_TYPE,
+    DIAGNOSTIC_ARRAY_TYPE, IMAGE_TYPE, MARKER_TYPE, POINT_CLOUD2_TYPE, TF_MESSAGE_TYPE,
 };
 use crate::frame::FrameData;
 use crate::pipeline::{FrameOutput, FrameSink, LiveStats, SkippedFrame};
@@ -48,6 +49,8 @@ pub const TEMPLATE_TOPIC: &str = "/deformstream/template";
 pub const TF_TOPIC: &str = "/tf";
 /// Tracking state and fit.
 pub const DIAGNOSTICS_TOPIC: &str = "/deformstream/diagnostics";
+/// The deformed template as a mesh (`--record-mesh`).
+pub const MESH_TOPIC: &str = "/deformstream/template_mesh";
 
 const SCAN_FIELDS: [PointFieldDef; 6] = [
     ("x", 0, PointType::F32),
@@ -108,6 +111,7 @@ struct Channels {
     tf: u16,
     diagnostics: u16,
     inputs: Option<InputChannels>,
+    mesh: Option<u16>,
 }
 
 #[derive(Clone, Copy)]
@@ -129,8 +133,14 @@ pub const POINTS_TOPIC: &str = "/camera/depth/points";
 
 impl McapSink {
     /// Creates `path` (replacing a file there) for frames registered on `template`; with
-    /// `inputs` the frames themselves are recorded too.
-    pub fn create(path: &Path, template: TemplateViz, inputs: bool) -> Result<Self, RecordError> {
+    /// `inputs` the frames themselves are recorded too, with `mesh` the deformed template as
+    /// a `visualization_msgs/Marker` triangle list on [`MESH_TOPIC`].
+    pub fn create(
+        path: &Path,
+        template: TemplateViz,
+        inputs: bool,
+        mesh: bool,
+    ) -> Result<Self, RecordError> {
         let err = |message: String| RecordError::Write {
             path: path.to_path_buf(),
             message,
@@ -155,8 +165,12 @@ impl McapSink {
             tf: channel(TF_TOPIC, &TF_MESSAGE_TYPE)?,
             diagnostics: channel(DIAGNOSTICS_TOPIC, &DIAGNOSTIC_ARRAY_TYPE)?,
             inputs: None,
+            mesh: None,
         };
         let mut channels = channels;
+        if mesh {
+            channels.mesh = Some(channel(MESH_TOPIC, &MARKER_TYPE)?);
+        }
         if inputs {
             channels.inputs = Some(InputChannels {
                 depth: channel(DEPTH_TOPIC, &IMAGE_TYPE)?,
@@ -332,6 +346,22 @@ impl McapSink {
             let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
             point_cloud2(&mut w, t, CAMERA_FRAME, &TEMPLATE_FIELDS, 16, &self.data);
             self.msg = self.write(self.channels.template, t, w.finish());
+        }
+        if let (Some(ch), true) = (
+            self.channels.mesh,
+            r.vertices.len() == self.template.colors.len(),
+        ) {
+            let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
+            triangle_list_marker(
+                &mut w,
+                t,
+                CAMERA_FRAME,
+                "deformstream/template",
+                &r.vertices,
+                &self.template.triangles,
+                &self.template.colors,
+            );
+            self.msg = self.write(ch, t, w.finish());
         }
         let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
         tf_message(

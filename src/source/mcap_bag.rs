@@ -121,264 +121,13 @@ pub fn open(
     camera_override: Option<&CameraConfig>,
     topics: &BagTopics,
 ) -> Result<Recording, SourceError> {
-    let file = if path.is_dir() {
-        let files = mcap_files(path).map_err(|e| SourceError::io(path, e))?;
-        match files.as_slice() {
-            [one] => one.clone(),
-            _ => {
-                return Err(SourceError::UnknownLayout {
-                    path: path.to_path_buf(),
-                    why: format!(
-                        "a rosbag2 folder with {} .mcap files: split bags are not read yet (open one file)",
-                        files.len()
-                    ),
-                })
-            }
-        }
-    } else {
-        path.to_path_buf()
-    };
-    let handle = std::fs::File::open(&file).map_err(|e| SourceError::io(&file, e))?;
-    const MAGIC: &[u8] = b"\x89MCAP0\r\n";
-    // Safety: the map is read-only and the file is not expected to change while it is read;
-    // a bag being rewritten under the node is outside what any reader can guard against.
-    let map = unsafe { memmap2::Mmap::map(&handle) }.map_err(|e| SourceError::io(&file, e))?;
-    if !map.starts_with(MAGIC) {
-        return Err(format_error(
-            &file,
-            "an MCAP file (magic 89 4D 43 41 50 30)",
-            "another kind of file",
-        ));
-    }
-    if !map.ends_with(MAGIC) {
-        return Err(format_error(
-            &file,
-            "an MCAP file ending in its footer",
-            "a file cut off (truncated, or still being written; `mcap recover` can rebuild it)",
-        ));
-    }
-    let summary = match mcap::Summary::read(&map) {
-        Ok(Some(s)) => s,
-        Ok(None) => return Err(format_error(
-            &file,
-            "an MCAP file with a summary section",
-            "none (the recording was not closed or is truncated; `mcap recover` can rebuild it)",
-        )),
-        Err(e) => return Err(format_error(&file, "an MCAP file", e.to_string())),
-    };
+    let index = Index::open(&bag_file(path)?)?;
     let mut warnings = Vec::new();
-
-    // Topics: name, type, count.
-    let counts: BTreeMap<u16, u64> = summary
-        .stats
-        .as_ref()
-        .map(|s| s.channel_message_counts.clone())
-        .unwrap_or_default();
-    let mut channels: Vec<(u16, String, String)> = summary
-        .channels
-        .values()
-        .map(|c| {
-            let ty = c
-                .schema
-                .as_ref()
-                .map(|s| s.name.clone())
-                .unwrap_or_default();
-            (c.id, c.topic.clone(), ty)
-        })
-        .collect();
-    channels.sort_by(|a, b| a.1.cmp(&b.1));
-    let of_type = |ty: &str| -> Vec<(u16, String)> {
-        channels
-            .iter()
-            .filter(|c| c.2 == ty)
-            .map(|c| (c.0, c.1.clone()))
-            .collect()
-    };
-
-    // A topic named on the command line: it must exist with the right type.
-    let named = |topic: &str, ty: &str, flag: &str| -> Result<(u16, String), SourceError> {
-        of_type(ty)
-            .into_iter()
-            .find(|(_, t)| t == topic)
-            .ok_or_else(|| {
-                let list: Vec<String> = of_type(ty).into_iter().map(|(_, t)| t).collect();
-                format_error(
-                    &file,
-                    format!("{flag} {topic}: a {ty} topic"),
-                    format!(
-                        "none by that name (the bag's {ty} topics: {})",
-                        list.join(", ")
-                    ),
-                )
-            })
-    };
-
-    // Where every message of a channel is, in log-time order.
-    let mut locations: BTreeMap<u16, Vec<Loc>> = BTreeMap::new();
-    for (chunk, index) in summary.chunk_indexes.iter().enumerate() {
-        let indexes = summary
-            .read_message_indexes(&map, index)
-            .map_err(|e| format_error(&file, "readable message indexes", e.to_string()))?;
-        for (channel, entries) in indexes {
-            locations
-                .entry(channel.id)
-                .or_default()
-                .extend(entries.into_iter().map(|entry| Loc { chunk, entry }));
-        }
-    }
-    for v in locations.values_mut() {
-        v.sort_by_key(|l| l.entry.log_time);
-    }
-    let first_message = |id: u16| -> Option<Vec<u8>> {
-        let loc = locations.get(&id)?.first()?;
-        seek(&map, &summary, &file, loc, "a first message").ok()
-    };
-
-    // Depth and colour topics by their first message's encoding.
-    let images = of_type("sensor_msgs/msg/Image");
-    let mut depth_topics = Vec::new();
-    let mut color_topics = Vec::new();
-    for (id, topic) in &images {
-        let Some(msg) = first_message(*id) else {
-            continue;
-        };
-        match decode_image(&msg) {
-            Ok(img) if matches!(img.encoding, "16UC1" | "32FC1" | "mono16") => {
-                depth_topics.push((*id, topic.clone()))
-            }
-            Ok(img) if matches!(img.encoding, "rgb8" | "bgr8") => {
-                color_topics.push((*id, topic.clone()))
-            }
-            Ok(img) => warnings.push(format!(
-                "{topic}: Image encoding {} is neither depth (16UC1, 32FC1) nor colour (rgb8, bgr8); left out",
-                img.encoding
-            )),
-            Err(e) => warnings.push(format!("{topic}: first message does not decode ({e}); left out")),
-        }
-    }
-    let named_depth: Vec<_> = depth_topics
-        .iter()
-        .filter(|(_, t)| t.contains("depth"))
-        .cloned()
-        .collect();
-    // deformstream's own results (`run --record`) are not inputs.
-    let clouds_of: Vec<_> = of_type("sensor_msgs/msg/PointCloud2")
-        .into_iter()
-        .filter(|(_, t)| !t.starts_with("/deformstream/"))
-        .collect();
-    let chosen_depth = match &topics.depth {
-        Some(t) => match clouds_of.iter().find(|(_, c)| c == t) {
-            Some(c) => Some((c.clone(), true)),
-            None => Some((named(t, "sensor_msgs/msg/Image", "--depth-topic")?, false)),
-        },
-        None => None,
-    };
-    let ((depth_id, depth_topic), clouds) = match (depth_topics.as_slice(), named_depth.as_slice())
-    {
-        _ if chosen_depth.is_some() => chosen_depth.clone().expect("checked"),
-        ([one], _) | (_, [one]) => (one.clone(), false),
-        ([], _) if clouds_of.len() == 1 => (clouds_of[0].clone(), true),
-        ([], _) if clouds_of.len() > 1 => {
-            let list: Vec<&str> = clouds_of.iter().map(|(_, t)| t.as_str()).collect();
-            return Err(format_error(
-                &file,
-                "one PointCloud2 topic (or --depth-topic)",
-                format!("several: {}", list.join(", ")),
-            ));
-        }
-        ([], _) => {
-            let list: Vec<String> = channels
-                .iter()
-                .map(|c| format!("{} ({})", c.1, c.2))
-                .collect();
-            return Err(format_error(
-                &file,
-                "a sensor_msgs/msg/Image topic with depth (16UC1 or 32FC1) or a PointCloud2 topic",
-                format!("topics: {}", list.join(", ")),
-            ));
-        }
-        (many, _) => {
-            let list: Vec<&str> = many.iter().map(|(_, t)| t.as_str()).collect();
-            return Err(format_error(
-                &file,
-                "one depth Image topic (or --depth-topic)",
-                format!("several: {}", list.join(", ")),
-            ));
-        }
-    };
-    // Compressed colour (JPEG/PNG) where the bag has no raw colour, or where it is named.
-    let compressed = of_type("sensor_msgs/msg/CompressedImage");
-    if color_topics.is_empty() {
-        color_topics.extend(
-            compressed
-                .iter()
-                .filter(|(_, t)| !t.contains("depth"))
-                .cloned(),
-        );
-    }
-    let named_color = |t: &str| -> Result<(u16, String), SourceError> {
-        match compressed.iter().find(|(_, c)| c == t) {
-            Some(c) => Ok(c.clone()),
-            None => named(t, "sensor_msgs/msg/Image", "--color-topic"),
-        }
-    };
-    let color = match (topics.color.as_deref(), color_topics.as_slice()) {
-        // A cloud carries its own colour.
-        _ if clouds => None,
-        (Some("none"), _) => None,
-        (Some(t), _) => Some(named_color(t)?),
-        (None, []) => None,
-        (None, [one]) => Some(one.clone()),
-        (None, many) => {
-            // The one sharing most of the depth topic's name.
-            many.iter()
-                .max_by_key(|(_, t)| common_prefix(t, &depth_topic))
-                .cloned()
-        }
-    };
-
-    // Intrinsics from CameraInfo.
-    let infos = of_type("sensor_msgs/msg/CameraInfo");
-    let info = match &topics.camera_info {
-        Some(t) => Some(named(
-            t,
-            "sensor_msgs/msg/CameraInfo",
-            "--camera-info-topic",
-        )?),
-        None => infos
-            .iter()
-            .max_by_key(|(_, t)| common_prefix(t, &depth_topic))
-            .cloned(),
-    };
-    let mut info_camera = None;
-    if let Some((id, topic)) = &info {
-        match first_message(*id).map(|m| decode_camera_info(&m)) {
-            Some(Ok(ci)) if ci.k[0] > 0.0 && ci.k[4] > 0.0 => {
-                info_camera = Some((
-                    CameraConfig {
-                        name: format!("CameraInfo {topic}"),
-                        intrinsics: Intrinsics {
-                            width: ci.width,
-                            height: ci.height,
-                            fx: ci.k[0] as f32,
-                            fy: ci.k[4] as f32,
-                            cx: ci.k[2] as f32,
-                            cy: ci.k[5] as f32,
-                        },
-                        depth_scale_per_metre: 1000.0,
-                    },
-                    topic.clone(),
-                ))
-            }
-            Some(Ok(ci)) => warnings.push(format!(
-                "{topic}: CameraInfo K has no focal length ({:?}); intrinsics assumed",
-                ci.k
-            )),
-            Some(Err(e)) => warnings.push(format!("{topic}: CameraInfo does not decode ({e})")),
-            None => {}
-        }
-    }
-    let (camera, camera_source) = match (camera_override, info_camera) {
+    let chosen = choose_topics(&index, topics, &mut warnings)?;
+    let (camera, camera_source) = match (
+        camera_override,
+        camera_info(&index, &chosen, &mut warnings),
+    ) {
         (Some(c), _) => (c.clone(), CameraSource::Override),
         (None, Some((c, topic))) => (c, CameraSource::Topic(topic)),
         (None, None) => {
@@ -391,76 +140,17 @@ pub fn open(
         depth_scale_per_metre: 1000.0,
         ..camera
     };
-
-    // Frames: every depth message, colour paired by log time.
-    let depth_locs = locations.get(&depth_id).cloned().unwrap_or_default();
-    let color_locs = color
-        .as_ref()
-        .and_then(|(id, _)| locations.get(id).cloned())
-        .unwrap_or_default();
-    let mut frames = Vec::with_capacity(depth_locs.len());
-    let mut refs = Vec::with_capacity(depth_locs.len());
-    let mut unpaired = 0usize;
-    for (index, d) in depth_locs.iter().enumerate() {
-        let t = d.entry.log_time;
-        let nearest = nearest_by_time(&color_locs, t);
-        let color_loc =
-            nearest.filter(|c| (c.entry.log_time.abs_diff(t) as f64) * 1e-9 <= COLOR_PAIR_S);
-        if color.is_some() && color_loc.is_none() {
-            unpaired += 1;
-        }
-        frames.push(BagFrame {
-            depth: *d,
-            color: color_loc,
-        });
-        refs.push(FrameRef {
-            index,
-            timestamp: t as f64 * 1e-9,
-            path: file.clone(),
-            rgb_path: None,
-        });
-    }
-    if unpaired > 0 {
-        warnings.push(format!(
-            "{unpaired} depth frames have no colour within {:.0} ms",
-            COLOR_PAIR_S * 1e3
-        ));
-    }
-    let role = |topic: &str| -> Option<&'static str> {
-        if topic == depth_topic {
-            Some("depth")
-        } else if color.as_ref().is_some_and(|(_, t)| t == topic) {
-            Some("colour")
-        } else if info.as_ref().is_some_and(|(_, t)| t == topic) {
-            Some("intrinsics")
-        } else {
-            None
-        }
-    };
-    let topics = channels
-        .iter()
-        .map(|(id, name, ty)| TopicInfo {
-            name: name.clone(),
-            msg_type: ty.clone(),
-            count: counts
-                .get(id)
-                .copied()
-                .unwrap_or_else(|| locations.get(id).map_or(0, |v| v.len() as u64)),
-            role: role(name),
-        })
-        .collect();
-    let color_compressed = color
-        .as_ref()
-        .is_some_and(|(id, _)| compressed.iter().any(|(c, _)| c == id));
+    let (frames, refs) = pair_frames(&index, &chosen, &mut warnings);
+    let topics = index.topic_table(&chosen);
     let bag = Bag {
-        file: file.clone(),
+        file: index.file,
         topics,
-        depth_topic,
-        color_topic: color.map(|(_, t)| t),
-        clouds,
-        color_compressed,
-        map,
-        summary,
+        depth_topic: chosen.depth.1,
+        color_topic: chosen.color.map(|(_, t)| t),
+        clouds: chosen.clouds,
+        color_compressed: chosen.color_compressed,
+        map: index.map,
+        summary: index.summary,
         frames,
     };
     Ok(Recording {
@@ -472,6 +162,386 @@ pub fn open(
         warnings,
         bag: Some(Arc::new(bag)),
     })
+}
+
+/// The `.mcap` file of a bag: the file itself, or the one file of a rosbag2 folder.
+fn bag_file(path: &Path) -> Result<PathBuf, SourceError> {
+    if !path.is_dir() {
+        return Ok(path.to_path_buf());
+    }
+    let files = mcap_files(path).map_err(|e| SourceError::io(path, e))?;
+    match files.as_slice() {
+        [one] => Ok(one.clone()),
+        _ => Err(SourceError::UnknownLayout {
+            path: path.to_path_buf(),
+            why: format!(
+                "a rosbag2 folder with {} .mcap files: split bags are not read yet (open one file)",
+                files.len()
+            ),
+        }),
+    }
+}
+
+/// A channel: id, topic, message type.
+type Channel = (u16, String, String);
+/// A topic the node reads: channel id and topic name.
+type Topic = (u16, String);
+
+/// A mapped bag and where its messages are: what listing reads, and all it reads.
+struct Index {
+    file: PathBuf,
+    map: memmap2::Mmap,
+    summary: mcap::Summary,
+    /// Every channel, by topic name.
+    channels: Vec<Channel>,
+    /// Messages per channel, from the statistics where the file has them.
+    counts: BTreeMap<u16, u64>,
+    /// Every message of every channel, in log-time order.
+    locations: BTreeMap<u16, Vec<Loc>>,
+}
+
+impl Index {
+    /// Maps `file` and reads its summary and message indexes (not its messages).
+    fn open(file: &Path) -> Result<Self, SourceError> {
+        const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+        let handle = std::fs::File::open(file).map_err(|e| SourceError::io(file, e))?;
+        // Safety: the map is read-only and the file is not expected to change while it is
+        // read; a bag rewritten under the node is outside what any reader can guard against.
+        let map = unsafe { memmap2::Mmap::map(&handle) }.map_err(|e| SourceError::io(file, e))?;
+        if !map.starts_with(MAGIC) {
+            return Err(format_error(
+                file,
+                "an MCAP file (magic 89 4D 43 41 50 30)",
+                "another kind of file",
+            ));
+        }
+        if !map.ends_with(MAGIC) {
+            return Err(format_error(
+                file,
+                "an MCAP file ending in its footer",
+                "a file cut off (truncated, or still being written; `mcap recover` can rebuild it)",
+            ));
+        }
+        let summary = match mcap::Summary::read(&map) {
+            Ok(Some(s)) => s,
+            Ok(None) => return Err(format_error(
+                file,
+                "an MCAP file with a summary section",
+                "none (the recording was not closed or is truncated; `mcap recover` can rebuild it)",
+            )),
+            Err(e) => return Err(format_error(file, "an MCAP file", e.to_string())),
+        };
+        let counts = summary
+            .stats
+            .as_ref()
+            .map(|s| s.channel_message_counts.clone())
+            .unwrap_or_default();
+        let mut channels: Vec<Channel> = summary
+            .channels
+            .values()
+            .map(|c| {
+                let ty = c
+                    .schema
+                    .as_ref()
+                    .map(|s| s.name.clone())
+                    .unwrap_or_default();
+                (c.id, c.topic.clone(), ty)
+            })
+            .collect();
+        channels.sort_by(|a, b| a.1.cmp(&b.1));
+        let mut locations: BTreeMap<u16, Vec<Loc>> = BTreeMap::new();
+        for (chunk, index) in summary.chunk_indexes.iter().enumerate() {
+            let indexes = summary
+                .read_message_indexes(&map, index)
+                .map_err(|e| format_error(file, "readable message indexes", e.to_string()))?;
+            for (channel, entries) in indexes {
+                locations
+                    .entry(channel.id)
+                    .or_default()
+                    .extend(entries.into_iter().map(|entry| Loc { chunk, entry }));
+            }
+        }
+        for v in locations.values_mut() {
+            v.sort_by_key(|l| l.entry.log_time);
+        }
+        Ok(Self {
+            file: file.to_path_buf(),
+            map,
+            summary,
+            channels,
+            counts,
+            locations,
+        })
+    }
+
+    /// The topics of message type `ty`.
+    fn of_type(&self, ty: &str) -> Vec<Topic> {
+        self.channels
+            .iter()
+            .filter(|c| c.2 == ty)
+            .map(|c| (c.0, c.1.clone()))
+            .collect()
+    }
+
+    /// A topic named on the command line (`flag`): it must exist with type `ty`.
+    fn named(&self, topic: &str, ty: &str, flag: &str) -> Result<Topic, SourceError> {
+        let all = self.of_type(ty);
+        all.iter()
+            .find(|(_, t)| t == topic)
+            .cloned()
+            .ok_or_else(|| {
+                let list: Vec<&str> = all.iter().map(|(_, t)| t.as_str()).collect();
+                format_error(
+                    &self.file,
+                    format!("{flag} {topic}: a {ty} topic"),
+                    format!(
+                        "none by that name (the bag's {ty} topics: {})",
+                        list.join(", ")
+                    ),
+                )
+            })
+    }
+
+    /// The data of a channel's first message, if it reads.
+    fn first_message(&self, id: u16) -> Option<Vec<u8>> {
+        let loc = self.locations.get(&id)?.first()?;
+        seek(&self.map, &self.summary, &self.file, loc, "a first message").ok()
+    }
+
+    /// Every topic with its type, count and what the node reads from it.
+    fn topic_table(&self, chosen: &Chosen) -> Vec<TopicInfo> {
+        let is = |t: &Option<Topic>, name: &str| t.as_ref().is_some_and(|(_, n)| n == name);
+        self.channels
+            .iter()
+            .map(|(id, name, ty)| TopicInfo {
+                name: name.clone(),
+                msg_type: ty.clone(),
+                count: self
+                    .counts
+                    .get(id)
+                    .copied()
+                    .unwrap_or_else(|| self.locations.get(id).map_or(0, |v| v.len() as u64)),
+                role: if *name == chosen.depth.1 {
+                    Some("depth")
+                } else if is(&chosen.color, name) {
+                    Some("colour")
+                } else if is(&chosen.info, name) {
+                    Some("intrinsics")
+                } else {
+                    None
+                },
+            })
+            .collect()
+    }
+}
+
+/// The topics a bag's frames are read from.
+struct Chosen {
+    /// Depth images, or point clouds when `clouds`.
+    depth: Topic,
+    clouds: bool,
+    color: Option<Topic>,
+    /// The colour topic is a `CompressedImage`.
+    color_compressed: bool,
+    info: Option<Topic>,
+}
+
+/// The depth (or cloud), colour and CameraInfo topics: those named in `topics`, else found
+/// by type and the encoding of their first message.
+fn choose_topics(
+    index: &Index,
+    topics: &BagTopics,
+    warnings: &mut Vec<String>,
+) -> Result<Chosen, SourceError> {
+    let file = &index.file;
+    // Depth and colour Image topics by their first message's encoding.
+    let mut depth_topics = Vec::new();
+    let mut color_topics = Vec::new();
+    for (id, topic) in index.of_type("sensor_msgs/msg/Image") {
+        let Some(msg) = index.first_message(id) else {
+            continue;
+        };
+        match decode_image(&msg) {
+            Ok(img) if matches!(img.encoding, "16UC1" | "32FC1" | "mono16") => {
+                depth_topics.push((id, topic))
+            }
+            Ok(img) if matches!(img.encoding, "rgb8" | "bgr8") => color_topics.push((id, topic)),
+            Ok(img) => warnings.push(format!(
+                "{topic}: Image encoding {} is neither depth (16UC1, 32FC1) nor colour (rgb8, bgr8); left out",
+                img.encoding
+            )),
+            Err(e) => warnings.push(format!("{topic}: first message does not decode ({e}); left out")),
+        }
+    }
+    let named_depth: Vec<Topic> = depth_topics
+        .iter()
+        .filter(|(_, t)| t.contains("depth"))
+        .cloned()
+        .collect();
+    // deformstream's own results (`run --record`) are not inputs.
+    let clouds_of: Vec<Topic> = index
+        .of_type("sensor_msgs/msg/PointCloud2")
+        .into_iter()
+        .filter(|(_, t)| !t.starts_with("/deformstream/"))
+        .collect();
+    let several = |what: &str, list: &[Topic]| {
+        let names: Vec<&str> = list.iter().map(|(_, t)| t.as_str()).collect();
+        format_error(
+            file,
+            format!("one {what} topic (or --depth-topic)"),
+            format!("several: {}", names.join(", ")),
+        )
+    };
+    let (depth, clouds) = match (
+        &topics.depth,
+        depth_topics.as_slice(),
+        named_depth.as_slice(),
+    ) {
+        (Some(t), _, _) => match clouds_of.iter().find(|(_, c)| c == t) {
+            Some(c) => (c.clone(), true),
+            None => (
+                index.named(t, "sensor_msgs/msg/Image", "--depth-topic")?,
+                false,
+            ),
+        },
+        (None, [one], _) | (None, _, [one]) => (one.clone(), false),
+        (None, [], _) if clouds_of.len() == 1 => (clouds_of[0].clone(), true),
+        (None, [], _) if clouds_of.len() > 1 => return Err(several("PointCloud2", &clouds_of)),
+        (None, [], _) => {
+            let list: Vec<String> = index
+                .channels
+                .iter()
+                .map(|c| format!("{} ({})", c.1, c.2))
+                .collect();
+            return Err(format_error(
+                file,
+                "a sensor_msgs/msg/Image topic with depth (16UC1 or 32FC1) or a PointCloud2 topic",
+                format!("topics: {}", list.join(", ")),
+            ));
+        }
+        (None, many, _) => return Err(several("depth Image", many)),
+    };
+    // Compressed colour (JPEG/PNG) where the bag has no raw colour, or where it is named.
+    let compressed = index.of_type("sensor_msgs/msg/CompressedImage");
+    if color_topics.is_empty() {
+        color_topics.extend(
+            compressed
+                .iter()
+                .filter(|(_, t)| !t.contains("depth"))
+                .cloned(),
+        );
+    }
+    let color = match (topics.color.as_deref(), color_topics.as_slice()) {
+        // A cloud carries its own colour.
+        _ if clouds => None,
+        (Some("none"), _) | (None, []) => None,
+        (Some(t), _) => Some(match compressed.iter().find(|(_, c)| c == t) {
+            Some(c) => c.clone(),
+            None => index.named(t, "sensor_msgs/msg/Image", "--color-topic")?,
+        }),
+        (None, [one]) => Some(one.clone()),
+        // The one sharing most of the depth topic's name.
+        (None, many) => many
+            .iter()
+            .max_by_key(|(_, t)| common_prefix(t, &depth.1))
+            .cloned(),
+    };
+    let info = match &topics.camera_info {
+        Some(t) => Some(index.named(t, "sensor_msgs/msg/CameraInfo", "--camera-info-topic")?),
+        None => index
+            .of_type("sensor_msgs/msg/CameraInfo")
+            .into_iter()
+            .max_by_key(|(_, t)| common_prefix(t, &depth.1)),
+    };
+    let color_compressed = color
+        .as_ref()
+        .is_some_and(|(id, _)| compressed.iter().any(|(c, _)| c == id));
+    Ok(Chosen {
+        depth,
+        clouds,
+        color,
+        color_compressed,
+        info,
+    })
+}
+
+/// The intrinsics of the first CameraInfo on the chosen topic, and that topic; `None` (with a
+/// warning where there is a message that does not serve) otherwise.
+fn camera_info(
+    index: &Index,
+    chosen: &Chosen,
+    warnings: &mut Vec<String>,
+) -> Option<(CameraConfig, String)> {
+    let (id, topic) = chosen.info.as_ref()?;
+    match decode_camera_info(&index.first_message(*id)?) {
+        Ok(ci) if ci.k[0] > 0.0 && ci.k[4] > 0.0 => Some((
+            CameraConfig {
+                name: format!("CameraInfo {topic}"),
+                intrinsics: Intrinsics {
+                    width: ci.width,
+                    height: ci.height,
+                    fx: ci.k[0] as f32,
+                    fy: ci.k[4] as f32,
+                    cx: ci.k[2] as f32,
+                    cy: ci.k[5] as f32,
+                },
+                depth_scale_per_metre: 1000.0,
+            },
+            topic.clone(),
+        )),
+        Ok(ci) => {
+            warnings.push(format!(
+                "{topic}: CameraInfo K has no focal length ({:?}); intrinsics assumed",
+                ci.k
+            ));
+            None
+        }
+        Err(e) => {
+            warnings.push(format!("{topic}: CameraInfo does not decode ({e})"));
+            None
+        }
+    }
+}
+
+/// One frame per depth (or cloud) message in log-time order, each with the colour message
+/// nearest in log time within [`COLOR_PAIR_S`].
+fn pair_frames(
+    index: &Index,
+    chosen: &Chosen,
+    warnings: &mut Vec<String>,
+) -> (Vec<BagFrame>, Vec<FrameRef>) {
+    let none = Vec::new();
+    let depth_locs = index.locations.get(&chosen.depth.0).unwrap_or(&none);
+    let color_locs = chosen
+        .color
+        .as_ref()
+        .and_then(|(id, _)| index.locations.get(id))
+        .unwrap_or(&none);
+    let mut frames = Vec::with_capacity(depth_locs.len());
+    let mut refs = Vec::with_capacity(depth_locs.len());
+    let mut unpaired = 0usize;
+    for (i, d) in depth_locs.iter().enumerate() {
+        let t = d.entry.log_time;
+        let color = nearest_by_time(color_locs, t)
+            .filter(|c| (c.entry.log_time.abs_diff(t) as f64) * 1e-9 <= COLOR_PAIR_S);
+        if chosen.color.is_some() && color.is_none() {
+            unpaired += 1;
+        }
+        frames.push(BagFrame { depth: *d, color });
+        refs.push(FrameRef {
+            index: i,
+            timestamp: t as f64 * 1e-9,
+            path: index.file.clone(),
+            rgb_path: None,
+        });
+    }
+    if unpaired > 0 {
+        warnings.push(format!(
+            "{unpaired} depth frames have no colour within {:.0} ms",
+            COLOR_PAIR_S * 1e3
+        ));
+    }
+    (frames, refs)
 }
 
 fn common_prefix(a: &str, b: &str) -> usize {

@@ -454,6 +454,17 @@ fn a_recording_with_its_inputs_replays_to_the_same_results() {
         assert_eq!(a["scan_points"], f["scan_points"]);
         assert_eq!(a["energy"], f["energy"], "frame {}", a["seq"]);
     }
+    // Recording over the bag being replayed is refused, and the bag is left as it was.
+    let before = std::fs::read(&mcap).unwrap();
+    let m = mcap.to_str().unwrap();
+    let out = deformstream(&["run", m, "--viewer", "none", "--record", m]);
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("the bag being replayed"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(std::fs::read(&mcap).unwrap(), before);
     // --record-inputs means nothing without --record.
     let out = deformstream(&[
         "run",

@@ -232,6 +232,19 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         Some(dir) => Some(ExportSink::create(dir, template()?)?),
         None => None,
     };
+    // Recording over the bag being replayed would truncate a file that is read in place.
+    if let (Some(out), Some(bag)) = (
+        &args.record,
+        recording.as_ref().and_then(|r| r.bag.as_ref()),
+    ) {
+        let same = |a: &std::path::Path| std::fs::canonicalize(a).ok();
+        if out.exists() && same(out) == same(&bag.file) {
+            bail!(
+                "--record {}: that is the bag being replayed; record into another file",
+                out.display()
+            );
+        }
+    }
     let mut record = match &args.record {
         Some(path) => Some(McapSink::create(
             path,

@@ -9,6 +9,7 @@ intrinsics as sensor_msgs/CameraInfo, the colour JPEGs as rgb8 Images. Used by t
 
     make_test_bag.py RECORDING OUT [--frames N] [--encoding 16UC1|32FC1] [--no-camera-info]
                      [--writer rosbags|mcap] [--compression none|zstd|lz4] [--second-depth]
+                     [--split N]
 """
 import argparse
 import tomllib
@@ -30,6 +31,9 @@ class RosbagsBag:
     def __init__(self, out, ts):
         self.ts, self.w = ts, Writer(out, version=8, storage_plugin=StoragePlugin.MCAP)
 
+    def part(self, _):
+        pass
+
     def __enter__(self):
         self.w.open()
         return self
@@ -45,30 +49,50 @@ class RosbagsBag:
 
 
 class McapBag:
-    """A bare .mcap file through mcap-ros2-support's Writer (its own CDR encoder)."""
+    """A bare .mcap file through mcap-ros2-support's Writer (its own CDR encoder), or with
+    `split` > 1 a rosbag2 folder of that many parts, each a complete MCAP file."""
 
-    def __init__(self, out, ts, compression):
+    def __init__(self, out, ts, compression, split=1):
         from mcap.writer import CompressionType
         from mcap_ros2.writer import Writer as McapWriter
-        self.ts, self.file = ts, open(out, "wb")
         kind = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD,
                 "lz4": CompressionType.LZ4}[compression]
-        self.w = McapWriter(self.file, compression=kind, enable_crcs=True)
+        out = Path(out)
+        if split > 1:
+            out.mkdir(parents=True, exist_ok=True)
+            paths = [out / f"{out.name}_{k}.mcap" for k in range(split)]
+            (out / "metadata.yaml").write_text(
+                "rosbag2_bagfile_information:\n  storage_identifier: mcap\n  relative_file_paths:\n"
+                + "".join(f"  - {p.name}\n" for p in paths))
+        else:
+            paths = [out]
+        self.ts, self.files = ts, [open(p, "wb") for p in paths]
+        self.writers = [McapWriter(f, compression=kind, enable_crcs=True) for f in self.files]
+        self.schemas = [{} for _ in self.writers]
+        self.k = 0
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
-        self.w.finish()
-        self.file.close()
+        for w, f in zip(self.writers, self.files):
+            w.finish()
+            f.close()
+
+    def part(self, k):
+        self.k = k
 
     def add_connection(self, topic, msgtype):
-        text, _ = self.ts.generate_msgdef(msgtype, ros_version=2)
-        return topic, self.w.register_msgdef(msgtype, text)
+        return topic, msgtype
 
     def write(self, conn, ns, msg):
-        topic, schema = conn
-        self.w.write_message(topic, schema, as_dict(msg), log_time=ns, publish_time=ns)
+        topic, msgtype = conn
+        schemas = self.schemas[self.k]
+        if msgtype not in schemas:
+            text, _ = self.ts.generate_msgdef(msgtype, ros_version=2)
+            schemas[msgtype] = self.writers[self.k].register_msgdef(msgtype, text)
+        self.writers[self.k].write_message(topic, schemas[msgtype], as_dict(msg),
+                                           log_time=ns, publish_time=ns)
 
 
 def as_dict(msg):
@@ -83,7 +107,7 @@ def as_dict(msg):
 def open_bag(a, ts):
     if a.writer == "rosbags":
         return RosbagsBag(a.out, ts)
-    return McapBag(a.out, ts, a.compression)
+    return McapBag(a.out, ts, a.compression, a.split)
 
 
 def main():
@@ -101,6 +125,8 @@ def main():
                     help="the depth again on /camera/aligned_depth_to_color/image_raw (as RealSense bags have)")
     ap.add_argument("--writer", default="rosbags", choices=["rosbags", "mcap"])
     ap.add_argument("--compression", default="none", choices=["none", "zstd", "lz4"])
+    ap.add_argument("--split", type=int, default=1,
+                    help="with --writer mcap: a rosbag2 folder of this many .mcap parts (OUT_0.mcap, ...)")
     a = ap.parse_args()
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
@@ -149,7 +175,8 @@ def main():
         color_c = (bag.add_connection(COLOR + "/compressed", "sensor_msgs/msg/CompressedImage")
                    if a.compressed_color else bag.add_connection(COLOR, "sensor_msgs/msg/Image"))
         aligned_c = bag.add_connection(ALIGNED, "sensor_msgs/msg/Image") if a.second_depth else None
-        for rgb_t, rgb_f, depth_t, depth_f in rows:
+        for i, (rgb_t, rgb_f, depth_t, depth_f) in enumerate(rows):
+            bag.part(i * a.split // len(rows))
             t = t0 + float(depth_t)
             ns = int(round(t * 1e9))
             mm = np.asarray(PilImage.open(a.recording / depth_f)).astype(np.uint16)

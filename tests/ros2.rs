@@ -477,3 +477,45 @@ fn a_recording_with_its_inputs_replays_to_the_same_results() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--record"));
 }
+
+#[test]
+fn a_split_bag_replays_across_its_parts_like_one_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let extra = ["--writer", "mcap", "--split", "3"];
+    let Some(bag) = test_bag(&tmp.path().join("split"), 6, &extra) else {
+        return;
+    };
+    let parts = std::fs::read_dir(&bag)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "mcap")
+        })
+        .count();
+    assert_eq!(parts, 3);
+    let from_bag = registered(&bag, 6, &tmp.path().join("from-bag"));
+    let from_folder = registered(
+        &common::recording("arms"),
+        6,
+        &tmp.path().join("from-folder"),
+    );
+    assert_eq!(from_bag.len(), 6);
+    for (b, f) in from_bag.iter().zip(&from_folder) {
+        assert_eq!(b["energy"], f["energy"], "frame {}", b["seq"]);
+    }
+    // Recording into one of its parts is refused like recording into a one-file bag.
+    let part = bag.join("split_1.mcap");
+    let out = deformstream(&[
+        "run",
+        bag.to_str().unwrap(),
+        "--viewer",
+        "none",
+        "--record",
+        part.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("the bag being replayed"));
+}

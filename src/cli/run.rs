@@ -237,8 +237,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         &args.record,
         recording.as_ref().and_then(|r| r.bag.as_ref()),
     ) {
-        let same = |a: &std::path::Path| std::fs::canonicalize(a).ok();
-        if out.exists() && same(out) == same(&bag.file) {
+        if bag.reads(out) {
             bail!(
                 "--record {}: that is the bag being replayed; record into another file",
                 out.display()

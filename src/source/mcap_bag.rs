@@ -1,5 +1,6 @@
 //! ROS 2 bags in MCAP storage: a `.mcap` file, or a rosbag2 folder (`metadata.yaml` beside
-//! one `.mcap` file). Frames are the depth `sensor_msgs/msg/Image` messages (`16UC1` in
+//! its `.mcap` files; a split bag's parts read as one, their messages merged by topic name
+//! and log time). Frames are the depth `sensor_msgs/msg/Image` messages (`16UC1` in
 //! millimetres or `32FC1` in metres, REP 118), in log-time order; the intrinsics are the
 //! first `sensor_msgs/msg/CameraInfo`'s K; colour is the `rgb8`/`bgr8` Image nearest in log
 //! time (within 20 ms), when the bag has one (a JPEG/PNG `CompressedImage` where there is no
@@ -43,8 +44,10 @@ pub struct TopicInfo {
     pub role: Option<&'static str>,
 }
 
+/// Where a message is: file, chunk and the chunk's index entry.
 #[derive(Clone, Copy, Debug)]
 struct Loc {
+    file: usize,
     chunk: usize,
     entry: MessageIndexEntry,
 }
@@ -55,10 +58,17 @@ struct BagFrame {
     color: Option<Loc>,
 }
 
-/// An opened bag: the mapped file, its summary and where each frame's messages are.
+/// One mapped `.mcap` file of a bag and its summary.
+struct BagFile {
+    path: PathBuf,
+    map: memmap2::Mmap,
+    summary: mcap::Summary,
+}
+
+/// An opened bag: its mapped files, their summaries and where each frame's messages are.
 pub struct Bag {
-    /// The `.mcap` file.
-    pub file: PathBuf,
+    /// The `.mcap` files, in order (one, or the parts of a split rosbag2 bag).
+    pub files: Vec<PathBuf>,
     /// Every topic, with its type, count and role.
     pub topics: Vec<TopicInfo>,
     /// The depth topic the frames come from.
@@ -69,15 +79,14 @@ pub struct Bag {
     pub clouds: bool,
     /// The colour topic is a `CompressedImage` (JPEG/PNG).
     pub color_compressed: bool,
-    map: memmap2::Mmap,
-    summary: mcap::Summary,
+    mapped: Vec<BagFile>,
     frames: Vec<BagFrame>,
 }
 
 impl std::fmt::Debug for Bag {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Bag")
-            .field("file", &self.file)
+            .field("files", &self.files)
             .field("depth_topic", &self.depth_topic)
             .field("color_topic", &self.color_topic)
             .field("frames", &self.frames.len())
@@ -89,6 +98,14 @@ impl Bag {
     /// Whether frame `index` has a colour image paired with its depth.
     pub fn has_colour(&self, index: usize) -> bool {
         self.frames.get(index).is_some_and(|f| f.color.is_some())
+    }
+
+    /// Whether `path` is one of the bag's files (which are read in place: writing one would
+    /// pull it from under the reader).
+    pub fn reads(&self, path: &Path) -> bool {
+        let canon = |p: &Path| std::fs::canonicalize(p).ok();
+        let target = canon(path);
+        target.is_some() && self.files.iter().any(|f| canon(f) == target)
     }
 }
 
@@ -105,7 +122,8 @@ fn mcap_files(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.is_file() && crate::io::extension_lowercase(p).as_deref() == Some("mcap"))
         .collect();
-    v.sort();
+    // rosbag2 numbers the parts of a split bag: NAME_0.mcap, NAME_1.mcap, …, NAME_10.mcap.
+    super::natural_order::sort_paths(&mut v);
     Ok(v)
 }
 
@@ -121,7 +139,7 @@ pub fn open(
     camera_override: Option<&CameraConfig>,
     topics: &BagTopics,
 ) -> Result<Recording, SourceError> {
-    let index = Index::open(&bag_file(path)?)?;
+    let index = Index::open(path, &bag_files(path)?)?;
     let mut warnings = Vec::new();
     let chosen = choose_topics(&index, topics, &mut warnings)?;
     let (camera, camera_source) = match (
@@ -143,14 +161,13 @@ pub fn open(
     let (frames, refs) = pair_frames(&index, &chosen, &mut warnings);
     let topics = index.topic_table(&chosen);
     let bag = Bag {
-        file: index.file,
+        files: index.files.iter().map(|f| f.path.clone()).collect(),
         topics,
-        depth_topic: chosen.depth.1,
-        color_topic: chosen.color.map(|(_, t)| t),
+        depth_topic: chosen.depth,
+        color_topic: chosen.color,
         clouds: chosen.clouds,
         color_compressed: chosen.color_compressed,
-        map: index.map,
-        summary: index.summary,
+        mapped: index.files,
         frames,
     };
     Ok(Recording {
@@ -164,49 +181,48 @@ pub fn open(
     })
 }
 
-/// The `.mcap` file of a bag: the file itself, or the one file of a rosbag2 folder.
-fn bag_file(path: &Path) -> Result<PathBuf, SourceError> {
+/// The `.mcap` files of a bag: the file itself, or every `.mcap` of a rosbag2 folder in
+/// their numbered order (a bag recorded with a size or duration limit is split in parts).
+fn bag_files(path: &Path) -> Result<Vec<PathBuf>, SourceError> {
     if !path.is_dir() {
-        return Ok(path.to_path_buf());
+        return Ok(vec![path.to_path_buf()]);
     }
     let files = mcap_files(path).map_err(|e| SourceError::io(path, e))?;
-    match files.as_slice() {
-        [one] => Ok(one.clone()),
-        _ => Err(SourceError::UnknownLayout {
-            path: path.to_path_buf(),
-            why: format!(
-                "a rosbag2 folder with {} .mcap files: split bags are not read yet (open one file)",
-                files.len()
-            ),
-        }),
+    if files.is_empty() {
+        return Err(format_error(
+            path,
+            "a rosbag2 folder with a .mcap file",
+            "none",
+        ));
     }
+    Ok(files)
 }
 
-/// A channel: id, topic, message type.
-type Channel = (u16, String, String);
-/// A topic the node reads: channel id and topic name.
-type Topic = (u16, String);
+/// A channel of the bag: topic and message type (the same topic in every file of a split
+/// bag is one channel here, whatever its id in each file).
+type Channel = (String, String);
 
 /// A mapped bag and where its messages are: what listing reads, and all it reads.
 struct Index {
-    file: PathBuf,
-    map: memmap2::Mmap,
-    summary: mcap::Summary,
+    /// The bag as opened (a file or a folder), for errors about the whole.
+    path: PathBuf,
+    files: Vec<BagFile>,
     /// Every channel, by topic name.
     channels: Vec<Channel>,
-    /// Messages per channel, from the statistics where the file has them.
-    counts: BTreeMap<u16, u64>,
-    /// Every message of every channel, in log-time order.
-    locations: BTreeMap<u16, Vec<Loc>>,
+    /// Messages per topic, from the statistics where the files have them.
+    counts: BTreeMap<String, u64>,
+    /// Every message of every topic, over all files, in log-time order.
+    locations: BTreeMap<String, Vec<Loc>>,
 }
 
-impl Index {
-    /// Maps `file` and reads its summary and message indexes (not its messages).
+impl BagFile {
+    /// Maps `file` and reads its summary (not its messages).
     fn open(file: &Path) -> Result<Self, SourceError> {
         const MAGIC: &[u8] = b"\x89MCAP0\r\n";
         let handle = std::fs::File::open(file).map_err(|e| SourceError::io(file, e))?;
         // Safety: the map is read-only and the file is not expected to change while it is
-        // read; a bag rewritten under the node is outside what any reader can guard against.
+        // read; a bag rewritten under the node is outside what any reader can guard against
+        // (`run --record` refuses to write into the bag it replays).
         let map = unsafe { memmap2::Mmap::map(&handle) }.map_err(|e| SourceError::io(file, e))?;
         if !map.starts_with(MAGIC) {
             return Err(format_error(
@@ -231,97 +247,115 @@ impl Index {
             )),
             Err(e) => return Err(format_error(file, "an MCAP file", e.to_string())),
         };
-        let counts = summary
-            .stats
-            .as_ref()
-            .map(|s| s.channel_message_counts.clone())
-            .unwrap_or_default();
-        let mut channels: Vec<Channel> = summary
-            .channels
-            .values()
-            .map(|c| {
+        Ok(Self {
+            path: file.to_path_buf(),
+            map,
+            summary,
+        })
+    }
+}
+
+impl Index {
+    /// Maps every file of the bag at `path` and reads their summaries and message indexes.
+    fn open(path: &Path, paths: &[PathBuf]) -> Result<Self, SourceError> {
+        let files = paths
+            .iter()
+            .map(|p| BagFile::open(p))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut types: BTreeMap<String, String> = BTreeMap::new();
+        let mut counts: BTreeMap<String, u64> = BTreeMap::new();
+        let mut locations: BTreeMap<String, Vec<Loc>> = BTreeMap::new();
+        for (f, file) in files.iter().enumerate() {
+            let summary = &file.summary;
+            let topic_of = |id: u16| summary.channels.get(&id).map(|c| c.topic.clone());
+            for c in summary.channels.values() {
                 let ty = c
                     .schema
                     .as_ref()
                     .map(|s| s.name.clone())
                     .unwrap_or_default();
-                (c.id, c.topic.clone(), ty)
-            })
-            .collect();
-        channels.sort_by(|a, b| a.1.cmp(&b.1));
-        let mut locations: BTreeMap<u16, Vec<Loc>> = BTreeMap::new();
-        for (chunk, index) in summary.chunk_indexes.iter().enumerate() {
-            let indexes = summary
-                .read_message_indexes(&map, index)
-                .map_err(|e| format_error(file, "readable message indexes", e.to_string()))?;
-            for (channel, entries) in indexes {
-                locations
-                    .entry(channel.id)
-                    .or_default()
-                    .extend(entries.into_iter().map(|entry| Loc { chunk, entry }));
+                types.entry(c.topic.clone()).or_insert(ty);
+            }
+            if let Some(stats) = &summary.stats {
+                for (id, n) in &stats.channel_message_counts {
+                    if let Some(t) = topic_of(*id) {
+                        *counts.entry(t).or_default() += n;
+                    }
+                }
+            }
+            for (chunk, index) in summary.chunk_indexes.iter().enumerate() {
+                let indexes = summary
+                    .read_message_indexes(&file.map, index)
+                    .map_err(|e| {
+                        format_error(&file.path, "readable message indexes", e.to_string())
+                    })?;
+                for (channel, entries) in indexes {
+                    locations.entry(channel.topic.clone()).or_default().extend(
+                        entries.into_iter().map(|entry| Loc {
+                            file: f,
+                            chunk,
+                            entry,
+                        }),
+                    );
+                }
             }
         }
         for v in locations.values_mut() {
             v.sort_by_key(|l| l.entry.log_time);
         }
         Ok(Self {
-            file: file.to_path_buf(),
-            map,
-            summary,
-            channels,
+            path: path.to_path_buf(),
+            files,
+            channels: types.into_iter().collect(),
             counts,
             locations,
         })
     }
 
     /// The topics of message type `ty`.
-    fn of_type(&self, ty: &str) -> Vec<Topic> {
+    fn of_type(&self, ty: &str) -> Vec<String> {
         self.channels
             .iter()
-            .filter(|c| c.2 == ty)
-            .map(|c| (c.0, c.1.clone()))
+            .filter(|c| c.1 == ty)
+            .map(|c| c.0.clone())
             .collect()
     }
 
     /// A topic named on the command line (`flag`): it must exist with type `ty`.
-    fn named(&self, topic: &str, ty: &str, flag: &str) -> Result<Topic, SourceError> {
+    fn named(&self, topic: &str, ty: &str, flag: &str) -> Result<String, SourceError> {
         let all = self.of_type(ty);
-        all.iter()
-            .find(|(_, t)| t == topic)
-            .cloned()
-            .ok_or_else(|| {
-                let list: Vec<&str> = all.iter().map(|(_, t)| t.as_str()).collect();
-                format_error(
-                    &self.file,
-                    format!("{flag} {topic}: a {ty} topic"),
-                    format!(
-                        "none by that name (the bag's {ty} topics: {})",
-                        list.join(", ")
-                    ),
-                )
-            })
+        all.iter().find(|t| *t == topic).cloned().ok_or_else(|| {
+            format_error(
+                &self.path,
+                format!("{flag} {topic}: a {ty} topic"),
+                format!(
+                    "none by that name (the bag's {ty} topics: {})",
+                    all.join(", ")
+                ),
+            )
+        })
     }
 
-    /// The data of a channel's first message, if it reads.
-    fn first_message(&self, id: u16) -> Option<Vec<u8>> {
-        let loc = self.locations.get(&id)?.first()?;
-        seek(&self.map, &self.summary, &self.file, loc, "a first message").ok()
+    /// The data of a topic's first message, if it reads.
+    fn first_message(&self, topic: &str) -> Option<Vec<u8>> {
+        let loc = self.locations.get(topic)?.first()?;
+        self.files[loc.file].seek(loc, "a first message").ok()
     }
 
     /// Every topic with its type, count and what the node reads from it.
     fn topic_table(&self, chosen: &Chosen) -> Vec<TopicInfo> {
-        let is = |t: &Option<Topic>, name: &str| t.as_ref().is_some_and(|(_, n)| n == name);
+        let is = |t: &Option<String>, name: &str| t.as_deref() == Some(name);
         self.channels
             .iter()
-            .map(|(id, name, ty)| TopicInfo {
+            .map(|(name, ty)| TopicInfo {
                 name: name.clone(),
                 msg_type: ty.clone(),
                 count: self
                     .counts
-                    .get(id)
+                    .get(name)
                     .copied()
-                    .unwrap_or_else(|| self.locations.get(id).map_or(0, |v| v.len() as u64)),
-                role: if *name == chosen.depth.1 {
+                    .unwrap_or_else(|| self.locations.get(name).map_or(0, |v| v.len() as u64)),
+                role: if *name == chosen.depth {
                     Some("depth")
                 } else if is(&chosen.color, name) {
                     Some("colour")
@@ -338,12 +372,12 @@ impl Index {
 /// The topics a bag's frames are read from.
 struct Chosen {
     /// Depth images, or point clouds when `clouds`.
-    depth: Topic,
+    depth: String,
     clouds: bool,
-    color: Option<Topic>,
+    color: Option<String>,
     /// The colour topic is a `CompressedImage`.
     color_compressed: bool,
-    info: Option<Topic>,
+    info: Option<String>,
 }
 
 /// The depth (or cloud), colour and CameraInfo topics: those named in `topics`, else found
@@ -353,19 +387,19 @@ fn choose_topics(
     topics: &BagTopics,
     warnings: &mut Vec<String>,
 ) -> Result<Chosen, SourceError> {
-    let file = &index.file;
+    let file = &index.path;
     // Depth and colour Image topics by their first message's encoding.
     let mut depth_topics = Vec::new();
     let mut color_topics = Vec::new();
-    for (id, topic) in index.of_type("sensor_msgs/msg/Image") {
-        let Some(msg) = index.first_message(id) else {
+    for topic in index.of_type("sensor_msgs/msg/Image") {
+        let Some(msg) = index.first_message(&topic) else {
             continue;
         };
         match decode_image(&msg) {
             Ok(img) if matches!(img.encoding, "16UC1" | "32FC1" | "mono16") => {
-                depth_topics.push((id, topic))
+                depth_topics.push(topic)
             }
-            Ok(img) if matches!(img.encoding, "rgb8" | "bgr8") => color_topics.push((id, topic)),
+            Ok(img) if matches!(img.encoding, "rgb8" | "bgr8") => color_topics.push(topic),
             Ok(img) => warnings.push(format!(
                 "{topic}: Image encoding {} is neither depth (16UC1, 32FC1) nor colour (rgb8, bgr8); left out",
                 img.encoding
@@ -373,23 +407,22 @@ fn choose_topics(
             Err(e) => warnings.push(format!("{topic}: first message does not decode ({e}); left out")),
         }
     }
-    let named_depth: Vec<Topic> = depth_topics
+    let named_depth: Vec<String> = depth_topics
         .iter()
-        .filter(|(_, t)| t.contains("depth"))
+        .filter(|t| t.contains("depth"))
         .cloned()
         .collect();
     // deformstream's own results (`run --record`) are not inputs.
-    let clouds_of: Vec<Topic> = index
+    let clouds_of: Vec<String> = index
         .of_type("sensor_msgs/msg/PointCloud2")
         .into_iter()
-        .filter(|(_, t)| !t.starts_with("/deformstream/"))
+        .filter(|t| !t.starts_with("/deformstream/"))
         .collect();
-    let several = |what: &str, list: &[Topic]| {
-        let names: Vec<&str> = list.iter().map(|(_, t)| t.as_str()).collect();
+    let several = |what: &str, list: &[String]| {
         format_error(
             file,
             format!("one {what} topic (or --depth-topic)"),
-            format!("several: {}", names.join(", ")),
+            format!("several: {}", list.join(", ")),
         )
     };
     let (depth, clouds) = match (
@@ -397,7 +430,7 @@ fn choose_topics(
         depth_topics.as_slice(),
         named_depth.as_slice(),
     ) {
-        (Some(t), _, _) => match clouds_of.iter().find(|(_, c)| c == t) {
+        (Some(t), _, _) => match clouds_of.iter().find(|c| *c == t) {
             Some(c) => (c.clone(), true),
             None => (
                 index.named(t, "sensor_msgs/msg/Image", "--depth-topic")?,
@@ -411,7 +444,7 @@ fn choose_topics(
             let list: Vec<String> = index
                 .channels
                 .iter()
-                .map(|c| format!("{} ({})", c.1, c.2))
+                .map(|c| format!("{} ({})", c.0, c.1))
                 .collect();
             return Err(format_error(
                 file,
@@ -424,18 +457,13 @@ fn choose_topics(
     // Compressed colour (JPEG/PNG) where the bag has no raw colour, or where it is named.
     let compressed = index.of_type("sensor_msgs/msg/CompressedImage");
     if color_topics.is_empty() {
-        color_topics.extend(
-            compressed
-                .iter()
-                .filter(|(_, t)| !t.contains("depth"))
-                .cloned(),
-        );
+        color_topics.extend(compressed.iter().filter(|t| !t.contains("depth")).cloned());
     }
     let color = match (topics.color.as_deref(), color_topics.as_slice()) {
         // A cloud carries its own colour.
         _ if clouds => None,
         (Some("none"), _) | (None, []) => None,
-        (Some(t), _) => Some(match compressed.iter().find(|(_, c)| c == t) {
+        (Some(t), _) => Some(match compressed.iter().find(|c| *c == t) {
             Some(c) => c.clone(),
             None => index.named(t, "sensor_msgs/msg/Image", "--color-topic")?,
         }),
@@ -443,7 +471,7 @@ fn choose_topics(
         // The one sharing most of the depth topic's name.
         (None, many) => many
             .iter()
-            .max_by_key(|(_, t)| common_prefix(t, &depth.1))
+            .max_by_key(|t| common_prefix(t, &depth))
             .cloned(),
     };
     let info = match &topics.camera_info {
@@ -451,11 +479,9 @@ fn choose_topics(
         None => index
             .of_type("sensor_msgs/msg/CameraInfo")
             .into_iter()
-            .max_by_key(|(_, t)| common_prefix(t, &depth.1)),
+            .max_by_key(|t| common_prefix(t, &depth)),
     };
-    let color_compressed = color
-        .as_ref()
-        .is_some_and(|(id, _)| compressed.iter().any(|(c, _)| c == id));
+    let color_compressed = color.as_ref().is_some_and(|c| compressed.contains(c));
     Ok(Chosen {
         depth,
         clouds,
@@ -472,8 +498,8 @@ fn camera_info(
     chosen: &Chosen,
     warnings: &mut Vec<String>,
 ) -> Option<(CameraConfig, String)> {
-    let (id, topic) = chosen.info.as_ref()?;
-    match decode_camera_info(&index.first_message(*id)?) {
+    let topic = chosen.info.as_ref()?;
+    match decode_camera_info(&index.first_message(topic)?) {
         Ok(ci) if ci.k[0] > 0.0 && ci.k[4] > 0.0 => Some((
             CameraConfig {
                 name: format!("CameraInfo {topic}"),
@@ -511,11 +537,11 @@ fn pair_frames(
     warnings: &mut Vec<String>,
 ) -> (Vec<BagFrame>, Vec<FrameRef>) {
     let none = Vec::new();
-    let depth_locs = index.locations.get(&chosen.depth.0).unwrap_or(&none);
+    let depth_locs = index.locations.get(&chosen.depth).unwrap_or(&none);
     let color_locs = chosen
         .color
         .as_ref()
-        .and_then(|(id, _)| index.locations.get(id))
+        .and_then(|t| index.locations.get(t))
         .unwrap_or(&none);
     let mut frames = Vec::with_capacity(depth_locs.len());
     let mut refs = Vec::with_capacity(depth_locs.len());
@@ -531,7 +557,7 @@ fn pair_frames(
         refs.push(FrameRef {
             index: i,
             timestamp: t as f64 * 1e-9,
-            path: index.file.clone(),
+            path: index.files[d.file].path.clone(),
             rgb_path: None,
         });
     }
@@ -558,31 +584,31 @@ fn nearest_by_time(locs: &[Loc], t: u64) -> Option<Loc> {
         .copied()
 }
 
-/// The data of the message at `loc`; `what` names it in errors (topic and number).
-fn seek(
-    map: &[u8],
-    summary: &mcap::Summary,
-    file: &Path,
-    loc: &Loc,
-    what: &str,
-) -> Result<Vec<u8>, SourceError> {
-    let index: &ChunkIndex = &summary.chunk_indexes[loc.chunk];
-    let at = index.chunk_start_offset;
-    check_chunk_crc(map, index).map_err(|got| {
-        format_error(
-            file,
-            format!("{what}: its chunk at byte {at} to match its CRC"),
-            got,
-        )
-    })?;
-    let msg = summary.seek_message(map, index, &loc.entry).map_err(|e| {
-        format_error(
-            file,
-            format!("{what}: a readable message in the chunk at byte {at}"),
-            e.to_string(),
-        )
-    })?;
-    Ok(msg.data.into_owned())
+impl BagFile {
+    /// The data of the message at `loc` (in this file); `what` names it in errors (topic and
+    /// number).
+    fn seek(&self, loc: &Loc, what: &str) -> Result<Vec<u8>, SourceError> {
+        let index: &ChunkIndex = &self.summary.chunk_indexes[loc.chunk];
+        let at = index.chunk_start_offset;
+        check_chunk_crc(&self.map, index).map_err(|got| {
+            format_error(
+                &self.path,
+                format!("{what}: its chunk at byte {at} to match its CRC"),
+                got,
+            )
+        })?;
+        let msg = self
+            .summary
+            .seek_message(&self.map, index, &loc.entry)
+            .map_err(|e| {
+                format_error(
+                    &self.path,
+                    format!("{what}: a readable message in the chunk at byte {at}"),
+                    e.to_string(),
+                )
+            })?;
+        Ok(msg.data.into_owned())
+    }
 }
 
 /// Checks an uncompressed chunk's records against the CRC its header states (a compressed
@@ -627,27 +653,26 @@ fn check_chunk_crc(map: &[u8], index: &ChunkIndex) -> Result<(), String> {
 /// Decodes frame `frame` of a bag: its depth message (and colour, when paired).
 pub fn decode(frame: &FrameRef, rec: &Recording, bag: &Bag) -> Result<FrameData, SourceError> {
     let f = bag.frames.get(frame.index).ok_or_else(|| {
-        format_error(&bag.file, format!("frame {}", frame.index), "no such frame")
+        format_error(
+            &frame.path,
+            format!("frame {}", frame.index),
+            "no such frame",
+        )
     })?;
+    let file = &bag.mapped[f.depth.file];
     let what = |topic: &str| format!("{topic} message {}", frame.index);
-    let raw = seek(
-        &bag.map,
-        &bag.summary,
-        &bag.file,
-        &f.depth,
-        &what(&bag.depth_topic),
-    )?;
+    let raw = file.seek(&f.depth, &what(&bag.depth_topic))?;
     if bag.clouds {
         let msg = decode_point_cloud2(&raw).map_err(|e| {
             format_error(
-                &bag.file,
+                &file.path,
                 format!("a sensor_msgs/PointCloud2 on {}", what(&bag.depth_topic)),
                 e.to_string(),
             )
         })?;
         let cloud = cloud_points(&msg).map_err(|got| {
             format_error(
-                &bag.file,
+                &file.path,
                 format!("x, y, z floats on {}", what(&bag.depth_topic)),
                 got,
             )
@@ -660,33 +685,33 @@ pub fn decode(frame: &FrameRef, rec: &Recording, bag: &Bag) -> Result<FrameData,
     }
     let img = decode_image(&raw).map_err(|e| {
         format_error(
-            &bag.file,
+            &file.path,
             format!("a sensor_msgs/Image on {}", what(&bag.depth_topic)),
             e.to_string(),
         )
     })?;
     let depth = depth_image(&img).map_err(|got| {
         format_error(
-            &bag.file,
+            &file.path,
             format!("depth on {}", what(&bag.depth_topic)),
             got,
         )
     })?;
-    super::check_depth_size(rec, &bag.file, depth.width, depth.height)?;
+    super::check_depth_size(rec, &file.path, depth.width, depth.height)?;
     let rgb = match (&f.color, &bag.color_topic) {
         (Some(loc), Some(topic)) => {
-            let raw = seek(&bag.map, &bag.summary, &bag.file, loc, &what(topic))?;
+            let raw = bag.mapped[loc.file].seek(loc, &what(topic))?;
             let rgb = if bag.color_compressed {
                 let (_, bytes) = decode_compressed_image(&raw).map_err(|e| {
                     format_error(
-                        &bag.file,
+                        &file.path,
                         format!("a sensor_msgs/CompressedImage on {}", what(topic)),
                         e.to_string(),
                     )
                 })?;
                 crate::io::rgb_image::decode_rgb(bytes).map_err(|got| {
                     format_error(
-                        &bag.file,
+                        &file.path,
                         format!("JPEG or PNG colour on {}", what(topic)),
                         got,
                     )
@@ -694,18 +719,18 @@ pub fn decode(frame: &FrameRef, rec: &Recording, bag: &Bag) -> Result<FrameData,
             } else {
                 let img = decode_image(&raw).map_err(|e| {
                     format_error(
-                        &bag.file,
+                        &file.path,
                         format!("a sensor_msgs/Image on {}", what(topic)),
                         e.to_string(),
                     )
                 })?;
                 rgb_image(&img).map_err(|got| {
-                    format_error(&bag.file, format!("colour on {}", what(topic)), got)
+                    format_error(&file.path, format!("colour on {}", what(topic)), got)
                 })?
             };
             if (rgb.width, rgb.height) != (depth.width, depth.height) {
                 return Err(format_error(
-                    &bag.file,
+                    &file.path,
                     format!(
                         "colour on {topic} of the depth's size {}×{}",
                         depth.width, depth.height

@@ -51,31 +51,11 @@ pub enum ExportError {
 
 /// The record layout of `frame_N.npy`.
 pub const SCAN_MAP_FIELDS: [Field; 5] = [
-    Field {
-        name: "xyz",
-        dtype: "<f4",
-        count: 3,
-    },
-    Field {
-        name: "vertex",
-        dtype: "<u4",
-        count: 1,
-    },
-    Field {
-        name: "triangle",
-        dtype: "<u4",
-        count: 1,
-    },
-    Field {
-        name: "bary",
-        dtype: "<f4",
-        count: 3,
-    },
-    Field {
-        name: "distance_m",
-        dtype: "<f4",
-        count: 1,
-    },
+    Field::array("xyz", "<f4", 3),
+    Field::scalar("vertex", "<u4"),
+    Field::scalar("triangle", "<u4"),
+    Field::array("bary", "<f4", 3),
+    Field::scalar("distance_m", "<f4"),
 ];
 
 /// What an export wrote.
@@ -162,10 +142,7 @@ impl ExportSink {
     /// The template and scan map of a registered frame; `None` when there is nothing to
     /// write (no template this frame) or writing failed (counted).
     fn write_files(&mut self, out: &FrameOutput, r: &RegistrationResult) -> Option<Value> {
-        let registered = matches!(
-            r.state,
-            Some(TrackState::Tracking | TrackState::Cold | TrackState::Lost)
-        );
+        let registered = r.state.is_some_and(TrackState::fitted_this_frame);
         if !registered || r.vertices.len() != self.template.colors.len() {
             return None;
         }

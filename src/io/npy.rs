@@ -22,6 +22,18 @@ pub struct Field {
     pub count: usize,
 }
 
+impl Field {
+    /// A scalar field.
+    pub const fn scalar(name: &'static str, dtype: &'static str) -> Self {
+        Self::array(name, dtype, 1)
+    }
+
+    /// A fixed-length sub-array field (`(count,)`).
+    pub const fn array(name: &'static str, dtype: &'static str, count: usize) -> Self {
+        Self { name, dtype, count }
+    }
+}
+
 /// The header of a `.npy` file holding `len` records of `fields`.
 pub fn header(fields: &[Field], len: usize) -> Vec<u8> {
     let descr: Vec<String> = fields
@@ -88,16 +100,8 @@ mod tests {
     use super::*;
 
     const FIELDS: [Field; 2] = [
-        Field {
-            name: "xyz",
-            dtype: "<f4",
-            count: 3,
-        },
-        Field {
-            name: "vertex",
-            dtype: "<u4",
-            count: 1,
-        },
+        Field::array("xyz", "<f4", 3),
+        Field::scalar("vertex", "<u4"),
     ];
 
     #[test]

@@ -19,12 +19,14 @@ pub fn read_rgb(path: &Path) -> Result<RgbImage, FileError> {
             format!("undecodable data ({other})"),
         ),
     })?;
+    to_rgb(img).ok_or_else(|| FileError::empty(path, "a 0-pixel colour image"))
+}
+
+/// A decoded image as 8-bit RGB; `None` when it has no pixels.
+fn to_rgb(img: image::DynamicImage) -> Option<RgbImage> {
     let rgb = img.into_rgb8();
     let (width, height) = rgb.dimensions();
-    if width == 0 || height == 0 {
-        return Err(FileError::empty(path, "a 0-pixel colour image"));
-    }
-    Ok(RgbImage {
+    (width > 0 && height > 0).then(|| RgbImage {
         width,
         height,
         data: rgb.into_raw(),
@@ -35,16 +37,7 @@ pub fn read_rgb(path: &Path) -> Result<RgbImage, FileError> {
 /// what is wrong with the data, for the caller to name its source.
 pub fn decode_rgb(bytes: &[u8]) -> Result<RgbImage, String> {
     let img = image::load_from_memory(bytes).map_err(|e| format!("undecodable data ({e})"))?;
-    let rgb = img.into_rgb8();
-    let (width, height) = rgb.dimensions();
-    if width == 0 || height == 0 {
-        return Err("a 0-pixel image".into());
-    }
-    Ok(RgbImage {
-        width,
-        height,
-        data: rgb.into_raw(),
-    })
+    to_rgb(img).ok_or_else(|| "a 0-pixel image".into())
 }
 
 /// Writes an RGB image as PNG (tests and synthetic recordings).

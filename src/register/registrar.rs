@@ -68,6 +68,14 @@ pub enum TrackState {
     Searching,
 }
 
+impl TrackState {
+    /// The result holds a template fitted to this frame's scan (tracking, cold start or the
+    /// frame that lost the track), not a kept or missing one.
+    pub fn fitted_this_frame(self) -> bool {
+        matches!(self, Self::Tracking | Self::Cold | Self::Lost)
+    }
+}
+
 /// Per-frame registration quality (scan→model, point-to-surface distances).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Quality {

@@ -43,6 +43,8 @@ pub const TEMPLATE_FRAME: &str = "deformstream/template";
 
 /// Topic names.
 pub const SCAN_TOPIC: &str = "/deformstream/scan";
+/// The namespace of every result topic (a bag reader does not take them for inputs).
+pub const RESULTS_PREFIX: &str = "/deformstream/";
 /// The deformed template.
 pub const TEMPLATE_TOPIC: &str = "/deformstream/template";
 /// The pose.
@@ -391,10 +393,7 @@ impl FrameSink for McapSink {
         }
         let state = out.registration.as_ref().and_then(|r| r.state);
         if let Some(r) = &out.registration {
-            if matches!(
-                state,
-                Some(TrackState::Tracking | TrackState::Cold | TrackState::Lost)
-            ) {
+            if state.is_some_and(TrackState::fitted_this_frame) {
                 self.registered(out, r);
             }
         }

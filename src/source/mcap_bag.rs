@@ -63,6 +63,8 @@ struct BagFile {
     path: PathBuf,
     map: memmap2::Mmap,
     summary: mcap::Summary,
+    /// Each chunk's CRC check, done once (a frame's depth and colour often share a chunk).
+    crc_checked: Vec<std::sync::OnceLock<Result<(), String>>>,
 }
 
 /// An opened bag: its mapped files, their summaries and where each frame's messages are.
@@ -249,6 +251,9 @@ impl BagFile {
         };
         Ok(Self {
             path: file.to_path_buf(),
+            crc_checked: (0..summary.chunk_indexes.len())
+                .map(|_| std::sync::OnceLock::new())
+                .collect(),
             map,
             summary,
         })
@@ -416,7 +421,7 @@ fn choose_topics(
     let clouds_of: Vec<String> = index
         .of_type("sensor_msgs/msg/PointCloud2")
         .into_iter()
-        .filter(|t| !t.starts_with("/deformstream/"))
+        .filter(|t| !t.starts_with(crate::ros2::record::RESULTS_PREFIX))
         .collect();
     let several = |what: &str, list: &[String]| {
         format_error(
@@ -590,7 +595,8 @@ impl BagFile {
     fn seek(&self, loc: &Loc, what: &str) -> Result<Vec<u8>, SourceError> {
         let index: &ChunkIndex = &self.summary.chunk_indexes[loc.chunk];
         let at = index.chunk_start_offset;
-        check_chunk_crc(&self.map, index).map_err(|got| {
+        let checked = self.crc_checked[loc.chunk].get_or_init(|| check_chunk_crc(&self.map, index));
+        checked.clone().map_err(|got| {
             format_error(
                 &self.path,
                 format!("{what}: its chunk at byte {at} to match its CRC"),
@@ -650,7 +656,8 @@ fn check_chunk_crc(map: &[u8], index: &ChunkIndex) -> Result<(), String> {
     }
 }
 
-/// Decodes frame `frame` of a bag: its depth message (and colour, when paired).
+/// Decodes frame `frame` of a bag: its depth message (and colour, when paired). Errors
+/// name the part of the bag, the topic and the message number.
 pub fn decode(frame: &FrameRef, rec: &Recording, bag: &Bag) -> Result<FrameData, SourceError> {
     let f = bag.frames.get(frame.index).ok_or_else(|| {
         format_error(
@@ -659,82 +666,54 @@ pub fn decode(frame: &FrameRef, rec: &Recording, bag: &Bag) -> Result<FrameData,
             "no such frame",
         )
     })?;
-    let file = &bag.mapped[f.depth.file];
     let what = |topic: &str| format!("{topic} message {}", frame.index);
-    let raw = file.seek(&f.depth, &what(&bag.depth_topic))?;
+    let read = |loc: &Loc, topic: &str| bag.mapped[loc.file].seek(loc, &what(topic));
+    // The message at `loc` on `topic` is not `expected` but `got`.
+    let bad = |loc: &Loc, topic: &str, expected: &str, got: String| {
+        format_error(
+            &bag.mapped[loc.file].path,
+            format!("{expected} on {}", what(topic)),
+            got,
+        )
+    };
+    let (d, depth_topic) = (&f.depth, bag.depth_topic.as_str());
+    let raw = read(d, depth_topic)?;
     if bag.clouds {
-        let msg = decode_point_cloud2(&raw).map_err(|e| {
-            format_error(
-                &file.path,
-                format!("a sensor_msgs/PointCloud2 on {}", what(&bag.depth_topic)),
-                e.to_string(),
-            )
-        })?;
-        let cloud = cloud_points(&msg).map_err(|got| {
-            format_error(
-                &file.path,
-                format!("x, y, z floats on {}", what(&bag.depth_topic)),
-                got,
-            )
-        })?;
+        let msg = decode_point_cloud2(&raw)
+            .map_err(|e| bad(d, depth_topic, "a sensor_msgs/PointCloud2", e.to_string()))?;
+        let cloud = cloud_points(&msg).map_err(|got| bad(d, depth_topic, "x, y, z floats", got))?;
         let (cloud, report) = crate::io::ply::sanitise_cloud(cloud);
         if report.non_finite > 0 {
-            tracing::trace!("{}: {}", what(&bag.depth_topic), report.summary());
+            tracing::trace!("{}: {}", what(depth_topic), report.summary());
         }
         return Ok(FrameData::Cloud(cloud));
     }
-    let img = decode_image(&raw).map_err(|e| {
-        format_error(
-            &file.path,
-            format!("a sensor_msgs/Image on {}", what(&bag.depth_topic)),
-            e.to_string(),
-        )
-    })?;
-    let depth = depth_image(&img).map_err(|got| {
-        format_error(
-            &file.path,
-            format!("depth on {}", what(&bag.depth_topic)),
-            got,
-        )
-    })?;
-    super::check_depth_size(rec, &file.path, depth.width, depth.height)?;
+    let img = decode_image(&raw)
+        .map_err(|e| bad(d, depth_topic, "a sensor_msgs/Image", e.to_string()))?;
+    let depth = depth_image(&img).map_err(|got| bad(d, depth_topic, "depth", got))?;
+    super::check_depth_size(rec, &bag.mapped[d.file].path, depth.width, depth.height)?;
     let rgb = match (&f.color, &bag.color_topic) {
-        (Some(loc), Some(topic)) => {
-            let raw = bag.mapped[loc.file].seek(loc, &what(topic))?;
+        (Some(c), Some(topic)) => {
+            let raw = read(c, topic)?;
             let rgb = if bag.color_compressed {
-                let (_, bytes) = decode_compressed_image(&raw).map_err(|e| {
-                    format_error(
-                        &file.path,
-                        format!("a sensor_msgs/CompressedImage on {}", what(topic)),
-                        e.to_string(),
-                    )
-                })?;
-                crate::io::rgb_image::decode_rgb(bytes).map_err(|got| {
-                    format_error(
-                        &file.path,
-                        format!("JPEG or PNG colour on {}", what(topic)),
-                        got,
-                    )
-                })?
+                let (_, bytes) = decode_compressed_image(&raw)
+                    .map_err(|e| bad(c, topic, "a sensor_msgs/CompressedImage", e.to_string()))?;
+                crate::io::rgb_image::decode_rgb(bytes)
+                    .map_err(|got| bad(c, topic, "JPEG or PNG colour", got))?
             } else {
-                let img = decode_image(&raw).map_err(|e| {
-                    format_error(
-                        &file.path,
-                        format!("a sensor_msgs/Image on {}", what(topic)),
-                        e.to_string(),
-                    )
-                })?;
-                rgb_image(&img).map_err(|got| {
-                    format_error(&file.path, format!("colour on {}", what(topic)), got)
-                })?
+                let img = decode_image(&raw)
+                    .map_err(|e| bad(c, topic, "a sensor_msgs/Image", e.to_string()))?;
+                rgb_image(&img).map_err(|got| bad(c, topic, "colour", got))?
             };
             if (rgb.width, rgb.height) != (depth.width, depth.height) {
-                return Err(format_error(
-                    &file.path,
-                    format!(
-                        "colour on {topic} of the depth's size {}×{}",
-                        depth.width, depth.height
-                    ),
+                let expected = format!(
+                    "colour of the depth's size {}×{}",
+                    depth.width, depth.height
+                );
+                return Err(bad(
+                    c,
+                    topic,
+                    &expected,
                     format!("{}×{}", rgb.width, rgb.height),
                 ));
             }

@@ -2,6 +2,8 @@
 //! so these tests need nothing from ../shared): the two truths agree, the posed body matches
 //! the stored vertices, a perfect registration scores near zero, geodesics behave.
 
+mod common;
+
 use deformstream::body::BodyModel;
 use deformstream::eval::{
     error_stats, score_frame, Geodesics, RecordingTruth, SurfaceLocator, SurfacePoint, TruthPolicy,
@@ -211,16 +213,9 @@ fn registered_replay_logs_the_full_layout() {
         assert_eq!(s.frames_processed, n as u64);
         assert_eq!(s.register.count, n);
     }
-    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
-    if !python.is_file() {
-        assert!(
-            std::env::var_os("DEFORMSTREAM_REQUIRE_VIEWER_CHECK").is_none(),
-            "DEFORMSTREAM_REQUIRE_VIEWER_CHECK is set but {} is missing",
-            python.display()
-        );
-        eprintln!("skipping the real-client check: run scripts/setup-viewer-check.sh to enable it");
+    let Some(python) = common::project_python() else {
         return;
-    }
+    };
     let shot = tmp.path().join("registered.png");
     let check = std::process::Command::new(&python)
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_rrd.py"))

@@ -4,6 +4,8 @@
 //! (scripts/check_rrd.py; needs `scripts/setup-viewer-check.sh`, which `.ci/run` runs).
 //! Bad recordings give their error or a counted skip, never a crash.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -93,16 +95,9 @@ fn replay_into_rrd_read_back_and_rendered_by_the_real_viewer() {
         "an .rrd with {n} depth images is larger than {size} bytes"
     );
 
-    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
-    if !python.is_file() {
-        assert!(
-            std::env::var_os("DEFORMSTREAM_REQUIRE_VIEWER_CHECK").is_none(),
-            "DEFORMSTREAM_REQUIRE_VIEWER_CHECK is set but {} is missing: run scripts/setup-viewer-check.sh",
-            python.display()
-        );
-        eprintln!("skipping the real-client check: run scripts/setup-viewer-check.sh to enable it");
+    let Some(python) = common::project_python() else {
         return;
-    }
+    };
     let shot = tmp.path().join("shot.png");
     let check = Command::new(&python)
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_rrd.py"))

@@ -131,6 +131,26 @@ fn export_lines(dir: &std::path::Path) -> Vec<serde_json::Value> {
         .collect()
 }
 
+/// `deformstream info PATH --json`, parsed.
+fn info_json(path: &std::path::Path) -> serde_json::Value {
+    let out = succeed(&["info", path.to_str().unwrap(), "--json"]);
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// The first `frames` frames of `bag` and of the shipped `arms` recording, each registered
+/// into an export under `tmp`: their `frames.jsonl` lines side by side (the bag must give
+/// every frame).
+fn beside_arms(
+    bag: &std::path::Path,
+    frames: usize,
+    tmp: &std::path::Path,
+) -> Vec<(serde_json::Value, serde_json::Value)> {
+    let from_bag = registered(bag, frames, &tmp.join("from-bag"));
+    let from_folder = registered(&common::recording("arms"), frames, &tmp.join("from-folder"));
+    assert_eq!(from_bag.len(), frames, "frames registered from the bag");
+    from_bag.into_iter().zip(from_folder).collect()
+}
+
 /// Registers `recording` (at most `frames`) into an export and returns its lines.
 fn registered(
     recording: &std::path::Path,
@@ -157,8 +177,7 @@ fn a_bag_replays_exactly_like_the_recording_it_was_written_from() {
         return;
     };
     // `info` finds the topics and takes the intrinsics from CameraInfo.
-    let out = succeed(&["info", bag.to_str().unwrap(), "--json"]);
-    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let info = info_json(&bag);
     assert_eq!(info["format"], "Mcap");
     assert_eq!(info["frames"], 6);
     assert_eq!(info["frames_with_colour"], 6);
@@ -190,19 +209,13 @@ fn a_bag_replays_exactly_like_the_recording_it_was_written_from() {
     );
 
     // The same frames, the same registration, bit for bit.
-    let from_bag = registered(&bag, 6, &tmp.path().join("from-bag"));
-    let from_folder = registered(
-        &common::recording("arms"),
-        6,
-        &tmp.path().join("from-folder"),
-    );
-    assert_eq!(from_bag.len(), 6);
-    for (b, f) in from_bag.iter().zip(&from_folder) {
+    let pairs = beside_arms(&bag, 6, tmp.path());
+    for (b, f) in &pairs {
         assert_eq!(b["scan_points"], f["scan_points"]);
         assert_eq!(b["latent"], f["latent"], "frame {}", b["seq"]);
         assert_eq!(b["energy"], f["energy"], "frame {}", b["seq"]);
     }
-    assert_eq!(from_bag[2]["name"], "/camera/depth/image_raw #2");
+    assert_eq!(pairs[2].0["name"], "/camera/depth/image_raw #2");
 }
 
 #[test]
@@ -219,13 +232,8 @@ fn float_depth_in_a_zstd_bag_from_another_writer_replays_too() {
     let Some(bag) = test_bag(&tmp.path().join("float.mcap"), 4, &extra) else {
         return;
     };
-    let from_bag = registered(&bag, 4, &tmp.path().join("from-bag"));
-    let from_folder = registered(
-        &common::recording("arms"),
-        4,
-        &tmp.path().join("from-folder"),
-    );
-    for (b, f) in from_bag.iter().zip(&from_folder) {
+    let pairs = beside_arms(&bag, 4, tmp.path());
+    for (b, f) in &pairs {
         // Metres in float32 round back to the same millimetres.
         assert_eq!(b["scan_points"], f["scan_points"]);
         assert_eq!(b["energy"], f["energy"], "frame {}", b["seq"]);
@@ -292,8 +300,7 @@ fn damaged_bags_are_errors_or_counted_skips_naming_the_topic() {
     let Some(bag) = test_bag(&tmp.path().join("noinfo"), 2, &["--no-camera-info"]) else {
         return;
     };
-    let out = succeed(&["info", bag.to_str().unwrap(), "--json"]);
-    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let info = info_json(&bag);
     assert_eq!(info["intrinsics_assumed"], true);
     assert!(info["warnings"]
         .to_string()
@@ -352,18 +359,11 @@ fn a_bag_of_point_clouds_registers_like_the_depth_it_was_made_from() {
     let Some(bag) = test_bag(&tmp.path().join("points"), 4, &["--points"]) else {
         return;
     };
-    let out = succeed(&["info", bag.to_str().unwrap(), "--json"]);
-    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let info = info_json(&bag);
     assert_eq!(info["cloud_colours"], true);
     assert_eq!(info["organised_cloud"], serde_json::json!([640, 480]));
-    let from_bag = registered(&bag, 4, &tmp.path().join("from-bag"));
-    let from_folder = registered(
-        &common::recording("arms"),
-        4,
-        &tmp.path().join("from-folder"),
-    );
-    assert_eq!(from_bag.len(), 4);
-    for (b, f) in from_bag.iter().zip(&from_folder) {
+    let pairs = beside_arms(&bag, 4, tmp.path());
+    for (b, f) in &pairs {
         // The same pixels, back-projected by another implementation (float32 rounding apart).
         assert_eq!(b["scan_points"], f["scan_points"], "frame {}", b["seq"]);
         let (mb, mf) = (
@@ -388,7 +388,7 @@ fn a_bag_of_point_clouds_registers_like_the_depth_it_was_made_from() {
         "--record-inputs",
     ]);
     let again = registered(&mcap, 4, &tmp.path().join("again"));
-    for (a, b) in again.iter().zip(&from_bag) {
+    for (a, (b, _)) in again.iter().zip(&pairs) {
         assert_eq!(a["energy"], b["energy"], "frame {}", a["seq"]);
     }
 }
@@ -399,8 +399,7 @@ fn compressed_colour_in_a_bag_reaches_the_viewer() {
     let Some(bag) = test_bag(&tmp.path().join("jpeg"), 3, &["--compressed-color"]) else {
         return;
     };
-    let out = succeed(&["info", bag.to_str().unwrap(), "--json"]);
-    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let info = info_json(&bag);
     assert_eq!(info["frames_with_colour"], 3, "{info}");
     let rrd = tmp.path().join("jpeg.rrd");
     succeed(&[
@@ -444,8 +443,7 @@ fn a_recording_with_its_inputs_replays_to_the_same_results() {
         first.to_str().unwrap(),
     ]);
     // The recording is a bag: its inputs are found among its results.
-    let out = succeed(&["info", mcap.to_str().unwrap(), "--json"]);
-    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let info = info_json(&mcap);
     assert_eq!(info["frames"], 4);
     assert_eq!(info["frames_with_colour"], 4);
     assert_eq!(info["intrinsics_assumed"], false);
@@ -496,14 +494,8 @@ fn a_split_bag_replays_across_its_parts_like_one_file() {
         })
         .count();
     assert_eq!(parts, 3);
-    let from_bag = registered(&bag, 6, &tmp.path().join("from-bag"));
-    let from_folder = registered(
-        &common::recording("arms"),
-        6,
-        &tmp.path().join("from-folder"),
-    );
-    assert_eq!(from_bag.len(), 6);
-    for (b, f) in from_bag.iter().zip(&from_folder) {
+    let pairs = beside_arms(&bag, 6, tmp.path());
+    for (b, f) in &pairs {
         assert_eq!(b["energy"], f["energy"], "frame {}", b["seq"]);
     }
     // Recording into one of its parts is refused like recording into a one-file bag.

@@ -5,7 +5,9 @@
 
 mod common;
 
-use common::{arms_with_a_corrupt_frame, deformstream, project_python, run_check, succeed};
+use common::{
+    arms_with_a_corrupt_frame, deformstream, project_python, run_check, succeed, test_bag,
+};
 
 #[test]
 fn a_recording_decodes_with_two_independent_ros2_readers() {
@@ -101,25 +103,6 @@ fn a_recording_that_cannot_be_created_is_an_error_naming_the_path() {
         "{stderr}"
     );
     assert!(!stderr.contains("panicked"), "{stderr}");
-}
-
-/// A bag of the first `frames` frames of `arms`, written by an independent writer
-/// (`scripts/make_test_bag.py`: rosbags, or Foxglove's mcap-ros2-support); `None` without the
-/// project's Python.
-fn test_bag(out: &std::path::Path, frames: usize, extra: &[&str]) -> Option<std::path::PathBuf> {
-    let python = project_python()?;
-    let arms = common::recording("arms");
-    let n = frames.to_string();
-    let mut args = vec![
-        arms.to_str().unwrap(),
-        out.to_str().unwrap(),
-        "--frames",
-        n.as_str(),
-    ];
-    args.extend_from_slice(extra);
-    let (ok, report) = run_check(&python, "make_test_bag.py", &args);
-    assert!(ok, "{report}");
-    Some(out.to_path_buf())
 }
 
 /// `frames.jsonl` of an export, parsed.

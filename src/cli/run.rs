@@ -24,9 +24,11 @@ EXAMPLES:\n  \
     deformstream run recordings/step-turn --realtime --loop\n  \
     deformstream run ~/tum/rgbd_dataset_freiburg1_xyz --viewer save out.rrd --frames 100")]
 pub struct RunArgs {
-    /// Recording directory (TUM, Redwood, raw depth dumps, PLY/PCD frames), a single frame
-    /// file, or `tcp://HOST:PORT` to listen for live frames (see `deformstream send`).
-    /// Default: the shipped recording `recordings/arms`.
+    /// Recording directory (TUM, Redwood, raw depth dumps, PLY/PCD frames, ROS 2 bags), a
+    /// single frame file, `tcp://HOST:PORT` to listen for live frames (see `deformstream
+    /// send`), or `ros2://[ENDPOINT,…]` to subscribe to live ROS 2 topics through rmw_zenoh
+    /// and publish the results on /deformstream/* (default endpoint: the rmw_zenohd router,
+    /// tcp/localhost:7447; README "ROS 2"). Default: the shipped recording `recordings/arms`.
     pub recording: Option<PathBuf>,
     /// Where the rerun stream goes: spawn | connect [URL] | serve | save [FILE.rrd] | none.
     #[arg(long, num_args = 1..=2, value_names = ["MODE", "ARG"])]
@@ -57,6 +59,8 @@ pub struct RunArgs {
     pub camera: Option<String>,
     #[command(flatten)]
     pub topics: super::BagTopicArgs,
+    #[command(flatten)]
+    pub ros2: Ros2Args,
     /// Stop at the first bad frame instead of skipping it.
     #[arg(long)]
     pub strict: bool,
@@ -97,6 +101,82 @@ pub struct RunArgs {
     /// Live input: frames the drop-oldest queue keeps before dropping the oldest.
     #[arg(long, default_value_t = 2, value_name = "N")]
     pub live_queue: usize,
+}
+
+/// Live ROS 2 (`ros2://`): how the node meets the graph.
+#[derive(clap::Args, Debug)]
+pub struct Ros2Args {
+    /// ros2://: the ROS domain (default: $ROS_DOMAIN_ID, else 0).
+    #[arg(long, value_name = "N")]
+    pub ros_domain_id: Option<u32>,
+    /// ros2://: also listen on this zenoh endpoint for peers that connect to the node
+    /// (e.g. tcp/0.0.0.0:7448); repeatable.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub zenoh_listen: Vec<String>,
+    /// ros2://: a zenoh session configuration (JSON5) instead of rmw_zenoh's defaults
+    /// (default: $ZENOH_SESSION_CONFIG_URI, as rmw_zenoh reads it).
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+impl Ros2Args {
+    /// The node's options for the endpoints of a `ros2://` argument.
+    pub fn options(
+        &self,
+        endpoints: &str,
+    ) -> anyhow::Result<deformstream::ros2::live::Ros2Options> {
+        use deformstream::ros2::live::{Ros2Options, DEFAULT_ROUTER};
+        let domain_id = match (self.ros_domain_id, std::env::var("ROS_DOMAIN_ID")) {
+            (Some(d), _) => d,
+            (None, Ok(v)) if !v.trim().is_empty() => v
+                .trim()
+                .parse()
+                .with_context(|| format!("ROS_DOMAIN_ID={v}: expected a domain number (0–232)"))?,
+            _ => 0,
+        };
+        let connect: Vec<String> = endpoints
+            .split(',')
+            .map(str::trim)
+            .filter(|e| !e.is_empty())
+            .map(str::to_string)
+            .collect();
+        for e in &connect {
+            if !e.contains('/') {
+                bail!("ros2://{endpoints}: '{e}' is not a zenoh endpoint (expected e.g. tcp/localhost:7447)");
+            }
+        }
+        let config_file = self.zenoh_config.clone().or_else(|| {
+            std::env::var_os("ZENOH_SESSION_CONFIG_URI")
+                .filter(|v| !v.is_empty())
+                .map(PathBuf::from)
+        });
+        Ok(Ros2Options {
+            connect: if connect.is_empty() {
+                vec![DEFAULT_ROUTER.to_string()]
+            } else {
+                connect
+            },
+            listen: self.zenoh_listen.clone(),
+            domain_id,
+            config_file,
+            ..Ros2Options::default()
+        })
+    }
+}
+
+/// The live topics of `run ros2://`: the bag topic flags where given, else the defaults
+/// (those `--record-inputs` writes).
+fn live_topics(args: &super::BagTopicArgs) -> deformstream::ros2::live::LiveTopics {
+    let d = deformstream::ros2::live::LiveTopics::default();
+    deformstream::ros2::live::LiveTopics {
+        depth: args.depth_topic.clone().unwrap_or(d.depth),
+        camera_info: args.camera_info_topic.clone().unwrap_or(d.camera_info),
+        color: match args.color_topic.as_deref() {
+            Some("none") => None,
+            Some(t) => Some(t.to_string()),
+            None => d.color,
+        },
+    }
 }
 
 /// The shipped default recording: next to the sources (works from a clone and from `cargo run`).
@@ -170,9 +250,27 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         .to_str()
         .and_then(|s| s.strip_prefix("tcp://"))
         .map(str::to_string);
-    let recording = match &live_addr {
-        Some(_) => None,
-        None => Some(open_recording(
+    let ros2_endpoints = recording_path
+        .to_str()
+        .and_then(|s| s.strip_prefix("ros2://").or((s == "ros2:").then_some("")))
+        .map(str::to_string);
+    let ros2_node = match &ros2_endpoints {
+        Some(endpoints) => {
+            let opts = args.ros2.options(endpoints)?;
+            let node = deformstream::ros2::live::Ros2Node::open(&opts)?;
+            if !node.wait_connected(std::time::Duration::from_secs(2)) {
+                tracing::warn!(
+                    "ROS 2: no zenoh router or peer reached at {} yet (start one with `ros2 run rmw_zenoh_cpp rmw_zenohd`); still trying",
+                    opts.connect.join(", ")
+                );
+            }
+            Some(Arc::new(node))
+        }
+        None => None,
+    };
+    let recording = match (&live_addr, &ros2_node) {
+        (Some(_), _) | (_, Some(_)) => None,
+        (None, None) => Some(open_recording(
             &recording_path,
             camera.as_ref(),
             &args.topics,
@@ -215,18 +313,45 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         correspondence_lines: cfg.viewer.correspondence_lines,
     };
     let target = viewer_target(&args, &recording_path)?;
-    let input = || match (&recording, &live_addr) {
-        (Some(r), _) => pipeline::Input::Recording(r),
-        (None, addr) => pipeline::Input::Live {
-            addr: addr.clone().unwrap_or_default(),
-            queue: args.live_queue,
-            on_bound: Box::new(|a| {
-                eprintln!("listening for live frames on {a} (send with `deformstream send RECORDING --to {a}`)")
-            }),
-        },
-    };
     let template = || {
         TemplateViz::shipped().context("--export/--record: the shipped body template does not load")
+    };
+    let topics = live_topics(&args.topics);
+    let input = || match (&recording, &ros2_node) {
+        (Some(r), _) => pipeline::Input::Recording(r),
+        (None, Some(node)) => pipeline::Input::Live {
+            source: pipeline::LiveSource::Ros2 {
+                node,
+                topics: topics.clone(),
+                camera: camera.clone(),
+            },
+            queue: args.live_queue,
+        },
+        (None, None) => pipeline::Input::Live {
+            source: pipeline::LiveSource::Tcp {
+                addr: live_addr.clone().unwrap_or_default(),
+                on_bound: Box::new(|a| {
+                    eprintln!("listening for live frames on {a} (send with `deformstream send RECORDING --to {a}`)")
+                }),
+            },
+            queue: args.live_queue,
+        },
+    };
+    // Live ROS 2 input: the results go out on the same graph.
+    let mut published = match &ros2_node {
+        Some(node) => {
+            let outlet = deformstream::ros2::live::LiveOutlet::new(node.clone());
+            let sink = deformstream::ros2::live::Ros2Sink::new(outlet, template()?, false, false)
+                .map_err(|e| anyhow::anyhow!("ROS 2 publishers: {e}"))?;
+            eprintln!(
+                "ROS 2 node /deformstream: listening to {} (intrinsics {}{}), publishing /deformstream/scan, /deformstream/template, /deformstream/diagnostics and /tf",
+                topics.depth,
+                if camera.is_some() { "from --camera".to_string() } else { topics.camera_info.clone() },
+                topics.color.as_ref().map(|c| format!(", colour {c}")).unwrap_or_default()
+            );
+            Some(sink)
+        }
+        None => None,
     };
     let mut export = match &args.export {
         Some(dir) => Some(ExportSink::create(dir, template()?)?),
@@ -256,14 +381,14 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let summary = match &target {
         Some(t) => {
             let viewer = RerunSink::open(t, &name, viz)?;
-            let files = Tee(export.as_mut(), record.as_mut());
+            let files = Tee(Tee(export.as_mut(), record.as_mut()), published.as_mut());
             let mut sink = super::progress::Progress::new(Tee(viewer, files), total);
             let s = pipeline::run(input(), &opts, &mut sink, stop)?;
             sink.finish();
             s
         }
         None => {
-            let files = Tee(export.as_mut(), record.as_mut());
+            let files = Tee(Tee(export.as_mut(), record.as_mut()), published.as_mut());
             let mut sink = super::progress::Progress::new(files, total);
             let s = pipeline::run(input(), &opts, &mut sink, stop)?;
             sink.finish();
@@ -271,6 +396,19 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         }
     };
     print_summary(&summary);
+    if let Some(sink) = &published {
+        let failed = sink.outlet().failures();
+        eprintln!(
+            "published {} ROS 2 messages ({} registered frames){}",
+            deformstream::ros2::Outlet::sent(sink.outlet()),
+            sink.registered(),
+            if failed > 0 {
+                format!("; {failed} could not be sent")
+            } else {
+                String::new()
+            }
+        );
+    }
     if let (Some(sink), Some(path)) = (record, &args.record) {
         let r = sink.finish()?;
         eprintln!(
@@ -351,7 +489,7 @@ fn print_summary(s: &RunSummary) {
     );
     if s.live_senders_rejected > 0 {
         eprintln!(
-            "{} live sender(s) dropped for broken or stalled frames (see the warnings above)",
+            "{} live input(s) refused: TCP senders that broke the protocol or stalled, ROS 2 messages that did not decode (see the warnings above)",
             s.live_senders_rejected
         );
     }

@@ -214,7 +214,8 @@ pub struct RunSummary {
     pub frames_passed_over: u64,
     /// Frames that went out unregistered while a cold start ran in the background.
     pub searching_frames: u64,
-    /// Live senders dropped for breaking the protocol or stalling mid-frame.
+    /// Live input refused: TCP senders dropped for breaking the protocol or stalling
+    /// mid-frame; ROS 2 messages that did not decode into a frame (each logged).
     pub live_senders_rejected: u64,
     /// Processed frames with no person in the scan.
     pub empty_scans: u64,
@@ -310,14 +311,32 @@ enum Msg<T> {
 pub enum Input<'a> {
     /// Replay of a recording: lossless, back-pressure.
     Recording(&'a Recording),
-    /// Live frames over TCP: the newest `queue` frames are kept, older ones dropped and counted.
+    /// Live frames: the newest `queue` frames are kept, older ones dropped and counted.
     Live {
-        /// Address to listen on, e.g. `0.0.0.0:7000`.
-        addr: String,
+        /// Where they come from.
+        source: LiveSource<'a>,
         /// Frames the drop-oldest queue keeps.
         queue: usize,
+    },
+}
+
+/// Where live frames come from.
+pub enum LiveSource<'a> {
+    /// The project's TCP protocol ([`crate::live::protocol`]).
+    Tcp {
+        /// Address to listen on, e.g. `0.0.0.0:7000`.
+        addr: String,
         /// Called with the bound address once listening (useful with port 0).
         on_bound: Box<dyn FnOnce(std::net::SocketAddr) + Send + 'a>,
+    },
+    /// ROS 2 topics (rmw_zenoh); bad messages count as rejected.
+    Ros2 {
+        /// The node, which the results may also be published on.
+        node: &'a crate::ros2::live::Ros2Node,
+        /// The topics it listens to.
+        topics: crate::ros2::live::LiveTopics,
+        /// Intrinsics that override the `CameraInfo` topic.
+        camera: Option<crate::camera::CameraConfig>,
     },
 }
 
@@ -407,11 +426,7 @@ pub fn run_with_registrar(
                         .map_err(|_| PipelineError::StagePanicked("source"))
                 })
             }
-            Input::Live {
-                addr,
-                queue,
-                on_bound,
-            } => {
+            Input::Live { source, queue } => {
                 let (q_tx, q_rx) = bounded::<(Frame, Instant)>(queue.max(1));
                 let q_tx = channel::DropOldestSender::new(q_tx, q_rx.clone());
                 let counter = q_tx.drop_counter();
@@ -420,8 +435,18 @@ pub fn run_with_registrar(
                 let max = opts.max_frames;
                 let net = std::thread::Builder::new()
                     .name("live".into())
-                    .spawn_scoped(s, move || {
-                        crate::live::serve(&addr, q_tx, stop, max, rejected, on_bound)
+                    .spawn_scoped(s, move || match source {
+                        LiveSource::Tcp { addr, on_bound } => {
+                            crate::live::serve(&addr, q_tx, stop, max, rejected, on_bound)
+                                .map_err(|e| e.to_string())
+                        }
+                        LiveSource::Ros2 {
+                            node,
+                            topics,
+                            camera,
+                        } => node
+                            .listen(&topics, camera.as_ref(), q_tx, stop, max, rejected)
+                            .map_err(|e| e.to_string()),
                     })
                     .map_err(spawn_err)?;
                 handles.push((
@@ -459,7 +484,7 @@ pub fn run_with_registrar(
                         .join()
                         .map_err(|_| PipelineError::StagePanicked("live"))?;
                     dropped.store(counter.load(Ordering::Relaxed), Ordering::Relaxed);
-                    r.map_err(|e| PipelineError::Live(e.to_string()))
+                    r.map_err(PipelineError::Live)
                 })
             }
         };

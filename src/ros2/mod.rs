@@ -2,7 +2,9 @@
 //! ([`cdr`], [`msgs`]) and MCAP recordings of its results ([`record`], `run --record`).
 
 pub mod cdr;
+pub mod live;
 pub mod msgs;
 pub mod record;
+pub mod type_hash;
 
-pub use record::{McapSink, RecordError, RecordReport};
+pub use record::{McapSink, Outlet, RecordError, RecordReport, RosResults};

@@ -61,6 +61,40 @@ pub struct MsgType {
 }
 
 impl MsgType {
+    /// A type from its definition and its dependencies' (`package/Type`, definition).
+    pub const fn new(
+        name: &'static str,
+        definition: &'static str,
+        dependencies: &'static [(&'static str, &'static str)],
+    ) -> Self {
+        Self {
+            name,
+            definition,
+            dependencies,
+        }
+    }
+
+    /// The type's own `.msg` definition.
+    pub fn definition(&self) -> &'static str {
+        self.definition
+    }
+
+    /// Every type it uses, directly or not: (`package/Type`, definition).
+    pub fn dependencies(&self) -> &'static [(&'static str, &'static str)] {
+        self.dependencies
+    }
+
+    /// The name DDS and rmw_zenoh use on the wire: `package::msg::dds_::Type_`.
+    pub fn dds_name(&self) -> String {
+        let mut parts = self.name.split('/');
+        let (pkg, kind, ty) = (
+            parts.next().unwrap_or(""),
+            parts.next().unwrap_or("msg"),
+            parts.next().unwrap_or(""),
+        );
+        format!("{pkg}::{kind}::dds_::{ty}_")
+    }
+
     /// The `ros2msg` schema: the definition, then every dependency's.
     pub fn schema(&self) -> String {
         let mut s = self.definition.to_string();
@@ -417,6 +451,11 @@ pub fn decode_compressed_image(msg: &[u8]) -> Result<(&str, &[u8]), CdrError> {
     r.string("header.frame_id")?;
     let format = r.string("format")?;
     Ok((format, r.bytes("data")?))
+}
+
+/// The header stamp of any stamped message (one that opens with a `std_msgs/Header`).
+pub fn decode_header_stamp(msg: &[u8]) -> Result<f64, CdrError> {
+    CdrReader::new(msg)?.time("header.stamp")
 }
 
 /// The parts of a `sensor_msgs/msg/CameraInfo` the node uses.

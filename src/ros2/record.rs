@@ -91,19 +91,41 @@ pub struct RecordReport {
     pub registered: u64,
 }
 
-/// A [`FrameSink`] writing the topics of the module documentation into an MCAP file.
-pub struct McapSink {
-    path: PathBuf,
-    writer: Option<mcap::Writer<BufWriter<File>>>,
+/// Where the result messages go: an MCAP file ([`McapFile`]) or live topics
+/// (`ros2::live`). Topics are opened once, then messages are sent on them.
+pub trait Outlet {
+    /// Opens `topic` for messages of type `ty`; the handle [`Outlet::send`] takes.
+    fn open(&mut self, topic: &str, ty: &MsgType) -> Result<u16, String>;
+    /// Sends one CDR message stamped `stamp_s` (sensor time, seconds) on `topic`; hands
+    /// the buffer back for the next message. A failure is the outlet's to report.
+    fn send(&mut self, topic: u16, stamp_s: f64, message: Vec<u8>) -> Vec<u8>;
+    /// Messages sent so far, all topics.
+    fn sent(&self) -> u64;
+}
+
+/// A [`FrameSink`] turning every frame into the messages of the module documentation and
+/// handing them to an [`Outlet`].
+pub struct RosResults<O: Outlet> {
+    outlet: O,
     template: TemplateViz,
     channels: Channels,
-    report: RecordReport,
-    sequence: u32,
+    registered: u64,
     last_stamp_s: f64,
-    first_error: Option<String>,
     colors: Vec<[u8; 3]>,
     data: Vec<u8>,
     msg: Vec<u8>,
+}
+
+/// The results recorded into an MCAP file (`run --record`).
+pub type McapSink = RosResults<McapFile>;
+
+/// An MCAP file being written (profile `ros2`, `ros2msg` schemas, CDR messages).
+pub struct McapFile {
+    path: PathBuf,
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    sequence: u32,
+    messages: u64,
+    first_error: Option<String>,
 }
 
 #[derive(Clone, Copy)]
@@ -133,86 +155,40 @@ pub const COLOR_TOPIC: &str = "/camera/color/image_raw";
 /// Recorded cloud frames.
 pub const POINTS_TOPIC: &str = "/camera/depth/points";
 
-impl McapSink {
-    /// Creates `path` (replacing a file there) for frames registered on `template`; with
-    /// `inputs` the frames themselves are recorded too, with `mesh` the deformed template as
-    /// a `visualization_msgs/Marker` triangle list on [`MESH_TOPIC`].
-    pub fn create(
-        path: &Path,
-        template: TemplateViz,
-        inputs: bool,
-        mesh: bool,
-    ) -> Result<Self, RecordError> {
+impl McapFile {
+    /// Creates `path`, replacing a file there.
+    pub fn create(path: &Path) -> Result<Self, RecordError> {
         let err = |message: String| RecordError::Write {
             path: path.to_path_buf(),
             message,
         };
         let file = File::create(path).map_err(|e| err(e.to_string()))?;
-        let mut writer = mcap::WriteOptions::new()
+        let writer = mcap::WriteOptions::new()
             .profile("ros2")
             .library(concat!("deformstream ", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::new(file))
             .map_err(|e| err(e.to_string()))?;
-        let mut channel = |topic: &str, ty: &MsgType| -> Result<u16, RecordError> {
-            let schema = writer
-                .add_schema(ty.name, "ros2msg", ty.schema().as_bytes())
-                .map_err(|e| err(e.to_string()))?;
-            writer
-                .add_channel(schema, topic, "cdr", &BTreeMap::new())
-                .map_err(|e| err(e.to_string()))
-        };
-        let channels = Channels {
-            scan: channel(SCAN_TOPIC, &POINT_CLOUD2_TYPE)?,
-            template: channel(TEMPLATE_TOPIC, &POINT_CLOUD2_TYPE)?,
-            tf: channel(TF_TOPIC, &TF_MESSAGE_TYPE)?,
-            diagnostics: channel(DIAGNOSTICS_TOPIC, &DIAGNOSTIC_ARRAY_TYPE)?,
-            inputs: None,
-            mesh: None,
-        };
-        let mut channels = channels;
-        if mesh {
-            channels.mesh = Some(channel(MESH_TOPIC, &MARKER_TYPE)?);
-        }
-        if inputs {
-            channels.inputs = Some(InputChannels {
-                depth: channel(DEPTH_TOPIC, &IMAGE_TYPE)?,
-                info: channel(CAMERA_INFO_TOPIC, &CAMERA_INFO_TYPE)?,
-                color: channel(COLOR_TOPIC, &IMAGE_TYPE)?,
-                points: channel(POINTS_TOPIC, &POINT_CLOUD2_TYPE)?,
-            });
-        }
         Ok(Self {
             path: path.to_path_buf(),
             writer: Some(writer),
-            template,
-            channels,
-            report: RecordReport::default(),
             sequence: 0,
-            last_stamp_s: 0.0,
+            messages: 0,
             first_error: None,
-            colors: Vec::new(),
-            data: Vec::new(),
-            msg: Vec::new(),
         })
     }
+}
 
-    /// Writes the summary and closes the file. Fails when any message could not be written.
-    pub fn finish(mut self) -> Result<RecordReport, RecordError> {
-        if let Some(mut w) = self.writer.take() {
-            if let Err(e) = w.finish() {
-                self.first_error.get_or_insert(e.to_string());
-            }
-        }
-        match self.first_error {
-            None => Ok(self.report),
-            Some(message) => Err(RecordError::Write {
-                path: self.path,
-                message,
-            }),
-        }
+impl Outlet for McapFile {
+    fn open(&mut self, topic: &str, ty: &MsgType) -> Result<u16, String> {
+        let w = self.writer.as_mut().ok_or("the file is closed")?;
+        let schema = w
+            .add_schema(ty.name, "ros2msg", ty.schema().as_bytes())
+            .map_err(|e| e.to_string())?;
+        w.add_channel(schema, topic, "cdr", &BTreeMap::new())
+            .map_err(|e| e.to_string())
     }
 
-    fn write(&mut self, channel: u16, stamp_s: f64, message: Vec<u8>) -> Vec<u8> {
+    fn send(&mut self, channel: u16, stamp_s: f64, message: Vec<u8>) -> Vec<u8> {
         let Some(w) = self.writer.as_mut() else {
             return message;
         };
@@ -225,7 +201,7 @@ impl McapSink {
             publish_time: time,
         };
         match w.write_to_known_channel(&header, &message) {
-            Ok(()) => self.report.messages += 1,
+            Ok(()) => self.messages += 1,
             Err(e) => {
                 // The stream is unusable after a failed write: stop, and say so at the end.
                 tracing::warn!(
@@ -237,6 +213,107 @@ impl McapSink {
             }
         }
         message
+    }
+
+    fn sent(&self) -> u64 {
+        self.messages
+    }
+}
+
+impl McapSink {
+    /// Creates `path` (replacing a file there) for frames registered on `template`; with
+    /// `inputs` the frames themselves are recorded too, with `mesh` the deformed template as
+    /// a `visualization_msgs/Marker` triangle list on [`MESH_TOPIC`].
+    pub fn create(
+        path: &Path,
+        template: TemplateViz,
+        inputs: bool,
+        mesh: bool,
+    ) -> Result<Self, RecordError> {
+        RosResults::new(McapFile::create(path)?, template, inputs, mesh).map_err(|message| {
+            RecordError::Write {
+                path: path.to_path_buf(),
+                message,
+            }
+        })
+    }
+
+    /// Writes the summary and closes the file. Fails when any message could not be written.
+    pub fn finish(self) -> Result<RecordReport, RecordError> {
+        let registered = self.registered;
+        let mut file = self.outlet;
+        if let Some(mut w) = file.writer.take() {
+            if let Err(e) = w.finish() {
+                file.first_error.get_or_insert(e.to_string());
+            }
+        }
+        match file.first_error {
+            None => Ok(RecordReport {
+                messages: file.messages,
+                registered,
+            }),
+            Some(message) => Err(RecordError::Write {
+                path: file.path,
+                message,
+            }),
+        }
+    }
+}
+
+impl<O: Outlet> RosResults<O> {
+    /// Opens the result topics on `outlet` for frames registered on `template`; with
+    /// `inputs` the frames themselves go out too, with `mesh` the deformed template as a
+    /// `visualization_msgs/Marker` triangle list on [`MESH_TOPIC`].
+    pub fn new(
+        mut outlet: O,
+        template: TemplateViz,
+        inputs: bool,
+        mesh: bool,
+    ) -> Result<Self, String> {
+        let mut channel = |topic: &str, ty: &MsgType| outlet.open(topic, ty);
+        let mut channels = Channels {
+            scan: channel(SCAN_TOPIC, &POINT_CLOUD2_TYPE)?,
+            template: channel(TEMPLATE_TOPIC, &POINT_CLOUD2_TYPE)?,
+            tf: channel(TF_TOPIC, &TF_MESSAGE_TYPE)?,
+            diagnostics: channel(DIAGNOSTICS_TOPIC, &DIAGNOSTIC_ARRAY_TYPE)?,
+            inputs: None,
+            mesh: None,
+        };
+        if mesh {
+            channels.mesh = Some(channel(MESH_TOPIC, &MARKER_TYPE)?);
+        }
+        if inputs {
+            channels.inputs = Some(InputChannels {
+                depth: channel(DEPTH_TOPIC, &IMAGE_TYPE)?,
+                info: channel(CAMERA_INFO_TOPIC, &CAMERA_INFO_TYPE)?,
+                color: channel(COLOR_TOPIC, &IMAGE_TYPE)?,
+                points: channel(POINTS_TOPIC, &POINT_CLOUD2_TYPE)?,
+            });
+        }
+        Ok(Self {
+            outlet,
+            template,
+            channels,
+            registered: 0,
+            last_stamp_s: 0.0,
+            colors: Vec::new(),
+            data: Vec::new(),
+            msg: Vec::new(),
+        })
+    }
+
+    /// The outlet, for what it reports.
+    pub fn outlet(&self) -> &O {
+        &self.outlet
+    }
+
+    /// Frames with a registration sent so far.
+    pub fn registered(&self) -> u64 {
+        self.registered
+    }
+
+    fn write(&mut self, channel: u16, stamp_s: f64, message: Vec<u8>) -> Vec<u8> {
+        self.outlet.send(channel, stamp_s, message)
     }
 
     /// The frame as it came in, on the input topics.
@@ -316,7 +393,7 @@ impl McapSink {
         self.msg = self.write(ch.info, t, w.finish());
     }
 
-    fn registered(&mut self, out: &FrameOutput, r: &RegistrationResult) {
+    fn send_registration(&mut self, out: &FrameOutput, r: &RegistrationResult) {
         let t = out.sensor_time;
         // The scan with its correspondence.
         let hits = &r.scan_to_template;
@@ -375,7 +452,7 @@ impl McapSink {
             r.pose.translation,
         );
         self.msg = self.write(self.channels.tf, t, w.finish());
-        self.report.registered += 1;
+        self.registered += 1;
     }
 }
 
@@ -384,7 +461,7 @@ pub fn packed_rgb(c: [u8; 3]) -> f32 {
     f32::from_bits(((c[0] as u32) << 16) | ((c[1] as u32) << 8) | c[2] as u32)
 }
 
-impl FrameSink for McapSink {
+impl<O: Outlet> FrameSink for RosResults<O> {
     fn frame(&mut self, out: &FrameOutput, live: &LiveStats) {
         let t = out.sensor_time;
         self.last_stamp_s = t;
@@ -394,7 +471,7 @@ impl FrameSink for McapSink {
         let state = out.registration.as_ref().and_then(|r| r.state);
         if let Some(r) = &out.registration {
             if state.is_some_and(TrackState::fitted_this_frame) {
-                self.registered(out, r);
+                self.send_registration(out, r);
             }
         }
         let (level, message) = match state {

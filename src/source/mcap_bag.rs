@@ -19,8 +19,8 @@ use super::{BagTopics, CameraSource, FrameRef, Recording, RecordingFormat, Sourc
 use crate::camera::{CameraConfig, Intrinsics};
 use crate::frame::{DepthImage, FrameData, PointCloud, RgbImage};
 use crate::ros2::msgs::{
-    decode_camera_info, decode_compressed_image, decode_image, decode_point_cloud2, Image,
-    PointCloud2,
+    decode_camera_info, decode_compressed_image, decode_image, decode_point_cloud2, CameraInfo,
+    Image, PointCloud2,
 };
 use glam::Vec3;
 use mcap::records::{ChunkIndex, MessageIndexEntry};
@@ -505,33 +505,38 @@ fn camera_info(
 ) -> Option<(CameraConfig, String)> {
     let topic = chosen.info.as_ref()?;
     match decode_camera_info(&index.first_message(topic)?) {
-        Ok(ci) if ci.k[0] > 0.0 && ci.k[4] > 0.0 => Some((
-            CameraConfig {
-                name: format!("CameraInfo {topic}"),
-                intrinsics: Intrinsics {
-                    width: ci.width,
-                    height: ci.height,
-                    fx: ci.k[0] as f32,
-                    fy: ci.k[4] as f32,
-                    cx: ci.k[2] as f32,
-                    cy: ci.k[5] as f32,
-                },
-                depth_scale_per_metre: 1000.0,
-            },
-            topic.clone(),
-        )),
-        Ok(ci) => {
-            warnings.push(format!(
-                "{topic}: CameraInfo K has no focal length ({:?}); intrinsics assumed",
-                ci.k
-            ));
-            None
-        }
+        Ok(ci) => match camera_from_info(&ci, topic) {
+            Some(c) => Some((c, topic.clone())),
+            None => {
+                warnings.push(format!(
+                    "{topic}: CameraInfo K has no focal length ({:?}); intrinsics assumed",
+                    ci.k
+                ));
+                None
+            }
+        },
         Err(e) => {
             warnings.push(format!("{topic}: CameraInfo does not decode ({e})"));
             None
         }
     }
+}
+
+/// The camera a `CameraInfo` on `topic` describes (depth in millimetres); `None` when its K
+/// has no focal length.
+pub(crate) fn camera_from_info(ci: &CameraInfo, topic: &str) -> Option<CameraConfig> {
+    (ci.k[0] > 0.0 && ci.k[4] > 0.0).then(|| CameraConfig {
+        name: format!("CameraInfo {topic}"),
+        intrinsics: Intrinsics {
+            width: ci.width,
+            height: ci.height,
+            fx: ci.k[0] as f32,
+            fy: ci.k[4] as f32,
+            cx: ci.k[2] as f32,
+            cy: ci.k[5] as f32,
+        },
+        depth_scale_per_metre: 1000.0,
+    })
 }
 
 /// One frame per depth (or cloud) message in log-time order, each with the colour message
@@ -726,7 +731,7 @@ pub fn decode(frame: &FrameRef, rec: &Recording, bag: &Bag) -> Result<FrameData,
 
 /// A depth Image as millimetres: `16UC1`/`mono16` as they are, `32FC1` metres rounded to
 /// millimetres (NaN, infinite and non-positive values are no measurement: 0).
-fn depth_image(img: &Image<'_>) -> Result<DepthImage, String> {
+pub(crate) fn depth_image(img: &Image<'_>) -> Result<DepthImage, String> {
     let (w, h) = (img.width as usize, img.height as usize);
     let bytes_per = match img.encoding {
         "16UC1" | "mono16" => 2,
@@ -778,7 +783,7 @@ fn depth_image(img: &Image<'_>) -> Result<DepthImage, String> {
 
 /// A PointCloud2's points (FLOAT32 or FLOAT64 `x y z`, metres) and, where it has an
 /// `rgb`/`rgba` field, colours. An organised cloud (height > 1) keeps its grid.
-fn cloud_points(c: &PointCloud2<'_>) -> Result<PointCloud, String> {
+pub(crate) fn cloud_points(c: &PointCloud2<'_>) -> Result<PointCloud, String> {
     let field = |name: &str| {
         c.fields
             .iter()
@@ -859,7 +864,7 @@ fn cloud_points(c: &PointCloud2<'_>) -> Result<PointCloud, String> {
 }
 
 /// A colour Image as RGB bytes.
-fn rgb_image(img: &Image<'_>) -> Result<RgbImage, String> {
+pub(crate) fn rgb_image(img: &Image<'_>) -> Result<RgbImage, String> {
     let (w, h) = (img.width as usize, img.height as usize);
     let bgr = match img.encoding {
         "rgb8" => false,

@@ -119,3 +119,26 @@ pub fn run_check(python: &Path, name: &str, args: &[&str]) -> (bool, String) {
     );
     (out.status.success(), text)
 }
+
+/// A bag of the first `frames` frames of `arms`, written by an independent writer
+/// (`scripts/make_test_bag.py`: rosbags, or Foxglove's mcap-ros2-support); `None` without the
+/// project's Python.
+pub fn test_bag(
+    out: &std::path::Path,
+    frames: usize,
+    extra: &[&str],
+) -> Option<std::path::PathBuf> {
+    let python = project_python()?;
+    let arms = recording("arms");
+    let n = frames.to_string();
+    let mut args = vec![
+        arms.to_str().unwrap(),
+        out.to_str().unwrap(),
+        "--frames",
+        n.as_str(),
+    ];
+    args.extend_from_slice(extra);
+    let (ok, report) = run_check(&python, "make_test_bag.py", &args);
+    assert!(ok, "{report}");
+    Some(out.to_path_buf())
+}

@@ -1,0 +1,188 @@
+//! `run ros2://`: live ROS 2 topics on rmw_zenoh's wire, checked against an independent
+//! implementation on loopback (`scripts/ros2_live_peer.py`: Eclipse's Python zenoh for the
+//! session, the liveliness graph and the attachment, rosbags for the raw CDR of a bag, the
+//! RIHS01 type hashes that name the topics, and the decoding of the results).
+
+mod common;
+
+use common::{read_json, test_bag};
+use std::net::TcpListener;
+use std::process::{Command, Stdio};
+
+/// A loopback port free a moment ago.
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn a_ros2_peer_gets_the_results_of_its_depth_topic_as_a_replay_of_the_bag_would() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frames = 6;
+    let Some(bag) = test_bag(&tmp.path().join("bag"), frames, &[]) else {
+        return;
+    };
+    let python = common::project_python().expect("test_bag needed it");
+    // The reference: the same bag replayed, its results recorded.
+    let replay = tmp.path().join("replay.mcap");
+    common::succeed(&[
+        "run",
+        bag.to_str().unwrap(),
+        "--viewer",
+        "none",
+        "--record",
+        replay.to_str().unwrap(),
+    ]);
+
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let result = tmp.path().join("peer.json");
+    let summary = tmp.path().join("node.json");
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/ros2_live_peer.py");
+    let peer = Command::new(&python)
+        .arg(&script)
+        .args([
+            bag.to_str().unwrap(),
+            "--listen",
+            &endpoint,
+            "--out",
+            result.to_str().unwrap(),
+            "--compare",
+            replay.to_str().unwrap(),
+            "--bad",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The node connects to the peer as it would to rmw_zenohd, and runs until Ctrl-C.
+    let node = Command::new(env!("CARGO_BIN_EXE_deformstream"))
+        .args([
+            "run",
+            &format!("ros2://{endpoint}"),
+            "--viewer",
+            "none",
+            "--json",
+            summary.to_str().unwrap(),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let peer = peer.wait_with_output().unwrap();
+    interrupt(&node);
+    let node = node.wait_with_output().unwrap();
+    let node_err = String::from_utf8_lossy(&node.stderr);
+    let peer_out = format!(
+        "{}{}",
+        String::from_utf8_lossy(&peer.stdout),
+        String::from_utf8_lossy(&peer.stderr)
+    );
+    assert!(peer.status.success(), "peer: {peer_out}\nnode: {node_err}");
+    assert!(node.status.success(), "node: {node_err}\npeer: {peer_out}");
+
+    let r = read_json(&result);
+    let n = frames as u64;
+    // Frame 0 went out unregistered while its cold start ran in the background; every later
+    // frame was registered (after resends while the search ran) on every result topic.
+    for topic in ["/deformstream/scan", "/deformstream/template", "/tf"] {
+        assert_eq!(r["topics"][topic], n - 1, "{topic}: {r}");
+    }
+    // Registered as the replay registered them, bit for bit.
+    assert_eq!(r["compared"], n - 1, "{r}");
+    assert_eq!(
+        r["identical"],
+        n - 1,
+        "live and replayed templates differ: {r}"
+    );
+    let diagnostics = r["topics"]["/deformstream/diagnostics"].as_u64().unwrap();
+    assert_eq!(diagnostics, n + r["resent"].as_u64().unwrap(), "{r}");
+    let names: Vec<&str> = r["diagnostic_frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert_eq!(names[0], "/camera/depth/image_raw #0", "{r}");
+    assert_eq!(r["tf_frames"][0], "camera");
+    assert_eq!(r["tf_frames"][1], "deformstream/template");
+    let fields: Vec<&str> = r["scan_fields"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert_eq!(fields, ["x", "y", "z", "rgb", "vertex", "distance"]);
+    let median = r["scan_median_distance_mm_last"].as_f64().unwrap();
+    assert!(median > 0.0 && median < 15.0, "median residual {median} mm");
+
+    // The node's own account: every message it answered, the two bad ones refused and named.
+    let s = read_json(&summary);
+    assert_eq!(s["frames_processed"], diagnostics, "{s}");
+    assert_eq!(s["live_senders_rejected"], 2, "{s}");
+    assert!(
+        node_err.contains("/camera/depth/image_raw: not a sensor_msgs/Image")
+            && node_err.contains("encoding rgb8"),
+        "{node_err}"
+    );
+    let sent = diagnostics + 3 * (n - 1);
+    assert!(
+        node_err.contains(&format!(
+            "published {sent} ROS 2 messages ({} registered frames)",
+            n - 1
+        )),
+        "{node_err}"
+    );
+}
+
+/// Ctrl-C, as a user would stop the node.
+fn interrupt(child: &std::process::Child) {
+    // SAFETY: a signal to a child process this test started and has not waited for yet.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+}
+
+#[test]
+fn a_node_without_a_router_says_so_and_stops_cleanly() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Nothing listens on this port.
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let summary = tmp.path().join("node.json");
+    let child = Command::new(env!("CARGO_BIN_EXE_deformstream"))
+        .args([
+            "run",
+            &format!("ros2://{endpoint}"),
+            "--viewer",
+            "none",
+            "--json",
+            summary.to_str().unwrap(),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(4));
+    interrupt(&child);
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("no zenoh router or peer reached") && stderr.contains(&endpoint),
+        "{stderr}"
+    );
+    assert_eq!(read_json(&summary)["frames_processed"], 0);
+}
+
+#[test]
+fn a_bad_endpoint_is_refused_with_the_expected_form() {
+    let out = common::deformstream(&["run", "ros2://localhost", "--viewer", "none"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("'localhost' is not a zenoh endpoint") && stderr.contains("tcp/"),
+        "{stderr}"
+    );
+}

@@ -13,6 +13,11 @@ no CDR at all, and a depth Image in an encoding it does not read.
 
     ros2_live_peer.py BAG --listen tcp/127.0.0.1:PORT --out RESULT.json
                       [--frames N] [--compare REPLAY.mcap] [--bad] [--domain N]
+                      [--rate HZ [--loops N]]
+
+With --rate it plays like a live camera instead: HZ frames a second whatever the node does,
+each stamped with the time it is sent (so the node's "from stamp" latency is the wire's and
+its own), the bag looped N times.
 
 Exits non-zero with a message on any failure; RESULT.json holds what it saw.
 """
@@ -135,6 +140,32 @@ def bag_frames(path):
     return [(t, raw, nearest(INFO, t), nearest(COLOR, t)) for t, raw, _ in by_topic[DEPTH]]
 
 
+def play_paced(a, frames, put, next_seq, results):
+    """Like a camera: a frame every 1/rate s, stamped now, whether or not the node keeps up."""
+    period = 1.0 / a.rate
+    # Decoded once: restamping is then a header rewrite, not a decode per frame.
+    decoded = [(TS.deserialize_cdr(d, "sensor_msgs/msg/Image"),
+                None if i is None else (TS.deserialize_cdr(i[0], i[1]), i[1]),
+                None if c is None else (TS.deserialize_cdr(c[0], c[1]), c[1])) for _, d, i, c in frames]
+    # The first frame starts the cold start; give the model time to load first.
+    next_at = time.time()
+    for loop in range(a.loops):
+        for depth, info, color in decoded:
+            now = time.time()
+            if now < next_at:
+                time.sleep(next_at - now)
+            ns = time.time_ns()
+            for m, topic in ((info, INFO), (color, COLOR)):
+                if m is not None:
+                    m[0].header.stamp.sec, m[0].header.stamp.nanosec = ns // 10**9, ns % 10**9
+                    put(topic, m[1], bytes(TS.serialize_cdr(m[0], m[1])), next_seq(topic))
+            depth.header.stamp.sec, depth.header.stamp.nanosec = ns // 10**9, ns % 10**9
+            put(DEPTH, "sensor_msgs/msg/Image", bytes(TS.serialize_cdr(depth, "sensor_msgs/msg/Image")),
+                next_seq(DEPTH))
+            next_at += period
+    time.sleep(2.0)
+
+
 def cloud_points(msg):
     names = [f.name for f in msg.fields]
     return names, bytes(msg.data)
@@ -149,6 +180,8 @@ def main():
     ap.add_argument("--compare")
     ap.add_argument("--bad", action="store_true")
     ap.add_argument("--domain", type=int, default=0)
+    ap.add_argument("--rate", type=float, default=0)
+    ap.add_argument("--loops", type=int, default=1)
     a = ap.parse_args()
 
     frames = bag_frames(a.bag)
@@ -209,7 +242,10 @@ def main():
 
     started = time.time()
     resent = 0
-    for i, (t, depth, info, color) in enumerate(frames):
+    if a.rate:
+        play_paced(a, frames, put, next_seq, results)
+        frames = frames * a.loops
+    for i, (t, depth, info, color) in enumerate([] if a.rate else frames):
         # The first frame loads the model and starts the cold start, which runs in the
         # background: the frames sent meanwhile go out unregistered ("searching"). Each later
         # frame is sent again until it is registered, so frames 1… are registered as a replay
@@ -242,7 +278,13 @@ def main():
     with results.lock:
         for topic, got in results.by_topic.items():
             seq = [s for s, _, _, _ in got]
-            if seq != list(range(seq[0], seq[0] + len(seq))) if seq else False:
+            if seq != sorted(set(seq)):
+                fail(f"{topic}: sequence numbers {seq} not increasing")
+            # Frame by frame nothing may be lost; played like a camera (zenoh drops what a
+            # slow subscriber cannot take, as rmw_zenoh does for keep-last topics) gaps count.
+            lost = (seq[-1] - seq[0] + 1 - len(seq)) if seq else 0
+            out.setdefault("lost", {})[topic] = lost
+            if lost and not a.rate:
                 fail(f"{topic}: sequence numbers {seq} are not consecutive")
             if len({g for _, _, g, _ in got}) > 1:
                 fail(f"{topic}: more than one publisher id")

@@ -171,13 +171,16 @@ fn init_logging(verbose: u8, quiet: bool) {
 /// into their arguments). Unset, each is found by type and encoding (`info` shows which).
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct BagTopicArgs {
-    /// ROS 2 bags: the depth sensor_msgs/Image topic (16UC1 or 32FC1), or a PointCloud2 topic.
+    /// ROS 2 bags and ros2://: the depth sensor_msgs/Image topic (16UC1 or 32FC1), or a
+    /// PointCloud2 topic (live default: /camera/depth/image_raw).
     #[arg(long, value_name = "TOPIC")]
     pub depth_topic: Option<String>,
-    /// ROS 2 bags: the colour Image topic (rgb8 or bgr8); `none` reads no colour.
+    /// ROS 2 bags and ros2://: the colour Image topic (rgb8 or bgr8, or a CompressedImage);
+    /// `none` reads no colour (live default: /camera/color/image_raw).
     #[arg(long, value_name = "TOPIC")]
     pub color_topic: Option<String>,
-    /// ROS 2 bags: the sensor_msgs/CameraInfo topic the intrinsics come from.
+    /// ROS 2 bags and ros2://: the sensor_msgs/CameraInfo topic the intrinsics come from
+    /// (live default: /camera/depth/camera_info).
     #[arg(long, value_name = "TOPIC")]
     pub camera_info_topic: Option<String>,
 }

@@ -22,7 +22,8 @@ use std::sync::Arc;
 EXAMPLES:\n  \
     deformstream run                                  # the shipped default recording\n  \
     deformstream run recordings/step-turn --realtime --loop\n  \
-    deformstream run ~/tum/rgbd_dataset_freiburg1_xyz --viewer save out.rrd --frames 100")]
+    deformstream run ~/tum/rgbd_dataset_freiburg1_xyz --viewer save out.rrd --frames 100\n  \
+    deformstream run ros2:// --depth-topic /camera/aligned_depth_to_color/image_raw --viewer none")]
 pub struct RunArgs {
     /// Recording directory (TUM, Redwood, raw depth dumps, PLY/PCD frames, ROS 2 bags), a
     /// single frame file, `tcp://HOST:PORT` to listen for live frames (see `deformstream

@@ -298,8 +298,9 @@ impl Ros2Node {
     /// Listens to `topics` until `stop` is set (or `max_frames` came), pushing every depth
     /// message as a frame into `tx` (stamped with its header stamp, intrinsics from the
     /// latest `CameraInfo` unless `camera` overrides them, colour paired by stamp). A
-    /// message that does not decode is logged and counted in `rejected`; what the node
-    /// never received (gaps in a publisher's sequence numbers) is logged at the end.
+    /// message that does not decode is logged and counted in `rejected`; depth images the
+    /// node never got (gaps in the publisher's sequence numbers) count as dropped frames,
+    /// and every topic's gaps are logged at the end.
     /// Returns the number of frames received.
     pub fn listen(
         &self,
@@ -368,6 +369,8 @@ impl Ros2Node {
                 Err(e) => bad(&mut state, e),
             }
         }
+        // Depth images lost before the queue are dropped frames like those the queue drops.
+        tx.drop_counter().fetch_add(depth.lost, Ordering::Relaxed);
         for (topic, lost) in [
             (Some(&topics.depth), depth.lost),
             (Some(&topics.camera_info), info.lost),
@@ -375,7 +378,7 @@ impl Ros2Node {
         ] {
             if let (Some(topic), true) = (topic, lost > 0) {
                 tracing::warn!(
-                    "ROS 2 input {topic}: {lost} messages never arrived (gaps in the publisher's sequence numbers)"
+                    "ROS 2 input {topic}: {lost} messages lost before the node's queue (gaps in the publisher's sequence numbers: dropped on the way, or overwritten while the node was busy)"
                 );
             }
         }

@@ -9,7 +9,7 @@ intrinsics as sensor_msgs/CameraInfo, the colour JPEGs as rgb8 Images. Used by t
 
     make_test_bag.py RECORDING OUT [--frames N] [--encoding 16UC1|32FC1] [--no-camera-info]
                      [--writer rosbags|mcap] [--compression none|zstd|lz4] [--second-depth]
-                     [--split N]
+                     [--split N] [--shuffle SEED]
 """
 import argparse
 import tomllib
@@ -125,6 +125,8 @@ def main():
                     help="the depth again on /camera/aligned_depth_to_color/image_raw (as RealSense bags have)")
     ap.add_argument("--writer", default="rosbags", choices=["rosbags", "mcap"])
     ap.add_argument("--compression", default="none", choices=["none", "zstd", "lz4"])
+    ap.add_argument("--shuffle", type=int, metavar="SEED",
+                    help="write the frames in a shuffled order (each with its own log time and stamps)")
     ap.add_argument("--split", type=int, default=1,
                     help="with --writer mcap: a rosbag2 folder of this many .mcap parts (OUT_0.mcap, ...)")
     a = ap.parse_args()
@@ -175,7 +177,11 @@ def main():
         color_c = (bag.add_connection(COLOR + "/compressed", "sensor_msgs/msg/CompressedImage")
                    if a.compressed_color else bag.add_connection(COLOR, "sensor_msgs/msg/Image"))
         aligned_c = bag.add_connection(ALIGNED, "sensor_msgs/msg/Image") if a.second_depth else None
-        for i, (rgb_t, rgb_f, depth_t, depth_f) in enumerate(rows):
+        order = list(enumerate(rows))
+        if a.shuffle is not None:
+            import random
+            random.Random(a.shuffle).shuffle(order)
+        for i, (rgb_t, rgb_f, depth_t, depth_f) in order:
             bag.part(i * a.split // len(rows))
             t = t0 + float(depth_t)
             ns = int(round(t * 1e9))

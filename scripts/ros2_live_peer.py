@@ -8,8 +8,9 @@ It listens on a zenoh endpoint as a peer, waits for the node's subscription to t
 topic in the liveliness graph, then plays a bag's depth, CameraInfo and colour messages like
 `ros2 bag play` one frame at a time: each frame waits for the node's diagnostics before the
 next goes out (no frame is dropped, so the results can be compared with a replay of the same
-bag). With --bad it first sends two messages the node must refuse and go on: bytes that are
-no CDR at all, and a depth Image in an encoding it does not read.
+bag). With --bad it sends three messages the node must refuse and go on: bytes that are no
+CDR at all and a depth Image in an encoding it does not read (before the bag), and the bag's
+first depth image again after its last (older than the frame before it: out of order).
 
     ros2_live_peer.py BAG --listen tcp/127.0.0.1:PORT --out RESULT.json
                       [--frames N] [--compare REPLAY.mcap] [--bad] [--domain N]
@@ -66,17 +67,27 @@ class Results:
         self.diag = threading.Condition(self.lock)
 
     def on_sample(self, topic, sample):
+        # Kept raw: decoding 10,000-point clouds in Python here would hold up zenoh's reader
+        # and make the node drop what it sends (as rmw_zenoh does for a slow subscriber).
         att = sample.attachment
         if att is None:
             fail(f"{topic}: a sample without rmw_zenoh's attachment")
         seq, stamp_ns, gid = z_deserialize(tuple[Int64, Int64, list[UInt8]], att)
         if len(gid) != 16:
             fail(f"{topic}: publisher id of {len(gid)} bytes (rmw_zenoh: 16)")
-        msg = TS.deserialize_cdr(sample.payload.to_bytes(), RESULTS[topic])
+        raw = sample.payload.to_bytes()
+        diag = topic == "/deformstream/diagnostics"
+        msg = TS.deserialize_cdr(raw, RESULTS[topic]) if diag else raw
         with self.lock:
             self.by_topic[topic].append((int(seq), int(stamp_ns), bytes(gid), msg))
-            if topic == "/deformstream/diagnostics":
+            if diag:
                 self.diag.notify_all()
+
+    def decode_all(self):
+        with self.lock:
+            for topic, got in self.by_topic.items():
+                self.by_topic[topic] = [(s, t, g, m if not isinstance(m, bytes) else TS.deserialize_cdr(m, RESULTS[topic]))
+                                        for s, t, g, m in got]
 
     def diagnostics(self):
         with self.lock:
@@ -213,7 +224,9 @@ def main():
     def put(topic, msgtype, raw, seq):
         k = key(a.domain, topic, msgtype)
         if k not in pubs:
-            pubs[k] = session.declare_publisher(k)
+            # Blocking, not dropping, when the link is busy: frame by frame nothing may be lost.
+            cc = zenoh.CongestionControl.DROP if a.rate else zenoh.CongestionControl.BLOCK
+            pubs[k] = session.declare_publisher(k, congestion_control=cc)
         att = (seq.to_bytes(8, "little", signed=True) + time.time_ns().to_bytes(8, "little")
                + bytes([16]) + bytes(range(16)))
         pubs[k].put(bytes(raw), attachment=att)
@@ -271,8 +284,17 @@ def main():
             resent += 1
             time.sleep(0.1)
     elapsed = time.time() - started
+    if a.bad and not a.rate and len(frames) > 1:
+        # The first frame again: older than the last, so out of order and refused.
+        seen = results.diagnostics()
+        put(DEPTH, "sensor_msgs/msg/Image", frames[0][1], next_seq(DEPTH))
+        sent_bad += 1
+        time.sleep(1.0)
+        if results.diagnostics() != seen:
+            fail("the node answered a depth image older than the frame before it")
     time.sleep(0.5)
 
+    results.decode_all()
     out = {"frames_sent": len(frames), "resent": resent, "bad_sent": sent_bad, "node_zid": zid, "seconds": elapsed,
            "topics": {t: len(v) for t, v in results.by_topic.items()}}
     with results.lock:

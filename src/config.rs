@@ -271,12 +271,85 @@ impl RunConfig {
 /// Reads a `--config` file: unknown keys and out-of-range values are errors naming the file
 /// and the key, before any frame is read.
 pub fn load_run_config(path: &Path) -> Result<RunConfig, ConfigError> {
-    let cfg: RunConfig = load_toml(path)?;
+    let cfg: RunConfig = load_toml(path).map_err(|e| match e {
+        ConfigError::Toml { what, message } => ConfigError::Toml {
+            message: with_new_register_name(message),
+            what,
+        },
+        other => other,
+    })?;
     cfg.validate().map_err(|message| ConfigError::Invalid {
         what: path.display().to_string(),
         message,
     })?;
     Ok(cfg)
+}
+
+/// The `[register]` keys of before the sub-tables (2026-12-21), and where each went.
+const RENAMED_REGISTER_KEYS: &[(&str, &str)] = &[
+    ("cold_solver", "[register.cold] solver"),
+    ("cold_iterations", "[register.cold] iterations"),
+    ("adam_steps", "[register.cold] coarse_steps"),
+    ("lm_damping", "[register.gauss_newton] damping"),
+    ("lm_damping_min", "[register.gauss_newton] damping_min"),
+    ("reg_curvature", "[register.gauss_newton] reg_curvature"),
+    ("delta_u", "[register.delta_u] enabled"),
+    ("delta_u_iterations", "[register.delta_u] iterations"),
+    (
+        "delta_u_above_median_mm",
+        "[register.delta_u] above_median_mm",
+    ),
+    ("w_delta_u", "[register.delta_u] weight"),
+    ("headings", "[register.cold] headings"),
+    ("cold_candidates", "[register.cold] candidates"),
+    (
+        "cold_candidate_iterations",
+        "[register.cold] candidate_iterations",
+    ),
+    ("inlier_m", "[register.track] inlier_m"),
+    ("bad_inlier_ratio", "[register.track] bad_inlier_ratio"),
+    ("bad_median_m", "[register.track] bad_median_m"),
+    ("lost_after", "[register.track] lost_after"),
+    ("lost_inlier_ratio", "[register.track] lost_inlier_ratio"),
+    (
+        "cold_accept_inlier_ratio",
+        "[register.cold] accept_inlier_ratio",
+    ),
+    ("cold_sigma_m", "[register.cold] sigma_m"),
+    ("cold_gate_m", "[register.cold] gate_m"),
+    ("cold_adam_lr", "[register.cold] adam_lr"),
+    ("cold_fine_steps", "[register.cold] fine_steps"),
+    ("cold_visibility_every", "[register.cold] visibility_every"),
+    ("redetect_below_inlier", "[register.redetect] below_inlier"),
+    ("redetect_max_shift_m", "[register.redetect] max_shift_m"),
+    ("redetect_iterations", "[register.redetect] iterations"),
+    ("redetect_backoff", "[register.redetect] backoff"),
+    ("redetect_motion_ratio", "[register.redetect] motion_ratio"),
+    (
+        "redetect_abandon_after",
+        "[register.redetect] abandon_after",
+    ),
+    (
+        "redetect_abandon_ratio",
+        "[register.redetect] abandon_ratio",
+    ),
+    ("guide_motion_ratio", "[register.guide] motion_ratio"),
+    ("guide_starts", "[register.guide] starts"),
+    ("guide_reach", "[register.guide] reach"),
+];
+
+/// A TOML error about an unknown `[register]` key that was renamed, with its new place
+/// (and `"never"` for the old 0 = off).
+fn with_new_register_name(message: String) -> String {
+    let renamed = RENAMED_REGISTER_KEYS
+        .iter()
+        .find(|(old, _)| message.contains(&format!("unknown field `{old}`")));
+    match renamed {
+        Some((old, new)) => format!(
+            "{message}\n`{old}` is now {new} (the [register] keys were grouped in sub-tables; a mechanism that was off at 0 is now off with \"never\"; see config/default.toml)"
+        ),
+        None => message,
+    }
 }
 
 /// Serialises a configuration back to TOML (for `--print-config` and run summaries).
@@ -289,20 +362,51 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_mechanism_is_turned_off_with_never_and_old_keys_say_where_they_went() {
+        let off: RunConfig =
+            toml::from_str("[register.redetect]\nbelow_inlier = \"never\"\nmotion_ratio = 2\n")
+                .unwrap();
+        assert_eq!(off.register.redetect.below_inlier, None);
+        assert_eq!(off.register.redetect.motion_ratio, Some(2.0));
+        let word: Result<RunConfig, _> =
+            toml::from_str("[register]\ngauss_newton_polish = \"off\"\n");
+        let e = word.unwrap_err().to_string();
+        assert!(e.contains("expected a number or \"never\""), "{e}");
+        let dir = std::env::temp_dir().join(format!("ds-old-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("old.toml");
+        std::fs::write(&path, "[register]\nredetect_below_inlier = 0\n").unwrap();
+        let e = load_run_config(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("old.toml")
+                && e.contains("[register.redetect] below_inlier")
+                && e.contains("never"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn bad_run_configs_are_refused_at_load_naming_the_key() {
         assert_eq!(RunConfig::default().validate(), Ok(()));
         let dir = std::env::temp_dir().join(format!("ds-cfg-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         for (text, key) in [
-            ("[register]\nlm_damping = 0.0\n", "lm_damping"),
+            (
+                "[register.gauss_newton]\ndamping = 0.0\n",
+                "gauss_newton.damping",
+            ),
             ("[register]\nrobust_sigma_m = nan\n", "robust_sigma_m"),
             ("[register]\ngate_m = -1.0\n", "gate_m"),
-            ("[register]\nheadings = 0\n", "headings"),
+            ("[register.cold]\nheadings = 0\n", "cold.headings"),
             (
                 "[register]\nzbuffer_downscale = 100000\n",
                 "zbuffer_downscale",
             ),
-            ("[register]\nbad_inlier_ratio = 5.0\n", "bad_inlier_ratio"),
+            (
+                "[register.track]\nbad_inlier_ratio = 5.0\n",
+                "track.bad_inlier_ratio",
+            ),
             ("[pipeline]\nchannel_capacity = 0\n", "channel_capacity"),
             ("[viewer]\npoint_radius_m = -1.0\n", "point_radius_m"),
             ("[preprocess]\ntarget_points = 0\n", "target_points"),
@@ -413,8 +517,10 @@ mod default_file_tests {
         let d = RunConfig::default().register;
         assert_eq!(r.solver, crate::register::Solver::Adam);
         assert!(r.max_iterations > d.max_iterations);
-        assert!(r.redetect_motion_ratio > 1.0 && d.redetect_motion_ratio == 0.0);
-        assert!(r.gauss_newton_polish > 0);
+        assert!(
+            r.redetect.motion_ratio.is_some_and(|m| m > 1.0) && d.redetect.motion_ratio.is_none()
+        );
+        assert!(r.gauss_newton_polish.is_some_and(|n| n > 0));
     }
 
     #[test]
@@ -422,11 +528,13 @@ mod default_file_tests {
         let r = preset_register(include_str!("../config/guided.toml"));
         let d = RunConfig::default().register;
         assert_eq!(r.solver, crate::register::Solver::Adam);
-        assert!(r.guide_motion_ratio > 1.0 && d.guide_motion_ratio == 0.0);
-        assert!(r.gauss_newton_polish > 0 && d.gauss_newton_polish == 0);
-        assert!(r.redetect_abandon_after > 0 && d.redetect_abandon_after == 0);
+        assert!(r.guide.motion_ratio.is_some_and(|m| m > 1.0) && d.guide.motion_ratio.is_none());
+        assert!(r.gauss_newton_polish.is_some_and(|n| n > 0) && d.gauss_newton_polish.is_none());
+        assert!(
+            r.redetect.abandon_after.is_some_and(|n| n > 0) && d.redetect.abandon_after.is_none()
+        );
         assert_eq!(
-            r.redetect_motion_ratio, 0.0,
+            r.redetect.motion_ratio, None,
             "no motion-triggered candidates"
         );
     }

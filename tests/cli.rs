@@ -231,7 +231,7 @@ fn bad_ground_truth_and_bad_config_values_are_errors_naming_the_file() {
         "{err}"
     );
     let cfg = tmp.path().join("spin.toml");
-    std::fs::write(&cfg, "[register]\nlm_damping = 0.0\n").unwrap();
+    std::fs::write(&cfg, "[register.gauss_newton]\ndamping = 0.0\n").unwrap();
     let out = common::deformstream(&[
         "eval",
         rec.to_str().unwrap(),
@@ -242,7 +242,7 @@ fn bad_ground_truth_and_bad_config_values_are_errors_naming_the_file() {
     assert!(
         !out.status.success()
             && err.contains("spin.toml")
-            && err.contains("lm_damping must be > 0"),
+            && err.contains("gauss_newton.damping must be > 0"),
         "{err}"
     );
 }

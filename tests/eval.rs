@@ -361,21 +361,28 @@ fn paper_modes_take_a_step_count() {
     let base = RegisterConfig::default();
     let p = parse_mode("paper", &base).unwrap().config;
     assert_eq!(
-        (p.start, p.solver, p.adam_steps),
+        (p.start, p.solver, p.cold.coarse_steps),
         (StartMode::Cold, Solver::Adam, 300)
     );
     assert_eq!(
-        (p.adam_lr, p.cold_adam_lr, p.cold_fine_steps),
+        (p.adam_lr, p.cold.adam_lr, p.cold.fine_steps),
         (1e-3, 1e-3, 0)
     );
-    assert_eq!(p.cold_solver, None);
-    assert_eq!(parse_mode("paper:40", &base).unwrap().config.adam_steps, 40);
+    assert_eq!(p.cold.solver, None);
+    assert_eq!(
+        parse_mode("paper:40", &base)
+            .unwrap()
+            .config
+            .cold
+            .coarse_steps,
+        40
+    );
     for bad in ["paper:0", "paper:x", "paper:"] {
         assert!(parse_mode(bad, &base).is_err(), "{bad}");
     }
     let adam = parse_mode("warm+adam", &base).unwrap().config;
     assert_eq!(
-        (adam.solver, adam.cold_solver),
-        (Solver::Adam, base.cold_solver)
+        (adam.solver, adam.cold.solver),
+        (Solver::Adam, base.cold.solver)
     );
 }

@@ -30,6 +30,7 @@ fn paced_bench_of(
 ) -> serde_json::Value {
     let _alone = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let cfg = dir.join("slow.toml");
+    // Keys of [register] (or, after a table header, of its sub-tables).
     std::fs::write(&cfg, format!("[register]\n{register}\n")).unwrap();
     let out = common::succeed(&[
         "bench",
@@ -81,7 +82,7 @@ fn a_slow_cold_start_does_not_hold_back_the_frames_after_it() {
     let tmp = tempfile::tempdir().unwrap();
     // 800 coarse Adam steps instead of 500: a cold start of a second or more (30 frames of
     // input and more), well inside the 10 s of input.
-    let r = paced_bench(tmp.path(), "adam_steps = 800", 300);
+    let r = paced_bench(tmp.path(), "[register.cold]\ncoarse_steps = 800", 300);
     let (cold_p50, _) = latency(&r, "register.cold_start");
     let (_, e2e_max) = latency(&r, "end_to_end");
     assert_eq!(r["cold_starts"], 1, "{r}");

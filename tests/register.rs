@@ -7,7 +7,9 @@ mod common;
 use common::recording;
 use common::registration::{gt_vertices, prior, registrar, scans, shipped, start_at};
 use deformstream::preprocess::Scan;
-use deformstream::register::{correspondence_colors, scan_colors, RegisterConfig, TrackState};
+use deformstream::register::{
+    correspondence_colors, scan_colors, RedetectConfig, RegisterConfig, TrackState,
+};
 use deformstream::synth::groundtruth::read_frame_gt;
 
 #[test]
@@ -80,10 +82,10 @@ fn warm_start_from_the_true_previous_state_needs_few_iterations() {
         assert_eq!(res.state, Some(TrackState::Tracking));
         // Few iterations: within the cap of a warm frame, far below a cold start's.
         let cfg = RegisterConfig::default();
-        let cap = 1 + cfg.max_iterations + 2 * cfg.delta_u_iterations;
+        let cap = 1 + cfg.max_iterations + 2 * cfg.delta_u.iterations;
         assert!(res.iterations <= cap, "{} iterations", res.iterations);
         assert!(
-            res.iterations * 10 <= cfg.adam_steps,
+            res.iterations * 10 <= cfg.cold.coarse_steps,
             "{} iterations",
             res.iterations
         );
@@ -125,8 +127,11 @@ fn an_empty_scan_does_not_repeat_the_last_frames_re_detection() {
     // reports the last result again, but not its re-detection (the run summary counts them).
     let (scans, cam) = scans("arms", &[10]);
     let mut reg = registrar(RegisterConfig {
-        redetect_below_inlier: 1.01,
-        redetect_backoff: 0,
+        redetect: RedetectConfig {
+            below_inlier: Some(1.01),
+            backoff: 0,
+            ..RedetectConfig::default()
+        },
         ..RegisterConfig::default()
     });
     start_at(&mut reg, &gt_vertices("arms", 10), &scans[0]);
@@ -144,8 +149,11 @@ fn set_track_forgets_the_old_tracks_last_result() {
     let (arms, cam) = scans("arms", &[10, 11]);
     let (turn, _) = scans("step-turn", &[45]);
     let mut reg = registrar(RegisterConfig {
-        redetect_below_inlier: 0.0,
-        redetect_motion_ratio: 1e-6,
+        redetect: RedetectConfig {
+            below_inlier: None,
+            motion_ratio: Some(1e-6),
+            ..RedetectConfig::default()
+        },
         ..RegisterConfig::default()
     });
     start_at(&mut reg, &gt_vertices("arms", 10), &arms[0]);

@@ -5,7 +5,10 @@
 mod common;
 
 use common::registration::{gt_vertices, prior, registrar, scans, start_at, track_from_truth};
-use deformstream::register::{RegisterConfig, RegistrationResult, Solver, TrackState};
+use deformstream::register::{
+    DeltaUConfig, GuideConfig, RedetectConfig, RegisterConfig, RegistrationResult, Solver,
+    TrackState,
+};
 
 /// The arms of the close-up clip rise fastest around frames 7–16 (≈ 10 cm a frame at the
 /// hands). From the true state of frame 6, a warm track with the default solver (damped
@@ -24,7 +27,10 @@ fn a_warm_gauss_newton_track_keeps_up_with_a_fast_arm_raise() {
     let run = |cfg: RegisterConfig| {
         let mut reg = registrar(RegisterConfig {
             // The comparison is of the warm solvers alone.
-            redetect_below_inlier: 0.0,
+            redetect: RedetectConfig {
+                below_inlier: None,
+                ..cfg.redetect.clone()
+            },
             ..cfg
         });
         start_at(&mut reg, &gt, &scans[0]);
@@ -71,11 +77,14 @@ fn fast_motion_triggers_a_re_detection_only_with_the_motion_ratio_set() {
     let ratio = 1.8;
     let run = |motion: f32| {
         let cfg = RegisterConfig {
-            redetect_below_inlier: 0.0,
-            redetect_motion_ratio: motion,
+            redetect: RedetectConfig {
+                below_inlier: None,
+                motion_ratio: Some(motion).filter(|&m| m > 0.0),
+                ..RedetectConfig::default()
+            },
             ..RegisterConfig::default()
         };
-        let coarse = cfg.redetect_iterations;
+        let coarse = cfg.redetect.iterations;
         let (mut fast, mut tried) = (0, 0);
         for (frame, res, last) in arm_raise(cfg) {
             let is_fast = res.initial_energy > ratio * last;
@@ -120,9 +129,15 @@ fn fast_motion_frames_take_a_guided_start_only_within_the_shift_limit() {
     let ratio = 1.5;
     let run = |guide: f32, max_shift: f32| {
         let cfg = RegisterConfig {
-            redetect_below_inlier: 0.0,
-            guide_motion_ratio: guide,
-            redetect_max_shift_m: max_shift,
+            redetect: RedetectConfig {
+                below_inlier: None,
+                max_shift_m: max_shift,
+                ..RedetectConfig::default()
+            },
+            guide: GuideConfig {
+                motion_ratio: Some(guide).filter(|&g| g > 0.0),
+                ..GuideConfig::default()
+            },
             ..RegisterConfig::default()
         };
         let (mut fast, mut guided) = (0, 0);
@@ -157,16 +172,25 @@ fn re_detection_candidates_above_the_abandon_ratio_are_dropped_early() {
             solver,
             adam_lr: 0.01,
             max_iterations: 10,
-            redetect_below_inlier: 0.0,
-            redetect_motion_ratio: 1e-6,
-            redetect_iterations: 5,
-            delta_u_above_median_mm: 0.0,
+            redetect: RedetectConfig {
+                below_inlier: None,
+                motion_ratio: Some(1e-6),
+                iterations: 5,
+                ..RedetectConfig::default()
+            },
+            delta_u: DeltaUConfig {
+                above_median_mm: None,
+                ..DeltaUConfig::default()
+            },
             ..RegisterConfig::default()
         };
         let run = |after: usize, ratio: f32| {
             let cfg = RegisterConfig {
-                redetect_abandon_after: after,
-                redetect_abandon_ratio: ratio,
+                redetect: RedetectConfig {
+                    abandon_after: Some(after).filter(|&a| a > 0),
+                    abandon_ratio: ratio,
+                    ..base.redetect.clone()
+                },
                 ..base.clone()
             };
             arm_raise(cfg)
@@ -193,7 +217,7 @@ fn re_detection_candidates_above_the_abandon_ratio_are_dropped_early() {
             assert!(tried && !kept, "{solver:?} frame {frame}: candidate kept");
             // Warm: start + max_iterations (+1 best re-evaluation); candidate: its encoder
             // start + coarse steps (+1), its fine start + `after` steps (+1), the warm fit again.
-            let cap = (2 + base.max_iterations) + (2 + base.redetect_iterations) + (2 + after) + 1;
+            let cap = (2 + base.max_iterations) + (2 + base.redetect.iterations) + (2 + after) + 1;
             assert!(
                 iterations <= cap,
                 "{solver:?} frame {frame}: {iterations} evaluations (cap {cap})"

@@ -5,7 +5,7 @@
 mod common;
 
 use common::registration::{gt_vertices, registrar, scans, start_at};
-use deformstream::register::{RegisterConfig, Solver, TrackState};
+use deformstream::register::{DeltaUConfig, RedetectConfig, RegisterConfig, Solver, TrackState};
 use glam::Vec3;
 
 #[test]
@@ -24,9 +24,15 @@ fn a_gauss_newton_polish_ends_adam_lower_than_more_adam_steps() {
             solver: Solver::Adam,
             adam_lr: 0.01,
             max_iterations: steps,
-            gauss_newton_polish: gn,
-            redetect_below_inlier: 0.0,
-            delta_u_above_median_mm: 0.0,
+            gauss_newton_polish: Some(gn).filter(|&n| n > 0),
+            redetect: RedetectConfig {
+                below_inlier: None,
+                ..RedetectConfig::default()
+            },
+            delta_u: DeltaUConfig {
+                above_median_mm: None,
+                ..DeltaUConfig::default()
+            },
             ..RegisterConfig::default()
         };
         let mut reg = registrar(cfg);
@@ -115,7 +121,10 @@ fn adam_and_the_delta_u_polish_also_hold_the_true_state() {
     let (scans, cam) = scans("step-turn", &[59, 60]);
     let cfg = RegisterConfig {
         solver: deformstream::register::Solver::Adam,
-        delta_u: true,
+        delta_u: DeltaUConfig {
+            enabled: true,
+            ..DeltaUConfig::default()
+        },
         ..RegisterConfig::default()
     };
     let mut reg = registrar(cfg);

@@ -202,6 +202,23 @@ fn a_bag_replays_exactly_like_the_recording_it_was_written_from() {
 }
 
 #[test]
+fn messages_written_out_of_order_replay_in_time_order() {
+    // A bag whose frames were written shuffled (each with its own log time and stamps), as a
+    // recorder with several writer threads may leave them: replayed in time order, frame by
+    // frame the same as the recording.
+    let tmp = tempfile::tempdir().unwrap();
+    let extra = ["--writer", "mcap", "--shuffle", "7"];
+    let Some(bag) = test_bag(&tmp.path().join("shuffled.mcap"), 6, &extra) else {
+        return;
+    };
+    let pairs = beside_arms(&bag, 6, tmp.path());
+    for (b, f) in &pairs {
+        assert_eq!(b["latent"], f["latent"], "frame {}", b["seq"]);
+        assert_eq!(b["energy"], f["energy"], "frame {}", b["seq"]);
+    }
+}
+
+#[test]
 fn float_depth_in_a_zstd_bag_from_another_writer_replays_too() {
     let tmp = tempfile::tempdir().unwrap();
     let extra = [

@@ -118,13 +118,16 @@ fn a_ros2_peer_gets_the_results_of_its_depth_topic_as_a_replay_of_the_bag_would(
     let median = r["scan_median_distance_mm_last"].as_f64().unwrap();
     assert!(median > 0.0 && median < 15.0, "median residual {median} mm");
 
-    // The node's own account: every message it answered, the two bad ones refused and named.
+    // The node's own account: every message it answered, the three bad ones refused and
+    // named (not CDR, a colour encoding on the depth topic, a stamp older than the last).
     let s = read_json(&summary);
     assert_eq!(s["frames_processed"], diagnostics, "{s}");
-    assert_eq!(s["live_senders_rejected"], 2, "{s}");
+    assert_eq!(r["bad_sent"], 3, "{r}");
+    assert_eq!(s["live_senders_rejected"], 3, "{s}");
     assert!(
         node_err.contains("/camera/depth/image_raw: not a sensor_msgs/Image")
-            && node_err.contains("encoding rgb8"),
+            && node_err.contains("encoding rgb8")
+            && node_err.contains("out of order"),
         "{node_err}"
     );
     let sent = diagnostics + 3 * (n - 1);

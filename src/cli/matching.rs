@@ -129,8 +129,8 @@ fn load_side(
     // under 90 % inliers): twice the headings and cold iterations; the attempt with the higher
     // inlier ratio is kept.
     let mut wide = reg_cfg.clone();
-    wide.headings = (reg_cfg.headings * 2).max(16);
-    wide.cold_iterations = reg_cfg.cold_iterations * 2;
+    wide.cold.headings = (reg_cfg.cold.headings * 2).max(16);
+    wide.cold.iterations = reg_cfg.cold.iterations * 2;
     let mut reg = RegistrationResult::default();
     for (attempt, cfg) in [reg_cfg, &wide].into_iter().enumerate() {
         let mut registrar = factory(cfg).context("setting up the registration")?;

@@ -126,8 +126,8 @@ pub fn parse_mode(spec: &str, base: &RegisterConfig) -> Result<Mode, String> {
             "cv" => cfg.start = StartMode::ConstantVelocity,
             "gn" => cfg.solver = Solver::GaussNewton,
             "adam" => cfg.solver = Solver::Adam,
-            "delta-u" => cfg.delta_u = true,
-            "no-delta-u" => cfg.delta_u = false,
+            "delta-u" => cfg.delta_u.enabled = true,
+            "no-delta-u" => cfg.delta_u.enabled = false,
             paper if paper == "paper" || paper.starts_with("paper:") => {
                 let steps = match paper.strip_prefix("paper:") {
                     None => 300,
@@ -137,14 +137,14 @@ pub fn parse_mode(spec: &str, base: &RegisterConfig) -> Result<Mode, String> {
                 };
                 cfg.start = StartMode::Cold;
                 cfg.solver = Solver::Adam;
-                cfg.cold_solver = None;
+                cfg.cold.solver = None;
                 cfg.adam_lr = 1e-3;
-                cfg.adam_steps = steps;
+                cfg.cold.coarse_steps = steps;
                 // One phase at the paper's settings: no coarse-to-fine schedule.
-                cfg.cold_adam_lr = 1e-3;
-                cfg.cold_sigma_m = cfg.robust_sigma_m;
-                cfg.cold_gate_m = cfg.gate_m;
-                cfg.cold_fine_steps = 0;
+                cfg.cold.adam_lr = 1e-3;
+                cfg.cold.sigma_m = cfg.robust_sigma_m;
+                cfg.cold.gate_m = cfg.gate_m;
+                cfg.cold.fine_steps = 0;
             }
             "oracle" => oracle = true,
             "gt-init" => gt_init = true,

@@ -34,40 +34,29 @@ pub enum StartMode {
 
 /// Registration parameters. Weights follow docs/design.md §5: `E = Λ₁·E_data + Λ₂·ARAP + Λ₃·vol
 /// (+ λ_δ‖δU‖²)`, with E_data the mean robust squared distance of each direction (m²) and the
-/// regularisers the mean over the nodes.
+/// regularisers the mean over the nodes. The top level is the warm frame; the sub-tables are
+/// the Gauss-Newton solver, the cold start, the tracking state, the re-detection, the guided
+/// starts and the δU polish. A mechanism that can be off is an `Option` (`"never"` in TOML).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RegisterConfig {
-    /// Latent optimiser of warm frames (and of cold starts unless `cold_solver` is set).
+    /// Latent optimiser of warm frames (and of cold starts unless `cold.solver` is set).
     pub solver: Solver,
-    /// Latent optimiser after a cold start's heading search (unset: `solver`). Adam from the
-    /// encoder's code (`adam_steps` small steps) measured a better first frame than
-    /// Gauss-Newton, whose large latent steps on the first, far-off correspondences settle in
-    /// poorer states.
-    pub cold_solver: Option<Solver>,
     /// Warm, constant-velocity or cold start.
     pub start: StartMode,
     /// Iteration cap of a warm frame (Gauss-Newton iterations; each one new correspondences).
     pub max_iterations: usize,
-    /// Iteration cap of a cold start (after the heading search).
-    pub cold_iterations: usize,
     /// Stop when an accepted step lowers the energy by less than this fraction.
     pub rel_tol: f32,
     /// Adam learning rate of warm frames and of a cold start's fine phase (paper: 1e-3; 3e-3
-    /// measured best here; the coarse phase uses `cold_adam_lr`).
+    /// measured best here; the coarse phase uses `cold.adam_lr`).
     pub adam_lr: f32,
-    /// Adam steps of a cold start's coarse phase (paper: hundreds, at lr 1e-3); warm frames
-    /// use `max_iterations` steps.
-    pub adam_steps: usize,
-    /// Initial Levenberg damping μ of a Gauss-Newton frame: μ times the mean diagonal of the
-    /// latent Hessian is added to its diagonal (÷3 after an accepted step, ×4 after a rejected
-    /// one).
-    pub lm_damping: f32,
-    /// The damping never drops below this (a trust region in z for the nonlinear decoder).
-    pub lm_damping_min: f32,
-    /// Scale of the regularisers' curvature proxy in the Gauss-Newton matrices (0: data term
-    /// only; 1: the small-strain bound (8Λ₂ + 6Λ₃)/K · Σ_i ‖∇δu(q_i)‖²).
-    pub reg_curvature: f32,
+    /// Adam refinements of warm frames and of re-detection candidates end with this many
+    /// Gauss-Newton evaluations (the decoder linearised at Adam's result). Adam's small steps
+    /// find the basin, Gauss-Newton settles in it: at a given number of evaluations the last
+    /// few are worth more as Gauss-Newton steps than as Adam ones.
+    #[serde(with = "never")]
+    pub gauss_newton_polish: Option<usize>,
     /// Λ₁ of the scan→model direction (every scan point to its nearest deformed vertex).
     pub w_scan_to_model: f32,
     /// Λ₁ of the model→scan direction (visible template vertices to their nearest scan point).
@@ -89,17 +78,6 @@ pub struct RegisterConfig {
     /// Optimise a scale factor of the template with the rigid pose (off: the subject has the
     /// template's size).
     pub scale: bool,
-    /// Polish with a nodal residual δU after the latent solve (U = Dec(z) + δU).
-    pub delta_u: bool,
-    /// Gauss-Newton steps of the δU polish.
-    pub delta_u_iterations: usize,
-    /// With `delta_u` off, polish anyway on a frame whose latent fit leaves a median
-    /// scan→model residual above this (mm; 0 = never): a subject the latent space cannot
-    /// explain (a real person, unusual clothing) gets the nodal residual, well-explained
-    /// frames keep the correspondence of the latent fit.
-    pub delta_u_above_median_mm: f32,
-    /// Prior weight λ_δ on the mean ‖δU‖² per node (m⁻² relative to the data term).
-    pub w_delta_u: f32,
     /// The z-buffer of the visibility test is the image downscaled by this factor.
     pub zbuffer_downscale: u32,
     /// A vertex counts as unoccluded within this depth of the z-buffer, metres.
@@ -115,15 +93,79 @@ pub struct RegisterConfig {
     /// New nearest neighbours every this many evaluations of a warm frame (in between, the
     /// pairs are kept and only their distances updated: no tree build, no queries).
     pub correspondence_every: usize,
-    /// Headings about the up axis a cold start tries.
-    pub headings: usize,
-    /// Of those, the ones with the lowest data term that get a short refinement before the
-    /// cold start picks one (1: pick by the initial data term alone).
-    pub cold_candidates: usize,
-    /// Gauss-Newton iterations of each candidate's refinement.
-    pub cold_candidate_iterations: usize,
     /// Scans with fewer points keep the previous state and report `Empty`.
     pub min_points: usize,
+    /// The damped Gauss-Newton solver in z.
+    pub gauss_newton: GaussNewtonConfig,
+    /// Cold starts: the first frame, and after a loss.
+    pub cold: ColdConfig,
+    /// When a frame is bad and when the track is lost.
+    pub track: TrackConfig,
+    /// Re-detection: a warm frame that fits poorly also tries the encoder's code for the scan.
+    pub redetect: RedetectConfig,
+    /// Guided starts: on fast motion, more starts toward the encoder's estimate.
+    pub guide: GuideConfig,
+    /// The nodal residual polish δU (U = Dec(z) + δU).
+    pub delta_u: DeltaUConfig,
+}
+
+/// `[register.gauss_newton]`: the latent Levenberg-Marquardt solver.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GaussNewtonConfig {
+    /// Initial Levenberg damping μ of a Gauss-Newton frame: μ times the mean diagonal of the
+    /// latent Hessian is added to its diagonal (÷3 after an accepted step, ×4 after a rejected
+    /// one).
+    pub damping: f32,
+    /// The damping never drops below this (a trust region in z for the nonlinear decoder).
+    pub damping_min: f32,
+    /// Scale of the regularisers' curvature proxy in the Gauss-Newton matrices (0: data term
+    /// only; 1: the small-strain bound (8Λ₂ + 6Λ₃)/K · Σ_i ‖∇δu(q_i)‖²).
+    pub reg_curvature: f32,
+}
+
+/// `[register.cold]`: a cold start (canonicalise, encode at several headings, refine coarse to
+/// fine).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ColdConfig {
+    /// Latent optimiser after the heading search (unset: the warm `solver`). Adam from the
+    /// encoder's code (`coarse_steps` small steps) measured a better first frame than
+    /// Gauss-Newton, whose large latent steps on the first, far-off correspondences settle in
+    /// poorer states.
+    pub solver: Option<Solver>,
+    /// Iteration cap after the heading search (with a Gauss-Newton `solver`).
+    pub iterations: usize,
+    /// Headings about the up axis tried.
+    pub headings: usize,
+    /// Of those, the ones with the lowest data term that get a short refinement before one is
+    /// picked (1: pick by the initial data term alone).
+    pub candidates: usize,
+    /// Gauss-Newton iterations of each candidate's refinement.
+    pub candidate_iterations: usize,
+    /// A cold start is kept only with at least this inlier ratio (else the next frame
+    /// cold-starts again).
+    pub accept_inlier_ratio: f32,
+    /// Geman-McClure scale of the coarse phase (heading search and the `coarse_steps`), metres.
+    pub sigma_m: f32,
+    /// Distance gate of the coarse phase, metres.
+    pub gate_m: f32,
+    /// Adam learning rate of the coarse phase.
+    pub adam_lr: f32,
+    /// Adam steps of the coarse phase (paper: hundreds, at lr 1e-3).
+    pub coarse_steps: usize,
+    /// Steps of the fine phase, with `robust_sigma_m`, `gate_m` and `adam_lr`.
+    pub fine_steps: usize,
+    /// In the Adam phases (and a re-detection's), the visibility test runs on every this-many-th
+    /// step only; the steps in between keep it and, per `correspondence_every`, their pairs
+    /// (1: every step, as the solve of a warm frame's first step).
+    pub visibility_every: usize,
+}
+
+/// `[register.track]`: the tracking state's thresholds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackConfig {
     /// A scan point within this distance of the model is an inlier, metres.
     pub inlier_m: f32,
     /// A frame with a smaller inlier ratio is bad.
@@ -134,71 +176,115 @@ pub struct RegisterConfig {
     pub lost_after: usize,
     /// A frame with an inlier ratio below this loses the track at once (the subject jumped).
     pub lost_inlier_ratio: f32,
-    /// A cold start is kept only with at least this inlier ratio (else the next frame
-    /// cold-starts again).
-    pub cold_accept_inlier_ratio: f32,
-    /// Geman-McClure scale of a cold start's coarse phase (heading search and the first
-    /// `adam_steps`), metres.
-    pub cold_sigma_m: f32,
-    /// Distance gate of a cold start's coarse phase, metres.
-    pub cold_gate_m: f32,
-    /// Adam learning rate of a cold start's coarse phase.
-    pub cold_adam_lr: f32,
-    /// Steps of a cold start's fine phase, with `robust_sigma_m`, `gate_m` and `adam_lr`.
-    pub cold_fine_steps: usize,
-    /// In a cold start's Adam phases (and a re-detection's), the visibility test runs on every
-    /// this-many-th step only; the steps in between keep it and, per `correspondence_every`,
-    /// their pairs (1: every step, as the solve of a warm frame's first step).
-    pub cold_visibility_every: usize,
-    /// Re-detection: a warm frame whose fit leaves a smaller inlier ratio also tries the
-    /// encoder's code for this scan at the track's pose (refined for `redetect_iterations`);
-    /// the lower energy wins. It catches limbs that moved beyond the gate between frames,
-    /// which a warm start cannot follow (0 = never).
-    pub redetect_below_inlier: f32,
-    /// A re-detection candidate replaces the warm fit only when, besides a lower energy, its
-    /// median vertex lies within this distance of the warm fit's, metres (limbs may move, the
-    /// body may not be re-identified, e.g. mirrored), or the warm fit is poorer than
-    /// `cold_accept_inlier_ratio`.
-    pub redetect_max_shift_m: f32,
-    /// Coarse steps of a re-detection candidate with the warm solver (then `max_iterations`
-    /// fine ones); a warm fit below `cold_accept_inlier_ratio` is tried against a whole cold
-    /// start instead (heading search included).
-    pub redetect_iterations: usize,
+}
+
+/// `[register.redetect]`: re-detection of a warm frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RedetectConfig {
+    /// A warm frame whose fit leaves a smaller inlier ratio also tries the encoder's code for
+    /// this scan at the track's pose (refined for `iterations`); the lower energy wins. It
+    /// catches limbs that moved beyond the gate between frames, which a warm start cannot
+    /// follow.
+    #[serde(with = "never")]
+    pub below_inlier: Option<f32>,
+    /// A candidate replaces the warm fit only when, besides a lower energy, its median vertex
+    /// lies within this distance of the warm fit's, metres (limbs may move, the body may not
+    /// be re-identified, e.g. mirrored), or the warm fit is poorer than
+    /// `cold.accept_inlier_ratio`.
+    pub max_shift_m: f32,
+    /// Coarse steps of a candidate with the warm solver (then `max_iterations` fine ones); a
+    /// warm fit below `cold.accept_inlier_ratio` is tried against a whole cold start instead
+    /// (heading search included).
+    pub iterations: usize,
     /// After a re-detection that did not beat a warm fit of at least
-    /// `cold_accept_inlier_ratio`, this many frames skip it (a subject the model fits loosely,
+    /// `cold.accept_inlier_ratio`, this many frames skip it (a subject the model fits loosely,
     /// e.g. a real person in clothes, would otherwise pay for one on every frame).
-    pub redetect_backoff: usize,
+    pub backoff: usize,
     /// A warm frame whose start energy exceeds this multiple of the last frame's final energy
-    /// (fast motion) tries a re-detection whatever its inlier ratio (0 = never).
-    pub redetect_motion_ratio: f32,
-    /// A re-detection candidate whose lowest energy after this many of its fine steps is still
-    /// above `redetect_abandon_ratio` times the warm fit's final energy is dropped there, not
-    /// refined to the end (0 = every candidate runs its `max_iterations` fine steps).
-    pub redetect_abandon_after: usize,
-    /// See `redetect_abandon_after`.
-    pub redetect_abandon_ratio: f32,
+    /// (fast motion) tries a re-detection whatever its inlier ratio.
+    #[serde(with = "never")]
+    pub motion_ratio: Option<f32>,
+    /// A candidate whose lowest energy after this many of its fine steps is still above
+    /// `abandon_ratio` times the warm fit's final energy is dropped there, not refined to the
+    /// end (never: every candidate runs its `max_iterations` fine steps).
+    #[serde(with = "never")]
+    pub abandon_after: Option<usize>,
+    /// See `abandon_after`.
+    pub abandon_ratio: f32,
+}
+
+/// `[register.guide]`: guided starts on fast motion.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GuideConfig {
     /// A warm frame whose start energy exceeds this multiple of the last frame's final energy
-    /// (fast motion) scores `guide_starts` more starts before its refinement (0 = never).
-    pub guide_motion_ratio: f32,
+    /// (fast motion) scores `starts` more starts before its refinement.
+    #[serde(with = "never")]
+    pub motion_ratio: Option<f32>,
     /// Starts on the way from the warm start toward the encoder's estimate for the scan (its
     /// code at the track's rotation, the origin as in a cold start), evenly spaced up to
-    /// `guide_reach` of the way; the refinement begins at the lowest energy among them and
-    /// the warm start (one whose median vertex moves more than `redetect_max_shift_m` is not
-    /// taken).
-    pub guide_starts: usize,
+    /// `reach` of the way; the refinement begins at the lowest energy among them and the warm
+    /// start (one whose median vertex moves more than `redetect.max_shift_m` is not taken).
+    pub starts: usize,
     /// How far toward the encoder's estimate the farthest guided start lies (1 = all the way).
-    pub guide_reach: f32,
-    /// Adam refinements of warm frames and of re-detection candidates end with this many
-    /// Gauss-Newton evaluations (the decoder linearised at Adam's result; 0 = none). Adam's
-    /// small steps find the basin, Gauss-Newton settles in it: at a given number of
-    /// evaluations the last few are worth more as Gauss-Newton steps than as Adam ones.
-    pub gauss_newton_polish: usize,
+    pub reach: f32,
+}
+
+/// `[register.delta_u]`: the nodal residual polish after the latent solve.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DeltaUConfig {
+    /// Polish every frame.
+    pub enabled: bool,
+    /// Gauss-Newton steps of the polish.
+    pub iterations: usize,
+    /// With `enabled` off, polish anyway on a frame whose latent fit leaves a median
+    /// scan→model residual above this (mm): a subject the latent space cannot explain (a real
+    /// person, unusual clothing) gets the nodal residual, well-explained frames keep the
+    /// correspondence of the latent fit.
+    #[serde(with = "never")]
+    pub above_median_mm: Option<f32>,
+    /// Prior weight λ_δ on the mean ‖δU‖² per node (m⁻² relative to the data term).
+    pub weight: f32,
+}
+
+/// An optional number in TOML: the number, or `"never"` for `None` (TOML has no null; a
+/// mechanism on by default is turned off by naming it `"never"`).
+mod never {
+    use serde::{de::Error, Deserialize, Deserializer, Serialize, Serializer};
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum NumberOrWord<T> {
+        Number(T),
+        Word(String),
+    }
+
+    pub fn serialize<T: Serialize, S: Serializer>(v: &Option<T>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(v) => v.serialize(s),
+            None => s.serialize_str("never"),
+        }
+    }
+
+    pub fn deserialize<'de, T: Deserialize<'de>, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<Option<T>, D::Error> {
+        match NumberOrWord::<T>::deserialize(d)? {
+            NumberOrWord::Number(v) => Ok(Some(v)),
+            NumberOrWord::Word(w) if w == "never" => Ok(None),
+            NumberOrWord::Word(w) => Err(D::Error::custom(format!(
+                "expected a number or \"never\", got \"{w}\""
+            ))),
+        }
+    }
 }
 
 /// Whether a warm frame's start energy marks fast motion: over `ratio` times the last frame's
-/// final energy (never with `ratio` 0 or no last frame).
-pub fn fast_motion(ratio: f32, start_energy: f32, last_energy: Option<f32>) -> bool {
-    ratio > 0.0 && last_energy.is_some_and(|l| start_energy > ratio * l)
+/// final energy (never without a ratio or a last frame).
+pub fn fast_motion(ratio: Option<f32>, start_energy: f32, last_energy: Option<f32>) -> bool {
+    ratio.is_some_and(|r| last_energy.is_some_and(|l| start_energy > r * l))
 }
 
 impl RegisterConfig {
@@ -209,70 +295,63 @@ impl RegisterConfig {
         let unit = Closed(0.0, 1.0);
         let count = |n: usize| n as f32;
         let one_or_more = Closed(1.0, f32::INFINITY);
+        // An option that is off has nothing to check.
+        let or_ok = |v: Option<f32>| v.unwrap_or(0.0);
+        let (gn, cold, track, re, guide, du) = (
+            &self.gauss_newton,
+            &self.cold,
+            &self.track,
+            &self.redetect,
+            &self.guide,
+            &self.delta_u,
+        );
         let checks = [
             ("adam_lr", self.adam_lr, Positive),
-            ("cold_adam_lr", self.cold_adam_lr, Positive),
-            ("lm_damping", self.lm_damping, Positive),
-            ("lm_damping_min", self.lm_damping_min, NonNegative),
-            ("reg_curvature", self.reg_curvature, NonNegative),
+            ("cold.adam_lr", cold.adam_lr, Positive),
+            ("gauss_newton.damping", gn.damping, Positive),
+            ("gauss_newton.damping_min", gn.damping_min, NonNegative),
+            ("gauss_newton.reg_curvature", gn.reg_curvature, NonNegative),
             ("rel_tol", self.rel_tol, NonNegative),
             ("w_scan_to_model", self.w_scan_to_model, NonNegative),
             ("w_model_to_scan", self.w_model_to_scan, NonNegative),
             ("w_arap", self.w_arap, NonNegative),
             ("w_volume", self.w_volume, NonNegative),
-            ("w_delta_u", self.w_delta_u, NonNegative),
+            ("delta_u.weight", du.weight, NonNegative),
             ("robust_sigma_m", self.robust_sigma_m, Positive),
             ("gate_m", self.gate_m, Positive),
-            ("cold_sigma_m", self.cold_sigma_m, Positive),
-            ("cold_gate_m", self.cold_gate_m, Positive),
-            ("inlier_m", self.inlier_m, Positive),
-            ("bad_median_m", self.bad_median_m, Positive),
+            ("cold.sigma_m", cold.sigma_m, Positive),
+            ("cold.gate_m", cold.gate_m, Positive),
+            ("track.inlier_m", track.inlier_m, Positive),
+            ("track.bad_median_m", track.bad_median_m, Positive),
             ("zbuffer_tolerance_m", self.zbuffer_tolerance_m, Positive),
+            ("redetect.max_shift_m", re.max_shift_m, NonNegative),
             (
-                "redetect_max_shift_m",
-                self.redetect_max_shift_m,
+                "delta_u.above_median_mm",
+                or_ok(du.above_median_mm),
                 NonNegative,
             ),
-            (
-                "delta_u_above_median_mm",
-                self.delta_u_above_median_mm,
-                NonNegative,
-            ),
-            ("bad_inlier_ratio", self.bad_inlier_ratio, unit),
-            ("lost_inlier_ratio", self.lost_inlier_ratio, unit),
-            (
-                "cold_accept_inlier_ratio",
-                self.cold_accept_inlier_ratio,
-                unit,
-            ),
-            ("redetect_below_inlier", self.redetect_below_inlier, unit),
-            ("guide_reach", self.guide_reach, NonNegative),
-            // 0: never.
-            (
-                "redetect_motion_ratio",
-                self.redetect_motion_ratio,
-                NonNegative,
-            ),
-            ("guide_motion_ratio", self.guide_motion_ratio, NonNegative),
-            (
-                "redetect_abandon_ratio",
-                self.redetect_abandon_ratio,
-                NonNegative,
-            ),
-            ("headings", count(self.headings), one_or_more),
+            ("track.bad_inlier_ratio", track.bad_inlier_ratio, unit),
+            ("track.lost_inlier_ratio", track.lost_inlier_ratio, unit),
+            ("cold.accept_inlier_ratio", cold.accept_inlier_ratio, unit),
+            ("redetect.below_inlier", or_ok(re.below_inlier), unit),
+            ("guide.reach", guide.reach, NonNegative),
+            ("redetect.motion_ratio", or_ok(re.motion_ratio), NonNegative),
+            ("guide.motion_ratio", or_ok(guide.motion_ratio), NonNegative),
+            ("redetect.abandon_ratio", re.abandon_ratio, NonNegative),
+            ("cold.headings", count(cold.headings), one_or_more),
             ("solve_points", count(self.solve_points), one_or_more),
-            ("cold_candidates", count(self.cold_candidates), one_or_more),
+            ("cold.candidates", count(cold.candidates), one_or_more),
             (
                 "correspondence_every",
                 count(self.correspondence_every),
                 one_or_more,
             ),
             (
-                "cold_visibility_every",
-                count(self.cold_visibility_every),
+                "cold.visibility_every",
+                count(cold.visibility_every),
                 one_or_more,
             ),
-            ("lost_after", count(self.lost_after), one_or_more),
+            ("track.lost_after", count(track.lost_after), one_or_more),
             ("min_points", count(self.min_points), one_or_more),
             (
                 "zbuffer_downscale",
@@ -291,15 +370,20 @@ impl RegisterConfig {
         Ok(())
     }
 
-    /// The settings of a cold start's coarse phase: `cold_sigma_m`, `cold_gate_m` and
-    /// `cold_adam_lr` in place of the fine ones.
+    /// The settings of a cold start's coarse phase: `cold.sigma_m`, `cold.gate_m` and
+    /// `cold.adam_lr` in place of the fine ones.
     pub fn coarse(&self) -> Self {
         Self {
-            robust_sigma_m: self.cold_sigma_m,
-            gate_m: self.cold_gate_m,
-            adam_lr: self.cold_adam_lr,
+            robust_sigma_m: self.cold.sigma_m,
+            gate_m: self.cold.gate_m,
+            adam_lr: self.cold.adam_lr,
             ..self.clone()
         }
+    }
+
+    /// The optimiser after a cold start's heading search.
+    pub fn cold_solver(&self) -> Solver {
+        self.cold.solver.unwrap_or(self.solver)
     }
 }
 
@@ -307,16 +391,11 @@ impl Default for RegisterConfig {
     fn default() -> Self {
         Self {
             solver: Solver::GaussNewton,
-            cold_solver: Some(Solver::Adam),
             start: StartMode::Warm,
             max_iterations: 7,
-            cold_iterations: 30,
             rel_tol: 1e-4,
             adam_lr: 3e-3,
-            adam_steps: 500,
-            lm_damping: 1.0,
-            lm_damping_min: 0.3,
-            reg_curvature: 1.0,
+            gauss_newton_polish: None,
             w_scan_to_model: 1.0,
             w_model_to_scan: 0.5,
             w_arap: 1e-4,
@@ -324,41 +403,94 @@ impl Default for RegisterConfig {
             robust_sigma_m: 0.06,
             gate_m: 0.2,
             scale: false,
-            delta_u: false,
-            delta_u_iterations: 2,
-            delta_u_above_median_mm: 15.0,
-            w_delta_u: 0.05,
             zbuffer_downscale: 4,
             zbuffer_tolerance_m: 0.03,
             solve_points: 1500,
             scan_to_visible: true,
             correspondence_every: 2,
-            headings: 8,
-            cold_candidates: 3,
-            cold_candidate_iterations: 5,
             min_points: 150,
+            gauss_newton: GaussNewtonConfig::default(),
+            cold: ColdConfig::default(),
+            track: TrackConfig::default(),
+            redetect: RedetectConfig::default(),
+            guide: GuideConfig::default(),
+            delta_u: DeltaUConfig::default(),
+        }
+    }
+}
+
+impl Default for GaussNewtonConfig {
+    fn default() -> Self {
+        Self {
+            damping: 1.0,
+            damping_min: 0.3,
+            reg_curvature: 1.0,
+        }
+    }
+}
+
+impl Default for ColdConfig {
+    fn default() -> Self {
+        Self {
+            solver: Some(Solver::Adam),
+            iterations: 30,
+            headings: 8,
+            candidates: 3,
+            candidate_iterations: 5,
+            accept_inlier_ratio: 0.75,
+            sigma_m: 0.15,
+            gate_m: 0.4,
+            adam_lr: 0.01,
+            coarse_steps: 500,
+            fine_steps: 100,
+            visibility_every: 2,
+        }
+    }
+}
+
+impl Default for TrackConfig {
+    fn default() -> Self {
+        Self {
             inlier_m: 0.03,
             bad_inlier_ratio: 0.6,
             bad_median_m: 0.04,
             lost_after: 2,
             lost_inlier_ratio: 0.25,
-            cold_accept_inlier_ratio: 0.75,
-            cold_sigma_m: 0.15,
-            cold_gate_m: 0.4,
-            cold_adam_lr: 0.01,
-            cold_fine_steps: 100,
-            cold_visibility_every: 2,
-            redetect_below_inlier: 0.97,
-            redetect_max_shift_m: 0.12,
-            redetect_iterations: 30,
-            redetect_backoff: 4,
-            redetect_motion_ratio: 0.0,
-            redetect_abandon_after: 0,
-            redetect_abandon_ratio: 1.05,
-            guide_motion_ratio: 0.0,
-            guide_starts: 4,
-            guide_reach: 0.4,
-            gauss_newton_polish: 0,
+        }
+    }
+}
+
+impl Default for RedetectConfig {
+    fn default() -> Self {
+        Self {
+            below_inlier: Some(0.97),
+            max_shift_m: 0.12,
+            iterations: 30,
+            backoff: 4,
+            motion_ratio: None,
+            abandon_after: None,
+            abandon_ratio: 1.05,
+        }
+    }
+}
+
+impl Default for GuideConfig {
+    fn default() -> Self {
+        Self {
+            motion_ratio: None,
+            starts: 4,
+            reach: 0.4,
+        }
+    }
+}
+
+impl Default for DeltaUConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            iterations: 2,
+            above_median_mm: Some(15.0),
+            weight: 0.05,
         }
     }
 }

@@ -34,28 +34,28 @@
 //!
 //! - **Cold start** (first frame, after a loss, or `start = "cold"`): up axis from the floor
 //!   plane (else −Y of the camera), origin = the scan centroid projected onto the floor, and
-//!   `headings` candidate headings about the up axis (0 = template facing the camera). For each,
+//!   `cold.headings` candidate headings about the up axis (0 = template facing the camera). For each,
 //!   the scan is mapped to the canonical frame, `z₀ = Enc(scan)`, and the data term evaluated;
-//!   the lowest wins, then `cold_iterations` solver iterations (`adam_steps` with Adam). The
-//!   heading search and that solve run *coarse* (`cold_sigma_m`, `cold_gate_m`,
-//!   `cold_adam_lr`: a wide kernel pulls limbs far from their scan points), then
-//!   `cold_fine_steps` run at the configured settings.
-//! - **Re-detection** (warm frames whose inlier ratio is below `redetect_below_inlier`, or,
-//!   with `redetect_motion_ratio`, whose start energy exceeds that multiple of the last final
+//!   the lowest wins, then `cold.iterations` solver iterations (`cold.coarse_steps` with Adam). The
+//!   heading search and that solve run *coarse* (`cold.sigma_m`, `cold.gate_m`,
+//!   `cold.adam_lr`: a wide kernel pulls limbs far from their scan points), then
+//!   `cold.fine_steps` run at the configured settings.
+//! - **Re-detection** (warm frames whose inlier ratio is below `redetect.below_inlier`, or,
+//!   with `redetect.motion_ratio`, whose start energy exceeds that multiple of the last final
 //!   energy — fast motion; `config/accurate.toml` sets it): the
 //!   encoder's code for the scan at the track's rotation, refined the same coarse-to-fine way,
 //!   replaces the warm fit when its energy is lower and its median vertex stays within
-//!   `redetect_max_shift_m` of the warm fit's (a limb moved, the body was not re-identified).
-//!   A warm fit below `cold_accept_inlier_ratio` is tried against a whole cold start instead,
-//!   kept on lower energy alone. With `redetect_abandon_after`, a candidate still above
-//!   `redetect_abandon_ratio` times the warm fit's energy that many fine steps in is dropped
+//!   `redetect.max_shift_m` of the warm fit's (a limb moved, the body was not re-identified).
+//!   A warm fit below `cold.accept_inlier_ratio` is tried against a whole cold start instead,
+//!   kept on lower energy alone. With `redetect.abandon_after`, a candidate still above
+//!   `redetect.abandon_ratio` times the warm fit's energy that many fine steps in is dropped
 //!   there (most losing candidates stay above the warm fit from their first fine steps).
 //! - **Warm start**: the previous frame's (pose, z, δU), optionally extrapolated with constant
-//!   velocity. **Guided start** (with `guide_motion_ratio`, on fast-motion frames as above;
-//!   `config/guided.toml` sets it): `guide_starts` starts on the way from that state toward the
-//!   encoder's estimate for the scan (pose and code together, up to `guide_reach` of the way)
+//!   velocity. **Guided start** (with `guide.motion_ratio`, on fast-motion frames as above;
+//!   `config/guided.toml` sets it): `guide.starts` starts on the way from that state toward the
+//!   encoder's estimate for the scan (pose and code together, up to `guide.reach` of the way)
 //!   are scored too, and the refinement begins at the lowest that keeps the median vertex
-//!   within `redetect_max_shift_m`.
+//!   within `redetect.max_shift_m`.
 //! - **Objective**: scan→model over every scan point (its nearest *visible* deformed vertex,
 //!   `scan_to_visible`: a scan point images visible surface, and the nearest vertex on the far
 //!   side of an arm or the torso is a wrong pair; measured better for every mode, e.g. the
@@ -75,17 +75,17 @@
 //!   energy (evaluated with fresh correspondences) is rejected and μ raised. Identity damping
 //!   bounds the step in every latent direction alike; damping by JᵀJ let z run off along
 //!   directions the linearised decoder barely moves (measured: most steps rejected).
-//! - **Adam** (`solver = "adam"`; `cold_solver = "adam"` after a cold start's heading
+//! - **Adam** (`solver = "adam"`; `cold.solver = "adam"` after a cold start's heading
 //!   search): the paper's refinement with the same pose step every iteration; lr `adam_lr`
-//!   (3e-3), `max_iterations` steps a warm frame, `adam_steps` (500, coarse) +
-//!   `cold_fine_steps` (100) after a cold start. On warm frames its steps are bounded by the
+//!   (3e-3), `max_iterations` steps a warm frame, `cold.coarse_steps` (500, coarse) +
+//!   `cold.fine_steps` (100) after a cold start. On warm frames its steps are bounded by the
 //!   learning rate in every dimension and a moving subject outruns them (see
 //!   `Solver::GaussNewton`).
 //!   With `gauss_newton_polish`, a warm frame's Adam steps and a re-detection candidate's
 //!   fine ones are followed by that many Gauss-Newton evaluations from Adam's result (the
 //!   decoder linearised there): Adam finds the basin, Gauss-Newton settles in it, lower
 //!   than as many more Adam steps would (a test).
-//! - **δU polish** (`delta_u = true`): a few damped Gauss-Newton steps on δU directly (K×K
+//! - **δU polish** (`[register.delta_u] enabled = true`): a few damped Gauss-Newton steps on δU directly (K×K
 //!   solve shared by the axes), smoothed by ARAP/volume and kept small by the δU prior.
 //! - Stop on a relative decrease below `rel_tol` or the iteration cap. Iteration counts are
 //!   energy evaluations.
@@ -102,11 +102,11 @@
 //!   point-to-point pairs (point-to-plane weighting lowered the residual but raised the
 //!   correspondence error), σ = 6 cm, δU polish off (it fits the
 //!   surface to ~5 mm and matches raised hands, but the template slides along the surface and
-//!   the correspondence error grows by 1–4 cm; turn it on with `delta_u = true` where the
+//!   the correspondence error grows by 1–4 cm; turn it on with `delta_u.enabled = true` where the
 //!   surface fit matters more than the correspondence).
 //! - **Quality**: point-to-surface scan→model distances (nearest vertex, then the best of its
 //!   triangles): inlier ratio, mean/median/p95. A frame is bad when the inlier ratio is below
-//!   `bad_inlier_ratio` or the median above `bad_median_m`; `lost_after` bad frames in a row
+//!   `track.bad_inlier_ratio` or the median above `track.bad_median_m`; `track.lost_after` bad frames in a row
 //!   mark the track [`TrackState::Lost`] and the next frame cold-starts. A scan with fewer than
 //!   `min_points` points keeps the state and reports [`TrackState::Empty`] with the previous
 //!   result. State changes are logged with `tracing`.
@@ -124,7 +124,10 @@ mod objective;
 pub mod registrar;
 mod visibility;
 
-pub use config::{RegisterConfig, Solver, StartMode};
+pub use config::{
+    ColdConfig, DeltaUConfig, GaussNewtonConfig, GuideConfig, RedetectConfig, RegisterConfig,
+    Solver, StartMode, TrackConfig,
+};
 pub use correspond::{
     correspondence_colors, hit_position, rest_colors, scan_colors, SurfaceHit, VertexTriangles,
 };

@@ -150,7 +150,7 @@ pub struct RegistrationResult {
     /// A re-detection candidate was tried on this warm frame (whether or not it won).
     pub redetect_tried: bool,
     /// This warm frame began its refinement at a guided start (fast motion: see
-    /// [`RegisterConfig::guide_starts`]) instead of the last frame's state.
+    /// [`GuideConfig::starts`](crate::register::GuideConfig::starts)) instead of the last frame's state.
     pub guided: bool,
     /// Timings.
     pub timings: RegisterTimings,
@@ -333,7 +333,7 @@ impl Registrar {
     }
 
     /// With `on`, a warm frame whose fit calls for a re-detection (a weak fit or fast
-    /// motion; below `cold_accept_inlier_ratio` that is a whole cold start) does not run it:
+    /// motion; below `cold.accept_inlier_ratio` that is a whole cold start) does not run it:
     /// the frame keeps its warm fit and [`Registrar::search_wanted`] says one is due. The
     /// caller runs the frame again on a [`Registrar::twin`] resumed from the
     /// [`Registrar::snapshot`] taken before it, and hands the result to [`Registrar::offer`].
@@ -505,7 +505,7 @@ impl Registrar {
         out.redetected = f.offered_start;
         out.redetect_tried = f.offered_start;
         out.guided = f.guided;
-        let motion = fast_motion(self.cfg.redetect_motion_ratio, initial_energy, last_energy);
+        let motion = fast_motion(self.cfg.redetect.motion_ratio, initial_energy, last_energy);
         self.redetect_if_called_for(scan, camera, cold, motion, &mut sol, out, &mut f);
         self.explain_the_rest(scan, camera, &mut sol, out, &mut f);
         self.update_state(scan, camera, cold, sol, initial_energy, out, &mut f);
@@ -599,7 +599,11 @@ impl Registrar {
         w.dists
             .extend(out.scan_to_template.iter().map(|h| h.distance));
         let n = w.dists.len().max(1);
-        let inliers = w.dists.iter().filter(|&&d| d < self.cfg.inlier_m).count();
+        let inliers = w
+            .dists
+            .iter()
+            .filter(|&&d| d < self.cfg.track.inlier_m)
+            .count();
         let mean = w.dists.iter().map(|&d| d as f64).sum::<f64>() / n as f64;
         w.dists.sort_unstable_by(f32::total_cmp);
         let pct = |q: f32| {
@@ -616,7 +620,8 @@ impl Registrar {
             median_mm: median * 1e3,
             p95_mm: pct(0.95) * 1e3,
             visible_vertices: visible_count,
-            bad: inlier_ratio < self.cfg.bad_inlier_ratio || median > self.cfg.bad_median_m,
+            bad: inlier_ratio < self.cfg.track.bad_inlier_ratio
+                || median > self.cfg.track.bad_median_m,
         };
         out.pose = sol.pose;
         out.z.clone_from(&sol.z);

@@ -151,6 +151,12 @@ impl Ros2Node {
             config
                 .insert_json5("scouting/multicast/enabled", "false")
                 .map_err(err)?;
+            // A frame's clouds (a quarter of a megabyte and more) in the send queue at once:
+            // zenoh's default of two 64 KiB batches makes them wait for the socket, and a
+            // message behind them that cannot wait (1 ms) is dropped.
+            config
+                .insert_json5("transport/link/tx/queue/size/data", "16")
+                .map_err(err)?;
         }
         if !opts.connect.is_empty() {
             config
@@ -247,18 +253,31 @@ impl Ros2Node {
         Ok((token, key))
     }
 
-    /// A publisher of `topic` in type `ty`.
-    pub fn publisher(&self, topic: &str, ty: &MsgType) -> Result<Publisher, Ros2Error> {
+    /// A publisher of `topic` in type `ty`. Small messages (`urgent`: the pose, the tracking
+    /// state) go at a higher zenoh priority, in a send queue of their own, so a burst of
+    /// clouds never holds them up or gets them dropped.
+    pub fn publisher(
+        &self,
+        topic: &str,
+        ty: &MsgType,
+        urgent: bool,
+    ) -> Result<Publisher, Ros2Error> {
         let key = self.topic_key(topic, ty)?;
         let (token, token_key) = self.entity_token("MP", topic, ty, RESULT_QOS)?;
-        let publisher =
-            self.session
-                .declare_publisher(key)
-                .wait()
-                .map_err(|e| Ros2Error::Declare {
-                    topic: topic.into(),
-                    message: e.to_string(),
-                })?;
+        let priority = if urgent {
+            zenoh::qos::Priority::DataHigh
+        } else {
+            zenoh::qos::Priority::Data
+        };
+        let publisher = self
+            .session
+            .declare_publisher(key)
+            .priority(priority)
+            .wait()
+            .map_err(|e| Ros2Error::Declare {
+                topic: topic.into(),
+                message: e.to_string(),
+            })?;
         // Any 16 bytes that name this publisher alone do; rmw_zenoh hashes its token too.
         let digest = Sha256::digest(token_key.as_bytes());
         let mut gid = [0u8; 16];
@@ -323,6 +342,7 @@ impl Ros2Node {
             camera_fixed: camera.is_some(),
             colors: VecDeque::new(),
             warned: 0,
+            last_stamp: None,
         };
         let mut received = 0u64;
         let bad = |state: &mut ListenState, what: String| {
@@ -452,6 +472,8 @@ struct ListenState {
     camera_fixed: bool,
     colors: VecDeque<(f64, RgbImage)>,
     warned: u64,
+    /// The stamp of the last depth message taken: an older one is refused.
+    last_stamp: Option<f64>,
 }
 
 impl ListenState {
@@ -500,6 +522,19 @@ impl ListenState {
         Ok(())
     }
 
+    /// Takes `stamp` unless it is older than the last frame's: a late message would move
+    /// the track back in time (the same stamp again is taken: a repeated frame).
+    fn in_order(&mut self, topic: &str, stamp: f64) -> Result<(), String> {
+        if let Some(last) = self.last_stamp.filter(|&l| stamp < l) {
+            return Err(format!(
+                "{topic}: stamp {stamp:.6} s is {:.1} ms older than the last frame's ({last:.6} s): out of order",
+                (last - stamp) * 1e3
+            ));
+        }
+        self.last_stamp = Some(stamp);
+        Ok(())
+    }
+
     fn frame(
         &mut self,
         topic: &str,
@@ -513,6 +548,7 @@ impl ListenState {
             let c = decode_point_cloud2(&bytes)
                 .map_err(|e| format!("{topic}: not a sensor_msgs/PointCloud2 ({e})"))?;
             let stamp = c.stamp_s;
+            self.in_order(topic, stamp)?;
             let cloud = crate::source::mcap_bag::cloud_points(&c)
                 .map_err(|e| format!("{topic}: expected x, y, z floats, got {e}"))?;
             let (cloud, _) = crate::io::ply::sanitise_cloud(cloud);
@@ -542,6 +578,7 @@ impl ListenState {
             ));
         }
         let stamp = img.stamp_s;
+        self.in_order(topic, stamp)?;
         let rgb = self
             .colors
             .iter()
@@ -620,7 +657,16 @@ impl LiveOutlet {
 
 impl Outlet for LiveOutlet {
     fn open(&mut self, topic: &str, ty: &MsgType) -> Result<u16, String> {
-        let p = self.node.publisher(topic, ty).map_err(|e| e.to_string())?;
+        // Clouds and meshes are bulky; the pose and the diagnostics are not.
+        let bulky = [
+            super::msgs::POINT_CLOUD2_TYPE.name,
+            super::msgs::MARKER_TYPE.name,
+        ];
+        let urgent = !bulky.contains(&ty.name);
+        let p = self
+            .node
+            .publisher(topic, ty, urgent)
+            .map_err(|e| e.to_string())?;
         self.publishers.push(p);
         Ok((self.publishers.len() - 1) as u16)
     }
@@ -656,6 +702,25 @@ mod tests {
         );
         assert_eq!(a[16], 16);
         assert_eq!(&a[17..], &[9; 16]);
+    }
+
+    #[test]
+    fn a_depth_message_older_than_the_last_frame_is_refused() {
+        let mut state = ListenState {
+            camera: None,
+            camera_fixed: false,
+            colors: VecDeque::new(),
+            warned: 0,
+            last_stamp: None,
+        };
+        assert!(state.in_order("/d", 10.0).is_ok());
+        assert!(
+            state.in_order("/d", 10.0).is_ok(),
+            "a repeated frame is taken"
+        );
+        let e = state.in_order("/d", 9.95).unwrap_err();
+        assert!(e.contains("/d") && e.contains("50.0 ms older"), "{e}");
+        assert!(state.in_order("/d", 10.1).is_ok());
     }
 
     #[test]

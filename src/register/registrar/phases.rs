@@ -115,8 +115,8 @@ impl Registrar {
             // The trial buffer holds the offer's evaluation; the current one is the start.
             ctx.buffers.stale_evals = ctx.cfg.correspondence_every;
         }
-        if self.cfg.guide_starts > 0
-            && fast_motion(self.cfg.guide_motion_ratio, e.total(), last_energy)
+        if self.cfg.guide.starts > 0
+            && fast_motion(self.cfg.guide.motion_ratio, e.total(), last_energy)
         {
             let (n, moved) = self.guide_start(scan, camera, &mut sol);
             f.evals += n;
@@ -139,8 +139,8 @@ impl Registrar {
         sol: &mut Solution,
         f: &mut Tally,
     ) {
-        let iterations = self.cfg.delta_u_iterations;
-        if self.cfg.delta_u && iterations > 0 {
+        let iterations = self.cfg.delta_u.iterations;
+        if self.cfg.delta_u.enabled && iterations > 0 {
             let td = Instant::now();
             let mut ctx = FrameSolver::new(self, &scan.points, camera);
             f.evals += ctx.delta_u_polish(sol, iterations);
@@ -148,7 +148,7 @@ impl Registrar {
         }
     }
 
-    /// A re-detection when a warm fit is weak (`redetect_below_inlier`, with a backoff after
+    /// A re-detection when a warm fit is weak (`redetect.below_inlier`, with a backoff after
     /// a try that did not help) or the frame moved fast (`motion`): run here, or deferred
     /// to the caller (`defer_searches`). A candidate replaces the warm fit when it has lower
     /// energy and keeps the body where the warm fit put it.
@@ -163,10 +163,10 @@ impl Registrar {
         out: &mut RegistrationResult,
         f: &mut Tally,
     ) {
-        let below = self.cfg.redetect_below_inlier;
+        let below = self.cfg.redetect.below_inlier;
         // A fit poorer than an accepted cold start tries on every frame; a better one that
-        // still falls below `redetect_below_inlier` waits out the backoff after a failed try.
-        let poor = out.quality.inlier_ratio < self.cfg.cold_accept_inlier_ratio;
+        // still falls below `redetect.below_inlier` waits out the backoff after a failed try.
+        let poor = out.quality.inlier_ratio < self.cfg.cold.accept_inlier_ratio;
         let due = cold || poor || self.redetect_wait == 0;
         self.redetect_wait = if cold {
             0
@@ -175,8 +175,8 @@ impl Registrar {
         };
         // A collapsed fit (the subject jumped) is a loss, not a re-detection: the next frame
         // cold-starts with the full heading search.
-        let collapsed = out.quality.inlier_ratio < self.cfg.lost_inlier_ratio;
-        let weak = due && below > 0.0 && out.quality.inlier_ratio < below;
+        let collapsed = out.quality.inlier_ratio < self.cfg.track.lost_inlier_ratio;
+        let weak = due && below.is_some_and(|b| out.quality.inlier_ratio < b);
         // Elsewhere, when deferred (a poor fit's re-detection is a whole cold start).
         self.search_wanted = self.defer_searches && !cold && !collapsed && (weak || motion);
         if !cold && !collapsed && (weak || motion) && !self.search_wanted {
@@ -198,7 +198,7 @@ impl Registrar {
                     alt.quality.inlier_ratio,
                     shift * 100.0
                 );
-                if shift <= self.cfg.redetect_max_shift_m || poor {
+                if shift <= self.cfg.redetect.max_shift_m || poor {
                     std::mem::swap(out, &mut alt);
                     *sol = c;
                     kept = true;
@@ -218,7 +218,7 @@ impl Registrar {
                     out.quality.inlier_ratio
                 );
             } else {
-                self.redetect_wait = self.cfg.redetect_backoff;
+                self.redetect_wait = self.cfg.redetect.backoff;
             }
             f.timings.solve_ms += ms(tr);
             // Set last: a kept candidate swapped its own result into `out`.
@@ -227,7 +227,7 @@ impl Registrar {
     }
 
     /// A fit the latent space cannot explain (median residual above
-    /// `delta_u_above_median_mm`) gets the nodal residual δU after all.
+    /// `delta_u.above_median_mm`) gets the nodal residual δU after all.
     pub(super) fn explain_the_rest(
         &mut self,
         scan: &Scan,
@@ -237,14 +237,13 @@ impl Registrar {
         f: &mut Tally,
     ) {
         // A fit the latent space cannot explain gets the nodal residual after all.
-        let limit = self.cfg.delta_u_above_median_mm;
-        if !self.cfg.delta_u
-            && limit > 0.0
-            && self.cfg.delta_u_iterations > 0
-            && out.quality.median_mm > limit
+        let limit = self.cfg.delta_u.above_median_mm;
+        if !self.cfg.delta_u.enabled
+            && self.cfg.delta_u.iterations > 0
+            && limit.is_some_and(|l| out.quality.median_mm > l)
         {
             let td = Instant::now();
-            let iterations = self.cfg.delta_u_iterations;
+            let iterations = self.cfg.delta_u.iterations;
             let mut ctx = FrameSolver::new(self, &scan.points, camera);
             f.evals += ctx.delta_u_polish(sol, iterations);
             f.timings.delta_u_ms = ms(td);
@@ -269,15 +268,15 @@ impl Registrar {
     ) {
         // Tracking quality and loss.
         // A cold start must fit better than a tracked frame to be kept.
-        if cold && out.quality.inlier_ratio < self.cfg.cold_accept_inlier_ratio {
+        if cold && out.quality.inlier_ratio < self.cfg.cold.accept_inlier_ratio {
             out.quality.bad = true;
         }
         let bad = out.quality.bad;
         self.bad_streak = if bad { self.bad_streak + 1 } else { 0 };
-        let catastrophic = out.quality.inlier_ratio < self.cfg.lost_inlier_ratio;
+        let catastrophic = out.quality.inlier_ratio < self.cfg.track.lost_inlier_ratio;
         let state = if cold {
             TrackState::Cold
-        } else if self.bad_streak >= self.cfg.lost_after.max(1) || catastrophic {
+        } else if self.bad_streak >= self.cfg.track.lost_after.max(1) || catastrophic {
             TrackState::Lost
         } else {
             TrackState::Tracking

@@ -94,16 +94,17 @@ impl<'a> FrameSolver<'a> {
             model_to_scan: w.trial.energy.1,
             arap: self.cfg.w_arap * reg.arap / kf,
             volume: self.cfg.w_volume * reg.volume / kf,
-            delta_u: self.cfg.w_delta_u * du.iter().map(|d| d.length_squared()).sum::<f32>() / kf,
+            delta_u: self.cfg.delta_u.weight * du.iter().map(|d| d.length_squared()).sum::<f32>()
+                / kf,
         }
     }
 
     /// Weight of the regulariser curvature proxy: near J = I, ARAP ≈ ‖dJ + dJᵀ‖² ≤ 4‖dJ‖²
     /// and volume ≈ (tr dJ)² ≤ 3‖dJ‖², so their Hessian in each axis of U is at most
-    /// (8 Λ₂ + 6 Λ₃)/K · L, scaled by `reg_curvature`.
+    /// (8 Λ₂ + 6 Λ₃)/K · L, scaled by `gauss_newton.reg_curvature`.
     pub(super) fn reg_curvature(&self) -> f32 {
         let k = self.basis.n_nodes().max(1) as f32;
-        self.cfg.reg_curvature * (8.0 * self.cfg.w_arap + 6.0 * self.cfg.w_volume) / k
+        self.cfg.gauss_newton.reg_curvature * (8.0 * self.cfg.w_arap + 6.0 * self.cfg.w_volume) / k
     }
 
     /// Makes the trial evaluation the current one.
@@ -152,7 +153,7 @@ impl<'a> FrameSolver<'a> {
         w.t_u_dec.resize(k, Vec3::ZERO);
         self.prior.decode(&sol.z, &mut w.t_u_dec);
         self.prior.jacobian(&mut w.jac);
-        let mut mu = self.cfg.lm_damping as f64;
+        let mut mu = self.cfg.gauss_newton.damping as f64;
         // Fraction of the Procrustes pose step taken: shrinks with rejected steps like the
         // latent step does (a joint Levenberg-Marquardt), grows back on accepted ones.
         let mut alpha = 1.0f32;
@@ -219,7 +220,7 @@ impl<'a> FrameSolver<'a> {
                 sol.z = zt;
                 sol.pose = pose;
                 sol.e = et;
-                mu = (mu / 3.0).max(self.cfg.lm_damping_min as f64);
+                mu = (mu / 3.0).max(self.cfg.gauss_newton.damping_min as f64);
                 alpha = 1.0;
                 if rel < self.cfg.rel_tol {
                     break;
@@ -251,7 +252,7 @@ impl<'a> FrameSolver<'a> {
 
     /// Evaluates `sol` afresh under this context's settings (energies of another phase are
     /// not comparable) and refines it for `steps` as a cold start does: Adam refreshing the
-    /// visibility every `cold_visibility_every`-th step, or Gauss-Newton relinearised.
+    /// visibility every `cold.visibility_every`-th step, or Gauss-Newton relinearised.
     /// Returns the evaluations used.
     pub(super) fn refine_from(
         &mut self,
@@ -262,18 +263,18 @@ impl<'a> FrameSolver<'a> {
         sol.e = self.eval_trial(&sol.pose, &sol.z, &sol.du);
         self.accept();
         1 + match solver {
-            Solver::Adam => self.adam(sol, steps, self.cfg.cold_visibility_every),
+            Solver::Adam => self.adam(sol, steps, self.cfg.cold.visibility_every),
             Solver::GaussNewton => self.gauss_newton(sol, steps),
         }
     }
 
     /// `gauss_newton_polish` Gauss-Newton evaluations from where an Adam refinement ended, the
     /// decoder linearised there (a warm frame's, a re-detection candidate's fine phase; none
-    /// when 0). Returns the evaluations used.
+    /// when unset). Returns the evaluations used.
     pub(super) fn polish(&mut self, sol: &mut Solution) -> usize {
         match self.cfg.gauss_newton_polish {
-            0 => 0,
-            n => self.gauss_newton(sol, n),
+            None | Some(0) => 0,
+            Some(n) => self.gauss_newton(sol, n),
         }
     }
 
@@ -349,7 +350,7 @@ impl<'a> FrameSolver<'a> {
             sol.du = vec![Vec3::ZERO; k];
         }
         let kf = k as f64;
-        let prior_w = 2.0 * self.cfg.w_delta_u as f64 / kf;
+        let prior_w = 2.0 * self.cfg.delta_u.weight as f64 / kf;
         let mut evals = 0;
         let mut e = sol.e.total();
         for it in 0..iterations {

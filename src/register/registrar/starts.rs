@@ -14,7 +14,7 @@ use glam::{Mat3, Quat, Vec3};
 impl Registrar {
     /// A cold start's whole solve: the heading search and its refinement run coarse (a wider
     /// robust scale and gate and a larger Adam step pull limbs that start far from their scan
-    /// points: [`RegisterConfig::coarse`](crate::register::RegisterConfig::coarse)), then `cold_fine_steps` at the configured settings.
+    /// points: [`RegisterConfig::coarse`](crate::register::RegisterConfig::coarse)), then `cold.fine_steps` at the configured settings.
     /// Returns the solution, its heading, the evaluations and the energy after the heading
     /// search.
     pub(super) fn cold_solve(
@@ -27,15 +27,17 @@ impl Registrar {
         self.buffers.fixed_visibility = false;
         let (mut sol, heading, mut evals) = self.cold_start(scan, camera);
         let initial = sol.e.total();
-        let solver = fine.cold_solver.unwrap_or(fine.solver);
+        let solver = fine.cold.solver.unwrap_or(fine.solver);
         {
             let mut ctx = FrameSolver::new(self, &scan.points, camera);
             evals += match solver {
-                Solver::GaussNewton => ctx.gauss_newton(&mut sol, fine.cold_iterations),
-                Solver::Adam => ctx.adam(&mut sol, fine.adam_steps, fine.cold_visibility_every),
+                Solver::GaussNewton => ctx.gauss_newton(&mut sol, fine.cold.iterations),
+                Solver::Adam => {
+                    ctx.adam(&mut sol, fine.cold.coarse_steps, fine.cold.visibility_every)
+                }
             };
         }
-        let fine_steps = fine.cold_fine_steps;
+        let fine_steps = fine.cold.fine_steps;
         self.cfg = fine;
         if fine_steps > 0 {
             let mut ctx = FrameSolver::new(self, &scan.points, camera);
@@ -54,7 +56,7 @@ impl Registrar {
     ) -> (Solution, f32, usize) {
         let (up, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
         let k = self.basis.n_nodes();
-        let headings = self.cfg.headings.max(1);
+        let headings = self.cfg.cold.headings.max(1);
         let zero = vec![Vec3::ZERO; k];
         let mut candidates: Vec<(Solution, f32)> = Vec::with_capacity(headings);
         for h in 0..headings {
@@ -86,8 +88,8 @@ impl Registrar {
         candidates.sort_by(|a, b| a.0.e.data().total_cmp(&b.0.e.data()));
         // Refine the most promising headings a little before choosing: front and back views of
         // a body have similar data terms before the latent code has adapted.
-        let n_refine = self.cfg.cold_candidates.clamp(1, candidates.len());
-        let iters = self.cfg.cold_candidate_iterations;
+        let n_refine = self.cfg.cold.candidates.clamp(1, candidates.len());
+        let iters = self.cfg.cold.candidate_iterations;
         let mut best: Option<(Solution, f32)> = None;
         let mut best_is_cur = false;
         for (mut sol, theta) in candidates.into_iter().take(n_refine) {
@@ -122,12 +124,12 @@ impl Registrar {
         (sol, theta, evals)
     }
 
-    /// The guided start of a fast-motion frame: `guide_starts` starts evenly spaced from the
-    /// warm start `sol` (its evaluation current) up to `guide_reach` of the way toward the
+    /// The guided start of a fast-motion frame: `guide.starts` starts evenly spaced from the
+    /// warm start `sol` (its evaluation current) up to `guide.reach` of the way toward the
     /// encoder's estimate for the scan, pose and code together (the code at the track's
     /// rotation, the origin as in a cold start), each scored with new pairs and the warm
     /// start's visibility. `sol` becomes the lowest-energy one among the warm start and the
-    /// starts whose median vertex stays within `redetect_max_shift_m` of the warm start's
+    /// starts whose median vertex stays within `redetect.max_shift_m` of the warm start's
     /// (limbs move, the body stays). Returns the evaluations used and whether `sol` moved.
     pub(super) fn guide_start(
         &mut self,
@@ -136,7 +138,7 @@ impl Registrar {
         sol: &mut Solution,
     ) -> (usize, bool) {
         let (target, z_enc) = self.encoder_estimate(scan, &sol.pose);
-        let (n, reach) = (self.cfg.guide_starts, self.cfg.guide_reach);
+        let (n, reach) = (self.cfg.guide.starts, self.cfg.guide.reach);
         let mut ctx = FrameSolver::new(self, &scan.points, camera);
         // The encoder's point buffer is free again: it holds the warm start's vertices.
         let mut start_verts = std::mem::take(&mut ctx.buffers.canon);
@@ -156,7 +158,7 @@ impl Registrar {
             let e = ctx.eval_trial(&pose, &z, &sol.du);
             let w = &mut *ctx.buffers;
             let shift = median_distance(&w.trial.verts, &start_verts, &mut w.dists);
-            if e.total() < sol.e.total() && shift <= ctx.cfg.redetect_max_shift_m {
+            if e.total() < sol.e.total() && shift <= ctx.cfg.redetect.max_shift_m {
                 ctx.accept();
                 *sol = Solution {
                     pose,
@@ -210,11 +212,11 @@ impl Registrar {
 
     /// Re-detection on a warm frame. Normally the encoder's code for the scan canonicalised
     /// at the warm solution's rotation (origin as in a cold start), refined with the warm
-    /// solver for `redetect_iterations` coarse steps (see [`RegisterConfig::coarse`](crate::register::RegisterConfig::coarse)), then
+    /// solver for `redetect.iterations` coarse steps (see [`RegisterConfig::coarse`](crate::register::RegisterConfig::coarse)), then
     /// `max_iterations` fine ones. When the warm fit is `poor` (below
-    /// `cold_accept_inlier_ratio`) the track may be wrong altogether: a whole cold start
+    /// `cold.accept_inlier_ratio`) the track may be wrong altogether: a whole cold start
     /// (heading search included) instead. A candidate whose fine phase is still above
-    /// `redetect_abandon_ratio` times the warm fit's energy after `redetect_abandon_after`
+    /// `redetect.abandon_ratio` times the warm fit's energy after `redetect.abandon_after`
     /// steps is dropped there (none is returned). Returns the candidate when its energy under the
     /// fine settings is lower (the current data term then holds it; else it holds `warm`
     /// again) and the evaluations used.
@@ -240,20 +242,21 @@ impl Registrar {
             self.cfg = fine.coarse();
             let mut ctx = FrameSolver::new(self, &scan.points, camera);
             ctx.buffers.fixed_visibility = false;
-            let mut evals = ctx.refine_from(fine.solver, &mut cand, fine.redetect_iterations);
+            let mut evals = ctx.refine_from(fine.solver, &mut cand, fine.redetect.iterations);
             self.cfg = fine.clone();
             let mut ctx = FrameSolver::new(self, &scan.points, camera);
-            ctx.buffers.give_up = (fine.redetect_abandon_after > 0).then(|| {
-                let above = fine.redetect_abandon_ratio * warm.e.total();
-                (fine.redetect_abandon_after, above)
-            });
+            ctx.buffers.give_up = fine
+                .redetect
+                .abandon_after
+                .filter(|&n| n > 0)
+                .map(|n| (n, fine.redetect.abandon_ratio * warm.e.total()));
             ctx.buffers.gave_up = false;
             evals += ctx.refine_from(fine.solver, &mut cand, fine.max_iterations);
             ctx.buffers.give_up = None;
             if std::mem::take(&mut ctx.buffers.gave_up) {
                 tracing::trace!(
                     "re-detection: candidate dropped after {} fine steps (energy {:.3e}, warm {:.3e})",
-                    fine.redetect_abandon_after,
+                    fine.redetect.abandon_after.unwrap_or(0),
                     cand.e.total(),
                     warm.e.total()
                 );

@@ -336,6 +336,10 @@ const RENAMED_REGISTER_KEYS: &[(&str, &str)] = &[
     ("guide_motion_ratio", "[register.guide] motion_ratio"),
     ("guide_starts", "[register.guide] starts"),
     ("guide_reach", "[register.guide] reach"),
+    (
+        "scan_to_visible",
+        "always on (retired; docs/experiments/retired-options.md)",
+    ),
 ];
 
 /// A TOML error about an unknown `[register]` key that was renamed, with its new place

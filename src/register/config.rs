@@ -85,11 +85,6 @@ pub struct RegisterConfig {
     /// Scan points of the scan→model term at most (an even subsample; the dense
     /// correspondence and the quality always use every point).
     pub solve_points: usize,
-    /// Pair scan points only with template vertices that pass the visibility test: a scan
-    /// point is an image of visible surface,
-    /// so a nearest vertex on the far side of the body is a wrong pair. Off: every vertex.
-    /// The dense correspondence of the result always searches every vertex.
-    pub scan_to_visible: bool,
     /// New nearest neighbours every this many evaluations of a warm frame (in between, the
     /// pairs are kept and only their distances updated: no tree build, no queries).
     pub correspondence_every: usize,
@@ -406,7 +401,6 @@ impl Default for RegisterConfig {
             zbuffer_downscale: 4,
             zbuffer_tolerance_m: 0.03,
             solve_points: 1500,
-            scan_to_visible: true,
             correspondence_every: 2,
             min_points: 150,
             gauss_newton: GaussNewtonConfig::default(),

@@ -56,8 +56,8 @@
 //!   encoder's estimate for the scan (pose and code together, up to `guide.reach` of the way)
 //!   are scored too, and the refinement begins at the lowest that keeps the median vertex
 //!   within `redetect.max_shift_m`.
-//! - **Objective**: scan→model over every scan point (its nearest *visible* deformed vertex,
-//!   `scan_to_visible`: a scan point images visible surface, and the nearest vertex on the far
+//! - **Objective**: scan→model over every scan point (its nearest *visible* deformed vertex:
+//!   a scan point images visible surface, and the nearest vertex on the far
 //!   side of an arm or the torso is a wrong pair; measured better for every mode, e.g. the
 //!   paper's refinement 1.04 → 0.90 cm on `arms`) and model→scan over the visible template
 //!   vertices (inside the image, front-facing, unoccluded in a z-buffer of the deformed

@@ -92,8 +92,7 @@ pub(crate) struct DataTerm {
     pub normals: Vec<Vec3>,
     /// Visibility of each vertex.
     pub visible: Vec<bool>,
-    /// Indices of every visible vertex: the vertices scan points are paired with (with
-    /// `scan_to_visible`).
+    /// Indices of every visible vertex: the vertices scan points are paired with.
     pub visible_all: Vec<u32>,
     /// The visible vertices of the model→scan term (all of `visible_all`).
     pub visible_idx: Vec<u32>,
@@ -202,7 +201,7 @@ impl DataTerm {
             _ => {
                 // A scan point is an image of visible surface: it pairs with a visible vertex
                 // (all of them when nothing passed the test, e.g. a pose far off).
-                let visible_only = cfg.scan_to_visible && !self.visible_all.is_empty();
+                let visible_only = !self.visible_all.is_empty();
                 if visible_only {
                     let verts = &self.verts;
                     self.tree_points.clear();
@@ -372,7 +371,7 @@ mod tests {
     }
 
     /// Scan points just behind the far side of a body are nearer to its hidden vertices than
-    /// to the visible ones; with `scan_to_visible` they pair with visible vertices only.
+    /// to the visible ones; they pair with visible vertices only.
     #[test]
     fn scan_points_pair_only_with_visible_vertices() {
         let (mut verts, mut tris) = sheet(1.0, true, 0);
@@ -392,11 +391,8 @@ mod tests {
             tree: &tree,
             camera: &camera,
         };
-        let pairs = |scan_to_visible: bool| {
-            let cfg = RegisterConfig {
-                scan_to_visible,
-                ..RegisterConfig::default()
-            };
+        let pairs = || {
+            let cfg = RegisterConfig::default();
             let mut term = DataTerm {
                 verts_c: verts.clone(),
                 ..DataTerm::default()
@@ -406,8 +402,17 @@ mod tests {
             assert!(term.s2m.iter().all(|&(_, d2)| d2 <= 0.2 * 0.2));
             term.s2m.iter().map(|&(v, _)| v).collect::<Vec<_>>()
         };
-        assert!(pairs(true).iter().all(|&v| v < n_front));
-        // Every vertex: the hidden sheet, 2 cm away, is nearer than the visible one (12 cm).
-        assert!(pairs(false).iter().all(|&v| v >= n_front));
+        assert!(pairs().iter().all(|&v| v < n_front));
+        // Over every vertex the hidden sheet, 2 cm away, is nearer than the visible one (12
+        // cm): what the pairs would be without the visibility test.
+        let nearest = |p: Vec3| {
+            (0..verts.len())
+                .min_by(|&a, &b| {
+                    p.distance_squared(verts[a])
+                        .total_cmp(&p.distance_squared(verts[b]))
+                })
+                .unwrap() as u32
+        };
+        assert!(points.iter().all(|&p| nearest(p) >= n_front));
     }
 }

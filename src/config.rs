@@ -206,6 +206,69 @@ pub fn load_toml<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, ConfigE
     })
 }
 
+/// An optional number in TOML, which has no null: the number, or a word for `None`.
+fn deserialize_or_word<'de, T, D>(d: D, word: &str) -> Result<Option<T>, D::Error>
+where
+    T: Deserialize<'de>,
+    D: serde::Deserializer<'de>,
+{
+    use serde::de::Error;
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum NumberOrWord<T> {
+        Number(T),
+        Word(String),
+    }
+    match NumberOrWord::<T>::deserialize(d)? {
+        NumberOrWord::Number(v) => Ok(Some(v)),
+        NumberOrWord::Word(w) if w == word => Ok(None),
+        NumberOrWord::Word(w) => Err(D::Error::custom(format!(
+            "expected a number or \"{word}\", got \"{w}\""
+        ))),
+    }
+}
+
+fn serialize_or_word<T: Serialize, S: serde::Serializer>(
+    v: &Option<T>,
+    s: S,
+    word: &str,
+) -> Result<S::Ok, S::Error> {
+    match v {
+        Some(v) => v.serialize(s),
+        None => s.serialize_str(word),
+    }
+}
+
+/// `#[serde(with = "crate::config::never")]`: a mechanism's number, or `"never"` (off).
+pub(crate) mod never {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<T: Serialize, S: Serializer>(v: &Option<T>, s: S) -> Result<S::Ok, S::Error> {
+        super::serialize_or_word(v, s, "never")
+    }
+
+    pub fn deserialize<'de, T: Deserialize<'de>, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<Option<T>, D::Error> {
+        super::deserialize_or_word(d, "never")
+    }
+}
+
+/// `#[serde(with = "crate::config::auto")]`: a fixed number, or `"auto"` (chosen as it goes).
+pub(crate) mod auto {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<T: Serialize, S: Serializer>(v: &Option<T>, s: S) -> Result<S::Ok, S::Error> {
+        super::serialize_or_word(v, s, "auto")
+    }
+
+    pub fn deserialize<'de, T: Deserialize<'de>, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<Option<T>, D::Error> {
+        super::deserialize_or_word(d, "auto")
+    }
+}
+
 /// The range a configuration number must lie in (NaN lies in none).
 #[derive(Clone, Copy, Debug)]
 pub enum Range {
@@ -372,6 +435,14 @@ mod tests {
                 .unwrap();
         assert_eq!(off.register.redetect.below_inlier, None);
         assert_eq!(off.register.redetect.motion_ratio, Some(2.0));
+        let fixed: RunConfig = toml::from_str("[preprocess]\npixel_stride = 3\n").unwrap();
+        assert_eq!(fixed.preprocess.pixel_stride, Some(3));
+        let zero: RunConfig = toml::from_str("[preprocess]\npixel_stride = 0\n").unwrap();
+        let e = zero.validate().unwrap_err();
+        assert!(
+            e.contains("pixel_stride must be \"auto\" or 1 to 16"),
+            "{e}"
+        );
         let word: Result<RunConfig, _> =
             toml::from_str("[register]\ngauss_newton_polish = \"off\"\n");
         let e = word.unwrap_err().to_string();

@@ -19,11 +19,12 @@ pub struct PreprocessConfig {
     /// Accepted relative deviation from `target_points` (0.1 = ±10 %) before the voxel
     /// size search stops.
     pub target_tolerance: f32,
-    /// Organised input is processed on every n-th pixel in both directions. 0 = automatic,
-    /// from the previous frame's person: 3 while it would keep 2.5 grid cells per target
+    /// Organised input is processed on every n-th pixel in both directions. `"auto"`: chosen
+    /// per frame from the previous frame's person: 3 while it would keep 2.5 grid cells per target
     /// point (a person close to the camera), else 2 while it would keep one, else 1 (a
     /// person far away); without history 2 for frames 640 or more pixels wide, else 1.
-    pub pixel_stride: u32,
+    #[serde(with = "crate::config::auto")]
+    pub pixel_stride: Option<u32>,
     /// Compute per-point normals (oriented toward the camera). Off: `Scan::normals` is empty.
     pub normals: bool,
     /// Organised input: the normal at a pixel is taken from a ring of neighbours this many
@@ -45,7 +46,7 @@ impl Default for PreprocessConfig {
             max_depth_m: 4.5,
             target_points: 3000,
             target_tolerance: 0.1,
-            pixel_stride: 0,
+            pixel_stride: None,
             normals: true,
             normal_radius_px: 2,
             normal_neighbours: 12,
@@ -221,11 +222,8 @@ impl PreprocessConfig {
                 self.target_tolerance
             ));
         }
-        if self.pixel_stride > 16 {
-            return bad(format!(
-                "pixel_stride must be 0 (auto) to 16, got {}",
-                self.pixel_stride
-            ));
+        if let Some(s) = self.pixel_stride.filter(|s| !(1..=16).contains(s)) {
+            return bad(format!("pixel_stride must be \"auto\" or 1 to 16, got {s}"));
         }
         if self.normal_radius_px == 0 || self.normal_neighbours < 3 {
             return bad(format!(

@@ -391,8 +391,8 @@ impl Preprocessor {
     /// The processing-grid stride for a frame `width` pixels wide (see
     /// [`PreprocessConfig::pixel_stride`]).
     fn grid_stride(&self, width: usize) -> usize {
-        if self.cfg.pixel_stride > 0 {
-            return self.cfg.pixel_stride as usize;
+        if let Some(s) = self.cfg.pixel_stride {
+            return s as usize;
         }
         let target = self.cfg.target_points as f32;
         let cells = |s: usize| (self.previous_person_pixels / (s * s)) as f32;

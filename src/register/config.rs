@@ -55,7 +55,7 @@ pub struct RegisterConfig {
     /// Gauss-Newton evaluations (the decoder linearised at Adam's result). Adam's small steps
     /// find the basin, Gauss-Newton settles in it: at a given number of evaluations the last
     /// few are worth more as Gauss-Newton steps than as Adam ones.
-    #[serde(with = "never")]
+    #[serde(with = "crate::config::never")]
     pub gauss_newton_polish: Option<usize>,
     /// Λ₁ of the scan→model direction (every scan point to its nearest deformed vertex).
     pub w_scan_to_model: f32,
@@ -181,7 +181,7 @@ pub struct RedetectConfig {
     /// this scan at the track's pose (refined for `iterations`); the lower energy wins. It
     /// catches limbs that moved beyond the gate between frames, which a warm start cannot
     /// follow.
-    #[serde(with = "never")]
+    #[serde(with = "crate::config::never")]
     pub below_inlier: Option<f32>,
     /// A candidate replaces the warm fit only when, besides a lower energy, its median vertex
     /// lies within this distance of the warm fit's, metres (limbs may move, the body may not
@@ -198,12 +198,12 @@ pub struct RedetectConfig {
     pub backoff: usize,
     /// A warm frame whose start energy exceeds this multiple of the last frame's final energy
     /// (fast motion) tries a re-detection whatever its inlier ratio.
-    #[serde(with = "never")]
+    #[serde(with = "crate::config::never")]
     pub motion_ratio: Option<f32>,
     /// A candidate whose lowest energy after this many of its fine steps is still above
     /// `abandon_ratio` times the warm fit's final energy is dropped there, not refined to the
     /// end (never: every candidate runs its `max_iterations` fine steps).
-    #[serde(with = "never")]
+    #[serde(with = "crate::config::never")]
     pub abandon_after: Option<usize>,
     /// See `abandon_after`.
     pub abandon_ratio: f32,
@@ -215,7 +215,7 @@ pub struct RedetectConfig {
 pub struct GuideConfig {
     /// A warm frame whose start energy exceeds this multiple of the last frame's final energy
     /// (fast motion) scores `starts` more starts before its refinement.
-    #[serde(with = "never")]
+    #[serde(with = "crate::config::never")]
     pub motion_ratio: Option<f32>,
     /// Starts on the way from the warm start toward the encoder's estimate for the scan (its
     /// code at the track's rotation, the origin as in a cold start), evenly spaced up to
@@ -238,42 +238,10 @@ pub struct DeltaUConfig {
     /// scan→model residual above this (mm): a subject the latent space cannot explain (a real
     /// person, unusual clothing) gets the nodal residual, well-explained frames keep the
     /// correspondence of the latent fit.
-    #[serde(with = "never")]
+    #[serde(with = "crate::config::never")]
     pub above_median_mm: Option<f32>,
     /// Prior weight λ_δ on the mean ‖δU‖² per node (m⁻² relative to the data term).
     pub weight: f32,
-}
-
-/// An optional number in TOML: the number, or `"never"` for `None` (TOML has no null; a
-/// mechanism on by default is turned off by naming it `"never"`).
-mod never {
-    use serde::{de::Error, Deserialize, Deserializer, Serialize, Serializer};
-
-    #[derive(Deserialize)]
-    #[serde(untagged)]
-    enum NumberOrWord<T> {
-        Number(T),
-        Word(String),
-    }
-
-    pub fn serialize<T: Serialize, S: Serializer>(v: &Option<T>, s: S) -> Result<S::Ok, S::Error> {
-        match v {
-            Some(v) => v.serialize(s),
-            None => s.serialize_str("never"),
-        }
-    }
-
-    pub fn deserialize<'de, T: Deserialize<'de>, D: Deserializer<'de>>(
-        d: D,
-    ) -> Result<Option<T>, D::Error> {
-        match NumberOrWord::<T>::deserialize(d)? {
-            NumberOrWord::Number(v) => Ok(Some(v)),
-            NumberOrWord::Word(w) if w == "never" => Ok(None),
-            NumberOrWord::Word(w) => Err(D::Error::custom(format!(
-                "expected a number or \"never\", got \"{w}\""
-            ))),
-        }
-    }
 }
 
 /// Whether a warm frame's start energy marks fast motion: over `ratio` times the last frame's

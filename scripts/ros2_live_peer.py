@@ -14,11 +14,12 @@ first depth image again after its last (older than the frame before it: out of o
 
     ros2_live_peer.py BAG --listen tcp/127.0.0.1:PORT --out RESULT.json
                       [--frames N] [--compare REPLAY.mcap] [--bad] [--domain N]
-                      [--rate HZ [--loops N]]
+                      [--rate HZ [--loops N]] [--announce-only SECONDS]
 
 With --rate it plays like a live camera instead: HZ frames a second whatever the node does,
 each stamped with the time it is sent (so the node's "from stamp" latency is the wire's and
-its own), the bag looped N times.
+its own), the bag looped N times. With --announce-only it only announces its camera topics
+in the graph for that long (for `deformstream info ros2://`), and writes nothing.
 
 Exits non-zero with a message on any failure; RESULT.json holds what it saw.
 """
@@ -193,6 +194,7 @@ def main():
     ap.add_argument("--domain", type=int, default=0)
     ap.add_argument("--rate", type=float, default=0)
     ap.add_argument("--loops", type=int, default=1)
+    ap.add_argument("--announce-only", type=float, default=0)
     a = ap.parse_args()
 
     frames = bag_frames(a.bag)
@@ -214,6 +216,10 @@ def main():
     tokens = [session.liveliness().declare_token(
         f"@ros2_lv/{a.domain}/{my_zid}/0/{i + 1}/MP/%/%/camera/{t.replace('/', '%')}/{dds_name(ty)}/{TS.hash_rihs01(ty)}/2::,5:,:,:,,")
         for i, (t, ty) in enumerate([(DEPTH, "sensor_msgs/msg/Image"), (INFO, "sensor_msgs/msg/CameraInfo")])]
+    if a.announce_only:
+        time.sleep(a.announce_only)
+        session.close()
+        return
     keys = wait_for_node(session, a.domain, 120)
     zid = check_tokens(keys, a.domain)
     # Give the node's subscribers time to reach this peer's routing table.

@@ -189,3 +189,60 @@ fn a_bad_endpoint_is_refused_with_the_expected_form() {
         "{stderr}"
     );
 }
+
+#[test]
+fn info_lists_the_live_graphs_camera_topics_and_what_run_takes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let Some(bag) = test_bag(&tmp.path().join("bag"), 1, &[]) else {
+        return;
+    };
+    let python = common::project_python().expect("test_bag needed it");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/ros2_live_peer.py");
+    // A camera driver's publishers in the graph, announced by an independent zenoh.
+    let peer = Command::new(&python)
+        .arg(&script)
+        .args([
+            bag.to_str().unwrap(),
+            "--listen",
+            &endpoint,
+            "--out",
+            tmp.path().join("unused.json").to_str().unwrap(),
+            "--announce-only",
+            "10",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    let out = common::deformstream(&["info", &format!("ros2://{endpoint}"), "--json"]);
+    let peer = peer.wait_with_output().unwrap();
+    assert!(
+        peer.status.success(),
+        "{}",
+        String::from_utf8_lossy(&peer.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let entries = v["entries"].as_array().unwrap();
+    let find = |topic: &str| {
+        entries
+            .iter()
+            .find(|e| e["topic"] == topic && e["kind"] == "publisher")
+            .unwrap_or_else(|| panic!("{topic} not in {v}"))
+    };
+    let depth = find("/camera/depth/image_raw");
+    assert_eq!(depth["type"], "sensor_msgs/msg/Image");
+    assert_eq!(depth["node"], "/camera");
+    assert_eq!(depth["role"], "depth");
+    let info = find("/camera/depth/camera_info");
+    assert_eq!(info["type"], "sensor_msgs/msg/CameraInfo");
+    assert_eq!(info["role"], "intrinsics");
+    // Those two and nothing else: the query's own session is left out.
+    assert_eq!(entries.len(), 2, "{v}");
+}

@@ -11,7 +11,8 @@ use std::path::PathBuf;
 pub struct InfoArgs {
     /// Recording: a TUM RGB-D folder (depth.txt, rgb.txt), a Redwood folder (depth/ +
     /// color/), a folder of .ply or .pcd clouds, of 16-bit depth .png images or of raw u16
-    /// depth dumps, or a single .png/.ply/.pcd file.
+    /// depth dumps, a ROS 2 bag, or a single .png/.ply/.pcd file; or `ros2://[ENDPOINT]`
+    /// for the topics of the live ROS 2 graph (rmw_zenoh) and which ones `run ros2://` takes.
     pub recording: PathBuf,
     /// Camera that overrides the recording's own camera.toml and the layout default: a
     /// preset name (kinect-v1, tum, kinect-v2, …) or a file (camera TOML, or Open3D
@@ -20,6 +21,8 @@ pub struct InfoArgs {
     pub camera: Option<String>,
     #[command(flatten)]
     pub topics: super::BagTopicArgs,
+    #[command(flatten)]
+    pub ros2: super::run::Ros2Args,
     /// Number of frames (evenly spread) to decode for depth statistics; 0 skips decoding.
     #[arg(long, value_name = "N", default_value_t = 10)]
     pub sample: usize,
@@ -62,6 +65,13 @@ struct Report {
 
 /// Runs `deformstream info`.
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
+    if let Some(endpoints) = args
+        .recording
+        .to_str()
+        .and_then(|s| s.strip_prefix("ros2://"))
+    {
+        return ros2_graph(&args, endpoints);
+    }
     let camera = args.camera.as_deref().map(super::camera_arg).transpose()?;
     let rec = source::open_with(&args.recording, camera.as_ref(), &args.topics.topics())
         .with_context(|| format!("opening recording {}", args.recording.display()))?;
@@ -130,6 +140,91 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
         outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_text(&report);
+    }
+    Ok(())
+}
+
+/// `info ros2://[ENDPOINT]`: the topics of the live ROS 2 graph, and which ones `run ros2://`
+/// would take.
+fn ros2_graph(args: &InfoArgs, endpoints: &str) -> anyhow::Result<()> {
+    use deformstream::ros2::live::Ros2Node;
+    let opts = args.ros2.options(endpoints)?;
+    let node = Ros2Node::open(&opts)?;
+    if !node.wait_connected(std::time::Duration::from_secs(3)) {
+        anyhow::bail!(
+            "ROS 2: no zenoh router or peer reached at {} (start one with `ros2 run rmw_zenoh_cpp rmw_zenohd`)",
+            opts.connect.join(", ")
+        );
+    }
+    // Give the router time to pass on the graph it knows.
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    // Everything but this query's own session (a running `run ros2://` shows up).
+    let entries: Vec<_> = node
+        .graph(std::time::Duration::from_secs(2))?
+        .into_iter()
+        .filter(|e| e.zid != node.zid())
+        .collect();
+    let live = super::run::live_topics(&args.topics);
+    let role = |topic: &str| {
+        if topic == live.depth {
+            Some("depth")
+        } else if topic == live.camera_info {
+            Some("intrinsics")
+        } else if live.color.as_deref() == Some(topic) {
+            Some("colour")
+        } else {
+            None
+        }
+    };
+    if args.json {
+        let rows: Vec<_> = entries
+            .iter()
+            .map(|e| {
+                serde_json::json!({
+                    "topic": e.topic, "type": e.msg_type, "kind": e.kind, "node": e.node,
+                    "role": role(&e.topic),
+                })
+            })
+            .collect();
+        outln!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "domain_id": opts.domain_id,
+                "connect": opts.connect,
+                "entries": rows,
+            }))?
+        );
+        return Ok(());
+    }
+    outln!(
+        "ROS 2 graph of domain {} through {}: {} publishers and subscriptions",
+        opts.domain_id,
+        opts.connect.join(", "),
+        entries.len()
+    );
+    for e in &entries {
+        outln!(
+            "  {:<13} {:<40} {:<36} {}{}",
+            e.kind,
+            e.topic,
+            e.msg_type,
+            e.node,
+            role(&e.topic)
+                .filter(|_| e.kind == "publisher")
+                .map(|r| format!("  ← {r} for run ros2://"))
+                .unwrap_or_default()
+        );
+    }
+    let published = |t: &str| {
+        entries
+            .iter()
+            .any(|e| e.kind == "publisher" && e.topic == t)
+    };
+    if !published(&live.depth) {
+        outln!(
+            "no publisher of {} (the depth topic run ros2:// takes; --depth-topic chooses another)",
+            live.depth
+        );
     }
     Ok(())
 }

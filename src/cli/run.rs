@@ -167,7 +167,7 @@ impl Ros2Args {
 
 /// The live topics of `run ros2://`: the bag topic flags where given, else the defaults
 /// (those `--record-inputs` writes).
-fn live_topics(args: &super::BagTopicArgs) -> deformstream::ros2::live::LiveTopics {
+pub(crate) fn live_topics(args: &super::BagTopicArgs) -> deformstream::ros2::live::LiveTopics {
     let d = deformstream::ros2::live::LiveTopics::default();
     deformstream::ros2::live::LiveTopics {
         depth: args.depth_topic.clone().unwrap_or(d.depth),

@@ -190,6 +190,11 @@ impl Ros2Node {
         })
     }
 
+    /// The session's zenoh id, as the graph shows it.
+    pub fn zid(&self) -> &str {
+        &self.zid
+    }
+
     /// Whether a router or peer is connected.
     pub fn connected(&self) -> bool {
         let info = self.session.info();
@@ -206,6 +211,27 @@ impl Ros2Node {
             std::thread::sleep(Duration::from_millis(50));
         }
         self.connected()
+    }
+
+    /// The ROS 2 graph as rmw_zenoh announces it: every publisher and subscription of every
+    /// node in the domain (the node's own included), from the liveliness tokens that answer
+    /// within `timeout`.
+    pub fn graph(&self, timeout: Duration) -> Result<Vec<GraphEntry>, Ros2Error> {
+        let replies = self
+            .session
+            .liveliness()
+            .get(format!("{ADMIN_SPACE}/{}/**", self.domain_id))
+            .timeout(timeout)
+            .wait()
+            .map_err(|e| Ros2Error::Session(e.to_string()))?;
+        let mut out = Vec::new();
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                out.extend(GraphEntry::parse(sample.key_expr().as_str()));
+            }
+        }
+        out.sort_by(|a, b| (&a.topic, &a.kind, &a.node).cmp(&(&b.topic, &b.kind, &b.node)));
+        Ok(out)
     }
 
     /// The key samples of `topic` in type `ty` travel on.
@@ -403,6 +429,53 @@ impl Ros2Node {
             }
         }
         Ok(received)
+    }
+}
+
+/// A publisher or subscription in the ROS 2 graph.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct GraphEntry {
+    /// `publisher` or `subscription`.
+    pub kind: &'static str,
+    /// The topic, with its leading slash.
+    pub topic: String,
+    /// `package/msg/Type`.
+    pub msg_type: String,
+    /// The node's fully qualified name.
+    pub node: String,
+    /// The zenoh session it lives in.
+    pub zid: String,
+}
+
+impl GraphEntry {
+    /// A liveliness key of rmw_zenoh's (`@ros2_lv/<domain>/<zid>/<nid>/<id>/<MP|MS>/<enclave>/
+    /// <namespace>/<node>/<topic>/<type>/<hash>/<qos>`); `None` for nodes and services.
+    fn parse(key: &str) -> Option<Self> {
+        let parts: Vec<&str> = key.split('/').collect();
+        if parts.len() < 13 || parts[0] != ADMIN_SPACE {
+            return None;
+        }
+        let kind = match parts[5] {
+            "MP" => "publisher",
+            "MS" => "subscription",
+            _ => return None,
+        };
+        let demangle = |s: &str| s.replace('%', "/");
+        let namespace = demangle(parts[7]);
+        let node = format!("{}/{}", namespace.trim_end_matches('/'), demangle(parts[8]));
+        // `sensor_msgs::msg::dds_::Image_` as `sensor_msgs/msg/Image`.
+        let dds = demangle(parts[10]);
+        let msg_type = dds
+            .trim_end_matches('_')
+            .replace("::dds_::", "/")
+            .replace("::", "/");
+        Some(Self {
+            kind,
+            topic: demangle(parts[9]),
+            msg_type,
+            node,
+            zid: parts[2].to_string(),
+        })
     }
 }
 
@@ -721,6 +794,25 @@ mod tests {
         let e = state.in_order("/d", 9.95).unwrap_err();
         assert!(e.contains("/d") && e.contains("50.0 ms older"), "{e}");
         assert!(state.in_order("/d", 10.1).is_ok());
+    }
+
+    #[test]
+    fn a_liveliness_key_reads_as_a_graph_entry() {
+        let key = "@ros2_lv/0/1f2e/0/11/MP/%/%/camera_driver/%camera%depth%image_raw/sensor_msgs::msg::dds_::Image_/RIHS01_ab/2::,5:,:,:,,";
+        assert_eq!(
+            GraphEntry::parse(key),
+            Some(GraphEntry {
+                kind: "publisher",
+                topic: "/camera/depth/image_raw".into(),
+                msg_type: "sensor_msgs/msg/Image".into(),
+                node: "/camera_driver".into(),
+                zid: "1f2e".into(),
+            })
+        );
+        assert_eq!(
+            GraphEntry::parse("@ros2_lv/0/1f2e/0/0/NN/%/%/camera_driver"),
+            None
+        );
     }
 
     #[test]

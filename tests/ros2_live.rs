@@ -40,37 +40,15 @@ fn a_ros2_peer_gets_the_results_of_its_depth_topic_as_a_replay_of_the_bag_would(
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let result = tmp.path().join("peer.json");
     let summary = tmp.path().join("node.json");
-    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/ros2_live_peer.py");
-    let peer = Command::new(&python)
-        .arg(&script)
-        .args([
-            bag.to_str().unwrap(),
-            "--listen",
-            &endpoint,
-            "--out",
-            result.to_str().unwrap(),
-            "--compare",
-            replay.to_str().unwrap(),
-            "--bad",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let peer = spawn_peer(
+        &python,
+        &bag,
+        &endpoint,
+        &result,
+        &["--compare", replay.to_str().unwrap(), "--bad"],
+    );
     // The node connects to the peer as it would to rmw_zenohd, and runs until Ctrl-C.
-    let node = Command::new(env!("CARGO_BIN_EXE_deformstream"))
-        .args([
-            "run",
-            &format!("ros2://{endpoint}"),
-            "--viewer",
-            "none",
-            "--json",
-            summary.to_str().unwrap(),
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let node = spawn_node(&endpoint, &summary);
     let peer = peer.wait_with_output().unwrap();
     interrupt(&node);
     let node = node.wait_with_output().unwrap();
@@ -140,6 +118,43 @@ fn a_ros2_peer_gets_the_results_of_its_depth_topic_as_a_replay_of_the_bag_would(
     );
 }
 
+/// `scripts/ros2_live_peer.py BAG --listen ENDPOINT --out OUT EXTRA…`.
+fn spawn_peer(
+    python: &std::path::Path,
+    bag: &std::path::Path,
+    endpoint: &str,
+    out: &std::path::Path,
+    extra: &[&str],
+) -> std::process::Child {
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/ros2_live_peer.py");
+    Command::new(python)
+        .arg(script)
+        .args([bag.to_str().unwrap(), "--listen", endpoint, "--out"])
+        .arg(out)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// `deformstream run ros2://ENDPOINT` until Ctrl-C, its summary into `summary`.
+fn spawn_node(endpoint: &str, summary: &std::path::Path) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_deformstream"))
+        .args([
+            "run",
+            &format!("ros2://{endpoint}"),
+            "--viewer",
+            "none",
+            "--json",
+            summary.to_str().unwrap(),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
 /// Ctrl-C, as a user would stop the node.
 fn interrupt(child: &std::process::Child) {
     // SAFETY: a signal to a child process this test started and has not waited for yet.
@@ -154,19 +169,7 @@ fn a_node_without_a_router_says_so_and_stops_cleanly() {
     // Nothing listens on this port.
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let summary = tmp.path().join("node.json");
-    let child = Command::new(env!("CARGO_BIN_EXE_deformstream"))
-        .args([
-            "run",
-            &format!("ros2://{endpoint}"),
-            "--viewer",
-            "none",
-            "--json",
-            summary.to_str().unwrap(),
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = spawn_node(&endpoint, &summary);
     std::thread::sleep(std::time::Duration::from_secs(4));
     interrupt(&child);
     let out = child.wait_with_output().unwrap();
@@ -198,23 +201,15 @@ fn info_lists_the_live_graphs_camera_topics_and_what_run_takes() {
     };
     let python = common::project_python().expect("test_bag needed it");
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/ros2_live_peer.py");
     // A camera driver's publishers in the graph, announced by an independent zenoh.
-    let peer = Command::new(&python)
-        .arg(&script)
-        .args([
-            bag.to_str().unwrap(),
-            "--listen",
-            &endpoint,
-            "--out",
-            tmp.path().join("unused.json").to_str().unwrap(),
-            "--announce-only",
-            "10",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let unused = tmp.path().join("unused.json");
+    let peer = spawn_peer(
+        &python,
+        &bag,
+        &endpoint,
+        &unused,
+        &["--announce-only", "10"],
+    );
     std::thread::sleep(std::time::Duration::from_secs(3));
     let out = common::deformstream(&["info", &format!("ros2://{endpoint}"), "--json"]);
     let peer = peer.wait_with_output().unwrap();

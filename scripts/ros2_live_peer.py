@@ -14,12 +14,13 @@ first depth image again after its last (older than the frame before it: out of o
 
     ros2_live_peer.py BAG --listen tcp/127.0.0.1:PORT --out RESULT.json
                       [--frames N] [--compare REPLAY.mcap] [--bad] [--domain N]
-                      [--rate HZ [--loops N]] [--announce-only SECONDS]
+                      [--rate HZ [--loops N]] [--announce-only SECONDS] [--listen-only N]
 
 With --rate it plays like a live camera instead: HZ frames a second whatever the node does,
 each stamped with the time it is sent (so the node's "from stamp" latency is the wire's and
 its own), the bag looped N times. With --announce-only it only announces its camera topics
-in the graph for that long (for `deformstream info ros2://`), and writes nothing.
+in the graph for that long (for `deformstream info ros2://`), and writes nothing. With
+--listen-only it plays nothing and waits for N frames' results (`run BAG --publish`).
 
 Exits non-zero with a message on any failure; RESULT.json holds what it saw.
 """
@@ -195,6 +196,7 @@ def main():
     ap.add_argument("--rate", type=float, default=0)
     ap.add_argument("--loops", type=int, default=1)
     ap.add_argument("--announce-only", type=float, default=0)
+    ap.add_argument("--listen-only", type=int, default=0)
     a = ap.parse_args()
 
     frames = bag_frames(a.bag)
@@ -220,8 +222,14 @@ def main():
         time.sleep(a.announce_only)
         session.close()
         return
-    keys = wait_for_node(session, a.domain, 120)
-    zid = check_tokens(keys, a.domain)
+    if a.listen_only:
+        with results.diag:
+            if not results.diag.wait_for(lambda: len(results.by_topic["/deformstream/diagnostics"]) >= a.listen_only, 120):
+                fail(f"diagnostics of {results.diagnostics()} frames within 120 s, expected {a.listen_only}")
+        frames, zid = [], None
+    else:
+        keys = wait_for_node(session, a.domain, 120)
+        zid = check_tokens(keys, a.domain)
     # Give the node's subscribers time to reach this peer's routing table.
     time.sleep(0.5)
 

@@ -241,3 +241,79 @@ fn info_lists_the_live_graphs_camera_topics_and_what_run_takes() {
     // Those two and nothing else: the query's own session is left out.
     assert_eq!(entries.len(), 2, "{v}");
 }
+
+#[test]
+fn a_replay_publishes_its_results_live_as_it_records_them() {
+    // `run BAG --publish ros2://…`: a ROS 2 subscriber gets, live, what --record writes.
+    let tmp = tempfile::tempdir().unwrap();
+    let frames = 4;
+    let Some(bag) = test_bag(&tmp.path().join("bag"), frames, &[]) else {
+        return;
+    };
+    let python = common::project_python().expect("test_bag needed it");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let result = tmp.path().join("peer.json");
+    let recorded = tmp.path().join("recorded.mcap");
+    let n = frames.to_string();
+    let peer = spawn_peer(
+        &python,
+        &bag,
+        &endpoint,
+        &result,
+        &["--listen-only", &n, "--compare", recorded.to_str().unwrap()],
+    );
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let node = common::deformstream(&[
+        "run",
+        bag.to_str().unwrap(),
+        "--viewer",
+        "none",
+        "--record",
+        recorded.to_str().unwrap(),
+        "--publish",
+        &format!("ros2://{endpoint}"),
+    ]);
+    let node_err = String::from_utf8_lossy(&node.stderr);
+    assert!(node.status.success(), "{node_err}");
+    let peer = peer.wait_with_output().unwrap();
+    assert!(
+        peer.status.success(),
+        "peer: {}\nnode: {node_err}",
+        String::from_utf8_lossy(&peer.stderr)
+    );
+    let r = read_json(&result);
+    let n = frames as u64;
+    for topic in [
+        "/deformstream/scan",
+        "/deformstream/template",
+        "/tf",
+        "/deformstream/diagnostics",
+    ] {
+        assert_eq!(r["topics"][topic], n, "{topic}: {r}");
+    }
+    assert_eq!(r["compared"], n, "{r}");
+    assert_eq!(
+        r["identical"], n,
+        "published and recorded templates differ: {r}"
+    );
+    assert!(
+        node_err.contains(&format!("published {} ROS 2 messages", 4 * n)),
+        "{node_err}"
+    );
+}
+
+#[test]
+fn publish_wants_a_ros2_url_and_not_twice() {
+    let out = common::deformstream(&["run", "--publish", "tcp://x:1", "--viewer", "none"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("expected ros2://"),
+        "{stderr}"
+    );
+    let out = common::deformstream(&["run", "ros2://", "--publish", "ros2://", "--viewer", "none"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("publishes its results already"),
+        "{stderr}"
+    );
+}

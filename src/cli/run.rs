@@ -96,6 +96,11 @@ pub struct RunArgs {
     /// TRIANGLE_LIST in correspondence colours; about 1.4 MB a frame before compression).
     #[arg(long, requires = "record")]
     pub record_mesh: bool,
+    /// Also publish the results live on ROS 2 (rmw_zenoh; the topics of --record) while a
+    /// recording or bag replays: `ros2://` for the rmw_zenohd router, `ros2://ENDPOINT,…`
+    /// for others (`ros2://` input publishes them anyway). README "ROS 2".
+    #[arg(long, value_name = "ros2://[ENDPOINT]")]
+    pub publish: Option<String>,
     /// Do not log depth and colour images (smaller .rrd files).
     #[arg(long)]
     pub no_images: bool,
@@ -255,7 +260,18 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         .to_str()
         .and_then(|s| s.strip_prefix("ros2://").or((s == "ros2:").then_some("")))
         .map(str::to_string);
-    let ros2_node = match &ros2_endpoints {
+    let publish_endpoints = match (&ros2_endpoints, &args.publish) {
+        (Some(_), Some(_)) => {
+            bail!("--publish: ros2:// input publishes its results already")
+        }
+        (None, Some(p)) => Some(
+            p.strip_prefix("ros2://")
+                .with_context(|| format!("--publish {p}: expected ros2://[ENDPOINT,…]"))?
+                .to_string(),
+        ),
+        _ => None,
+    };
+    let ros2_node = match ros2_endpoints.as_ref().or(publish_endpoints.as_ref()) {
         Some(endpoints) => {
             let opts = args.ros2.options(endpoints)?;
             let node = deformstream::ros2::live::Ros2Node::open(&opts)?;
@@ -269,7 +285,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let recording = match (&live_addr, &ros2_node) {
+    let recording = match (&live_addr, &ros2_endpoints) {
         (Some(_), _) | (_, Some(_)) => None,
         (None, None) => Some(open_recording(
             &recording_path,
@@ -338,18 +354,35 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             queue: args.live_queue,
         },
     };
-    // Live ROS 2 input: the results go out on the same graph.
+    // Live ROS 2 input (or --publish): the results go out on the graph.
     let mut published = match &ros2_node {
         Some(node) => {
             let outlet = deformstream::ros2::live::LiveOutlet::new(node.clone());
             let sink = deformstream::ros2::live::Ros2Sink::new(outlet, template()?, false, false)
                 .map_err(|e| anyhow::anyhow!("ROS 2 publishers: {e}"))?;
-            eprintln!(
-                "ROS 2 node /deformstream: listening to {} (intrinsics {}{}), publishing /deformstream/scan, /deformstream/template, /deformstream/diagnostics and /tf",
-                topics.depth,
-                if camera.is_some() { "from --camera".to_string() } else { topics.camera_info.clone() },
-                topics.color.as_ref().map(|c| format!(", colour {c}")).unwrap_or_default()
-            );
+            let out =
+                "/deformstream/scan, /deformstream/template, /deformstream/diagnostics and /tf";
+            if recording.is_some() {
+                eprintln!(
+                    "ROS 2 node /deformstream: publishing {out} while {} replays",
+                    recording_path.display()
+                );
+            } else {
+                eprintln!(
+                    "ROS 2 node /deformstream: listening to {} (intrinsics {}{}), publishing {out}",
+                    topics.depth,
+                    if camera.is_some() {
+                        "from --camera".to_string()
+                    } else {
+                        topics.camera_info.clone()
+                    },
+                    topics
+                        .color
+                        .as_ref()
+                        .map(|c| format!(", colour {c}"))
+                        .unwrap_or_default()
+                );
+            }
             Some(sink)
         }
         None => None,

@@ -42,6 +42,22 @@ def model_table(reports):
     return "\n".join(lines)
 
 
+def height_table(reports):
+    """Partial inputs by the body's standing height (reports that have the bands)."""
+    lines = [
+        "| model | standing height | bodies | Dec(Enc(x)) mean cm | refined mean cm |",
+        "|---|---|---|---|---|",
+    ]
+    for name, r in reports:
+        for b in r.get("by_height", []):
+            lo, hi = b["from_m"], b["to_m"]
+            band = (f"below {hi:.2f} m" if lo <= 0 else f"{lo:.2f} m and up" if hi >= 3
+                    else f"{lo:.2f}–{hi:.2f} m")
+            lines.append(f"| {name} | {band} | {b['examples']} | {b['mean_cm']:.2f} | "
+                         f"{b['refined_mean_cm']:.2f} |")
+    return "\n".join(lines)
+
+
 def bench_table(reports):
     """One row per `bench --json` report: speed, latency and what keeping up cost."""
 
@@ -117,6 +133,9 @@ def render():
             model_table(models),
             "",
         ]
+        if any(r.get("by_height") for _, r in models):
+            parts += ["Single-view partial inputs by the body's standing height:", "",
+                      height_table(models), ""]
     for prefix, title in [
         ("fast-motion-", "Fast-motion suite (held-out clips)"),
         ("dev-", "Development suite (training clips)"),

@@ -474,3 +474,43 @@ fn a_few_dozen_training_steps_lower_the_loss() {
     .unwrap_err();
     assert!(matches!(err, ModelError::Mismatch { .. }), "{err}");
 }
+
+#[test]
+fn model_eval_reports_the_held_out_error_by_standing_height() {
+    // `model eval` on a small held-out set: every body lands in one height band, and each
+    // band's errors are real numbers (the shipped model on held-out poses: centimetres).
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("eval.json");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_deformstream"))
+        .args(["model", "eval", "--count", "12", "--steps", "2", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("partial inputs by standing height"),
+        "{stdout}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let bands = r["by_height"].as_array().unwrap();
+    let bodies: u64 = bands.iter().map(|b| b["examples"].as_u64().unwrap()).sum();
+    assert_eq!(bodies, 12, "{r}");
+    assert!(
+        bands.len() >= 2,
+        "the random shapes span more than one band: {r}"
+    );
+    for b in bands {
+        let (lo, hi) = (b["from_m"].as_f64().unwrap(), b["to_m"].as_f64().unwrap());
+        assert!(lo < hi, "{b}");
+        for key in ["mean_cm", "refined_mean_cm"] {
+            let cm = b[key].as_f64().unwrap();
+            assert!(cm > 0.5 && cm < 50.0, "{key} {cm}: {b}");
+        }
+    }
+}

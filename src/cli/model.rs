@@ -3,7 +3,7 @@
 use super::progress::counter;
 use anyhow::{Context, Result};
 use clap::Subcommand;
-use deformstream::body::{bvh, BodyModel};
+use deformstream::body::{bvh, BodyModel, ShapeParams};
 use deformstream::deform::{default_basis, BasisCache};
 use deformstream::model::eval::{evaluate, RefineConfig};
 use deformstream::model::Prior;
@@ -160,10 +160,26 @@ fn eval(a: EvalArgs) -> Result<()> {
         steps: a.steps,
         ..RefineConfig::default()
     };
+    // Each body's standing height, from its shape settings.
+    let body = BodyModel::load_default().context("loading the body model")?;
+    let heights: Vec<f32> = examples
+        .iter()
+        .map(|e| {
+            ShapeParams::parse(&e.shape)
+                .map(|p| body.shape(&p).height())
+                .with_context(|| format!("sample {}: shape '{}'", e.index, e.shape))
+        })
+        .collect::<Result<_>>()?;
     let b = counter(2 * examples.len() as u64, "reconstructions");
-    let report = evaluate(&prior, &shipped.basis, &examples, &what, &refine, &|| {
-        b.inc(1)
-    })?;
+    let report = evaluate(
+        &prior,
+        &shipped.basis,
+        &examples,
+        &heights,
+        &what,
+        &refine,
+        &|| b.inc(1),
+    )?;
     b.finish_and_clear();
     outln!("model {} on {}", report.model, report.set);
     outln!(
@@ -188,6 +204,22 @@ fn eval(a: EvalArgs) -> Result<()> {
             k.refined_p95_cm,
             k.refine_ms
         );
+    }
+    if !report.by_height.is_empty() {
+        outln!("partial inputs by standing height:");
+        for band in &report.by_height {
+            let range = match (band.from_m > 0.0, band.to_m < 3.0) {
+                (false, _) => format!("below {:.2} m", band.to_m),
+                (true, false) => format!("{:.2} m and up", band.from_m),
+                (true, true) => format!("{:.2}–{:.2} m", band.from_m, band.to_m),
+            };
+            outln!(
+                "  {range:<15} {:>4} bodies {:>9.2} {:>21.2}",
+                band.examples,
+                band.mean_cm,
+                band.refined_mean_cm
+            );
+        }
     }
     let l = &report.latency;
     outln!(

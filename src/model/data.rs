@@ -103,6 +103,9 @@ pub struct Example {
     pub index: u32,
     /// Pose source (`motion#frame`).
     pub source: String,
+    /// Shape settings of the body (`key=value,…`, as [`crate::body::ShapeParams::parse`]
+    /// reads them).
+    pub shape: String,
     /// Single-view partial scan, world frame (floor y = 0).
     pub partial: Vec<Vec3>,
     /// Surface samples of the whole body.
@@ -126,6 +129,7 @@ impl Example {
         Some(Self {
             index: s.index,
             source: s.source,
+            shape: s.shape,
             partial: s.partial.points,
             full: s.full.points,
             vertices: s.template_vertices,

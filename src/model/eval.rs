@@ -68,11 +68,33 @@ pub struct EvalReport {
     pub full: KindErrors,
     /// Single-view inputs cut off below a height (upper bodies close to the camera).
     pub cropped: KindErrors,
+    /// Single-view partial inputs by the body's standing height (when the heights are
+    /// known): does the prior hold for short and tall bodies alike (issue 22)?
+    pub by_height: Vec<HeightBand>,
     /// Refinement used.
     pub refine: RefineConfig,
     /// Latency medians on this machine.
     pub latency: Latency,
 }
+
+/// The partial-input errors of the bodies whose standing height lies in one band.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct HeightBand {
+    /// The band, metres: `[lo, hi)`.
+    pub from_m: f32,
+    /// Its upper end, metres.
+    pub to_m: f32,
+    /// Bodies in it.
+    pub examples: usize,
+    /// Mean vertex error of Dec(Enc(X)), cm.
+    pub mean_cm: f64,
+    /// Mean vertex error after refinement, cm.
+    pub refined_mean_cm: f64,
+}
+
+/// The bands of [`EvalReport::by_height`]: adults of 1.5–2.1 m (issue 22's range) in 15 cm
+/// steps, the outer two open (0 and 3 m stand for no bound).
+pub const HEIGHT_BANDS_M: [f32; 5] = [0.0, 1.6, 1.75, 1.9, 3.0];
 
 /// Median latencies of the model's parts (one thread of the caller).
 #[derive(Clone, Copy, Debug, Default, Serialize)]
@@ -196,11 +218,13 @@ pub fn refine_z(
 }
 
 /// Evaluates `prior` on `examples` (canonical frames drawn with the training augmentation,
-/// seeded per example).
+/// seeded per example); `heights` (one per example, metres, or empty) groups the partial
+/// inputs' errors by the body's standing height.
 pub fn evaluate(
     prior: &Prior,
     basis: &Basis,
     examples: &[Example],
+    heights: &[f32],
     set: &str,
     refine: &RefineConfig,
     progress: &(dyn Fn() + Sync),
@@ -214,13 +238,15 @@ pub fn evaluate(
     ];
     let dec = &prior.decoder;
     let df = |e: crate::deform::DeformError| ModelError::Input(e.to_string());
+    // (height, mean error, refined mean error) of each partial input.
+    let mut per_example: Vec<(f32, f64, f64)> = Vec::new();
     for (slot, kind) in [InputKind::Partial, InputKind::Full, InputKind::Cropped]
         .into_iter()
         .enumerate()
     {
         let (mut raw, mut refined) = (Vec::new(), Vec::new());
         let mut ms = 0.0;
-        for ex in examples {
+        for (e, ex) in examples.iter().enumerate() {
             let mut rng = StdRng::seed_from_u64(0x6576_616c ^ ex.index as u64);
             let (mut pts, mut tgt) = (Vec::new(), Vec::new());
             make_example(ex, kind, &cfg, &basis.nodes, &mut rng, &mut pts, &mut tgt);
@@ -229,6 +255,7 @@ pub fn evaluate(
             let mut ws = DecoderWork::new(dec);
             dec.forward(&z0, &mut ws);
             let v0 = basis.deform(ws.u()).map_err(df)?;
+            let before = raw.len();
             raw.extend(v0.iter().zip(&truth).map(|(a, b)| a.distance(*b) * 100.0));
             let t0 = std::time::Instant::now();
             let z1 = refine_z(prior, basis, &pts, kind == InputKind::Full, &z0, refine)?;
@@ -236,6 +263,14 @@ pub fn evaluate(
             dec.forward(&z1, &mut ws);
             let v1 = basis.deform(ws.u()).map_err(df)?;
             refined.extend(v1.iter().zip(&truth).map(|(a, b)| a.distance(*b) * 100.0));
+            if kind == InputKind::Partial {
+                if let Some(&h) = heights.get(e) {
+                    let mean = |v: &[f32]| {
+                        v.iter().map(|&d| d as f64).sum::<f64>() / v.len().max(1) as f64
+                    };
+                    per_example.push((h, mean(&raw[before..]), mean(&refined[before..])));
+                }
+            }
             progress();
         }
         let (mean_cm, p95_cm) = mean_p95(&mut raw);
@@ -250,6 +285,23 @@ pub fn evaluate(
         };
     }
     let [partial, full, cropped] = out;
+    let by_height = HEIGHT_BANDS_M
+        .windows(2)
+        .filter_map(|w| {
+            let inside: Vec<_> = per_example
+                .iter()
+                .filter(|(h, _, _)| (w[0]..w[1]).contains(h))
+                .collect();
+            let n = inside.len();
+            (n > 0).then(|| HeightBand {
+                from_m: w[0],
+                to_m: w[1],
+                examples: n,
+                mean_cm: inside.iter().map(|e| e.1).sum::<f64>() / n as f64,
+                refined_mean_cm: inside.iter().map(|e| e.2).sum::<f64>() / n as f64,
+            })
+        })
+        .collect();
     let latency = match examples.first() {
         Some(ex) => latency(prior, &ex.full)?,
         None => Latency::default(),
@@ -261,6 +313,7 @@ pub fn evaluate(
         partial,
         full,
         cropped,
+        by_height,
         refine: *refine,
     })
 }

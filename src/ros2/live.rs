@@ -15,7 +15,8 @@
 //! a colour `Image` or `CompressedImage`, the type read from each sample's key. Out: the
 //! result topics of [`super::record`], the same messages `run --record` writes.
 //!
-//! The wire format is that of rmw_zenoh 0.2–0.6 (Jazzy, Kilted, Rolling of 2025–26).
+//! The wire format is the one rmw_zenoh's sources on zenoh 1.x describe (its Jazzy and later
+//! releases); it is checked here against Eclipse's own Python zenoh, not against a ROS install.
 
 use super::msgs::{
     decode_camera_info, decode_compressed_image, decode_image, decode_point_cloud2, MsgType,

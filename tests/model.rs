@@ -1,6 +1,8 @@
 //! The latent prior (issue 5): shapes, gradients, the hand-written decoder against candle,
 //! save/load, a short training run, and refusal of models made for another basis.
 
+mod common;
+
 use candle_core::{Device, Tensor, Var};
 use deformstream::body::{motion, BodyModel};
 use deformstream::deform::{default_basis, shipped::shipped_nodes, ShippedBasis};
@@ -481,23 +483,22 @@ fn model_eval_reports_the_held_out_error_by_standing_height() {
     // band's errors are real numbers (the shipped model on held-out poses: centimetres).
     let tmp = tempfile::tempdir().unwrap();
     let json = tmp.path().join("eval.json");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_deformstream"))
-        .args(["model", "eval", "--count", "12", "--steps", "2", "--json"])
-        .arg(&json)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = common::succeed(&[
+        "model",
+        "eval",
+        "--count",
+        "12",
+        "--steps",
+        "2",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         stdout.contains("partial inputs by standing height"),
         "{stdout}"
     );
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let r = common::read_json(&json);
     let bands = r["by_height"].as_array().unwrap();
     let bodies: u64 = bands.iter().map(|b| b["examples"].as_u64().unwrap()).sum();
     assert_eq!(bodies, 12, "{r}");

@@ -123,6 +123,16 @@ fn info_json(path: &std::path::Path) -> serde_json::Value {
 /// The first `frames` frames of `bag` and of the shipped `arms` recording, each registered
 /// into an export under `tmp`: their `frames.jsonl` lines side by side (the bag must give
 /// every frame).
+/// Asserts that every bag frame of `pairs` (from [`beside_arms`]) registered as the
+/// recording's frame did, field by field for `keys`.
+fn assert_frames_agree(pairs: &[(serde_json::Value, serde_json::Value)], keys: &[&str]) {
+    for (b, f) in pairs {
+        for k in keys {
+            assert_eq!(b[*k], f[*k], "frame {}: {k}", b["seq"]);
+        }
+    }
+}
+
 fn beside_arms(
     bag: &std::path::Path,
     frames: usize,
@@ -193,11 +203,7 @@ fn a_bag_replays_exactly_like_the_recording_it_was_written_from() {
 
     // The same frames, the same registration, bit for bit.
     let pairs = beside_arms(&bag, 6, tmp.path());
-    for (b, f) in &pairs {
-        assert_eq!(b["scan_points"], f["scan_points"]);
-        assert_eq!(b["latent"], f["latent"], "frame {}", b["seq"]);
-        assert_eq!(b["energy"], f["energy"], "frame {}", b["seq"]);
-    }
+    assert_frames_agree(&pairs, &["scan_points", "latent", "energy"]);
     assert_eq!(pairs[2].0["name"], "/camera/depth/image_raw #2");
 }
 
@@ -212,10 +218,7 @@ fn messages_written_out_of_order_replay_in_time_order() {
         return;
     };
     let pairs = beside_arms(&bag, 6, tmp.path());
-    for (b, f) in &pairs {
-        assert_eq!(b["latent"], f["latent"], "frame {}", b["seq"]);
-        assert_eq!(b["energy"], f["energy"], "frame {}", b["seq"]);
-    }
+    assert_frames_agree(&pairs, &["latent", "energy"]);
 }
 
 #[test]
@@ -233,11 +236,8 @@ fn float_depth_in_a_zstd_bag_from_another_writer_replays_too() {
         return;
     };
     let pairs = beside_arms(&bag, 4, tmp.path());
-    for (b, f) in &pairs {
-        // Metres in float32 round back to the same millimetres.
-        assert_eq!(b["scan_points"], f["scan_points"]);
-        assert_eq!(b["energy"], f["energy"], "frame {}", b["seq"]);
-    }
+    // Metres in float32 round back to the same millimetres.
+    assert_frames_agree(&pairs, &["scan_points", "energy"]);
 }
 
 #[test]
@@ -495,9 +495,7 @@ fn a_split_bag_replays_across_its_parts_like_one_file() {
         .count();
     assert_eq!(parts, 3);
     let pairs = beside_arms(&bag, 6, tmp.path());
-    for (b, f) in &pairs {
-        assert_eq!(b["energy"], f["energy"], "frame {}", b["seq"]);
-    }
+    assert_frames_agree(&pairs, &["energy"]);
     // Recording into one of its parts is refused like recording into a one-file bag.
     let part = bag.join("split_1.mcap");
     let out = deformstream(&[

@@ -263,7 +263,7 @@ fn a_replay_publishes_its_results_live_as_it_records_them() {
         &["--listen-only", &n, "--compare", recorded.to_str().unwrap()],
     );
     std::thread::sleep(std::time::Duration::from_secs(2));
-    let node = common::deformstream(&[
+    let node = common::succeed(&[
         "run",
         bag.to_str().unwrap(),
         "--viewer",
@@ -274,7 +274,6 @@ fn a_replay_publishes_its_results_live_as_it_records_them() {
         &format!("ros2://{endpoint}"),
     ]);
     let node_err = String::from_utf8_lossy(&node.stderr);
-    assert!(node.status.success(), "{node_err}");
     let peer = peer.wait_with_output().unwrap();
     assert!(
         peer.status.success(),

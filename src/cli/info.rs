@@ -147,14 +147,10 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
 /// `info ros2://[ENDPOINT]`: the topics of the live ROS 2 graph, and which ones `run ros2://`
 /// would take.
 fn ros2_graph(args: &InfoArgs, endpoints: &str) -> anyhow::Result<()> {
-    use deformstream::ros2::live::Ros2Node;
     let opts = args.ros2.options(endpoints)?;
-    let node = Ros2Node::open(&opts)?;
-    if !node.wait_connected(std::time::Duration::from_secs(3)) {
-        anyhow::bail!(
-            "ROS 2: no zenoh router or peer reached at {} (start one with `ros2 run rmw_zenoh_cpp rmw_zenohd`)",
-            opts.connect.join(", ")
-        );
+    let (node, unreached) = args.ros2.open(endpoints, 3)?;
+    if let Some(why) = unreached {
+        anyhow::bail!(why);
     }
     // Give the router time to pass on the graph it knows.
     std::thread::sleep(std::time::Duration::from_millis(500));

@@ -126,6 +126,24 @@ pub struct Ros2Args {
 }
 
 impl Ros2Args {
+    /// Opens the node for `ros2://ENDPOINTS` and waits up to `wait_s` for a router or peer;
+    /// with none by then, also what to tell the user.
+    pub fn open(
+        &self,
+        endpoints: &str,
+        wait_s: u64,
+    ) -> anyhow::Result<(deformstream::ros2::live::Ros2Node, Option<String>)> {
+        let opts = self.options(endpoints)?;
+        let node = deformstream::ros2::live::Ros2Node::open(&opts)?;
+        let unreached = (!node.wait_connected(std::time::Duration::from_secs(wait_s))).then(|| {
+            format!(
+                "ROS 2: no zenoh router or peer reached at {} (start one with `ros2 run rmw_zenoh_cpp rmw_zenohd`)",
+                opts.connect.join(", ")
+            )
+        });
+        Ok((node, unreached))
+    }
+
     /// The node's options for the endpoints of a `ros2://` argument.
     pub fn options(
         &self,
@@ -273,13 +291,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     };
     let ros2_node = match ros2_endpoints.as_ref().or(publish_endpoints.as_ref()) {
         Some(endpoints) => {
-            let opts = args.ros2.options(endpoints)?;
-            let node = deformstream::ros2::live::Ros2Node::open(&opts)?;
-            if !node.wait_connected(std::time::Duration::from_secs(2)) {
-                tracing::warn!(
-                    "ROS 2: no zenoh router or peer reached at {} yet (start one with `ros2 run rmw_zenoh_cpp rmw_zenohd`); still trying",
-                    opts.connect.join(", ")
-                );
+            let (node, unreached) = args.ros2.open(endpoints, 2)?;
+            if let Some(why) = unreached {
+                tracing::warn!("{why}; still trying");
             }
             Some(Arc::new(node))
         }

@@ -181,15 +181,7 @@ impl RerunSink {
                 rec
             }
         };
-        super::blueprint::default_blueprint()
-            .send(
-                &rec,
-                rerun::blueprint::BlueprintActivation {
-                    make_active: true,
-                    make_default: true,
-                },
-            )
-            .map_err(|e| err("blueprint", &e))?;
+        super::blueprint::send_default_blueprint(&rec).map_err(|e| err("blueprint", &e))?;
         rec.log_static(ent::WORLD, &rerun::ViewCoordinates::RDF())
             .map_err(|e| err("log", &e))?;
         Ok(Self {

@@ -403,6 +403,10 @@ const RENAMED_REGISTER_KEYS: &[(&str, &str)] = &[
         "scan_to_visible",
         "always on (retired; docs/experiments/retired-options.md)",
     ),
+    (
+        "scale",
+        "retired: the template keeps its size (measured in docs/experiments/body-shape.md)",
+    ),
 ];
 
 /// A TOML error about an unknown `[register]` key that was renamed, with its new place
@@ -458,6 +462,10 @@ mod tests {
                 && e.contains("never"),
             "{e}"
         );
+        // A retired key says so and where its measurements are.
+        std::fs::write(&path, "[register]\nscale = true\n").unwrap();
+        let e = load_run_config(&path).unwrap_err().to_string();
+        assert!(e.contains("`scale` is now retired") && e.contains("body-shape.md"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
     }
 

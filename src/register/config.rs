@@ -75,9 +75,6 @@ pub struct RegisterConfig {
     pub robust_sigma_m: f32,
     /// Pairs farther apart than this are ignored, metres.
     pub gate_m: f32,
-    /// Optimise a scale factor of the template with the rigid pose (off: the subject has the
-    /// template's size).
-    pub scale: bool,
     /// The z-buffer of the visibility test is the image downscaled by this factor.
     pub zbuffer_downscale: u32,
     /// A vertex counts as unoccluded within this depth of the z-buffer, metres.
@@ -365,7 +362,6 @@ impl Default for RegisterConfig {
             w_volume: 1e-3,
             robust_sigma_m: 0.06,
             gate_m: 0.2,
-            scale: false,
             zbuffer_downscale: 4,
             zbuffer_tolerance_m: 0.03,
             solve_points: 1500,

@@ -123,7 +123,7 @@ impl<'a> FrameSolver<'a> {
         let target = w
             .cur
             .procrustes()
-            .solve(self.cfg.scale, sol.pose.scale)
+            .solve(false, sol.pose.scale)
             .filter(|p| p.translation.is_finite() && p.rotation.is_finite())
             .unwrap_or(sol.pose);
         let pose = sol.pose.interpolate(&target, alpha);

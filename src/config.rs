@@ -465,7 +465,10 @@ mod tests {
         // A retired key says so and where its measurements are.
         std::fs::write(&path, "[register]\nscale = true\n").unwrap();
         let e = load_run_config(&path).unwrap_err().to_string();
-        assert!(e.contains("`scale` is now retired") && e.contains("body-shape.md"), "{e}");
+        assert!(
+            e.contains("`scale` is now retired") && e.contains("body-shape.md"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 

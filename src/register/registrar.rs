@@ -555,8 +555,8 @@ impl Registrar {
         sol: &Solution,
         out: &mut RegistrationResult,
     ) {
-        let w = &mut self.buffers;
-        let cur = &mut w.cur;
+        let buf = &mut self.buffers;
+        let cur = &mut buf.cur;
         let tris = &self.triangles;
         let adj = &self.adjacency;
         // Full visibility of the final pose (the solve may have reused or subsampled it), and
@@ -575,7 +575,7 @@ impl Registrar {
             self.cfg.zbuffer_tolerance_m,
             &mut cur.visible,
         );
-        let cur = &w.cur;
+        let cur = &buf.cur;
         let verts = &cur.verts;
         let tt = &cur.template_tree;
         scan.points
@@ -595,20 +595,20 @@ impl Registrar {
                 (si != u32::MAX && d2 <= gate2).then_some(si)
             })
             .collect_into_vec(&mut out.template_to_scan);
-        w.dists.clear();
-        w.dists
+        buf.dists.clear();
+        buf.dists
             .extend(out.scan_to_template.iter().map(|h| h.distance));
-        let n = w.dists.len().max(1);
-        let inliers = w
+        let n = buf.dists.len().max(1);
+        let inliers = buf
             .dists
             .iter()
             .filter(|&&d| d < self.cfg.track.inlier_m)
             .count();
-        let mean = w.dists.iter().map(|&d| d as f64).sum::<f64>() / n as f64;
-        w.dists.sort_unstable_by(f32::total_cmp);
+        let mean = buf.dists.iter().map(|&d| d as f64).sum::<f64>() / n as f64;
+        buf.dists.sort_unstable_by(f32::total_cmp);
         let pct = |q: f32| {
-            w.dists
-                .get(((w.dists.len() as f32 - 1.0) * q).round() as usize)
+            buf.dists
+                .get(((buf.dists.len() as f32 - 1.0) * q).round() as usize)
                 .copied()
                 .unwrap_or(0.0)
         };
@@ -625,14 +625,14 @@ impl Registrar {
         };
         out.pose = sol.pose;
         out.z.clone_from(&sol.z);
-        out.u.clone_from(&w.u);
+        out.u.clone_from(&buf.u);
         let k = sol.du.len().max(1);
         out.delta_u_rms =
             (sol.du.iter().map(|d| d.length_squared()).sum::<f32>() / k as f32).sqrt();
         out.vertices.clone_from(verts);
         out.nodes.clear();
         out.nodes.resize(self.basis.n_nodes(), Vec3::ZERO);
-        if self.basis.deform_nodes_into(&w.u, &mut out.nodes).is_ok() {
+        if self.basis.deform_nodes_into(&buf.u, &mut out.nodes).is_ok() {
             for p in out.nodes.iter_mut() {
                 *p = sol.pose.apply(*p);
             }

@@ -60,38 +60,41 @@ impl<'a> FrameSolver<'a> {
     /// Evaluates (pose, z, δU) into the trial buffers.
     pub(super) fn eval_trial(&mut self, pose: &RigidPose, z: &[f32], du: &[Vec3]) -> EnergyTerms {
         let k = self.basis.n_nodes();
-        let w = &mut *self.buffers;
-        w.t_u_dec.resize(k, Vec3::ZERO);
-        self.prior.decode(z, &mut w.t_u_dec);
-        w.t_u.clear();
-        w.t_u.extend(w.t_u_dec.iter().zip(du).map(|(a, b)| *a + *b));
-        w.trial.verts_c.resize(self.basis.n_vertices(), Vec3::ZERO);
+        let buf = &mut *self.buffers;
+        buf.t_u_dec.resize(k, Vec3::ZERO);
+        self.prior.decode(z, &mut buf.t_u_dec);
+        buf.t_u.clear();
+        buf.t_u
+            .extend(buf.t_u_dec.iter().zip(du).map(|(a, b)| *a + *b));
+        buf.trial
+            .verts_c
+            .resize(self.basis.n_vertices(), Vec3::ZERO);
         self.basis
-            .deform_into(&w.t_u, &mut w.trial.verts_c)
+            .deform_into(&buf.t_u, &mut buf.trial.verts_c)
             .expect("sizes checked at construction");
-        let reuse = w
+        let reuse = buf
             .fixed_visibility
-            .then_some((&w.cur.visible_idx[..], &w.cur.visible_all[..]));
+            .then_some((&buf.cur.visible_idx[..], &buf.cur.visible_all[..]));
         let every = self.cfg.correspondence_every.max(1);
-        let reuse_pairs = (reuse.is_some() && w.stale_evals + 1 < every)
-            .then_some((&w.cur.s2m[..], &w.cur.m2s[..]));
-        w.stale_evals = if reuse_pairs.is_some() {
-            w.stale_evals + 1
+        let reuse_pairs = (reuse.is_some() && buf.stale_evals + 1 < every)
+            .then_some((&buf.cur.s2m[..], &buf.cur.m2s[..]));
+        buf.stale_evals = if reuse_pairs.is_some() {
+            buf.stale_evals + 1
         } else {
             0
         };
-        w.trial
+        buf.trial
             .evaluate(&self.frame, pose, self.tris, self.cfg, reuse, reuse_pairs);
-        w.reg_scratch.clear();
-        w.reg_scratch.resize(k, Vec3::ZERO);
+        buf.reg_scratch.clear();
+        buf.reg_scratch.resize(k, Vec3::ZERO);
         let reg = self
             .basis
-            .regularisers_accumulate(&w.t_u, 0.0, 0.0, &mut w.reg_scratch)
+            .regularisers_accumulate(&buf.t_u, 0.0, 0.0, &mut buf.reg_scratch)
             .unwrap_or_default();
         let kf = k.max(1) as f32;
         EnergyTerms {
-            scan_to_model: w.trial.energy.0,
-            model_to_scan: w.trial.energy.1,
+            scan_to_model: buf.trial.energy.0,
+            model_to_scan: buf.trial.energy.1,
             arap: self.cfg.w_arap * reg.arap / kf,
             volume: self.cfg.w_volume * reg.volume / kf,
             delta_u: self.cfg.delta_u.weight * du.iter().map(|d| d.length_squared()).sum::<f32>()
@@ -109,36 +112,36 @@ impl<'a> FrameSolver<'a> {
 
     /// Makes the trial evaluation the current one.
     pub(super) fn accept(&mut self) {
-        let w = &mut *self.buffers;
-        std::mem::swap(&mut w.cur, &mut w.trial);
-        std::mem::swap(&mut w.u_dec, &mut w.t_u_dec);
-        std::mem::swap(&mut w.u, &mut w.t_u);
+        let buf = &mut *self.buffers;
+        std::mem::swap(&mut buf.cur, &mut buf.trial);
+        std::mem::swap(&mut buf.u_dec, &mut buf.t_u_dec);
+        std::mem::swap(&mut buf.u, &mut buf.t_u);
     }
 
     /// The pose step (weighted Procrustes on the current correspondences, a fraction `alpha`
     /// of the way from the current pose) and ∂E/∂U at the current U for that pose (data +
     /// regularisers; δU prior not included).
     pub(super) fn pose_and_gradient(&mut self, sol: &Solution, alpha: f32) -> RigidPose {
-        let w = &mut *self.buffers;
-        let target = w
+        let buf = &mut *self.buffers;
+        let target = buf
             .cur
             .procrustes()
             .solve(false, sol.pose.scale)
             .filter(|p| p.translation.is_finite() && p.rotation.is_finite())
             .unwrap_or(sol.pose);
         let pose = sol.pose.interpolate(&target, alpha);
-        w.cur.canonical_gradient(&pose, &mut w.grad_vc);
+        buf.cur.canonical_gradient(&pose, &mut buf.grad_vc);
         let k = self.basis.n_nodes();
-        w.grad_u.resize(k, Vec3::ZERO);
+        buf.grad_u.resize(k, Vec3::ZERO);
         self.basis
-            .phi_transpose_mul_into(&w.grad_vc, &mut w.grad_u)
+            .phi_transpose_mul_into(&buf.grad_vc, &mut buf.grad_u)
             .expect("sizes");
         let kf = k.max(1) as f32;
         let _ = self.basis.regularisers_accumulate(
-            &w.u,
+            &buf.u,
             self.cfg.w_arap / kf,
             self.cfg.w_volume / kf,
-            &mut w.grad_u,
+            &mut buf.grad_u,
         );
         pose
     }
@@ -148,11 +151,11 @@ impl<'a> FrameSolver<'a> {
     pub(super) fn gauss_newton(&mut self, sol: &mut Solution, max_evals: usize) -> usize {
         let d = self.prior.latent_dim();
         let k = self.basis.n_nodes();
-        let w = &mut *self.buffers;
-        w.jac.resize(3 * k * d, 0.0);
-        w.t_u_dec.resize(k, Vec3::ZERO);
-        self.prior.decode(&sol.z, &mut w.t_u_dec);
-        self.prior.jacobian(&mut w.jac);
+        let buf = &mut *self.buffers;
+        buf.jac.resize(3 * k * d, 0.0);
+        buf.t_u_dec.resize(k, Vec3::ZERO);
+        self.prior.decode(&sol.z, &mut buf.t_u_dec);
+        self.prior.jacobian(&mut buf.jac);
         let mut mu = self.cfg.gauss_newton.damping as f64;
         // Fraction of the Procrustes pose step taken: shrinks with rejected steps like the
         // latent step does (a joint Levenberg-Marquardt), grows back on accepted ones.
@@ -169,15 +172,15 @@ impl<'a> FrameSolver<'a> {
             // The decoder keeps the latent step smooth; the curvature proxy only stiffens it
             // (measured: worse correspondence), so the latent Hessian is the data term's.
             let reg_c = 0.0;
-            let w = &mut *self.buffers;
-            w.grad_z.resize(d, 0.0);
-            self.prior.backward(&w.grad_u, &mut w.grad_z);
+            let buf = &mut *self.buffers;
+            buf.grad_z.resize(d, 0.0);
+            self.prior.backward(&buf.grad_u, &mut buf.grad_z);
             if !have_h {
                 let s2 = pose.scale * pose.scale;
-                w.cur.normal_matrix(self.basis, 2.0 * s2, &mut w.m);
-                add_scaled(&mut w.m, self.smooth, reg_c);
-                latent_hessian(&w.m, &w.jac, k, d, &mut w.mj, &mut w.hz);
-                let h_tr = (0..d).map(|i| w.hz[i * d + i]).sum::<f64>();
+                buf.cur.normal_matrix(self.basis, 2.0 * s2, &mut buf.m);
+                add_scaled(&mut buf.m, self.smooth, reg_c);
+                latent_hessian(&buf.m, &buf.jac, k, d, &mut buf.mj, &mut buf.hz);
+                let h_tr = (0..d).map(|i| buf.hz[i * d + i]).sum::<f64>();
                 mean_curvature = (h_tr / d as f64).max(1e-12);
                 have_h = true;
             }
@@ -186,14 +189,14 @@ impl<'a> FrameSolver<'a> {
             // far along directions the linearised decoder barely moves U in, where the real
             // decoder moves it a lot: measured, most such steps were rejected and the track
             // lagged (arms-close 2.07 against 1.05 cm geodesic with this damping).
-            w.a.clear();
-            w.a.extend_from_slice(&w.hz);
+            buf.a.clear();
+            buf.a.extend_from_slice(&buf.hz);
             for i in 0..d {
-                w.a[i * d + i] += mu * mean_curvature;
+                buf.a[i * d + i] += mu * mean_curvature;
             }
-            w.rhs.clear();
-            w.rhs.extend(w.grad_z.iter().map(|g| -(*g as f64)));
-            if !cholesky_solve(&mut w.a, d, &mut w.rhs) {
+            buf.rhs.clear();
+            buf.rhs.extend(buf.grad_z.iter().map(|g| -(*g as f64)));
+            if !cholesky_solve(&mut buf.a, d, &mut buf.rhs) {
                 // A zero (or non-finite) damping cannot grow by multiplying: restart it small.
                 mu = (mu * 10.0).max(1e-6);
                 if mu > 1e8 {
@@ -204,7 +207,7 @@ impl<'a> FrameSolver<'a> {
             let zt: Vec<f32> = sol
                 .z
                 .iter()
-                .zip(&w.rhs)
+                .zip(&buf.rhs)
                 .map(|(z, s)| z + *s as f32)
                 .collect();
             let et = self.eval_trial(&pose, &zt, &sol.du);
@@ -303,12 +306,12 @@ impl<'a> FrameSolver<'a> {
             self.buffers.t_u_dec.resize(k, Vec3::ZERO);
             self.prior.decode(&cur.z, &mut self.buffers.t_u_dec);
             let pose = self.pose_and_gradient(&cur, 1.0);
-            let w = &mut *self.buffers;
-            w.grad_z.resize(d, 0.0);
-            self.prior.backward(&w.grad_u, &mut w.grad_z);
+            let buf = &mut *self.buffers;
+            buf.grad_z.resize(d, 0.0);
+            self.prior.backward(&buf.grad_u, &mut buf.grad_z);
             let (c1, c2) = (1.0 - b1.powi(t as i32), 1.0 - b2.powi(t as i32));
             for i in 0..d {
-                let g = w.grad_z[i];
+                let g = buf.grad_z[i];
                 m[i] = b1 * m[i] + (1.0 - b1) * g;
                 v[i] = b2 * v[i] + (1.0 - b2) * g * g;
                 cur.z[i] -= lr * (m[i] / c1) / ((v[i] / c2).sqrt() + eps);
@@ -356,40 +359,40 @@ impl<'a> FrameSolver<'a> {
         for it in 0..iterations {
             let pose = self.pose_and_gradient(sol, 1.0);
             let reg_c = self.reg_curvature();
-            let w = &mut *self.buffers;
-            for (g, du) in w.grad_u.iter_mut().zip(&sol.du) {
+            let buf = &mut *self.buffers;
+            for (g, du) in buf.grad_u.iter_mut().zip(&sol.du) {
                 *g += *du * prior_w as f32;
             }
             if it == 0 {
                 let s2 = pose.scale * pose.scale;
-                w.cur.normal_matrix(self.basis, 2.0 * s2, &mut w.m);
-                add_scaled(&mut w.m, self.smooth, reg_c);
-                let diag_mean = (0..k).map(|i| w.m[i * k + i] as f64).sum::<f64>() / kf;
-                w.a.clear();
-                w.a.extend(w.m.iter().map(|&v| v as f64));
+                buf.cur.normal_matrix(self.basis, 2.0 * s2, &mut buf.m);
+                add_scaled(&mut buf.m, self.smooth, reg_c);
+                let diag_mean = (0..k).map(|i| buf.m[i * k + i] as f64).sum::<f64>() / kf;
+                buf.a.clear();
+                buf.a.extend(buf.m.iter().map(|&v| v as f64));
                 for i in 0..k {
                     // Damping: a fraction of the mean data curvature, so nodes without data
                     // stay put.
-                    w.a[i * k + i] += prior_w + 0.05 * diag_mean.max(1e-12);
+                    buf.a[i * k + i] += prior_w + 0.05 * diag_mean.max(1e-12);
                 }
-                if !cholesky_factor(&mut w.a, k) {
+                if !cholesky_factor(&mut buf.a, k) {
                     return evals;
                 }
             }
-            w.rhs.clear();
-            w.rhs.resize(3 * k, 0.0);
-            for (i, g) in w.grad_u.iter().enumerate() {
-                w.rhs[i] = -g.x as f64;
-                w.rhs[k + i] = -g.y as f64;
-                w.rhs[2 * k + i] = -g.z as f64;
+            buf.rhs.clear();
+            buf.rhs.resize(3 * k, 0.0);
+            for (i, g) in buf.grad_u.iter().enumerate() {
+                buf.rhs[i] = -g.x as f64;
+                buf.rhs[k + i] = -g.y as f64;
+                buf.rhs[2 * k + i] = -g.z as f64;
             }
-            cholesky_substitute(&w.a, k, &mut w.rhs);
+            cholesky_substitute(&buf.a, k, &mut buf.rhs);
             let step: Vec<Vec3> = (0..k)
                 .map(|i| {
                     Vec3::new(
-                        w.rhs[i] as f32,
-                        w.rhs[k + i] as f32,
-                        w.rhs[2 * k + i] as f32,
+                        buf.rhs[i] as f32,
+                        buf.rhs[k + i] as f32,
+                        buf.rhs[2 * k + i] as f32,
                     )
                 })
                 .collect();

@@ -156,8 +156,8 @@ impl Registrar {
             // New pairs for every start: reused ones would score it on the warm start's.
             ctx.buffers.stale_evals = ctx.cfg.correspondence_every;
             let e = ctx.eval_trial(&pose, &z, &sol.du);
-            let w = &mut *ctx.buffers;
-            let shift = median_distance(&w.trial.verts, &start_verts, &mut w.dists);
+            let buf = &mut *ctx.buffers;
+            let shift = median_distance(&buf.trial.verts, &start_verts, &mut buf.dists);
             if e.total() < sol.e.total() && shift <= ctx.cfg.redetect.max_shift_m {
                 ctx.accept();
                 *sol = Solution {

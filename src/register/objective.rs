@@ -202,32 +202,45 @@ impl DataTerm {
                 // A scan point is an image of visible surface: it pairs with a visible vertex
                 // (all of them when nothing passed the test, e.g. a pose far off).
                 let visible_only = !self.visible_all.is_empty();
-                if visible_only {
-                    let verts = &self.verts;
-                    self.tree_points.clear();
-                    self.tree_points
-                        .extend(self.visible_all.iter().map(|&i| verts[i as usize]));
-                    self.template_tree.rebuild(&self.tree_points);
-                } else {
-                    self.template_tree.rebuild(&self.verts);
-                }
                 self.tree_fresh = !visible_only;
-                let tt = &self.template_tree;
-                let all = &self.visible_all;
-                self.s2m.clear();
-                frame
-                    .points
-                    .par_iter()
-                    .map(|&p| match tt.nearest(p) {
-                        (j, d2) if visible_only && j != u32::MAX => (all[j as usize], d2),
-                        nn => nn,
-                    })
-                    .collect_into_vec(&mut self.s2m);
-                let verts = &self.verts;
-                self.visible_idx
-                    .par_iter()
-                    .map(|&i| frame.tree.nearest(verts[i as usize]))
-                    .collect_into_vec(&mut self.m2s);
+                let Self {
+                    verts,
+                    visible_all: all,
+                    visible_idx,
+                    template_tree,
+                    tree_points,
+                    s2m,
+                    m2s,
+                    ..
+                } = self;
+                // The template tree's build is sequential: the model→scan queries (on the
+                // scan's tree) run beside it, and both directions share the cores after.
+                rayon::join(
+                    || {
+                        if visible_only {
+                            tree_points.clear();
+                            tree_points.extend(all.iter().map(|&i| verts[i as usize]));
+                            template_tree.rebuild(tree_points);
+                        } else {
+                            template_tree.rebuild(verts);
+                        }
+                        let tt = &*template_tree;
+                        frame
+                            .points
+                            .par_iter()
+                            .map(|&p| match tt.nearest(p) {
+                                (j, d2) if visible_only && j != u32::MAX => (all[j as usize], d2),
+                                nn => nn,
+                            })
+                            .collect_into_vec(s2m);
+                    },
+                    || {
+                        visible_idx
+                            .par_iter()
+                            .map(|&i| frame.tree.nearest(verts[i as usize]))
+                            .collect_into_vec(m2s);
+                    },
+                );
             }
         }
         self.weight.clear();

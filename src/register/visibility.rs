@@ -11,6 +11,9 @@ pub struct ZBuffer {
     width: usize,
     height: usize,
     depth: Vec<f32>,
+    /// The second half's depth buffer while the two halves of the triangles rasterise in
+    /// parallel.
+    depth_half: Vec<f32>,
     /// Projected (x, y) per vertex at buffer resolution, and its depth; `x = NaN` when behind
     /// the camera.
     proj: Vec<[f32; 3]>,
@@ -54,12 +57,21 @@ impl ZBuffer {
                 [f32::NAN, f32::NAN, v.z]
             }
         }));
-        for t in triangles {
-            let [a, b, c] = t.map(|i| self.proj[i as usize]);
-            if a[0].is_nan() || b[0].is_nan() || c[0].is_nan() {
-                continue;
+        // Two halves of the triangles into two buffers at once, then the nearer of each
+        // pixel: the buffer keeps the minimum depth, which does not depend on the order.
+        self.depth_half.clear();
+        self.depth_half.resize(w * h, f32::INFINITY);
+        let (first, second) = triangles.split_at(triangles.len() / 2);
+        let proj = &self.proj;
+        let (depth, half) = (&mut self.depth, &mut self.depth_half);
+        rayon::join(
+            || raster_all(depth, w, h, proj, first),
+            || raster_all(half, w, h, proj, second),
+        );
+        for (d, &o) in self.depth.iter_mut().zip(&self.depth_half) {
+            if o < *d {
+                *d = o;
             }
-            raster_triangle(&mut self.depth, w, h, a, b, c);
         }
         visible.clear();
         visible.resize(vertices.len(), false);
@@ -84,6 +96,18 @@ impl ZBuffer {
             }
         }
         count
+    }
+}
+
+/// Rasterises `triangles` of the projected vertices `proj` into `depth` (triangles with a
+/// vertex behind the camera are left out).
+fn raster_all(depth: &mut [f32], w: usize, h: usize, proj: &[[f32; 3]], triangles: &[[u32; 3]]) {
+    for t in triangles {
+        let [a, b, c] = t.map(|i| proj[i as usize]);
+        if a[0].is_nan() || b[0].is_nan() || c[0].is_nan() {
+            continue;
+        }
+        raster_triangle(depth, w, h, a, b, c);
     }
 }
 

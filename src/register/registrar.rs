@@ -605,20 +605,27 @@ impl Registrar {
             .filter(|&&d| d < self.cfg.track.inlier_m)
             .count();
         let mean = buf.dists.iter().map(|&d| d as f64).sum::<f64>() / n as f64;
-        buf.dists.sort_unstable_by(f32::total_cmp);
-        let pct = |q: f32| {
-            buf.dists
-                .get(((buf.dists.len() as f32 - 1.0) * q).round() as usize)
-                .copied()
-                .unwrap_or(0.0)
-        };
+        // The order statistics without a full sort: the 95th percentile's element, then the
+        // median's among those below it (the values a sorted array holds there).
+        let at = |q: f32| ((buf.dists.len() as f32 - 1.0) * q).round() as usize;
+        let (i50, i95) = (at(0.5), at(0.95));
+        let mut p95 = 0.0;
+        let mut median = 0.0;
+        if !buf.dists.is_empty() {
+            let (below, &mut v95, _) = buf.dists.select_nth_unstable_by(i95, f32::total_cmp);
+            p95 = v95;
+            median = if i50 < i95 {
+                *below.select_nth_unstable_by(i50, f32::total_cmp).1
+            } else {
+                v95
+            };
+        }
         let inlier_ratio = inliers as f32 / n as f32;
-        let median = pct(0.5);
         out.quality = Quality {
             inlier_ratio,
             mean_mm: mean as f32 * 1e3,
             median_mm: median * 1e3,
-            p95_mm: pct(0.95) * 1e3,
+            p95_mm: p95 * 1e3,
             visible_vertices: visible_count,
             bad: inlier_ratio < self.cfg.track.bad_inlier_ratio
                 || median > self.cfg.track.bad_median_m,

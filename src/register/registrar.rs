@@ -561,20 +561,30 @@ impl Registrar {
         let adj = &self.adjacency;
         // Full visibility of the final pose (the solve may have reused or subsampled it), and
         // a tree over the final vertices (the last evaluation may have reused its pairs).
-        if !cur.tree_fresh {
-            cur.template_tree.rebuild(&cur.verts);
-            cur.tree_fresh = true;
-        }
-        vertex_normals_into(&cur.verts, tris, &mut cur.normals);
-        let visible_count = cur.zbuffer.visible_vertices(
-            &cur.verts,
-            &cur.normals,
-            tris,
-            camera,
-            self.cfg.zbuffer_downscale,
-            self.cfg.zbuffer_tolerance_m,
-            &mut cur.visible,
+        // The tree's build is sequential: the visibility test runs beside it.
+        let DataTerm {
+            verts,
+            normals,
+            visible,
+            zbuffer,
+            template_tree,
+            tree_fresh,
+            ..
+        } = cur;
+        let (downscale, tolerance) = (self.cfg.zbuffer_downscale, self.cfg.zbuffer_tolerance_m);
+        let ((), visible_count) = rayon::join(
+            || {
+                if !*tree_fresh {
+                    template_tree.rebuild(verts);
+                }
+            },
+            || {
+                vertex_normals_into(verts, tris, normals);
+                zbuffer
+                    .visible_vertices(verts, normals, tris, camera, downscale, tolerance, visible)
+            },
         );
+        *tree_fresh = true;
         let cur = &buf.cur;
         let verts = &cur.verts;
         let tt = &cur.template_tree;

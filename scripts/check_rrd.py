@@ -4,7 +4,8 @@
 1. Reads the file back with the rerun Python SDK (the same reader any user's notebook would
    use) and checks the entity layout of docs/design.md §7: static view coordinates and pinhole, and one
    row per frame for the scan, depth image and metrics on the `frame` timeline.
-2. Renders it with the real viewer (headless, software Vulkan under Xvfb) and checks that the
+2. Checks that the default blueprint's 3D view opens from the sensor (its EyeControls3D).
+3. Renders it with the real viewer (headless, software Vulkan under Xvfb) and checks that the
    screenshot shows the scan: enough strongly coloured pixels in the 3D view, not a blank or
    welcome screen.
 
@@ -152,6 +153,43 @@ def check_screenshot(out, min_fraction):
     print(f"check_rrd: screenshot ok: {out} ({w}x{h}), {frac:.2%} of the 3D view shows coloured points")
 
 
+def check_eye(path):
+    """The default blueprint's 3D view opens from the sensor: the file's blueprint store has, under
+    the one view of class 3D, an EyeControls3D behind the camera (z < 0 in the RDF world frame),
+    looking forward (+z) with the image's up (-y) up."""
+    import rerun as rr
+
+    reader = rr.experimental.RrdReader(str(path))
+    blueprints = reader.blueprints()
+    if not blueprints:
+        fail(f"{path}: no blueprint store")
+    columns = {}
+    for store in blueprints:
+        for c in reader.stream(store=store).to_chunks():
+            rb = c.to_record_batch()
+            entry = columns.setdefault(str(c.entity_path), {})
+            for name in rb.schema.names:
+                entry.setdefault(name, []).extend(v for v in rb.column(name).to_pylist() if v is not None)
+    views = [e for e, cols in columns.items()
+             if any("3D" in v for v in cols.get("ViewBlueprint:class_identifier", []))]
+    if len(views) != 1:
+        fail(f"{path}: expected one 3D view in the blueprint, found {views}")
+    eye = columns.get(f"{views[0]}/EyeControls3D")
+    if eye is None:
+        fail(f"{path}: the 3D view {views[0]} has no EyeControls3D (the viewer would pick its own eye)")
+
+    def vec(name):
+        values = eye.get(f"EyeControls3D:{name}")
+        if not values or not values[-1]:
+            fail(f"{path}: EyeControls3D has no {name}")
+        return values[-1][0]
+
+    pos, target, up = vec("position"), vec("look_target"), vec("eye_up")
+    if not (pos[2] < 0.0 < target[2] and up[1] < 0.0):
+        fail(f"{path}: the eye is not behind the sensor looking forward: position {pos}, target {target}, up {up}")
+    print(f"check_rrd: eye ok: the 3D view opens at {pos} looking at {target}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("rrd", type=Path)
@@ -172,6 +210,7 @@ def main():
     check_layout(args.rrd, args.frames, require)
     if args.registration:
         check_registration(args.rrd, args.frames)
+    check_eye(args.rrd)
     if args.screenshot:
         rerun_bin = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
         screenshot(args.rrd, args.screenshot, rerun_bin)

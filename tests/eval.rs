@@ -227,7 +227,11 @@ fn registered_replay_logs_the_full_layout() {
     let report = String::from_utf8_lossy(&check.stdout);
     eprintln!("{report}{}", String::from_utf8_lossy(&check.stderr));
     assert!(check.status.success(), "real-client check failed: {report}");
-    assert!(report.contains("registration ok") && report.contains("screenshot ok"));
+    assert!(
+        report.contains("registration ok")
+            && report.contains("eye ok")
+            && report.contains("screenshot ok")
+    );
     if let Some(dir) = std::env::var_os("DEFORMSTREAM_KEEP_SCREENSHOT") {
         let _ = std::fs::copy(&shot, Path::new(&dir).join("registered-screenshot.png"));
     }

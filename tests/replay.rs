@@ -109,7 +109,11 @@ fn replay_into_rrd_read_back_and_rendered_by_the_real_viewer() {
     let report = String::from_utf8_lossy(&check.stdout);
     eprintln!("{report}{}", String::from_utf8_lossy(&check.stderr));
     assert!(check.status.success(), "real-client check failed: {report}");
-    assert!(report.contains("layout ok") && report.contains("screenshot ok"));
+    assert!(
+        report.contains("layout ok")
+            && report.contains("eye ok")
+            && report.contains("screenshot ok")
+    );
     if let Some(dir) = std::env::var_os("DEFORMSTREAM_KEEP_SCREENSHOT") {
         let _ = std::fs::copy(&shot, Path::new(&dir).join("replay-screenshot.png"));
     }

@@ -350,8 +350,14 @@ pub fn load_run_config(path: &Path) -> Result<RunConfig, ConfigError> {
 
 /// The `[register]` keys of before the sub-tables (2026-12-21), and where each went.
 const RENAMED_REGISTER_KEYS: &[(&str, &str)] = &[
-    ("cold_solver", "[register.cold] solver"),
-    ("cold_iterations", "[register.cold] iterations"),
+    (
+        "cold_solver",
+        "retired: a cold start refines with Adam (docs/experiments/retired-options.md)",
+    ),
+    (
+        "cold_iterations",
+        "retired with cold_solver, whose Gauss-Newton it capped (docs/experiments/retired-options.md)",
+    ),
     ("adam_steps", "[register.cold] coarse_steps"),
     ("lm_damping", "[register.gauss_newton] damping"),
     ("lm_damping_min", "[register.gauss_newton] damping_min"),

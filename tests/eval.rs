@@ -372,7 +372,6 @@ fn paper_modes_take_a_step_count() {
         (p.adam_lr, p.cold.adam_lr, p.cold.fine_steps),
         (1e-3, 1e-3, 0)
     );
-    assert_eq!(p.cold.solver, None);
     assert_eq!(
         parse_mode("paper:40", &base)
             .unwrap()
@@ -385,8 +384,5 @@ fn paper_modes_take_a_step_count() {
         assert!(parse_mode(bad, &base).is_err(), "{bad}");
     }
     let adam = parse_mode("warm+adam", &base).unwrap().config;
-    assert_eq!(
-        (adam.solver, adam.cold.solver),
-        (Solver::Adam, base.cold.solver)
-    );
+    assert_eq!(adam.solver, Solver::Adam);
 }

@@ -126,11 +126,10 @@ fn load_side(
         );
     }
     // Offline, so it can afford a second, wider cold start when the first one is poor (bad, or
-    // under 90 % inliers): twice the headings and cold iterations; the attempt with the higher
+    // under 90 % inliers): twice the headings (at least 16); the attempt with the higher
     // inlier ratio is kept.
     let mut wide = reg_cfg.clone();
     wide.cold.headings = (reg_cfg.cold.headings * 2).max(16);
-    wide.cold.iterations = reg_cfg.cold.iterations * 2;
     let mut reg = RegistrationResult::default();
     for (attempt, cfg) in [reg_cfg, &wide].into_iter().enumerate() {
         let mut registrar = factory(cfg).context("setting up the registration")?;

@@ -137,7 +137,6 @@ pub fn parse_mode(spec: &str, base: &RegisterConfig) -> Result<Mode, String> {
                 };
                 cfg.start = StartMode::Cold;
                 cfg.solver = Solver::Adam;
-                cfg.cold.solver = None;
                 cfg.adam_lr = 1e-3;
                 cfg.cold.coarse_steps = steps;
                 // One phase at the paper's settings: no coarse-to-fine schedule.

@@ -40,7 +40,9 @@ pub enum StartMode {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RegisterConfig {
-    /// Latent optimiser of warm frames (and of cold starts unless `cold.solver` is set).
+    /// Latent optimiser of warm frames (a cold start refines with Adam after its heading
+    /// search: Gauss-Newton's large latent steps on the first, far-off pairs settle in poorer
+    /// states, measured).
     pub solver: Solver,
     /// Warm, constant-velocity or cold start.
     pub start: StartMode,
@@ -121,13 +123,6 @@ pub struct GaussNewtonConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ColdConfig {
-    /// Latent optimiser after the heading search (unset: the warm `solver`). Adam from the
-    /// encoder's code (`coarse_steps` small steps) measured a better first frame than
-    /// Gauss-Newton, whose large latent steps on the first, far-off correspondences settle in
-    /// poorer states.
-    pub solver: Option<Solver>,
-    /// Iteration cap after the heading search (with a Gauss-Newton `solver`).
-    pub iterations: usize,
     /// Headings about the up axis tried.
     pub headings: usize,
     /// Of those, the ones with the lowest data term that get a short refinement before one is
@@ -340,11 +335,6 @@ impl RegisterConfig {
             ..self.clone()
         }
     }
-
-    /// The optimiser after a cold start's heading search.
-    pub fn cold_solver(&self) -> Solver {
-        self.cold.solver.unwrap_or(self.solver)
-    }
 }
 
 impl Default for RegisterConfig {
@@ -390,8 +380,6 @@ impl Default for GaussNewtonConfig {
 impl Default for ColdConfig {
     fn default() -> Self {
         Self {
-            solver: Some(Solver::Adam),
-            iterations: 30,
             headings: 8,
             candidates: 3,
             candidate_iterations: 5,

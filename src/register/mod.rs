@@ -36,7 +36,7 @@
 //!   plane (else −Y of the camera), origin = the scan centroid projected onto the floor, and
 //!   `cold.headings` candidate headings about the up axis (0 = template facing the camera). For each,
 //!   the scan is mapped to the canonical frame, `z₀ = Enc(scan)`, and the data term evaluated;
-//!   the lowest wins, then `cold.iterations` solver iterations (`cold.coarse_steps` with Adam). The
+//!   the lowest wins, then `cold.coarse_steps` Adam steps. The
 //!   heading search and that solve run *coarse* (`cold.sigma_m`, `cold.gate_m`,
 //!   `cold.adam_lr`: a wide kernel pulls limbs far from their scan points), then
 //!   `cold.fine_steps` run at the configured settings.
@@ -75,7 +75,7 @@
 //!   energy (evaluated with fresh correspondences) is rejected and μ raised. Identity damping
 //!   bounds the step in every latent direction alike; damping by JᵀJ let z run off along
 //!   directions the linearised decoder barely moves (measured: most steps rejected).
-//! - **Adam** (`solver = "adam"`; `cold.solver = "adam"` after a cold start's heading
+//! - **Adam** (`solver = "adam"`, and always after a cold start's heading
 //!   search): the paper's refinement with the same pose step every iteration; lr `adam_lr`
 //!   (3e-3), `max_iterations` steps a warm frame, `cold.coarse_steps` (500, coarse) +
 //!   `cold.fine_steps` (100) after a cold start. On warm frames its steps are bounded by the

@@ -14,7 +14,8 @@ use glam::{Mat3, Quat, Vec3};
 impl Registrar {
     /// A cold start's whole solve: the heading search and its refinement run coarse (a wider
     /// robust scale and gate and a larger Adam step pull limbs that start far from their scan
-    /// points: [`RegisterConfig::coarse`](crate::register::RegisterConfig::coarse)), then `cold.fine_steps` at the configured settings.
+    /// points: [`RegisterConfig::coarse`](crate::register::RegisterConfig::coarse)), then `cold.fine_steps` at the configured settings,
+    /// Adam throughout after the heading search.
     /// Returns the solution, its heading, the evaluations and the energy after the heading
     /// search.
     pub(super) fn cold_solve(
@@ -27,21 +28,15 @@ impl Registrar {
         self.buffers.fixed_visibility = false;
         let (mut sol, heading, mut evals) = self.cold_start(scan, camera);
         let initial = sol.e.total();
-        let solver = fine.cold.solver.unwrap_or(fine.solver);
         {
             let mut ctx = FrameSolver::new(self, &scan.points, camera);
-            evals += match solver {
-                Solver::GaussNewton => ctx.gauss_newton(&mut sol, fine.cold.iterations),
-                Solver::Adam => {
-                    ctx.adam(&mut sol, fine.cold.coarse_steps, fine.cold.visibility_every)
-                }
-            };
+            evals += ctx.adam(&mut sol, fine.cold.coarse_steps, fine.cold.visibility_every);
         }
         let fine_steps = fine.cold.fine_steps;
         self.cfg = fine;
         if fine_steps > 0 {
             let mut ctx = FrameSolver::new(self, &scan.points, camera);
-            evals += ctx.refine_from(solver, &mut sol, fine_steps);
+            evals += ctx.refine_from(Solver::Adam, &mut sol, fine_steps);
         }
         (sol, heading, evals, initial)
     }

@@ -140,12 +140,12 @@ pub fn default_blueprint_messages(
 
 /// The entity path of a view's eye property (the view's properties are logged under its
 /// blueprint path, one entity per property archetype).
-pub fn eye_controls_path(view: &EntityPath) -> String {
+fn eye_controls_path(view: &EntityPath) -> String {
     format!("{view}/EyeControls3D")
 }
 
 /// Whether a blueprint chunk declares a 3D view.
-pub fn is_3d_view(chunk: &Chunk) -> bool {
+fn is_3d_view(chunk: &Chunk) -> bool {
     chunk
         .iter_component::<ViewClass>(ViewBlueprint::descriptor_class_identifier().component)
         .any(|classes| classes.as_slice().iter().any(|c| c.as_str() == "3D"))

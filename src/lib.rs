@@ -18,6 +18,7 @@ pub mod geom;
 pub mod io;
 pub mod live;
 pub mod model;
+pub mod people;
 pub mod pipeline;
 pub mod preprocess;
 pub mod register;

@@ -423,3 +423,61 @@ fn a_side_view_split_at_the_hips_stays_one_person() {
         ],
     );
 }
+
+#[test]
+fn five_people_cloud_segments_into_several_people() {
+    let Some(dir) = kinect_dir() else { return };
+    let frames = frames(&dir.join("pcl-people/five_people.pcd"), None);
+    let frame = &frames[0];
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let mut people = Vec::new();
+    let view = pre.process_people_into(frame, 8, &[], &mut people).unwrap();
+    eprintln!("five_people: {} people, {:?}", people.len(), view.stats);
+    let floor = view.floor.expect("the corridor floor is in view");
+    let mut centroids = Vec::new();
+    for (k, scan) in people.iter().enumerate() {
+        // A far person may have fewer cells than the target: all of them are kept.
+        if scan.stats.person_points >= PreprocessConfig::default().target_points {
+            check_scan_invariants(scan, frame);
+        }
+        let mut hs: Vec<f32> = scan
+            .points
+            .iter()
+            .map(|&p| floor.signed_distance(p))
+            .collect();
+        let top = quantile(&mut hs, 0.995);
+        let c = scan.centroid().unwrap();
+        eprintln!(
+            "  person {k}: {} points (of {}), top {top:.2} m, centroid {c:.2}",
+            scan.len(),
+            scan.stats.person_points
+        );
+        centroids.push((c, top));
+    }
+    // Five walkers: the middle pair is cut apart where they touch (and not glued back as a
+    // "part"), the left pair stays one cluster (too little dip between the heads for the
+    // split); two person-sized wall pieces come too (the tracker rejects them as flat).
+    assert_eq!(people.len(), 6, "candidates");
+    let walkers: Vec<_> = centroids
+        .iter()
+        .filter(|(_, top)| (1.4..=2.1).contains(top))
+        .collect();
+    assert_eq!(walkers.len(), 4, "{centroids:?}");
+    for (i, a) in walkers.iter().enumerate() {
+        for b in &walkers[i + 1..] {
+            assert!(a.0.distance(b.0) >= 0.3, "{a:?} and {b:?}");
+        }
+    }
+    // No pixel is given to two people.
+    let mut all: Vec<u32> = people.iter().flat_map(|p| p.pixels.clone()).collect();
+    let n = all.len();
+    all.sort_unstable();
+    all.dedup();
+    assert_eq!(all.len(), n, "a pixel in two people");
+    // One person asked for: the same as `process`.
+    let mut one = Vec::new();
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    pre.process_people_into(frame, 1, &[], &mut one).unwrap();
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    assert_eq!(one[0].points, pre.process(frame).unwrap().points);
+}

@@ -41,5 +41,5 @@ pub use config::{ClusterConfig, FloorConfig, PreprocessConfig};
 pub use error::PreprocessError;
 pub use floor::FloorStatus;
 pub use plane::Plane;
-pub use preprocessor::Preprocessor;
+pub use preprocessor::{FrameView, Preprocessor};
 pub use scan::{EmptyReason, PreprocessStats, Scan, StepTimes};

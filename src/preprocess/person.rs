@@ -167,6 +167,110 @@ pub fn choose(clusters: &[ClusterStats], cfg: &ClusterConfig, previous: Option<V
     choice
 }
 
+/// Outcome of [`rank`].
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Ranking {
+    /// The plausible clusters, best first (see [`rank`]).
+    pub order: Vec<usize>,
+    /// For each entry of `order`, the seed it was chosen for.
+    pub seed_of: Vec<Option<usize>>,
+    /// Clusters with at least `min_points` points.
+    pub candidates: usize,
+    /// Of those, the ones whose extents fit a person.
+    pub plausible: usize,
+}
+
+/// Orders the plausible clusters for several people. Without `seeds`, the one [`choose`]
+/// picks (the tracked person, else the largest) comes first; with seeds (the tracked
+/// people's predicted centroids), each seed's nearest plausible cluster within
+/// `track_gate_m`, in seed order, measured across the floor ([`across`]). The other
+/// plausible clusters follow from the largest down.
+pub fn rank(
+    clusters: &[ClusterStats],
+    cfg: &ClusterConfig,
+    previous: Option<Vec3>,
+    (seeds, axes): (&[Vec3], &Axes),
+) -> Ranking {
+    let choice = choose(clusters, cfg, previous);
+    let person =
+        |i: usize| clusters[i].count >= cfg.min_points.max(1) && clusters[i].plausible(cfg);
+    let (mut order, mut seed_of) = (Vec::new(), Vec::new());
+    if seeds.is_empty() {
+        order.extend(choice.chosen);
+        seed_of.extend(choice.chosen.map(|_| None));
+    }
+    for (j, &s) in seeds.iter().enumerate() {
+        let nearest = (0..clusters.len())
+            .filter(|&i| person(i) && !order.contains(&i))
+            .map(|i| (across(axes, clusters[i].centroid(), s), i))
+            .filter(|&(d, _)| d <= cfg.track_gate_m)
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        if let Some((_, i)) = nearest {
+            order.push(i);
+            seed_of.push(Some(j));
+        }
+    }
+    let mut rest: Vec<usize> = (0..clusters.len())
+        .filter(|&i| person(i) && !order.contains(&i))
+        .collect();
+    rest.sort_by_key(|&i| std::cmp::Reverse(clusters[i].count));
+    seed_of.extend(rest.iter().map(|_| None));
+    order.extend(rest);
+    Ranking {
+        order,
+        seed_of,
+        candidates: choice.candidates,
+        plausible: choice.plausible,
+    }
+}
+
+/// Marks in `excluded` (resized to `clusters.len()`) the clusters a person built for seed
+/// `own` (`None`: an unseeded person) may not take as parts: those `taken` already, and
+/// those that belong to another seed, being within `gate_m` of it and nearer to it than to
+/// `own`, measured across the floor ([`across`]: an occluded person's head seen above the
+/// shoulder of the one in front is far from its body's centroid, but not across).
+pub fn exclusions(
+    clusters: &[ClusterStats],
+    (seeds, axes): (&[Vec3], &Axes),
+    own: Option<usize>,
+    gate_m: f32,
+    taken: &[bool],
+    excluded: &mut Vec<bool>,
+) {
+    excluded.clear();
+    excluded.extend((0..clusters.len()).map(|i| taken.get(i).copied().unwrap_or(false)));
+    if seeds.is_empty() {
+        return;
+    }
+    for (i, c) in clusters.iter().enumerate() {
+        let p = c.centroid();
+        let mine = own.map_or(f32::INFINITY, |j| across(axes, p, seeds[j]));
+        let other = seeds.iter().enumerate().any(|(k, &s)| {
+            let d = across(axes, p, s);
+            Some(k) != own && d <= gate_m && d < mine
+        });
+        excluded[i] |= other;
+    }
+}
+
+/// Whether `other` is a second body standing beside `person` rather than a piece of it: at
+/// least half the person's height and overlapping it across (along `right`) by less than a
+/// third of the narrower one. Pieces of one body cut by self-occlusion (the head with a
+/// raised arm above the torso, a forearm in front of it) overlap it across or are short.
+fn side_by_side(person: &ClusterStats, other: &ClusterStats) -> bool {
+    let (p, o) = (person.extent(), other.extent());
+    let overlap = person.hi.x.min(other.hi.x) - person.lo.x.max(other.lo.x);
+    o.y >= 0.5 * p.y && overlap < p.x.min(o.x) / 3.0
+}
+
+/// Distance between `a` and `b` across the floor (ignoring the up axis), metres: a body's
+/// parts stand around one vertical axis, however tall it is.
+pub fn across(axes: &Axes, a: Vec3, b: Vec3) -> f32 {
+    let d = a - b;
+    let up = axes.up.dot(d);
+    (d - axes.up * up).length()
+}
+
 /// Distance between two clusters' bounding boxes in the measuring frame (0 when they
 /// overlap).
 fn box_gap(a: &ClusterStats, b: &ClusterStats) -> f32 {
@@ -180,14 +284,18 @@ fn box_gap(a: &ClusterStats, b: &ClusterStats) -> f32 {
 /// its size, and then the clusters those meet; then the clusters smaller than
 /// `attach_max_fraction` of the person whose bounding box comes within `attach_gap_m` of
 /// its box. Each only while the union keeps a person's extents; `attach_gap_m = 0` attaches
-/// nothing. Returns the number of attached clusters and the combined statistics.
+/// nothing. Clusters marked in `taken` (another person's, when several are segmented; may be
+/// empty) are never attached. Returns the number of attached clusters and the combined
+/// statistics.
 pub fn attach(
     clusters: &[ClusterStats],
     chosen: usize,
     cfg: &ClusterConfig,
     boundaries: &[Boundary],
+    taken: &[bool],
     selected: &mut Vec<bool>,
 ) -> (usize, ClusterStats) {
+    let is_taken = |i: usize| taken.get(i).copied().unwrap_or(false);
     selected.clear();
     selected.resize(clusters.len(), false);
     let Some(&person) = clusters.get(chosen) else {
@@ -211,7 +319,11 @@ pub fn attach(
                 _ => continue,
             };
             let c = &clusters[other];
-            if c.count < min_points || b.mean_gap_m > cfg.attach_boundary_gap_m {
+            if is_taken(other)
+                || c.count < min_points
+                || b.mean_gap_m > cfg.attach_boundary_gap_m
+                || side_by_side(&person, c)
+            {
                 continue;
             }
             let merged = union.merged(c);
@@ -229,6 +341,7 @@ pub fn attach(
     let max_count = (person.count as f32 * cfg.attach_max_fraction) as usize;
     for (i, c) in clusters.iter().enumerate() {
         if selected[i]
+            || is_taken(i)
             || c.count < min_points
             || c.count > max_count
             || box_gap(&person, c) > cfg.attach_gap_m
@@ -353,7 +466,7 @@ mod tests {
         );
         let clusters = [body, hand_l, other, hand_r, cup];
         let mut selected = Vec::new();
-        let (n, union) = attach(&clusters, 0, &cfg, &[], &mut selected);
+        let (n, union) = attach(&clusters, 0, &cfg, &[], &[], &mut selected);
         assert_eq!(n, 2);
         assert_eq!(selected, vec![true, true, false, true, false]);
         assert_eq!(union.count, 65000);
@@ -361,7 +474,7 @@ mod tests {
             attach_gap_m: 0.0,
             ..cfg
         };
-        assert_eq!(attach(&clusters, 0, &off, &[], &mut selected).0, 0);
+        assert_eq!(attach(&clusters, 0, &off, &[], &[], &mut selected).0, 0);
     }
 
     #[test]
@@ -404,15 +517,15 @@ mod tests {
         };
         let boundaries = [edge(0, 1, 0.15), edge(1, 2, 0.12), edge(0, 3, 0.9)];
         let mut selected = Vec::new();
-        let (n, union) = attach(&clusters, 0, &cfg, &boundaries, &mut selected);
+        let (n, union) = attach(&clusters, 0, &cfg, &boundaries, &[], &mut selected);
         assert_eq!(selected, vec![true, true, true, false]);
         assert_eq!((n, union.count), (2, 12400));
         // Followed from the other piece (the track chose it), the same person.
-        attach(&clusters, 1, &cfg, &boundaries, &mut selected);
+        attach(&clusters, 1, &cfg, &boundaries, &[], &mut selected);
         assert_eq!(selected, vec![true, true, true, false]);
         // Without the boundaries the head piece is too large to be a part, and the hand,
         // 0.25 m in front of the torso's box, joins on its own.
-        attach(&clusters, 0, &cfg, &[], &mut selected);
+        attach(&clusters, 0, &cfg, &[], &[], &mut selected);
         assert_eq!(selected, vec![true, false, true, false]);
     }
 

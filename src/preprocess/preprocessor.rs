@@ -10,9 +10,9 @@ use super::downsample::{DownsampleInput, DownsampleOutput, VoxelDownsampler};
 use super::error::PreprocessError;
 use super::floor::FloorTracker;
 use super::normals::{GridView, KnnNormals};
-use super::person::{attach, choose, Axes};
+use super::person::{attach, exclusions, rank, Axes};
 use super::plane::Plane;
-use super::scan::{EmptyReason, Scan};
+use super::scan::{EmptyReason, PreprocessStats, Scan};
 use super::split::PeopleSplitter;
 use crate::camera::{CameraConfig, Intrinsics};
 use crate::frame::{Frame, FrameData, PointCloud, RgbImage};
@@ -41,7 +41,14 @@ pub struct Preprocessor {
     cells: CellClusters,
     selected: Vec<bool>,
     members: Vec<u32>,
-    downsampler: VoxelDownsampler,
+    /// One per person slot, so each keeps its voxel edge from frame to frame.
+    downsamplers: Vec<VoxelDownsampler>,
+    /// Clusters already given to a person this frame, and those the person being built may
+    /// not take.
+    taken: Vec<bool>,
+    excluded: Vec<bool>,
+    /// The one-person vector [`Preprocessor::process_into`] goes through.
+    one: Vec<Scan>,
     source: Vec<u32>,
     cloud_points: Vec<Vec3>,
     cloud_colors: Vec<[u8; 3]>,
@@ -80,7 +87,10 @@ impl Preprocessor {
             cells: CellClusters::default(),
             selected: Vec::new(),
             members: Vec::new(),
-            downsampler: VoxelDownsampler::default(),
+            downsamplers: Vec::new(),
+            taken: Vec::new(),
+            excluded: Vec::new(),
+            one: Vec::new(),
             source: Vec::new(),
             cloud_points: Vec::new(),
             cloud_colors: Vec::new(),
@@ -105,7 +115,9 @@ impl Preprocessor {
         self.floor.reset();
         self.previous_person = None;
         self.previous_person_pixels = 0;
-        self.downsampler.reset();
+        for d in &mut self.downsamplers {
+            d.reset();
+        }
     }
 
     /// Preprocesses one frame into a new [`Scan`].
@@ -119,9 +131,56 @@ impl Preprocessor {
     /// frame without a person is not an error: `scan` is then empty and
     /// `scan.stats.empty_reason` says why.
     pub fn process_into(&mut self, frame: &Frame, scan: &mut Scan) -> Result<(), PreprocessError> {
+        let mut people = std::mem::take(&mut self.one);
+        people.clear();
+        people.push(std::mem::take(scan));
+        let result = self.process_people_into(frame, 1, &[], &mut people);
+        match (result, people.pop()) {
+            (Ok(_), Some(person)) => *scan = person,
+            (Ok(view), None) => {
+                // Nobody: the frame's figures, its floor and the reason.
+                *scan = Scan {
+                    stats: view.stats,
+                    floor: view.floor,
+                    ..Scan::default()
+                };
+            }
+            (Err(e), person) => {
+                *scan = person.unwrap_or_default();
+                scan.clear();
+                self.one = people;
+                return Err(e);
+            }
+        }
+        self.one = people;
+        Ok(())
+    }
+
+    /// Preprocesses one frame into one scan per person, at most `max_people`, into `people`
+    /// (its scans' allocations are reused; it is truncated to the people found).
+    ///
+    /// `seeds` are the tracked people's predicted centroids (empty when one person is
+    /// tracked). Each seed takes its nearest person cluster within `cluster.track_gate_m`;
+    /// clusters nearer another seed are not attached to it as parts, and a cluster is
+    /// split into side-by-side people only when it holds two seeds. Without seeds the first
+    /// person is the one nearest the previous frame's first person, else the largest. Other
+    /// people follow by size. A body part attached to one person is not offered to the
+    /// next. Returns the frame's figures (input,
+    /// floor, clusters, timings; `empty_reason` set when nobody was found) and floor. Each
+    /// scan's stats repeat those and add its own (points, attached parts, voxel size,
+    /// normals).
+    pub fn process_people_into(
+        &mut self,
+        frame: &Frame,
+        max_people: usize,
+        seeds: &[Vec3],
+        people: &mut Vec<Scan>,
+    ) -> Result<FrameView, PreprocessError> {
         let t0 = Instant::now();
         self.cfg.validate()?;
-        scan.clear();
+        let max_people = max_people.max(1);
+        let mut stats = PreprocessStats::default();
+        let mut floor = None;
         match &frame.data {
             FrameData::Rgbd { depth, rgb } => {
                 let (w, h) = (depth.width as usize, depth.height as usize);
@@ -139,7 +198,8 @@ impl Preprocessor {
                 }
                 // Taken out for the call so `self` stays borrowable; put back below.
                 let Some((ri, rx, ry)) = self.rays.take() else {
-                    return Ok(());
+                    people.clear();
+                    return Ok(FrameView { stats, floor: None });
                 };
                 let src = DepthSource {
                     depth: &depth.data,
@@ -147,7 +207,19 @@ impl Preprocessor {
                     ray_x: &rx,
                     ray_y: &ry,
                 };
-                self.process_grid(&src, w, h, colors, &intr, scan);
+                let grid = GridInput {
+                    width: w,
+                    height: h,
+                    colors,
+                    intr: &intr,
+                };
+                self.process_grid(
+                    &src,
+                    &grid,
+                    (max_people, seeds),
+                    (&mut stats, &mut floor),
+                    people,
+                );
                 self.rays = Some((ri, rx, ry));
             }
             FrameData::Cloud(cloud) => {
@@ -166,42 +238,57 @@ impl Preprocessor {
                             points: &cloud.points,
                         };
                         let intr = frame.camera.intrinsics;
+                        let grid = GridInput {
+                            width: w as usize,
+                            height: h as usize,
+                            colors: cloud.colors.as_deref(),
+                            intr: &intr,
+                        };
                         self.process_grid(
                             &src,
-                            w as usize,
-                            h as usize,
-                            cloud.colors.as_deref(),
-                            &intr,
-                            scan,
+                            &grid,
+                            (max_people, seeds),
+                            (&mut stats, &mut floor),
+                            people,
                         );
                     }
-                    None => self.process_cloud(cloud, scan),
+                    None => self.process_cloud(
+                        cloud,
+                        (max_people, seeds),
+                        (&mut stats, &mut floor),
+                        people,
+                    ),
                 }
             }
         }
-        scan.stats.output_points = scan.points.len();
-        if scan.points.is_empty() {
-            self.previous_person_pixels = 0;
-        } else {
-            self.previous_person = scan.centroid();
+        match people.first() {
+            Some(first) => self.previous_person = first.centroid(),
+            None => {
+                self.previous_person_pixels = 0;
+                stats.empty_reason.get_or_insert(EmptyReason::NoPerson);
+            }
         }
-        scan.stats.times.total_ms = ms(t0);
-        Ok(())
+        let total_ms = ms(t0);
+        stats.times.total_ms = total_ms;
+        for p in people.iter_mut() {
+            p.stats.output_points = p.points.len();
+            p.stats.times.total_ms = total_ms;
+        }
+        Ok(FrameView { stats, floor })
     }
 
     /// Organised input: depth image or image-shaped cloud.
     fn process_grid<S: PixelSource>(
         &mut self,
         src: &S,
-        w: usize,
-        h: usize,
-        colors: Option<&[[u8; 3]]>,
-        intr: &Intrinsics,
-        scan: &mut Scan,
+        input: &GridInput<'_>,
+        (max_people, seeds): (usize, &[Vec3]),
+        (stats, floor_out): (&mut PreprocessStats, &mut Option<Plane>),
+        people: &mut Vec<Scan>,
     ) {
+        let (w, h, colors, intr) = (input.width, input.height, input.colors, input.intr);
         let cfg = &self.cfg;
         let range = (cfg.min_depth_m, cfg.max_depth_m);
-        let stats = &mut scan.stats;
         stats.input = w * h;
 
         let t = Instant::now();
@@ -214,8 +301,8 @@ impl Preprocessor {
             &mut self.sample,
         );
         let (floor, status) = self.floor.update(&self.sample, per_sample, &cfg.floor);
-        scan.floor = floor;
         stats.floor_status = status;
+        *floor_out = floor;
         stats.times.floor_ms = ms(t);
 
         let t = Instant::now();
@@ -243,6 +330,7 @@ impl Preprocessor {
         stats.times.backproject_ms = ms(t);
         if let Some(reason) = empty_reason(counts.valid, counts.in_range, counts.active()) {
             stats.empty_reason = Some(reason);
+            people.truncate(0);
             return;
         }
 
@@ -267,125 +355,168 @@ impl Preprocessor {
         );
         let mut clusters = std::mem::take(&mut self.components.clusters);
         let components = &self.components;
-        stats.split_clusters =
-            self.splitter
-                .split(&mut clusters, &cluster_cfg, &axes, &self.grid_points, |i| {
-                    components.cluster_of(i)
-                });
+        stats.split_clusters = self.splitter.split(
+            &mut clusters,
+            &cluster_cfg,
+            &axes,
+            &self.grid_points,
+            seeds,
+            |i| components.cluster_of(i),
+        );
         self.components.clusters = clusters;
-        let choice = choose(
+        let ranking = rank(
             &self.components.clusters,
             &cluster_cfg,
             self.previous_person,
+            (seeds, &axes),
         );
-        stats.clusters = choice.candidates;
-        stats.plausible_clusters = choice.plausible;
-        let Some(person) = choice.chosen else {
+        stats.clusters = ranking.candidates;
+        stats.plausible_clusters = ranking.plausible;
+        if ranking.order.is_empty() {
             stats.empty_reason = Some(EmptyReason::NoPerson);
             stats.times.segment_ms = ms(t);
+            people.truncate(0);
             return;
-        };
+        }
         let (components, splitter, points) = (&self.components, &self.splitter, &self.grid_points);
         let boundaries = self.boundaries.find(&self.grid_z, cols, &cluster_cfg, |i| {
             components
                 .cluster_of(i)
                 .map(|c| splitter.part_of(c, points[i], &axes))
         });
-        let (attached, _) = attach(
-            &self.components.clusters,
-            person,
-            &cluster_cfg,
-            boundaries,
-            &mut self.selected,
-        );
-        stats.attached_clusters = attached;
-        gather_members(
-            self.grid_points.len(),
-            |i| self.components.cluster_of(i),
-            &self.grid_points,
-            &self.splitter,
-            &axes,
-            &self.selected,
-            &mut self.members,
-        );
-        stats.person_points = self.members.len();
-        self.previous_person_pixels = self.members.len() * stride * stride;
         stats.times.segment_ms = ms(t);
-
-        let t = Instant::now();
         // A cell's footprint at depth z is s²·(z/fx)·(z/fy) m² on a surface facing the camera.
         let cell_area = if intr.fx > 0.0 && intr.fy > 0.0 {
             (stride * stride) as f32 / (intr.fx * intr.fy)
         } else {
             0.0
         };
-        let area: f32 = self
-            .members
-            .iter()
-            .map(|&i| self.grid_z[i as usize].powi(2))
-            .sum::<f32>()
-            * cell_area;
-        let grid_colors = colors.map(|_| &self.grid_colors[..]);
-        let mut out_colors = colors.map(|_| scan.colors.take().unwrap_or_default());
-        let ds = self.downsampler.run(
-            &DownsampleInput {
-                points: &self.grid_points,
-                members: &self.members,
-                colors: grid_colors,
-                area_hint_m2: area,
-            },
-            cfg.target_points,
-            cfg.target_tolerance,
-            DownsampleOutput {
-                points: &mut scan.points,
-                colors: out_colors.as_mut(),
-                source: &mut self.source,
-            },
-        );
-        scan.colors = out_colors;
-        scan.pixels.clear();
-        scan.pixels.extend(
-            self.source
-                .iter()
-                .map(|&cell| grid.pixel(cell as usize) as u32),
-        );
-        stats.voxel_m = ds.voxel_m;
-        stats.voxel_passes = ds.passes;
-        stats.times.downsample_ms = ms(t);
-
-        if cfg.normals {
-            let t = Instant::now();
-            let view = GridView {
-                points: &self.grid_points,
-                cols,
-                rows,
-                jump_m: cfg.cluster.depth_jump_m,
-                jump_per_m2: cfg.cluster.depth_jump_per_m2,
-            };
-            // The radius is given in frame pixels.
-            let radius = (cfg.normal_radius_px as usize).div_ceil(stride).max(1) as u32;
-            let fallbacks = AtomicUsize::new(0);
-            let normal = |(&cell, &p): (&u32, &Vec3)| {
-                view.normal_at(cell as usize, radius).unwrap_or_else(|| {
-                    fallbacks.fetch_add(1, Ordering::Relaxed);
-                    super::normals::facing_camera(p)
-                })
-            };
-            scan.normals.clear();
-            if scan.points.len() >= PARALLEL_MIN_NORMALS && rayon::current_num_threads() > 1 {
-                self.source
-                    .par_iter()
-                    .zip(&scan.points)
-                    .map(normal)
-                    .collect_into_vec(&mut scan.normals);
-            } else {
-                scan.normals
-                    .extend(self.source.iter().zip(&scan.points).map(normal));
+        let view = GridView {
+            points: &self.grid_points,
+            cols,
+            rows,
+            jump_m: cfg.cluster.depth_jump_m,
+            jump_per_m2: cfg.cluster.depth_jump_per_m2,
+        };
+        // The normal radius is given in frame pixels.
+        let radius = (cfg.normal_radius_px as usize).div_ceil(stride).max(1) as u32;
+        self.taken.clear();
+        self.taken.resize(self.components.clusters.len(), false);
+        let mut found = 0;
+        for (&person, &seed) in ranking.order.iter().zip(&ranking.seed_of) {
+            if found == max_people {
+                break;
             }
-            let fallbacks = fallbacks.into_inner();
-            stats.normal_fallbacks = fallbacks;
-            stats.times.normals_ms = ms(t);
+            if self.taken[person] {
+                continue;
+            }
+            let t = Instant::now();
+            exclusions(
+                &self.components.clusters,
+                (seeds, &axes),
+                seed,
+                cluster_cfg.track_gate_m,
+                &self.taken,
+                &mut self.excluded,
+            );
+            let (attached, _) = attach(
+                &self.components.clusters,
+                person,
+                &cluster_cfg,
+                boundaries,
+                &self.excluded,
+                &mut self.selected,
+            );
+            for (taken, &sel) in self.taken.iter_mut().zip(&self.selected) {
+                *taken |= sel;
+            }
+            gather_members(
+                self.grid_points.len(),
+                |i| self.components.cluster_of(i),
+                &self.grid_points,
+                &self.splitter,
+                &axes,
+                &self.selected,
+                &mut self.members,
+            );
+            if found == 0 {
+                self.previous_person_pixels = self.members.len() * stride * stride;
+            }
+            if people.len() == found {
+                people.push(Scan::default());
+            }
+            if self.downsamplers.len() == found {
+                self.downsamplers.push(VoxelDownsampler::default());
+            }
+            let scan = &mut people[found];
+            let kept_colors = scan.colors.take();
+            scan.clear();
+            scan.floor = floor;
+            scan.stats = *stats;
+            let ps = &mut scan.stats;
+            ps.attached_clusters = attached;
+            ps.person_points = self.members.len();
+            ps.times.segment_ms += ms(t);
+
+            let t = Instant::now();
+            let area: f32 = self
+                .members
+                .iter()
+                .map(|&i| self.grid_z[i as usize].powi(2))
+                .sum::<f32>()
+                * cell_area;
+            let grid_colors = colors.map(|_| &self.grid_colors[..]);
+            let mut out_colors = colors.map(|_| kept_colors.unwrap_or_default());
+            let ds = self.downsamplers[found].run(
+                &DownsampleInput {
+                    points: &self.grid_points,
+                    members: &self.members,
+                    colors: grid_colors,
+                    area_hint_m2: area,
+                },
+                cfg.target_points,
+                cfg.target_tolerance,
+                DownsampleOutput {
+                    points: &mut scan.points,
+                    colors: out_colors.as_mut(),
+                    source: &mut self.source,
+                },
+            );
+            scan.colors = out_colors;
+            scan.pixels.extend(
+                self.source
+                    .iter()
+                    .map(|&cell| grid.pixel(cell as usize) as u32),
+            );
+            scan.stats.voxel_m = ds.voxel_m;
+            scan.stats.voxel_passes = ds.passes;
+            scan.stats.times.downsample_ms = ms(t);
+
+            if cfg.normals {
+                let t = Instant::now();
+                let fallbacks = AtomicUsize::new(0);
+                let normal = |(&cell, &p): (&u32, &Vec3)| {
+                    view.normal_at(cell as usize, radius).unwrap_or_else(|| {
+                        fallbacks.fetch_add(1, Ordering::Relaxed);
+                        super::normals::facing_camera(p)
+                    })
+                };
+                if scan.points.len() >= PARALLEL_MIN_NORMALS && rayon::current_num_threads() > 1 {
+                    self.source
+                        .par_iter()
+                        .zip(&scan.points)
+                        .map(normal)
+                        .collect_into_vec(&mut scan.normals);
+                } else {
+                    scan.normals
+                        .extend(self.source.iter().zip(&scan.points).map(normal));
+                }
+                scan.stats.normal_fallbacks = fallbacks.into_inner();
+                scan.stats.times.normals_ms = ms(t);
+            }
+            found += 1;
         }
+        people.truncate(found);
     }
 
     /// The processing-grid stride for a frame `width` pixels wide (see
@@ -409,9 +540,14 @@ impl Preprocessor {
 
     /// Unorganised cloud: no pixel grid, so clusters come from a cell grid and normals from
     /// nearest neighbours.
-    fn process_cloud(&mut self, cloud: &PointCloud, scan: &mut Scan) {
+    fn process_cloud(
+        &mut self,
+        cloud: &PointCloud,
+        (max_people, seeds): (usize, &[Vec3]),
+        (stats, floor_out): (&mut PreprocessStats, &mut Option<Plane>),
+        people: &mut Vec<Scan>,
+    ) {
         let cfg = &self.cfg;
-        let stats = &mut scan.stats;
         stats.input = cloud.points.len();
         stats.pixel_stride = 1;
 
@@ -444,8 +580,8 @@ impl Preprocessor {
         self.sample
             .extend(self.cloud_points.iter().step_by(step).copied());
         let (floor, status) = self.floor.update(&self.sample, step as f32, &cfg.floor);
-        scan.floor = floor;
         stats.floor_status = status;
+        *floor_out = floor;
         if let Some(plane) = floor {
             let clearance = cfg.floor.clearance_m;
             let mut k = 0;
@@ -468,6 +604,7 @@ impl Preprocessor {
         stats.times.floor_ms = ms(t);
         if let Some(reason) = empty_reason(valid, n, self.cloud_points.len()) {
             stats.empty_reason = Some(reason);
+            people.truncate(0);
             return;
         }
 
@@ -481,80 +618,140 @@ impl Preprocessor {
             &cfg.cluster,
             &axes,
             &self.cloud_points,
+            seeds,
             |i| cells.cluster_of(i),
         );
         self.cells.clusters = clusters;
-        let choice = choose(&self.cells.clusters, &cfg.cluster, self.previous_person);
-        stats.clusters = choice.candidates;
-        stats.plausible_clusters = choice.plausible;
-        let Some(person) = choice.chosen else {
-            stats.empty_reason = Some(EmptyReason::NoPerson);
-            stats.times.segment_ms = ms(t);
-            return;
-        };
-        let (attached, union) = attach(
+        let ranking = rank(
             &self.cells.clusters,
-            person,
             &cfg.cluster,
-            &[],
-            &mut self.selected,
+            self.previous_person,
+            (seeds, &axes),
         );
-        stats.attached_clusters = attached;
-        let extent = union.extent();
-        gather_members(
-            self.cloud_points.len(),
-            |i| self.cells.cluster_of(i),
-            &self.cloud_points,
-            &self.splitter,
-            &axes,
-            &self.selected,
-            &mut self.members,
-        );
-        stats.person_points = self.members.len();
+        stats.clusters = ranking.candidates;
+        stats.plausible_clusters = ranking.plausible;
         stats.times.segment_ms = ms(t);
-
-        let t = Instant::now();
-        // Rough visible area of a person-sized blob: its two largest extents.
-        let mut e = extent.to_array();
-        e.sort_by(|a, b| b.total_cmp(a));
-        let colors = has_colors.then_some(&self.cloud_colors[..]);
-        let mut out_colors = colors.map(|_| scan.colors.take().unwrap_or_default());
-        let ds = self.downsampler.run(
-            &DownsampleInput {
-                points: &self.cloud_points,
-                members: &self.members,
-                colors,
-                area_hint_m2: e[0] * e[1],
-            },
-            cfg.target_points,
-            cfg.target_tolerance,
-            DownsampleOutput {
-                points: &mut scan.points,
-                colors: out_colors.as_mut(),
-                source: &mut self.source,
-            },
-        );
-        scan.colors = out_colors;
-        scan.pixels.clear();
-        scan.pixels.resize(scan.points.len(), u32::MAX);
-        stats.voxel_m = ds.voxel_m;
-        stats.voxel_passes = ds.passes;
-        stats.times.downsample_ms = ms(t);
-
-        if cfg.normals {
-            let t = Instant::now();
-            self.member_points.clear();
-            self.member_points
-                .extend(self.members.iter().map(|&i| self.cloud_points[i as usize]));
-            stats.normal_fallbacks = self.knn.compute(
-                &self.member_points,
-                &scan.points,
-                cfg.normal_neighbours,
-                &mut scan.normals,
-            );
-            stats.times.normals_ms = ms(t);
+        if ranking.order.is_empty() {
+            stats.empty_reason = Some(EmptyReason::NoPerson);
+            people.truncate(0);
+            return;
         }
+        let colors = has_colors.then_some(&self.cloud_colors[..]);
+        self.taken.clear();
+        self.taken.resize(self.cells.clusters.len(), false);
+        let mut found = 0;
+        for (&person, &seed) in ranking.order.iter().zip(&ranking.seed_of) {
+            if found == max_people {
+                break;
+            }
+            if self.taken[person] {
+                continue;
+            }
+            let t = Instant::now();
+            exclusions(
+                &self.cells.clusters,
+                (seeds, &axes),
+                seed,
+                cfg.cluster.track_gate_m,
+                &self.taken,
+                &mut self.excluded,
+            );
+            let (attached, union) = attach(
+                &self.cells.clusters,
+                person,
+                &cfg.cluster,
+                &[],
+                &self.excluded,
+                &mut self.selected,
+            );
+            for (taken, &sel) in self.taken.iter_mut().zip(&self.selected) {
+                *taken |= sel;
+            }
+            let extent = union.extent();
+            gather_members(
+                self.cloud_points.len(),
+                |i| self.cells.cluster_of(i),
+                &self.cloud_points,
+                &self.splitter,
+                &axes,
+                &self.selected,
+                &mut self.members,
+            );
+            if people.len() == found {
+                people.push(Scan::default());
+            }
+            if self.downsamplers.len() == found {
+                self.downsamplers.push(VoxelDownsampler::default());
+            }
+            let scan = &mut people[found];
+            let kept_colors = scan.colors.take();
+            scan.clear();
+            scan.floor = floor;
+            scan.stats = *stats;
+            scan.stats.attached_clusters = attached;
+            scan.stats.person_points = self.members.len();
+            scan.stats.times.segment_ms += ms(t);
+
+            let t = Instant::now();
+            // Rough visible area of a person-sized blob: its two largest extents.
+            let mut e = extent.to_array();
+            e.sort_by(|a, b| b.total_cmp(a));
+            let mut out_colors = colors.map(|_| kept_colors.unwrap_or_default());
+            let ds = self.downsamplers[found].run(
+                &DownsampleInput {
+                    points: &self.cloud_points,
+                    members: &self.members,
+                    colors,
+                    area_hint_m2: e[0] * e[1],
+                },
+                cfg.target_points,
+                cfg.target_tolerance,
+                DownsampleOutput {
+                    points: &mut scan.points,
+                    colors: out_colors.as_mut(),
+                    source: &mut self.source,
+                },
+            );
+            scan.colors = out_colors;
+            scan.pixels.resize(scan.points.len(), u32::MAX);
+            scan.stats.voxel_m = ds.voxel_m;
+            scan.stats.voxel_passes = ds.passes;
+            scan.stats.times.downsample_ms = ms(t);
+
+            if cfg.normals {
+                let t = Instant::now();
+                self.member_points.clear();
+                self.member_points
+                    .extend(self.members.iter().map(|&i| self.cloud_points[i as usize]));
+                scan.stats.normal_fallbacks = self.knn.compute(
+                    &self.member_points,
+                    &scan.points,
+                    cfg.normal_neighbours,
+                    &mut scan.normals,
+                );
+                scan.stats.times.normals_ms = ms(t);
+            }
+            found += 1;
+        }
+        people.truncate(found);
     }
+}
+
+/// What [`Preprocessor::process_people_into`] found in the frame as a whole.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrameView {
+    /// The frame's counts and timings (`empty_reason` set when nobody was found).
+    pub stats: PreprocessStats,
+    /// This frame's floor plane, as each person's scan has it.
+    pub floor: Option<Plane>,
+}
+
+/// The organised frame's size, colours and intrinsics.
+struct GridInput<'a> {
+    width: usize,
+    height: usize,
+    colors: Option<&'a [[u8; 3]]>,
+    intr: &'a Intrinsics,
 }
 
 /// Indices of the points whose (post-split) cluster is marked in `selected`, into `out`.

@@ -22,6 +22,10 @@ const MIN_PART_FRACTION: f32 = 0.15;
 /// with a sliver of shoulder is not.
 const MIN_PART_WIDTH_M: f32 = 0.25;
 
+/// A seed counts as inside a cluster within this margin of its box, metres (a centroid
+/// lies inside its body's box; the prediction may be a few centimetres off).
+const SEED_MARGIN_M: f32 = 0.25;
+
 /// One split cluster: its cuts along `right` and the cluster index of each part.
 #[derive(Clone, Debug)]
 struct Split {
@@ -48,13 +52,17 @@ pub struct PeopleSplitter {
 impl PeopleSplitter {
     /// Splits the wide clusters of `clusters` (extended in place with the new parts);
     /// `cluster_of(i)` is the cluster of `points[i]` (`None` for unclustered points).
-    /// Returns the number of clusters that were split.
+    /// With `seeds` (the tracked people's predicted centroids, when several are tracked),
+    /// only a cluster that holds two or more of them is examined: the valleys of one tracked
+    /// body (an arm held out sideways) are left whole. Returns the number of clusters that
+    /// were split.
     pub fn split(
         &mut self,
         clusters: &mut Vec<ClusterStats>,
         cfg: &ClusterConfig,
         axes: &Axes,
         points: &[Vec3],
+        seeds: &[Vec3],
         cluster_of: impl Fn(usize) -> Option<usize>,
     ) -> usize {
         self.splits.clear();
@@ -70,11 +78,19 @@ impl PeopleSplitter {
         for c in clusters.iter() {
             let e = c.extent();
             // Only clusters that could be people: a wide desk is not examined.
+            let seeded = || {
+                let inside = |q: Vec3| {
+                    (c.lo - Vec3::splat(SEED_MARGIN_M)).cmple(q).all()
+                        && q.cmple(c.hi + Vec3::splat(SEED_MARGIN_M)).all()
+                };
+                seeds.iter().filter(|&&s| inside(axes.coords(s))).count() >= 2
+            };
             let examine = c.count >= cfg.min_points.max(1)
                 && e.x >= cfg.split_min_width_m
                 && e.x <= cfg.max_width_m
                 && e.y >= cfg.min_height_m
-                && e.y <= cfg.max_height_m;
+                && e.y <= cfg.max_height_m
+                && (seeds.is_empty() || seeded());
             let cols = if examine {
                 (e.x / COLUMN_M) as usize + 1
             } else {
@@ -238,6 +254,7 @@ mod tests {
             &ClusterConfig::default(),
             &axes,
             points,
+            &[],
             |_| Some(0),
         );
         (splitter, clusters, axes)

@@ -16,6 +16,7 @@
 //!   [`shapes`], which generates it.
 
 mod binio;
+pub mod crowd;
 pub mod framing;
 pub mod gaussian;
 pub mod groundtruth;

@@ -1,0 +1,432 @@
+//! Who is who: this frame's people assigned to the tracks of earlier frames.
+//!
+//! Each track predicts where its person is now (last centroid plus its velocity over the
+//! time since). A detection may take a track whose prediction lies within the gate: `gate_m`,
+//! widened by `walk_speed_mps` for every second the track has gone unseen (a person hidden
+//! behind another walks on). The assignment is greedy on the cost: the nearest pair in the
+//! whole frame first, then the nearest of what is left, so two people side by side do not
+//! swap because one of them was examined first. A track unseen for longer than `keep_s` is
+//! forgotten; a person seen again before that keeps the id (re-identified), after it gets a
+//! new one.
+//!
+//! The cost adds to the distance the difference of the visible heights, scaled by
+//! `height_weight`, so of two people crossing at the same spot, the tall one stays tall. It
+//! counts only once a track has been unseen for a while (re-identification), because the
+//! visible height of a tracked person changes with their pose and occlusion.
+
+use glam::Vec3;
+use serde::{Deserialize, Serialize};
+
+/// How identities are kept (`[people]` in the configuration file).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IdentityConfig {
+    /// Most people tracked at once; further people in view are counted, not tracked.
+    pub max_people: usize,
+    /// Gate around a track's predicted centroid, metres.
+    pub gate_m: f32,
+    /// How far an unseen person may have walked per second, metres (widens the gate).
+    pub walk_speed_mps: f32,
+    /// How long an unseen track is kept for re-identification, seconds.
+    pub keep_s: f64,
+    /// Weight of the visible-height difference in the re-identification cost.
+    pub height_weight: f32,
+}
+
+impl Default for IdentityConfig {
+    fn default() -> Self {
+        Self {
+            max_people: 4,
+            gate_m: 0.5,
+            walk_speed_mps: 1.0,
+            keep_s: 3.0,
+            height_weight: 1.0,
+        }
+    }
+}
+
+impl IdentityConfig {
+    /// Checks the values, naming the first bad one.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.max_people == 0 {
+            return Err("people.max_people must be at least 1".into());
+        }
+        for (name, v) in [
+            ("gate_m", self.gate_m as f64),
+            ("walk_speed_mps", self.walk_speed_mps as f64),
+            ("keep_s", self.keep_s),
+            ("height_weight", self.height_weight as f64),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!(
+                    "people.{name} must be a non-negative number, got {v}"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One person found in a frame: where, and how tall it looks.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Detection {
+    /// Centroid of the person's scan, camera frame, metres.
+    pub centroid: Vec3,
+    /// Visible height (extent along the up axis), metres.
+    pub height_m: f32,
+    /// The up direction (unit) the height was measured along.
+    pub up: Vec3,
+}
+
+impl Detection {
+    /// Distance to `p` across the floor (ignoring the up axis), metres.
+    fn across(&self, p: Vec3) -> f32 {
+        let d = self.centroid - p;
+        (d - self.up * self.up.dot(d)).length()
+    }
+}
+
+/// A change of the set of identities.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum IdentityEvent {
+    /// A person not seen before (or gone longer than `keep_s`) got this id.
+    New(u32),
+    /// A track unseen for a while took this frame's person again.
+    Reidentified(u32),
+    /// A track has gone unseen for longer than `keep_s` and was forgotten.
+    Forgotten(u32),
+}
+
+/// A track's identity state.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrackIdentity {
+    /// The id, unique over the run.
+    pub id: u32,
+    /// Last seen centroid, camera frame.
+    pub centroid: Vec3,
+    /// Velocity estimated from the last two sightings, metres per second.
+    pub velocity: Vec3,
+    /// Last seen visible height, metres.
+    pub height_m: f32,
+    /// When last seen, seconds.
+    pub seen_s: f64,
+    /// Frames it was seen in.
+    pub frames: usize,
+}
+
+impl TrackIdentity {
+    /// Where the person is expected at time `t_s`: the velocity is trusted for one second
+    /// at most (a hidden person may stop).
+    fn predict(&self, t_s: f64) -> Vec3 {
+        let dt = (t_s - self.seen_s).clamp(0.0, 1.0) as f32;
+        self.centroid + self.velocity * dt
+    }
+}
+
+/// Unseen for at least this long, a track that takes a person again is "re-identified".
+const REIDENTIFY_AFTER_S: f64 = 0.25;
+
+/// The identities of the tracked people (see the module documentation).
+#[derive(Clone, Debug, Default)]
+pub struct Identities {
+    cfg: IdentityConfig,
+    tracks: Vec<TrackIdentity>,
+    next_id: u32,
+}
+
+/// What [`Identities::assign`] decided for one frame.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Assignment {
+    /// For each detection, its track's id; `None` when it was not tracked (more people than
+    /// `max_people`).
+    pub ids: Vec<Option<u32>>,
+    /// New, re-identified and forgotten tracks, in that order.
+    pub events: Vec<IdentityEvent>,
+    /// For each detection left out as a piece of a person tracked in this frame, that
+    /// person's id.
+    pub piece_of: Vec<Option<u32>>,
+}
+
+impl Identities {
+    /// No tracks yet; ids start at 1.
+    pub fn new(cfg: IdentityConfig) -> Self {
+        Self {
+            cfg,
+            tracks: Vec::new(),
+            next_id: 1,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &IdentityConfig {
+        &self.cfg
+    }
+
+    /// The tracks kept now (seen this frame or unseen for at most `keep_s`).
+    pub fn tracks(&self) -> &[TrackIdentity] {
+        &self.tracks
+    }
+
+    /// Where the tracks seen within the last `recent_s` seconds expect their people at
+    /// `t_s`: seeds for the segmentation of the frame at `t_s`.
+    pub fn predictions(&self, t_s: f64, recent_s: f64) -> Vec<Vec3> {
+        self.tracks
+            .iter()
+            .filter(|t| t_s - t.seen_s <= recent_s)
+            .map(|t| t.predict(t_s))
+            .collect()
+    }
+
+    /// Forgets track `id` at once (e.g. its first fit showed it was no person).
+    pub fn remove(&mut self, id: u32) {
+        self.tracks.retain(|t| t.id != id);
+    }
+
+    /// Assigns the detections of the frame at `t_s` (seconds, increasing) to tracks,
+    /// starting new ones for the people no track claims while there is room.
+    pub fn assign(&mut self, t_s: f64, detections: &[Detection]) -> Assignment {
+        let cfg = &self.cfg;
+        let mut out = Assignment {
+            ids: vec![None; detections.len()],
+            events: Vec::new(),
+            piece_of: vec![None; detections.len()],
+        };
+        // Every admissible (cost, detection, track) pair.
+        let mut pairs = Vec::new();
+        for (d, det) in detections.iter().enumerate() {
+            for (k, tr) in self.tracks.iter().enumerate() {
+                let unseen = (t_s - tr.seen_s).max(0.0);
+                let gate = cfg.gate_m + cfg.walk_speed_mps * unseen.min(cfg.keep_s) as f32;
+                let dist = det.centroid.distance(tr.predict(t_s));
+                if dist > gate {
+                    continue;
+                }
+                let height = if unseen >= REIDENTIFY_AFTER_S {
+                    cfg.height_weight * (det.height_m - tr.height_m).abs()
+                } else {
+                    0.0
+                };
+                pairs.push((dist + height, d, k));
+            }
+        }
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut track_taken = vec![false; self.tracks.len()];
+        for (_, d, k) in pairs {
+            if out.ids[d].is_some() || track_taken[k] {
+                continue;
+            }
+            track_taken[k] = true;
+            let tr = &mut self.tracks[k];
+            out.ids[d] = Some(tr.id);
+            if t_s - tr.seen_s >= REIDENTIFY_AFTER_S {
+                out.events.push(IdentityEvent::Reidentified(tr.id));
+            }
+            let det = detections[d];
+            let dt = (t_s - tr.seen_s) as f32;
+            tr.velocity = if dt > 1e-3 && dt <= 0.5 {
+                (det.centroid - tr.centroid) / dt
+            } else {
+                Vec3::ZERO
+            };
+            tr.centroid = det.centroid;
+            tr.height_m = det.height_m;
+            tr.seen_s = t_s;
+            tr.frames += 1;
+        }
+        // Forget what has been unseen too long, then make room for newcomers.
+        let keep = cfg.keep_s;
+        let before: Vec<u32> = self.tracks.iter().map(|t| t.id).collect();
+        self.tracks.retain(|t| t_s - t.seen_s <= keep);
+        for id in before {
+            if !self.tracks.iter().any(|t| t.id == id) {
+                out.events.push(IdentityEvent::Forgotten(id));
+            }
+        }
+        // A detection within the gate, across the floor, of a person seen in this very frame
+        // is a piece of them (an occluded body: its head above the shoulder of the one in
+        // front, its legs below), not a newcomer.
+        let seen_now: Vec<(u32, Vec3)> = self
+            .tracks
+            .iter()
+            .filter(|t| t.seen_s == t_s)
+            .map(|t| (t.id, t.centroid))
+            .collect();
+        for (d, det) in detections.iter().enumerate() {
+            if out.ids[d].is_some() {
+                continue;
+            }
+            let nearest = seen_now
+                .iter()
+                .map(|&(id, c)| (det.across(c), id))
+                .filter(|&(dist, _)| dist <= self.cfg.gate_m)
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            if let Some((_, id)) = nearest {
+                out.piece_of[d] = Some(id);
+                continue;
+            }
+            if self.tracks.len() >= self.cfg.max_people {
+                continue;
+            }
+            let id = self.next_id;
+            self.next_id += 1;
+            self.tracks.push(TrackIdentity {
+                id,
+                centroid: det.centroid,
+                velocity: Vec3::ZERO,
+                height_m: det.height_m,
+                seen_s: t_s,
+                frames: 1,
+            });
+            out.ids[d] = Some(id);
+            out.events.push(IdentityEvent::New(id));
+        }
+        out.events.sort_by_key(|e| match e {
+            IdentityEvent::New(_) => 0,
+            IdentityEvent::Reidentified(_) => 1,
+            IdentityEvent::Forgotten(_) => 2,
+        });
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DT: f64 = 1.0 / 30.0;
+
+    fn det(x: f32, z: f32, h: f32) -> Detection {
+        Detection {
+            centroid: Vec3::new(x, 0.0, z),
+            height_m: h,
+            up: Vec3::NEG_Y,
+        }
+    }
+
+    #[test]
+    fn two_people_side_by_side_get_two_lasting_ids() {
+        let mut ids = Identities::new(IdentityConfig::default());
+        let a = ids.assign(0.0, &[det(-0.6, 3.0, 1.7), det(0.6, 3.0, 1.6)]);
+        assert_eq!(a.ids, vec![Some(1), Some(2)]);
+        assert_eq!(a.events, vec![IdentityEvent::New(1), IdentityEvent::New(2)]);
+        for k in 1..60 {
+            let x = k as f32 * 0.005;
+            // Listed in the other order: the ids follow the positions, not the order.
+            let a = ids.assign(
+                k as f64 * DT,
+                &[det(0.6 + x, 3.0, 1.6), det(-0.6 - x, 3.0, 1.7)],
+            );
+            assert_eq!(a.ids, vec![Some(2), Some(1)], "frame {k}");
+            assert!(a.events.is_empty());
+        }
+    }
+
+    #[test]
+    fn crossing_paths_keep_their_ids() {
+        // Two walkers cross at 1 m/s, 0.3 m apart in depth at the crossing; the one in
+        // front hides the other for a few frames around it.
+        let mut ids = Identities::new(IdentityConfig::default());
+        let mut switched = 0;
+        let mut first = None;
+        for k in 0..90 {
+            let t = k as f64 * DT;
+            let x = -1.5 + t as f32;
+            let front = det(x, 2.7, 1.75);
+            let back = det(-x, 3.0, 1.6);
+            let hidden = x.abs() < 0.15;
+            let dets: Vec<Detection> = if hidden {
+                vec![front]
+            } else {
+                vec![front, back]
+            };
+            let a = ids.assign(t, &dets);
+            let (f, b) = (a.ids[0], a.ids.get(1).copied().flatten());
+            let pair = first.get_or_insert((f, b));
+            if f != pair.0 || (!hidden && b != pair.1) {
+                switched += 1;
+            }
+        }
+        assert_eq!(switched, 0);
+        assert_eq!(ids.tracks().len(), 2);
+    }
+
+    #[test]
+    fn a_person_who_comes_back_within_the_window_keeps_the_id_after_it_gets_a_new_one() {
+        let cfg = IdentityConfig::default();
+        let keep = cfg.keep_s;
+        let mut ids = Identities::new(cfg);
+        ids.assign(0.0, &[det(0.0, 3.0, 1.7)]);
+        // Leaves for two seconds, comes back 0.8 m further on.
+        assert!(ids.assign(1.0, &[]).events.is_empty());
+        let back = ids.assign(2.0, &[det(0.8, 3.0, 1.7)]);
+        assert_eq!(back.ids, vec![Some(1)]);
+        assert_eq!(back.events, vec![IdentityEvent::Reidentified(1)]);
+        // Leaves for longer than the window: forgotten, and a new id on return.
+        let gone = ids.assign(2.0 + keep + 0.5, &[]);
+        assert_eq!(gone.events, vec![IdentityEvent::Forgotten(1)]);
+        let new = ids.assign(2.0 + keep + 1.0, &[det(0.8, 3.0, 1.7)]);
+        assert_eq!(new.ids, vec![Some(2)]);
+        assert_eq!(new.events, vec![IdentityEvent::New(2)]);
+    }
+
+    #[test]
+    fn a_newcomer_far_from_every_track_is_new_and_the_cap_holds() {
+        let cfg = IdentityConfig {
+            max_people: 2,
+            ..IdentityConfig::default()
+        };
+        let mut ids = Identities::new(cfg);
+        ids.assign(0.0, &[det(0.0, 3.0, 1.7)]);
+        let a = ids.assign(DT, &[det(0.02, 3.0, 1.7), det(2.0, 4.0, 1.8)]);
+        assert_eq!(a.ids, vec![Some(1), Some(2)]);
+        let b = ids.assign(
+            2.0 * DT,
+            &[det(0.03, 3.0, 1.7), det(2.0, 4.0, 1.8), det(-2.0, 4.0, 1.6)],
+        );
+        assert_eq!(
+            b.ids,
+            vec![Some(1), Some(2), None],
+            "the third is over the cap"
+        );
+    }
+
+    #[test]
+    fn the_heights_tell_apart_two_people_back_at_one_spot() {
+        // Both unseen for a second, then two people at the same distance from both
+        // predictions: the heights decide.
+        let mut ids = Identities::new(IdentityConfig::default());
+        ids.assign(0.0, &[det(-0.2, 3.0, 1.85), det(0.2, 3.0, 1.55)]);
+        let a = ids.assign(1.0, &[det(0.0, 3.3, 1.55), det(0.0, 2.7, 1.85)]);
+        assert_eq!(a.ids, vec![Some(2), Some(1)]);
+    }
+
+    #[test]
+    fn a_piece_above_a_tracked_person_is_theirs_not_a_newcomer() {
+        let mut ids = Identities::new(IdentityConfig::default());
+        ids.assign(0.0, &[det(0.0, 3.5, 1.7)]);
+        // The legs (the tracked centroid moves down) and, 0.8 m above, the head.
+        let legs = det(0.02, 3.5, 0.9);
+        let head = Detection {
+            centroid: Vec3::new(0.05, -0.8, 3.55),
+            ..legs
+        };
+        let a = ids.assign(DT, &[legs, head]);
+        assert_eq!(a.ids, vec![Some(1), None]);
+        assert_eq!(a.piece_of, vec![None, Some(1)]);
+        assert!(a.events.is_empty());
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let bad = IdentityConfig {
+            gate_m: f32::NAN,
+            ..IdentityConfig::default()
+        };
+        assert!(bad.validate().unwrap_err().contains("gate_m"));
+        let none = IdentityConfig {
+            max_people: 0,
+            ..IdentityConfig::default()
+        };
+        assert!(none.validate().unwrap_err().contains("max_people"));
+    }
+}

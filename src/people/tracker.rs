@@ -1,0 +1,261 @@
+//! A registrar per person: every tracked person keeps their own pose, latent code and δU,
+//! and the people of a frame are registered side by side on the thread pool.
+//!
+//! A candidate becomes a track only if it looks like a person. A wall or door piece of a
+//! person's size is nearly flat ([`flatness_m`] under [`FLAT_M`]) and is not offered. A new
+//! track's first frame is a cold start; when that first fit counts as bad (the registrar's
+//! own `track.bad_inlier_ratio`: two people merged into one scan, furniture), the track is
+//! dropped. Either way the spot is remembered for `keep_s`, so the same object is not
+//! examined again on every frame.
+
+use super::identity::{Detection, Identities, IdentityConfig, IdentityEvent};
+
+/// Several-people tracking (`[people]` in the configuration file): the identities.
+pub type PeopleConfig = IdentityConfig;
+use crate::camera::Intrinsics;
+use crate::preprocess::eigen::{smallest_eigenvector, Moments};
+use crate::preprocess::Scan;
+use crate::register::{Registrar, RegistrationResult, TrackState};
+use glam::Vec3;
+use rayon::prelude::*;
+
+/// A candidate whose points lie closer than this to their best-fitting plane (RMS) is a
+/// flat object, not a person. Measured on real frames: wall pieces of `five_people.pcd`
+/// 10 and 18 mm, its people 49–79 mm; see docs/experiments/several-people.md.
+pub const FLAT_M: f32 = 0.025;
+
+/// RMS distance of a scan's points to their best-fitting plane (the smallest principal
+/// standard deviation), metres; 0 for fewer than three points.
+pub fn flatness_m(scan: &Scan) -> f32 {
+    let mut m = Moments::default();
+    for &p in &scan.points {
+        m.add(p);
+    }
+    if m.count() < 3 {
+        return 0.0;
+    }
+    m.mean_cov()
+        .and_then(|(_, cov)| smallest_eigenvector(cov))
+        .map_or(0.0, |(_, l)| l.max(0.0).sqrt() as f32)
+}
+
+/// One tracked person's outcome in a frame.
+#[derive(Clone, Debug)]
+pub struct PersonResult {
+    /// The track's id.
+    pub id: u32,
+    /// Index of the person's scan in the frame's scans.
+    pub scan: usize,
+    /// The registration.
+    pub registration: RegistrationResult,
+}
+
+/// What [`PeopleTracker::update`] did with one frame.
+#[derive(Clone, Debug, Default)]
+pub struct PeopleFrame {
+    /// The tracked people, by id.
+    pub people: Vec<PersonResult>,
+    /// New, re-identified and forgotten tracks.
+    pub events: Vec<IdentityEvent>,
+    /// Candidates found to be no person this frame (flat, or a bad first fit), their spots.
+    pub rejected: Vec<Vec3>,
+    /// Scans not tracked: beyond the cap, or at a spot rejected recently.
+    pub untracked: usize,
+    /// Scans merged into a tracked person's scan as pieces of them.
+    pub pieces: usize,
+}
+
+/// Tracks every person in view (see the module documentation).
+pub struct PeopleTracker {
+    cfg: PeopleConfig,
+    identities: Identities,
+    prototype: Registrar,
+    /// Registrars of the current tracks, by id.
+    registrars: Vec<(u32, Registrar)>,
+    /// Spots whose candidate was no person, and when.
+    rejected: Vec<(Vec3, f64)>,
+}
+
+/// A track seeds the segmentation while it was seen within this many seconds.
+const SEED_RECENT_S: f64 = 0.5;
+
+/// The visible height of a scan: its extent along `up`.
+pub fn visible_height(scan: &Scan) -> f32 {
+    let up = scan.floor.map_or(Vec3::NEG_Y, |f| f.normal);
+    let (lo, hi) = scan
+        .points
+        .iter()
+        .map(|p| p.dot(up))
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), h| {
+            (lo.min(h), hi.max(h))
+        });
+    (hi - lo).max(0.0)
+}
+
+impl PeopleTracker {
+    /// A tracker whose people are registered by twins of `prototype` (its configuration,
+    /// prior and template).
+    pub fn new(cfg: PeopleConfig, prototype: Registrar) -> Result<Self, String> {
+        cfg.validate()?;
+        Ok(Self {
+            identities: Identities::new(cfg.clone()),
+            cfg,
+            prototype,
+            registrars: Vec::new(),
+            rejected: Vec::new(),
+        })
+    }
+
+    /// The identities kept now.
+    pub fn identities(&self) -> &Identities {
+        &self.identities
+    }
+
+    /// Seeds for the segmentation of the frame at `t_s`: where the tracks seen within the
+    /// last half second expect their people (for
+    /// [`crate::preprocess::Preprocessor::process_people_into`]). None while at most one
+    /// person is tracked: one person's segmentation needs no seeds.
+    pub fn seeds(&self, t_s: f64) -> Vec<Vec3> {
+        let seeds = self.identities.predictions(t_s, SEED_RECENT_S);
+        if seeds.len() < 2 {
+            Vec::new()
+        } else {
+            seeds
+        }
+    }
+
+    /// Registers the people of the frame at `t_s` (seconds): `scans` as the preprocessor's
+    /// [`crate::preprocess::Preprocessor::process_people_into`] gives them, seeded with
+    /// [`PeopleTracker::seeds`].
+    ///
+    /// A scan that is a piece of a person tracked in this frame (an occluded body seen above
+    /// and below the one in front, see [`Identities::assign`]) is merged into that person's
+    /// scan, in place: the person's scan gets its points, the piece is left empty.
+    pub fn update(&mut self, t_s: f64, scans: &mut [Scan], camera: &Intrinsics) -> PeopleFrame {
+        let keep = self.cfg.keep_s;
+        let gate = self.cfg.gate_m;
+        self.rejected.retain(|&(_, at)| t_s - at <= keep);
+        let known: Vec<Vec3> = self
+            .identities
+            .tracks()
+            .iter()
+            .map(|t| t.centroid)
+            .collect();
+        // A scan at a rejected spot, and far from every track, is not offered again.
+        let mut offered = Vec::new();
+        let mut detections = Vec::new();
+        let mut untracked = 0;
+        let mut frame_rejected = Vec::new();
+        let mut frame_pieces = 0;
+        for (i, s) in scans.iter().enumerate() {
+            let Some(c) = s.centroid() else { continue };
+            let near_rejected = self.rejected.iter().any(|(p, _)| p.distance(c) <= gate);
+            let near_track = known.iter().any(|p| p.distance(c) <= gate);
+            if !near_track {
+                if near_rejected {
+                    untracked += 1;
+                    continue;
+                }
+                if flatness_m(s) < FLAT_M {
+                    self.rejected.push((c, t_s));
+                    frame_rejected.push(c);
+                    untracked += 1;
+                    continue;
+                }
+            }
+            offered.push(i);
+            detections.push(Detection {
+                centroid: c,
+                height_m: visible_height(s),
+                up: s.floor.map_or(Vec3::NEG_Y, |f| f.normal),
+            });
+        }
+        let assignment = self.identities.assign(t_s, &detections);
+        for (d, piece_of) in assignment.piece_of.iter().enumerate() {
+            let Some(owner) = piece_of else { continue };
+            if let Some(o) = assignment.ids.iter().position(|id| id == &Some(*owner)) {
+                Self::merge(scans, offered[o], offered[d]);
+                frame_pieces += 1;
+            }
+        }
+        let scans: &[Scan] = scans;
+        for e in &assignment.events {
+            if let IdentityEvent::Forgotten(id) = e {
+                self.registrars.retain(|(r, _)| r != id);
+            }
+        }
+        // Take out the registrar of each assigned person (a twin for a new one).
+        let mut jobs: Vec<(u32, usize, bool, Registrar)> = Vec::new();
+        for (d, id) in assignment.ids.iter().enumerate() {
+            let Some(id) = *id else {
+                if assignment.piece_of[d].is_none() {
+                    untracked += 1;
+                }
+                continue;
+            };
+            let scan = offered[d];
+            let (new, reg) = match self.registrars.iter().position(|(r, _)| *r == id) {
+                Some(k) => (false, self.registrars.swap_remove(k).1),
+                None => (true, self.prototype.twin()),
+            };
+            jobs.push((id, scan, new, reg));
+        }
+        let results: Vec<RegistrationResult> = jobs
+            .par_iter_mut()
+            .map(|(_, scan, _, reg)| reg.register(&scans[*scan], camera))
+            .collect();
+        let mut frame = PeopleFrame {
+            untracked,
+            rejected: frame_rejected,
+            pieces: frame_pieces,
+            ..PeopleFrame::default()
+        };
+        let mut dropped = Vec::new();
+        for ((id, scan, new, reg), registration) in jobs.into_iter().zip(results) {
+            let no_person =
+                new && (registration.state != Some(TrackState::Cold) || registration.quality.bad);
+            if no_person {
+                let spot = scans[scan].centroid().unwrap_or(Vec3::ZERO);
+                self.rejected.push((spot, t_s));
+                frame.rejected.push(spot);
+                self.identities.remove(id);
+                dropped.push(id);
+                continue;
+            }
+            self.registrars.push((id, reg));
+            frame.people.push(PersonResult {
+                id,
+                scan,
+                registration,
+            });
+        }
+        frame.events = assignment
+            .events
+            .into_iter()
+            .filter(|e| !matches!(e, IdentityEvent::New(id) if dropped.contains(id)))
+            .collect();
+        frame.people.sort_by_key(|p| p.id);
+        frame
+    }
+
+    /// Appends scan `piece` to scan `into` and leaves `piece` empty (its stats kept).
+    fn merge(scans: &mut [Scan], into: usize, piece: usize) {
+        let p = std::mem::take(&mut scans[piece]);
+        let to = &mut scans[into];
+        to.points.extend_from_slice(&p.points);
+        if to.normals.len() + p.normals.len() == to.points.len() {
+            to.normals.extend_from_slice(&p.normals);
+        } else {
+            to.normals.clear();
+        }
+        to.pixels.extend_from_slice(&p.pixels);
+        match (&mut to.colors, &p.colors) {
+            (Some(c), Some(pc)) => c.extend_from_slice(pc),
+            (c, _) => *c = None,
+        }
+        to.stats.person_points += p.stats.person_points;
+        to.stats.output_points = to.points.len();
+        scans[piece].stats = p.stats;
+        scans[piece].stats.output_points = 0;
+    }
+}

@@ -1,0 +1,261 @@
+//! Several people at once: PCL's real `five_people.pcd` (five walkers in a corridor, two
+//! pairs touching side by side) cut into one scan per person and registered, each with a
+//! template of its own.
+
+mod common;
+
+use common::registration::{prior, registrar};
+use deformstream::people::{flatness_m, IdentityEvent, PeopleConfig, PeopleTracker, FLAT_M};
+use deformstream::preprocess::{PreprocessConfig, Preprocessor};
+use deformstream::register::RegisterConfig;
+use deformstream::source;
+use std::path::{Path, PathBuf};
+
+fn shared(rel: &str) -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(rel);
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("skipping: {} is absent", p.display());
+        None
+    }
+}
+
+#[test]
+fn five_people_get_a_template_each() {
+    if !prior().1 {
+        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+        return;
+    }
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/kinect/pcl-people/five_people.pcd");
+    if !path.is_file() {
+        eprintln!("skipping: {} is absent", path.display());
+        return;
+    }
+    let rec = source::open(&path, None).expect("five_people.pcd");
+    let frame = source::decode(&rec.frames[0], &rec).expect("decode");
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let mut scans = Vec::new();
+    pre.process_people_into(&frame, 8, &[], &mut scans).unwrap();
+    let mut tracker = PeopleTracker::new(
+        PeopleConfig {
+            max_people: 8,
+            ..PeopleConfig::default()
+        },
+        registrar(RegisterConfig::default()),
+    )
+    .unwrap();
+    let out = tracker.update(0.0, &mut scans, &rec.camera.intrinsics);
+    for p in &out.people {
+        let s = &scans[p.scan];
+        let q = &p.registration.quality;
+        eprintln!(
+            "person {}: {} points at {:.2}, flatness {:.0} mm, {:?}, inliers {:.2}, median {:.1} mm",
+            p.id,
+            s.len(),
+            s.centroid().unwrap(),
+            flatness_m(s) * 1e3,
+            p.registration.state,
+            q.inlier_ratio,
+            q.median_mm,
+        );
+    }
+    eprintln!("rejected {:?}, untracked {}", out.rejected, out.untracked);
+    // Five walkers; the two on the left touch side by side with heads too close in height
+    // for the split, so they come as one scan, whose fit is bad: rejected, not a person.
+    // The two flat wall pieces of person size are rejected before any fit.
+    assert_eq!(scans.len(), 6, "candidates");
+    assert_eq!(out.rejected.len(), 3, "{:?}", out.rejected);
+    assert_eq!(
+        out.people.len(),
+        3,
+        "one template for each separable walker"
+    );
+    let ids: Vec<u32> = out.people.iter().map(|p| p.id).collect();
+    let news = out
+        .events
+        .iter()
+        .filter(|e| matches!(e, IdentityEvent::New(id) if ids.contains(id)))
+        .count();
+    assert_eq!(news, 3, "{:?}", out.events);
+    for p in &out.people {
+        let q = &p.registration.quality;
+        assert!(
+            q.median_mm <= 20.0,
+            "person {}: median residual {:.1} mm",
+            p.id,
+            q.median_mm
+        );
+    }
+}
+
+#[test]
+fn a_person_is_never_flat() {
+    // Every frame of the shipped recordings (front, close-up, a turn to the side) and the
+    // real Skeltrack close-ups: the people are well above the flatness cut.
+    let mut dirs: Vec<PathBuf> = ["arms", "arms-close", "step-turn"]
+        .iter()
+        .map(|n| {
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("recordings")
+                .join(n)
+        })
+        .collect();
+    dirs.extend(shared("kinect/skeltrack"));
+    for dir in dirs {
+        let rec = source::open(&dir, None).expect("recording");
+        let mut pre = Preprocessor::new(PreprocessConfig::default());
+        let mut lowest = f32::INFINITY;
+        for f in rec.frames.iter() {
+            let frame = source::decode(f, &rec).expect("decode");
+            let scan = pre.process(&frame).expect("preprocess");
+            if !scan.is_empty() {
+                lowest = lowest.min(flatness_m(&scan));
+            }
+        }
+        eprintln!("{}: flattest person {:.1} mm", dir.display(), lowest * 1e3);
+        assert!(lowest >= 1.5 * FLAT_M, "{}: {lowest}", dir.display());
+    }
+}
+
+/// Renders two people walking towards each other across the room, 0.7 m apart in depth,
+/// so that the near one hides the far one as they cross (3 s, 30 fps, full bodies at
+/// about 3.3 m), into `out`. Returns the world-to-camera transform and each person's path
+/// (torso height) per frame, world frame.
+fn render_crossing(out: &Path) -> (glam::Affine3A, Vec<[glam::Vec3; 2]>) {
+    use deformstream::body::{motion, BodyModel, Pose, ShapeParams};
+    use deformstream::synth::crowd::{Crowd, Walker};
+    use deformstream::synth::framing::{Placement, SubjectStart};
+    use deformstream::synth::human::{triangle_colours, MotionSource};
+    use deformstream::synth::recording::{write_recording, RecordingSpec, SceneDescription};
+    use deformstream::synth::tum::RgbFormat;
+    use deformstream::synth::{Albedo, Room, SensorPreset};
+    use glam::Vec3;
+
+    let fps = 30.0;
+    let model = BodyModel::load_default().expect("body asset");
+    let near = model.shape(&ShapeParams::parse("default").unwrap());
+    let far = model.shape(&ShapeParams::parse("tall").unwrap());
+    let arms = motion::procedural("arms", 3.2, fps, &near.skeleton).unwrap();
+    let twist = motion::procedural("twist", 3.2, fps, &far.skeleton).unwrap();
+    let walker = |body: &'static deformstream::body::ShapedBody,
+                  m: &'static deformstream::body::Motion,
+                  at: Vec3,
+                  v: f32| {
+        let rest = SubjectStart::of_pose(body, &Pose::rest());
+        let mut placement = Placement::facing_camera(rest, rest, 0.0);
+        placement.to = rest.position + at;
+        Walker {
+            source: MotionSource {
+                body,
+                motion: m,
+                fps,
+                start_s: 0.0,
+                placement,
+            },
+            velocity: Vec3::new(v, 0.0, 0.0),
+        }
+    };
+    let (near, far) = (Box::leak(Box::new(near)), Box::leak(Box::new(far)));
+    let (arms, twist) = (Box::leak(Box::new(arms)), Box::leak(Box::new(twist)));
+    let crowd = Crowd::new(vec![
+        walker(near, arms, Vec3::new(-0.9, 0.0, 0.35), 0.6),
+        walker(far, twist, Vec3::new(0.9, 0.0, -0.35), -0.6),
+    ]);
+    let rest = crowd.rest_mesh();
+    let mut colours = triangle_colours(&model);
+    colours.extend(triangle_colours(&model));
+    let bones = near.skeleton.names.clone();
+    let frames = 90;
+    let spec = RecordingSpec {
+        sensor: SensorPreset::kinect_v1(),
+        room: Room {
+            floor: true,
+            back_wall_z: Some(-1.8),
+        },
+        eye: Vec3::new(0.0, 1.2, 3.3),
+        target: Vec3::new(0.0, 1.0, 0.0),
+        camera_path: Vec::new(),
+        frames,
+        fps,
+        seed: 7,
+        dense_every: 30,
+        motion: "arms + twist, crossing".into(),
+        shape: "default + tall".into(),
+        generator: "tests/people.rs".into(),
+        rgb_format: RgbFormat::Jpeg { quality: 80 },
+    };
+    let scene = SceneDescription {
+        rest: &rest,
+        albedo: Albedo::PerTriangle(&colours),
+        bones: &bones,
+    };
+    std::fs::create_dir_all(out).unwrap();
+    write_recording(out, &spec, &scene, &crowd, &|| {}).expect("render");
+    let paths = (0..frames)
+        .map(|i| [0, 1].map(|k| crowd.position(k, i) + Vec3::Y * 1.0))
+        .collect();
+    (spec.world_to_camera(0).unwrap(), paths)
+}
+
+#[test]
+fn two_people_crossing_keep_their_ids() {
+    if !prior().1 {
+        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("deformstream-crossing-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (to_camera, paths) = render_crossing(&dir);
+    let rec = source::open(&dir, None).expect("the render");
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let mut tracker = PeopleTracker::new(
+        PeopleConfig::default(),
+        registrar(RegisterConfig::default()),
+    )
+    .unwrap();
+    let mut scans = Vec::new();
+    let mut truth_of: std::collections::BTreeMap<u32, usize> = Default::default();
+    let (mut switches, mut two, mut medians) = (0, 0, Vec::new());
+    for (i, f) in rec.frames.iter().enumerate() {
+        let frame = source::decode(f, &rec).expect("decode");
+        let seeds = tracker.seeds(f.timestamp);
+        pre.process_people_into(&frame, 4, &seeds, &mut scans)
+            .unwrap();
+        let out = tracker.update(f.timestamp, &mut scans, &rec.camera.intrinsics);
+        let truth = paths[i].map(|p| to_camera.transform_point3(p));
+        let mut line = format!("frame {i:2}: {} scans", scans.len());
+        for p in &out.people {
+            let c = scans[p.scan].centroid().unwrap();
+            let k = if c.distance(truth[0]) < c.distance(truth[1]) {
+                0
+            } else {
+                1
+            };
+            if *truth_of.entry(p.id).or_insert(k) != k {
+                switches += 1;
+            }
+            let q = &p.registration.quality;
+            medians.push(q.median_mm);
+            line += &format!(
+                "  id {} = person {k} ({:?}, {:.0} mm, {:.2})",
+                p.id, p.registration.state, q.median_mm, q.inlier_ratio
+            );
+        }
+        if out.people.len() == 2 {
+            two += 1;
+        }
+        eprintln!("{line} {:?}", out.events);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    medians.sort_by(f32::total_cmp);
+    let median = medians[medians.len() / 2];
+    eprintln!("ids {truth_of:?}, {two} frames with both, median residual {median:.1} mm");
+    assert_eq!(switches, 0, "identity switches");
+    assert_eq!(truth_of.len(), 2, "exactly two identities: {truth_of:?}");
+    assert!(two >= 70, "both people tracked in {two} of 90 frames");
+    assert!(median <= 20.0, "median residual {median:.1} mm");
+}

@@ -4,7 +4,8 @@
 //! The modules follow the data flow of docs/design.md §1:
 //! [`source`] → [`preprocess`] → register → correspond → [`viz`], joined by [`pipeline`];
 //! [`deform`] is the mesh-free deformation basis, [`body`] the human template and its
-//! motion, [`synth`] the virtual Kinect that renders recordings with ground truth.
+//! motion, [`synth`] the virtual Kinect that renders recordings with ground truth,
+//! [`people`] the tracks and identities of several people in one view.
 #![warn(missing_docs)]
 
 pub mod body;

@@ -99,6 +99,48 @@ def check_layout(path, frames, require):
     print(f"check_rrd: layout ok: {len(rows)} entities on 'frame', scan points per frame {min(sizes)}..{max(sizes)}")
 
 
+def check_people(path, frames, people):
+    """Several people (docs/design.md §8b): one subtree per track id under /world/people/<id>,
+    its template's triangles static, its vertex positions on most frames, a labelled box, and a
+    "new track" log line per id."""
+    import rerun as rr
+
+    reader = rr.experimental.RrdReader(str(path))
+    static, rows = set(), {}
+    for c in reader.stream().to_chunks():
+        if c.is_static:
+            static.add(c.entity_path)
+        elif "frame" in c.timeline_names:
+            rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
+    ids = sorted({e.split("/")[3] for e in rows if e.startswith("/world/people/") and len(e.split("/")) > 4})
+    if len(ids) != people:
+        fail(f"{path}: expected {people} people under /world/people, found ids {ids}")
+    store = reader.stream().collect()
+    for i in ids:
+        base = f"/world/people/{i}"
+        if f"{base}/template" not in static:
+            fail(f"{path}: {base}/template has no static triangles")
+        n = rows.get(f"{base}/template", 0)
+        if n < frames * 0.6:
+            fail(f"{path}: {base}/template updated on {n} of {frames} frames")
+        df = store.reader(index="frame", contents=f"{base}/box").to_pandas()
+        col = f"{base}/box:Boxes3D:labels"
+        labels = {str(v[0]) for v in df[col] if v is not None} if col in df.columns else set()
+        if labels != {f"person {i}"}:
+            fail(f"{path}: {base}/box labels {labels}, expected 'person {i}'")
+    # Straight from the chunks: several lines at one time are several rows.
+    lines = []
+    for c in reader.stream().to_chunks():
+        if c.entity_path == "/log" and not c.is_static:
+            b = c.to_record_batch()
+            if "TextLog:text" in b.schema.names:
+                lines += [str(v[0]) for v in b.column("TextLog:text").to_pylist() if v]
+    new = sorted(l for l in lines if l.endswith("new track"))
+    if new != sorted(f"person {i}: new track" for i in ids):
+        fail(f"{path}: new-track log lines {new} for ids {ids}")
+    print(f"check_rrd: people ok: ids {', '.join(ids)}, each with its template, box and log line")
+
+
 def free_display():
     for n in range(90, 140):
         if not Path(f"/tmp/.X11-unix/X{n}").exists() and not Path(f"/tmp/.X{n}-lock").exists():
@@ -198,6 +240,7 @@ def main():
                     help="entities that must have one row per frame")
     ap.add_argument("--registration", action="store_true",
                     help="also require the registration entities (template, nodes, correspondences, metrics)")
+    ap.add_argument("--people", type=int, help="several people: this many track ids, each in its subtree")
     ap.add_argument("--screenshot", type=Path, help="render with the real viewer into this PNG")
     ap.add_argument("--min-coloured", type=float, default=0.005,
                     help="minimum fraction of the 3D view covered by coloured points")
@@ -207,7 +250,10 @@ def main():
     require = list(args.require)
     if args.registration:
         require += [e for e in REGISTRATION_ENTITIES if e not in require]
-    check_layout(args.rrd, args.frames, require)
+    if args.people:
+        check_people(args.rrd, args.frames, args.people)
+    else:
+        check_layout(args.rrd, args.frames, require)
     if args.registration:
         check_registration(args.rrd, args.frames)
     check_eye(args.rrd)

@@ -187,6 +187,10 @@ fn render_crossing(out: &Path) -> (glam::Affine3A, Vec<[glam::Vec3; 2]>) {
         shape: "default + tall".into(),
         generator: "tests/people.rs".into(),
         rgb_format: RgbFormat::Jpeg { quality: 80 },
+        people: crowd.people_meta(
+            &["arms".into(), "twist".into()],
+            &["default".into(), "tall".into()],
+        ),
     };
     let scene = SceneDescription {
         rest: &rest,
@@ -258,4 +262,141 @@ fn two_people_crossing_keep_their_ids() {
     assert_eq!(truth_of.len(), 2, "exactly two identities: {truth_of:?}");
     assert!(two >= 70, "both people tracked in {two} of 90 frames");
     assert!(median <= 20.0, "median residual {median:.1} mm");
+}
+
+fn bin() -> std::process::Command {
+    std::process::Command::new(env!("CARGO_BIN_EXE_deformstream"))
+}
+
+#[test]
+fn synth_and_run_with_two_people_crossing_end_to_end() {
+    if !prior().1 {
+        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = tmp.path().join("crossing");
+    let out = bin()
+        .args(["synth", "--person", "arms:default:-0.9:0.35:0.6"])
+        .args(["--person", "twist:tall:0.9:-0.35:-0.6"])
+        .args([
+            "--distance",
+            "3.3",
+            "--height",
+            "1.2",
+            "--look-at-height",
+            "1.0",
+        ])
+        .args([
+            "--wall",
+            "1.8",
+            "--duration",
+            "3.2",
+            "--frames",
+            "66",
+            "--dense-every",
+            "11",
+        ])
+        .args(["--rgb-format", "jpg", "-q", "--out"])
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rec.join("groundtruth/meta.json")).unwrap())
+            .unwrap();
+    let people = meta["people"].as_array().expect("people in meta.json");
+    assert_eq!(people.len(), 2);
+    assert_eq!(people[1]["shape"], "tall");
+    assert_eq!(
+        people[1]["vertex_start"], people[0]["vertex_count"],
+        "the second body follows the first in the mesh"
+    );
+
+    let rrd = tmp.path().join("people.rrd");
+    let json = tmp.path().join("summary.json");
+    let out = bin()
+        .arg("run")
+        .arg(&rec)
+        .args(["--people", "4", "-q", "--viewer", "save"])
+        .arg(&rrd)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let p = &s["people"];
+    eprintln!("{p}");
+    assert_eq!(
+        p["tracks"].as_array().unwrap().len(),
+        2,
+        "two identities: {p}"
+    );
+    assert_eq!(p["most_at_once"], 2);
+    assert_eq!(p["forgotten"], 0);
+    for t in p["tracks"].as_array().unwrap() {
+        assert!(t["frames"].as_u64().unwrap() >= 60, "{t}");
+        assert!(t["median_residual_mm"].as_f64().unwrap() <= 20.0, "{t}");
+    }
+    let Some(python) = common::project_python() else {
+        return;
+    };
+    let check = std::process::Command::new(&python)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_rrd.py"))
+        .arg(&rrd)
+        .args(["--frames", "66", "--people", "2"])
+        .output()
+        .unwrap();
+    let report = String::from_utf8_lossy(&check.stdout);
+    eprintln!("{report}{}", String::from_utf8_lossy(&check.stderr));
+    assert!(
+        check.status.success() && report.contains("people ok"),
+        "{report}"
+    );
+}
+
+#[test]
+fn bad_people_options_are_refused_with_a_reason() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = bin()
+        .args(["synth", "--person", "arms:default:left", "--out"])
+        .arg(tmp.path().join("x"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("X must be a number"),
+        "{err}"
+    );
+    let out = bin().args(["run", "--people", "0"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("at least 1"), "{err}");
+    let out = bin()
+        .args([
+            "run",
+            "--people",
+            "2",
+            "--realtime",
+            "-q",
+            "--viewer",
+            "save",
+        ])
+        .arg(tmp.path().join("x.rrd"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("recorded replays"),
+        "{err}"
+    );
 }

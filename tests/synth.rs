@@ -271,6 +271,7 @@ fn sphere_spec(seed: u64) -> RecordingSpec {
         shape: "r=0.3".into(),
         generator: "tests/synth.rs".into(),
         rgb_format: deformstream::synth::tum::RgbFormat::Png,
+        people: Vec::new(),
     }
 }
 

@@ -51,6 +51,11 @@ pub struct BenchArgs {
     /// Write the figures as JSON to FILE (`-` = stdout).
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+    /// Track up to N people at once, each with a registration and an identity of their own
+    /// (kept through occlusions and crossings, for 3 s unseen). 1 tracks the one person in
+    /// view, as before. Recorded replays only for now: not with --realtime or live input.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub people: usize,
 }
 
 /// Everything `bench` measured.
@@ -97,6 +102,10 @@ pub struct BenchReport {
     pub rss_end_mib: f64,
     /// CPUs available to this process.
     pub cpus: usize,
+    /// Several people (`--people N`): the identities of the run. The states, fit and
+    /// iterations then count person-frames, the fps frames.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub people: Option<deformstream::pipeline::stats::PeopleSummary>,
     /// 1-minute load average before and after the run.
     pub load_before: f64,
     /// After.
@@ -166,11 +175,12 @@ struct Collect<'a>(&'a mut Collector);
 
 impl FrameSink for Collect<'_> {
     fn frame(&mut self, out: &FrameOutput, _live: &LiveStats) {
-        if let Some(r) = &out.registration {
+        let people = out.people.iter().map(|p| &p.registration);
+        for r in out.registration.iter().chain(people) {
             let st = r.state.map_or("None".to_string(), |s| format!("{s:?}"));
             *self.0.states.entry(st).or_default() += 1;
             if r.state == Some(deformstream::register::TrackState::Searching) {
-                return;
+                continue;
             }
             let q = &r.quality;
             self.0
@@ -215,6 +225,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         channel_capacity: cfg.pipeline.channel_capacity,
         preprocess: cfg.preprocess.clone(),
         register: Some(cfg.register.clone()),
+        people: super::people_option(args.people)?,
     };
     let load_before = load_average();
     let mut c = Collector::default();
@@ -278,6 +289,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         rss_settled_mib: summary.rss_settled_mib,
         rss_end_mib: summary.rss_end_mib,
         cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        people: summary.people.clone(),
         load_before,
         load_after,
     };
@@ -364,6 +376,9 @@ fn format_report(r: &BenchReport) -> String {
             "  fit: inlier ratio {:.3} (mean), median residual {:.1} mm (p50 over frames, p95 {:.1}), {} poor frames of {}",
             f.inlier_ratio_mean, f.median_residual_mm_p50, f.median_residual_mm_p95, f.poor_frames, f.frames
         );
+    }
+    if let Some(p) = &r.people {
+        let _ = writeln!(s, "  people: {}", super::run::people_line(p));
     }
     if r.realtime {
         let _ = writeln!(

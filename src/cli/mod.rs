@@ -138,6 +138,18 @@ pub fn main() -> ExitCode {
     }
 }
 
+/// The pipeline's several-people option for `--people N`: `None` for one person.
+pub fn people_option(n: usize) -> anyhow::Result<Option<deformstream::people::PeopleConfig>> {
+    match n {
+        0 => anyhow::bail!("--people must be at least 1, got 0"),
+        1 => Ok(None),
+        n => Ok(Some(deformstream::people::PeopleConfig {
+            max_people: n,
+            ..Default::default()
+        })),
+    }
+}
+
 /// Resolves a `--camera` argument the same way for every subcommand: an existing file is read
 /// by the recording loader (camera TOML or Open3D intrinsics JSON); anything else must be one
 /// of the shipped presets.

@@ -104,6 +104,11 @@ pub struct RunArgs {
     /// Do not log depth and colour images (smaller .rrd files).
     #[arg(long)]
     pub no_images: bool,
+    /// Track up to N people at once, each with a registration and an identity of their own
+    /// (kept through occlusions and crossings, for 3 s unseen). 1 tracks the one person in
+    /// view, as before. Recorded replays only for now: not with --realtime or live input.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub people: usize,
     /// Live input: frames the drop-oldest queue keeps before dropping the oldest.
     #[arg(long, default_value_t = 2, value_name = "N")]
     pub live_queue: usize,
@@ -316,6 +321,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         channel_capacity: cfg.pipeline.channel_capacity,
         preprocess: cfg.preprocess.clone(),
         register: Some(cfg.register.clone()),
+        people: super::people_option(args.people)?,
     };
     let stop = Arc::new(AtomicBool::new(false));
     {
@@ -568,5 +574,34 @@ fn print_summary(s: &RunSummary) {
             s.frames_passed_over, s.searching_frames
         );
     }
+    if let Some(p) = &s.people {
+        eprintln!("  people: {}", people_line(p));
+    }
     eprintln!("  peak memory {:.0} MiB", s.peak_rss_mib);
+}
+
+/// One line on the identities of a several-people run.
+pub fn people_line(p: &deformstream::pipeline::stats::PeopleSummary) -> String {
+    let tracks: Vec<String> = p
+        .tracks
+        .iter()
+        .map(|t| {
+            format!(
+                "#{} {} frames ({}–{}, median residual {:.1} mm)",
+                t.id, t.frames, t.first_seq, t.last_seq, t.median_residual_mm
+            )
+        })
+        .collect();
+    format!(
+        "{} identities, at most {} at once; {} re-identified, {} forgotten: {}",
+        p.tracks.len(),
+        p.most_at_once,
+        p.reidentified,
+        p.forgotten,
+        if tracks.is_empty() {
+            "none".to_string()
+        } else {
+            tracks.join(", ")
+        }
+    )
 }

@@ -117,9 +117,59 @@ struct RecordingArgs {
     /// Replace an existing recording in --out.
     #[arg(long)]
     force: bool,
+    /// Several people instead of one: `MOTION[:SHAPE[:X[:Z[:VX]]]]`, once per person. Each
+    /// stands X m to the right of the rest body's spot and Z m nearer the camera, faces the
+    /// camera (turned by --yaw-deg), and moves VX m/s to the right (negative: left) on top of
+    /// its motion. `--person arms:default:-0.9:0.35:0.6 --person twist:tall:0.9:-0.35:-0.6`
+    /// renders two people crossing, the near one hiding the far one. The ground truth names
+    /// each person's part of the mesh (`people` in meta.json); --motion and --shape are then
+    /// not used.
+    #[arg(long, value_name = "SPEC")]
+    person: Vec<String>,
     /// Output folder.
     #[arg(long, required = true)]
     out: Option<PathBuf>,
+}
+
+/// One `--person` of a several-people recording.
+#[derive(Clone, Debug, PartialEq)]
+struct PersonSpec {
+    motion: String,
+    shape: String,
+    at: Vec3,
+    vx: f32,
+}
+
+impl PersonSpec {
+    /// Parses `MOTION[:SHAPE[:X[:Z[:VX]]]]`.
+    fn parse(spec: &str) -> Result<Self> {
+        let parts: Vec<&str> = spec.split(':').collect();
+        if parts.len() > 5 || parts[0].is_empty() {
+            bail!("--person {spec:?}: expected MOTION[:SHAPE[:X[:Z[:VX]]]]");
+        }
+        let num = |i: usize, name: &str| -> Result<f32> {
+            match parts.get(i) {
+                None | Some(&"") => Ok(0.0),
+                Some(v) => v
+                    .parse::<f32>()
+                    .ok()
+                    .filter(|x| x.is_finite())
+                    .with_context(|| {
+                        format!("--person {spec:?}: {name} must be a number, got {v:?}")
+                    }),
+            }
+        };
+        Ok(Self {
+            motion: parts[0].to_string(),
+            shape: parts
+                .get(1)
+                .filter(|s| !s.is_empty())
+                .unwrap_or(&"default")
+                .to_string(),
+            at: Vec3::new(num(2, "X")?, 0.0, num(3, "Z")?),
+            vx: num(4, "VX")?,
+        })
+    }
 }
 
 /// How the camera frames the subject.
@@ -247,6 +297,9 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
     if !geometry_ok {
         bail!("--distance and --wall must be positive, --height finite and --start ≥ 0");
     }
+    if !a.person.is_empty() {
+        return run_crowd(a, out, preset);
+    }
     let params = ShapeParams::parse(&a.shape).with_context(|| format!("--shape {:?}", a.shape))?;
     let model = BodyModel::load_default().context("loading the body asset")?;
     let body = model.shape(&params);
@@ -281,19 +334,7 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
             a.start
         );
     }
-    prepare_out(
-        &out,
-        &[
-            "rgb",
-            "depth",
-            "groundtruth",
-            "rgb.txt",
-            "depth.txt",
-            "associations.txt",
-            "camera.toml",
-        ],
-        a.force,
-    )?;
+    prepare_out(&out, &RECORDING_FILES, a.force)?;
     let colours = triangle_colours(&model);
     let bones = body.skeleton.names.clone();
     let scene = SceneDescription {
@@ -328,6 +369,7 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
                 quality: a.jpeg_quality,
             },
         },
+        people: Vec::new(),
     };
     let bar = super::progress::counter(frames as u64, "frames");
     let summary = write_recording(&out, &spec, &scene, &source, &|| bar.inc(1))
@@ -340,6 +382,129 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
         summary.frames,
         a.motion,
         a.shape,
+        spec.sensor.name,
+        a.distance,
+        summary.mean_body_pixels,
+        100.0 * summary.mean_valid_fraction
+    );
+    Ok(())
+}
+
+/// The files a recording writes into its folder.
+const RECORDING_FILES: [&str; 7] = [
+    "rgb",
+    "depth",
+    "groundtruth",
+    "rgb.txt",
+    "depth.txt",
+    "associations.txt",
+    "camera.toml",
+];
+
+/// `synth --person …`: several people in one recording ([`deformstream::synth::crowd`]).
+fn run_crowd(a: RecordingArgs, out: PathBuf, preset: SensorPreset) -> Result<()> {
+    use deformstream::synth::crowd::{Crowd, Walker};
+    if a.framing == Framing::Follow {
+        bail!("--framing follow follows one subject; with --person the camera stays put");
+    }
+    if !a.yaw_deg.is_finite() {
+        bail!("--yaw-deg must be finite, got {}", a.yaw_deg);
+    }
+    let specs: Vec<PersonSpec> = a
+        .person
+        .iter()
+        .map(|s| PersonSpec::parse(s))
+        .collect::<Result<_>>()?;
+    let model = BodyModel::load_default().context("loading the body asset")?;
+    let mut bodies = Vec::new();
+    for p in &specs {
+        let params = ShapeParams::parse(&p.shape)
+            .with_context(|| format!("--person shape {:?}", p.shape))?;
+        bodies.push(model.shape(&params));
+    }
+    let mut motions = Vec::new();
+    for (p, body) in specs.iter().zip(&bodies) {
+        motions.push(load_motion(&p.motion, a.duration, a.fps, &body.skeleton)?);
+    }
+    let walkers: Vec<Walker> = specs
+        .iter()
+        .zip(bodies.iter().zip(&motions))
+        .map(|(p, (body, motion))| {
+            let start_pose = placed_pose(body, motion, &Placement::IDENTITY, a.start);
+            let start = SubjectStart::of_pose(body, &start_pose);
+            let rest = SubjectStart::of_pose(body, &deformstream::body::Pose::rest());
+            let mut placement = Placement::facing_camera(start, rest, a.yaw_deg.to_radians());
+            placement.to += p.at;
+            Walker {
+                source: MotionSource {
+                    body,
+                    motion,
+                    fps: a.fps,
+                    start_s: a.start,
+                    placement,
+                },
+                velocity: Vec3::new(p.vx, 0.0, 0.0),
+            }
+        })
+        .collect();
+    let crowd = Crowd::new(walkers);
+    let available = crowd.frame_count();
+    let frames = a.frames.unwrap_or(available);
+    if frames == 0 || frames > available {
+        bail!(
+            "the shortest motion gives {available} frames at {} fps from {} s; asked for {frames}",
+            a.fps,
+            a.start
+        );
+    }
+    prepare_out(&out, &RECORDING_FILES, a.force)?;
+    let rest = crowd.rest_mesh();
+    let one = triangle_colours(&model);
+    let colours: Vec<[u8; 3]> = specs.iter().flat_map(|_| one.iter().copied()).collect();
+    let bones = bodies[0].skeleton.names.clone();
+    let scene = SceneDescription {
+        rest: &rest,
+        albedo: Albedo::PerTriangle(&colours),
+        bones: &bones,
+    };
+    let names = |f: fn(&PersonSpec) -> &String| -> Vec<String> {
+        specs.iter().map(|p| f(p).clone()).collect()
+    };
+    let (motion_names, shape_names) = (names(|p| &p.motion), names(|p| &p.shape));
+    let spec = RecordingSpec {
+        sensor: preset,
+        room: Room {
+            floor: !a.no_floor,
+            back_wall_z: (!a.no_wall).then_some(-a.wall),
+        },
+        eye: Vec3::new(0.0, a.height, a.distance),
+        target: Vec3::new(0.0, a.look_at_height.unwrap_or(a.height), 0.0),
+        camera_path: Vec::new(),
+        frames,
+        fps: a.fps,
+        seed: a.seed,
+        dense_every: a.dense_every.max(1),
+        motion: motion_names.join(" + "),
+        shape: shape_names.join(" + "),
+        generator: generator(),
+        rgb_format: match a.rgb_format {
+            RgbFileFormat::Png => RgbFormat::Png,
+            RgbFileFormat::Jpg => RgbFormat::Jpeg {
+                quality: a.jpeg_quality,
+            },
+        },
+        people: crowd.people_meta(&motion_names, &shape_names),
+    };
+    let bar = super::progress::counter(frames as u64, "frames");
+    let summary = write_recording(&out, &spec, &scene, &crowd, &|| bar.inc(1))
+        .with_context(|| format!("writing the recording to {}", out.display()))?;
+    bar.finish_and_clear();
+    outln!(
+        "{}: {} frames of {} people ({}), {} at {:.2} m; {:.0} body pixels and {:.1} % valid depth per frame",
+        out.display(),
+        summary.frames,
+        specs.len(),
+        spec.motion,
         spec.sensor.name,
         a.distance,
         summary.mean_body_pixels,

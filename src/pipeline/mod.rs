@@ -23,6 +23,7 @@ pub mod stats;
 
 use crate::camera::Intrinsics;
 use crate::frame::Frame;
+use crate::people::{IdentityEvent, PeopleConfig, PeopleTracker};
 use crate::preprocess::{PreprocessConfig, Preprocessor, Scan};
 use crate::register::{RegisterConfig, Registrar, RegistrationResult, TrackSnapshot, TrackState};
 use crate::source::{self, FrameRef, Recording};
@@ -53,6 +54,10 @@ pub struct PipelineOptions {
     /// Registration parameters; `None` runs without the register stage. [`run`] builds the
     /// registrar on the shipped template and default model.
     pub register: Option<RegisterConfig>,
+    /// Several people: every person in view gets a track of their own
+    /// ([`crate::people`]); `None` tracks one person. Needs the register stage; recorded
+    /// replays only for now (not `realtime` or live input).
+    pub people: Option<PeopleConfig>,
 }
 
 impl Default for PipelineOptions {
@@ -66,6 +71,7 @@ impl Default for PipelineOptions {
             channel_capacity: 4,
             preprocess: PreprocessConfig::default(),
             register: None,
+            people: None,
         }
     }
 }
@@ -112,6 +118,23 @@ pub struct FrameOutput {
     /// A cold start made in the background on an earlier frame finished just before this
     /// frame, whose registration warm-started from it: how long it took, milliseconds.
     pub background_cold_ms: Option<f64>,
+    /// With several people tracked ([`PipelineOptions::people`]): each tracked person's
+    /// scan and registration, by id (`scan` then holds only the frame's figures and
+    /// `registration` is `None`). Empty when one person is tracked.
+    pub people: Vec<PersonOutput>,
+    /// New, re-identified and forgotten tracks of this frame (several people only).
+    pub identity_events: Vec<IdentityEvent>,
+}
+
+/// One tracked person of a frame (several people).
+#[derive(Clone, Debug)]
+pub struct PersonOutput {
+    /// The track's id, unique over the run.
+    pub id: u32,
+    /// The person's scan.
+    pub scan: Scan,
+    /// Its registration.
+    pub registration: RegistrationResult,
 }
 
 /// A frame that was not processed, and why.
@@ -260,6 +283,10 @@ pub struct RunSummary {
     /// Resident memory at the end of the run, MiB: against `rss_settled_mib`, what a long
     /// run grew by.
     pub rss_end_mib: f64,
+    /// With several people tracked: every identity of the run and the identity changes.
+    /// (`mean_scan_points` then counts every person's points.)
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub people: Option<stats::PeopleSummary>,
 }
 
 /// Errors that end a run.
@@ -391,6 +418,13 @@ pub fn run_with_registrar(
             )));
         }
     }
+    if opts.people.is_some() && (opts.realtime || matches!(input, Input::Live { .. })) {
+        return Err(PipelineError::Register(
+            "several people are tracked in recorded replays for now, not with --realtime or \
+             live input (a new person's cold start would hold back the stream)"
+                .into(),
+        ));
+    }
     let cap = opts.channel_capacity.max(1);
     let (dec_tx, dec_rx) = bounded::<Msg<Decoded>>(cap);
     let (out_tx, out_rx) = bounded::<Msg<FrameOutput>>(cap);
@@ -488,8 +522,22 @@ pub fn run_with_registrar(
                 })
             }
         };
-        match registrar {
-            Some(registrar) => {
+        match (registrar, &opts.people) {
+            (Some(registrar), Some(people)) => {
+                let tracker = PeopleTracker::new(people.clone(), registrar)
+                    .map_err(PipelineError::Register)?;
+                let max = people.max_people;
+                handles.push((
+                    "people",
+                    std::thread::Builder::new()
+                        .name("people".into())
+                        .spawn_scoped(s, move || {
+                            people_stage(&opts.preprocess, tracker, max, dec_rx, out_tx)
+                        })
+                        .map_err(spawn_err)?,
+                ));
+            }
+            (Some(registrar), None) => {
                 let (pre_tx, pre_rx) = bounded::<Msg<FrameOutput>>(cap);
                 handles.push((
                     "preprocess",
@@ -512,7 +560,7 @@ pub fn run_with_registrar(
                         .map_err(spawn_err)?,
                 ));
             }
-            None => handles.push((
+            (None, _) => handles.push((
                 "preprocess",
                 std::thread::Builder::new()
                     .name("preprocess".into())
@@ -659,7 +707,78 @@ fn preprocess_stage(
                         background_cold_ms: None,
                         frame: d.frame,
                         scan,
+                        people: Vec::new(),
+                        identity_events: Vec::new(),
                     }),
+                    Err(e) => Msg::Skipped(SkippedFrame {
+                        index: d.frame.index,
+                        name: d.frame.name.clone(),
+                        reason: e.to_string(),
+                    }),
+                }
+            }
+        };
+        if tx.send(out).is_err() {
+            break;
+        }
+    }
+}
+
+/// Preprocess and register in one stage when several people are tracked: the tracks'
+/// predictions seed the next frame's segmentation, so the two steps take turns.
+fn people_stage(
+    pre_cfg: &PreprocessConfig,
+    mut tracker: PeopleTracker,
+    max_people: usize,
+    rx: Receiver<Msg<Decoded>>,
+    tx: Sender<Msg<FrameOutput>>,
+) {
+    let mut pre = Preprocessor::new(pre_cfg.clone());
+    let mut scans = Vec::new();
+    for msg in rx {
+        let out = match msg {
+            Msg::Skipped(s) => Msg::Skipped(s),
+            Msg::Item(d) => {
+                let t = Instant::now();
+                let seeds = tracker.seeds(d.job.sensor_time);
+                match pre.process_people_into(&d.frame, max_people, &seeds, &mut scans) {
+                    Ok(view) => {
+                        let preprocess_ms = StageTimings::ms_since(t);
+                        let t = Instant::now();
+                        let camera = d.frame.camera.intrinsics;
+                        let tracked = tracker.update(d.job.sensor_time, &mut scans, &camera);
+                        let people = tracked
+                            .people
+                            .into_iter()
+                            .map(|p| PersonOutput {
+                                id: p.id,
+                                scan: std::mem::take(&mut scans[p.scan]),
+                                registration: p.registration,
+                            })
+                            .collect();
+                        Msg::Item(FrameOutput {
+                            seq: d.job.seq,
+                            sensor_time: d.job.sensor_time,
+                            timings: StageTimings {
+                                decode_ms: d.decode_ms,
+                                preprocess_ms,
+                                register_ms: StageTimings::ms_since(t),
+                                end_to_end_ms: 0.0,
+                            },
+                            registration: None,
+                            released: d.job.sent,
+                            passed_over: 0,
+                            background_cold_ms: None,
+                            frame: d.frame,
+                            scan: Scan {
+                                stats: view.stats,
+                                floor: view.floor,
+                                ..Scan::default()
+                            },
+                            people,
+                            identity_events: tracked.events,
+                        })
+                    }
                     Err(e) => Msg::Skipped(SkippedFrame {
                         index: d.frame.index,
                         name: d.frame.name.clone(),
@@ -929,6 +1048,7 @@ fn drain(
     let mut live = LiveStats::default();
     let mut recent: std::collections::VecDeque<Instant> = Default::default();
     let mut points_total = 0u64;
+    let mut people = stats::PeopleRecorder::default();
     let mut strict_error = None;
     for msg in rx {
         match msg {
@@ -965,7 +1085,7 @@ fn drain(
                     recent.pop_front();
                 }
                 live.fps = recent.len() as f64;
-                if out.scan.points.is_empty() {
+                if out.scan.points.is_empty() && out.people.is_empty() {
                     summary.empty_scans += 1;
                     live.empty_scans += 1;
                 }
@@ -974,6 +1094,26 @@ fn drain(
                     summary.rss_settled_mib = stats::rss_mib();
                 }
                 points_total += out.scan.points.len() as u64;
+                points_total += out.people.iter().map(|p| p.scan.len() as u64).sum::<u64>();
+                if opts.people.is_some() {
+                    if !out.people.is_empty() {
+                        reg.push(out.timings.register_ms);
+                    }
+                    people.record(&out);
+                    for p in &out.people {
+                        let r = &p.registration;
+                        reg_it.push(r.iterations as f64);
+                        summary.redetections += u64::from(r.redetected);
+                        match r.state {
+                            Some(TrackState::Lost) => summary.lost_frames += 1,
+                            Some(TrackState::Cold) => {
+                                summary.cold_starts += 1;
+                                cold.push(r.timings.total_ms as f64);
+                            }
+                            _ => {}
+                        }
+                    }
+                }
                 dec.push(out.timings.decode_ms);
                 pre.push(out.timings.preprocess_ms);
                 e2e.push(out.timings.end_to_end_ms);
@@ -1020,6 +1160,9 @@ fn drain(
     summary.register_iterations = reg_it.summary();
     summary.cold_start = cold.summary();
     summary.mean_scan_points = points_total as f64 / summary.frames_processed.max(1) as f64;
+    if opts.people.is_some() {
+        summary.people = Some(people.summary());
+    }
     summary.peak_rss_mib = stats::peak_rss_mib();
     summary.rss_end_mib = stats::rss_mib();
     match strict_error {

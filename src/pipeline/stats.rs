@@ -118,3 +118,88 @@ mod tests {
         assert_eq!(LatencyRecorder::default().summary().count, 0);
     }
 }
+
+/// One identity of a several-people run.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct TrackSummary {
+    /// The id.
+    pub id: u32,
+    /// Frames it was registered in.
+    pub frames: u64,
+    /// Output sequence numbers of its first and last frame.
+    pub first_seq: u64,
+    /// See `first_seq`.
+    pub last_seq: u64,
+    /// Median over its frames of the scan→model median residual, millimetres.
+    pub median_residual_mm: f64,
+}
+
+/// The identities of a several-people run.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct PeopleSummary {
+    /// Every identity, by id.
+    pub tracks: Vec<TrackSummary>,
+    /// Tracks started.
+    pub new: u64,
+    /// Tracks that took a person again after going unseen.
+    pub reidentified: u64,
+    /// Tracks forgotten after `keep_s` unseen.
+    pub forgotten: u64,
+    /// Most people registered in one frame.
+    pub most_at_once: usize,
+}
+
+/// Collects a [`PeopleSummary`] frame by frame.
+#[derive(Default)]
+pub struct PeopleRecorder {
+    tracks: std::collections::BTreeMap<u32, (TrackSummary, Vec<f32>)>,
+    summary: PeopleSummary,
+}
+
+impl PeopleRecorder {
+    /// Adds one frame.
+    pub fn record(&mut self, out: &super::FrameOutput) {
+        use crate::people::IdentityEvent;
+        for e in &out.identity_events {
+            match e {
+                IdentityEvent::New(_) => self.summary.new += 1,
+                IdentityEvent::Reidentified(_) => self.summary.reidentified += 1,
+                IdentityEvent::Forgotten(_) => self.summary.forgotten += 1,
+            }
+        }
+        self.summary.most_at_once = self.summary.most_at_once.max(out.people.len());
+        for p in &out.people {
+            let (t, residuals) = self.tracks.entry(p.id).or_insert_with(|| {
+                (
+                    TrackSummary {
+                        id: p.id,
+                        first_seq: out.seq,
+                        ..TrackSummary::default()
+                    },
+                    Vec::new(),
+                )
+            });
+            t.frames += 1;
+            t.last_seq = out.seq;
+            residuals.push(p.registration.quality.median_mm);
+        }
+    }
+
+    /// The summary so far.
+    pub fn summary(&self) -> PeopleSummary {
+        let mut s = self.summary.clone();
+        s.tracks = self
+            .tracks
+            .values()
+            .map(|(t, r)| {
+                let mut r = r.clone();
+                r.sort_by(f32::total_cmp);
+                TrackSummary {
+                    median_residual_mm: r.get(r.len() / 2).copied().unwrap_or(0.0) as f64,
+                    ..t.clone()
+                }
+            })
+            .collect();
+        s
+    }
+}

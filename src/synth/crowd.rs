@@ -6,6 +6,7 @@
 //! of [`Crowd::vertex_ranges`] holds it. The ground truth's pose parameters are the first
 //! person's.
 
+use super::groundtruth::PersonMeta;
 use super::human::MotionSource;
 use super::recording::{FramePose, FrameSource};
 use crate::geom::TriMesh;
@@ -47,6 +48,21 @@ impl<'a> Crowd<'a> {
     /// The vertex range of each person in the union mesh.
     pub fn vertex_ranges(&self) -> &[Range<u32>] {
         &self.ranges
+    }
+
+    /// The ground truth's description of the people, with `motions` and `shapes` as given
+    /// (one per person).
+    pub fn people_meta(&self, motions: &[String], shapes: &[String]) -> Vec<PersonMeta> {
+        self.ranges
+            .iter()
+            .enumerate()
+            .map(|(k, r)| PersonMeta {
+                vertex_start: r.start,
+                vertex_count: r.end - r.start,
+                motion: motions.get(k).cloned().unwrap_or_default(),
+                shape: shapes.get(k).cloned().unwrap_or_default(),
+            })
+            .collect()
     }
 
     /// The person vertex `v` of the union mesh belongs to.

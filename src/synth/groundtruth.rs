@@ -164,6 +164,38 @@ pub struct GroundTruthMeta {
     pub dense_every: u32,
     /// One entry per frame, in order.
     pub frames: Vec<FrameEntry>,
+    /// Several people rendered together ([`super::crowd`]): each one's part of the full
+    /// mesh, motion and shape. Empty for one person. The pose parameters of the frames are
+    /// the first person's.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub people: Vec<PersonMeta>,
+}
+
+/// One person of a several-people recording.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PersonMeta {
+    /// First vertex of the person in the full mesh.
+    pub vertex_start: u32,
+    /// Vertices of the person (one body).
+    pub vertex_count: u32,
+    /// Motion name or BVH file.
+    pub motion: String,
+    /// Shape as given.
+    pub shape: String,
+}
+
+impl GroundTruthMeta {
+    /// The person vertex `v` of the full mesh belongs to, with its index in that person's
+    /// body; `(0, v)` for a one-person recording.
+    pub fn person_of(&self, v: u32) -> Option<(usize, u32)> {
+        if self.people.is_empty() {
+            return (v < self.vertex_count).then_some((0, v));
+        }
+        self.people.iter().enumerate().find_map(|(k, p)| {
+            (v >= p.vertex_start && v < p.vertex_start + p.vertex_count)
+                .then(|| (k, v - p.vertex_start))
+        })
+    }
 }
 
 /// The ground truth of one frame.

@@ -81,6 +81,8 @@ pub struct RecordingSpec {
     pub generator: String,
     /// How the colour images are stored.
     pub rgb_format: RgbFormat,
+    /// Several people ([`super::crowd::Crowd::people_meta`]); empty for one.
+    pub people: Vec<super::groundtruth::PersonMeta>,
 }
 
 impl RecordingSpec {
@@ -269,6 +271,7 @@ pub fn write_recording(
         bones: scene.bones.to_vec(),
         dense_every,
         frames,
+        people: spec.people.clone(),
     };
     groundtruth::write_meta(out, &meta)?;
     groundtruth::write_rest_mesh(out, scene.rest)?;

@@ -17,6 +17,16 @@ pub const TEMPLATE: &str = "world/template";
 pub const NODES: &str = "world/nodes";
 /// Per-frame `LineStrips3D`: a subsample of scan point → matched template point.
 pub const CORRESPONDENCES: &str = "world/correspondences";
+/// Several people: one subtree per track id, `world/people/<id>/` with `template`, `scan`,
+/// `nodes`, `correspondences` and a labelled `box` in the person's colour; metrics under
+/// `metrics/people/<id>/`.
+pub const PEOPLE: &str = "world/people";
+
+/// The entity `part` of person `id` (several people).
+pub fn person(id: u32, part: &str) -> String {
+    format!("{PEOPLE}/{id}/{part}")
+}
+
 /// Tracking-state changes and skipped frames (`TextLog`).
 pub const LOG: &str = "log";
 /// Per-frame floor plane estimate (a flat box).

@@ -80,6 +80,8 @@ pub struct RerunSink {
     template: Option<TemplateViz>,
     template_logged: bool,
     last_state: Option<TrackState>,
+    /// Several people: the ids whose static template parts were logged.
+    people_logged: std::collections::BTreeSet<u32>,
     /// Keeps the web-viewer HTTP server alive while the sink lives.
     _web: Option<Box<dyn std::any::Any>>,
 }
@@ -192,6 +194,7 @@ impl RerunSink {
             template: None,
             template_logged: false,
             last_state: None,
+            people_logged: Default::default(),
             _web: web,
         })
     }
@@ -294,6 +297,100 @@ impl RerunSink {
         self.last_state = r.state;
     }
 
+    /// Logs every tracked person of a several-people frame under `world/people/<id>/`, and a
+    /// log line for each new, re-identified or forgotten track.
+    fn log_people(&mut self, out: &crate::pipeline::FrameOutput) {
+        use crate::people::IdentityEvent;
+        for e in &out.identity_events {
+            let (level, line) = match e {
+                IdentityEvent::New(id) => {
+                    (rerun::TextLogLevel::INFO, format!("person {id}: new track"))
+                }
+                IdentityEvent::Reidentified(id) => (
+                    rerun::TextLogLevel::INFO,
+                    format!("person {id}: seen again, same identity"),
+                ),
+                IdentityEvent::Forgotten(id) => (
+                    rerun::TextLogLevel::WARN,
+                    format!("person {id}: lost (unseen for too long), identity forgotten"),
+                ),
+            };
+            let res = self
+                .rec
+                .log(ent::LOG, &rerun::TextLog::new(line).with_level(level));
+            self.check(res);
+            if let IdentityEvent::Forgotten(id) = e {
+                let res = self
+                    .rec
+                    .log(format!("{}/{id}", ent::PEOPLE), &rerun::Clear::recursive());
+                self.check(res);
+            }
+        }
+        if self.template.is_none() {
+            self.template = TemplateViz::shipped();
+        }
+        for p in &out.people {
+            let Some(tv) = self.template.as_ref() else {
+                return;
+            };
+            let r = &p.registration;
+            if r.vertices.len() != tv.colors.len() {
+                continue;
+            }
+            let first = !self.people_logged.contains(&p.id);
+            let log = super::registration::build(
+                tv,
+                &p.scan,
+                r,
+                first,
+                self.opts.correspondence_lines,
+                self.opts.point_radius_m * 2.0,
+            );
+            if let Some(st) = &log.template_static {
+                let res = self.rec.log_static(ent::person(p.id, "template"), st);
+                self.check(res);
+                self.people_logged.insert(p.id);
+            }
+            let res = self
+                .rec
+                .log(ent::person(p.id, "template"), &log.template_positions);
+            self.check(res);
+            let res = self.rec.log(ent::person(p.id, "nodes"), &log.nodes);
+            self.check(res);
+            let res = self
+                .rec
+                .log(ent::person(p.id, "correspondences"), &log.lines);
+            self.check(res);
+            let pts = p.scan.points.iter().map(|v| v.to_array());
+            let mut points = rerun::Points3D::new(pts).with_radii([self.opts.point_radius_m]);
+            if let Some(colors) = &log.scan_colors {
+                points = points.with_colors(
+                    colors
+                        .iter()
+                        .map(|c| rerun::Color::from_rgb(c[0], c[1], c[2])),
+                );
+            }
+            let res = self.rec.log(ent::person(p.id, "scan"), &points);
+            self.check(res);
+            if let Some((lo, hi)) = p.scan.bbox() {
+                let c = person_colour(p.id);
+                let b =
+                    rerun::Boxes3D::from_mins_and_sizes([lo.to_array()], [(hi - lo).to_array()])
+                        .with_labels([format!("person {}", p.id)])
+                        .with_colors([rerun::Color::from_rgb(c[0], c[1], c[2])]);
+                let res = self.rec.log(ent::person(p.id, "box"), &b);
+                self.check(res);
+            }
+            for (name, v) in &log.scalars {
+                let res = self.rec.log(
+                    format!("{}/people/{}/{name}", ent::METRICS, p.id),
+                    &rerun::Scalars::single(*v),
+                );
+                self.check(res);
+            }
+        }
+    }
+
     /// The underlying stream, for stages that log their own entities.
     pub fn stream(&self) -> &rerun::RecordingStream {
         &self.rec
@@ -354,6 +451,19 @@ impl RerunSink {
     }
 }
 
+/// A colour per person id, from a fixed palette of well-separated hues.
+fn person_colour(id: u32) -> [u8; 3] {
+    const PALETTE: [[u8; 3]; 6] = [
+        [230, 80, 60],
+        [60, 170, 230],
+        [240, 200, 40],
+        [120, 210, 90],
+        [200, 90, 220],
+        [250, 140, 40],
+    ];
+    PALETTE[(id as usize).wrapping_sub(1) % PALETTE.len()]
+}
+
 impl FrameSink for RerunSink {
     fn frame(&mut self, out: &FrameOutput, live: &LiveStats) {
         self.set_time(out.seq, out.sensor_time);
@@ -373,6 +483,9 @@ impl FrameSink for RerunSink {
                 let r = self.rec.log(ent::RGB, &img);
                 self.check(r);
             }
+        }
+        if !out.people.is_empty() || !out.identity_events.is_empty() {
+            self.log_people(out);
         }
         let scan = &out.scan;
         let corr_colors = match &out.registration {

@@ -205,25 +205,47 @@ fn render_crossing(out: &Path) -> (glam::Affine3A, Vec<[glam::Vec3; 2]>) {
     (spec.world_to_camera(0).unwrap(), paths)
 }
 
-#[test]
-fn two_people_crossing_keep_their_ids() {
-    if !prior().1 {
-        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
-        return;
-    }
-    let dir = std::env::temp_dir().join(format!("deformstream-crossing-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let (to_camera, paths) = render_crossing(&dir);
-    let rec = source::open(&dir, None).expect("the render");
+/// The crossing render, made once per test binary (it is only read).
+fn crossing() -> &'static (PathBuf, glam::Affine3A, Vec<[glam::Vec3; 2]>) {
+    static R: std::sync::OnceLock<(PathBuf, glam::Affine3A, Vec<[glam::Vec3; 2]>)> =
+        std::sync::OnceLock::new();
+    R.get_or_init(|| {
+        // Under the target directory, replaced on every run (not left in /tmp).
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("people-crossing");
+        let _ = std::fs::remove_dir_all(&dir);
+        let (to_camera, paths) = render_crossing(&dir);
+        (dir, to_camera, paths)
+    })
+}
+
+/// What tracking the crossing gave.
+struct Tracked {
+    /// Which rendered person (0 near, 1 far) each id showed first.
+    truth_of: std::collections::BTreeMap<u32, usize>,
+    /// Frames on which an id showed the other person than at first.
+    switches: usize,
+    /// Frames with both people tracked.
+    both: usize,
+    /// Median over person-frames of the median residual, mm.
+    median_mm: f32,
+    /// Every identity event.
+    events: Vec<IdentityEvent>,
+}
+
+fn track_crossing(cfg: PeopleConfig) -> Tracked {
+    let (dir, to_camera, paths) = crossing();
+    let rec = source::open(dir, None).expect("the render");
     let mut pre = Preprocessor::new(PreprocessConfig::default());
-    let mut tracker = PeopleTracker::new(
-        PeopleConfig::default(),
-        registrar(RegisterConfig::default()),
-    )
-    .unwrap();
+    let mut tracker = PeopleTracker::new(cfg, registrar(RegisterConfig::default())).unwrap();
     let mut scans = Vec::new();
-    let mut truth_of: std::collections::BTreeMap<u32, usize> = Default::default();
-    let (mut switches, mut two, mut medians) = (0, 0, Vec::new());
+    let mut t = Tracked {
+        truth_of: Default::default(),
+        switches: 0,
+        both: 0,
+        median_mm: 0.0,
+        events: Vec::new(),
+    };
+    let mut medians = Vec::new();
     for (i, f) in rec.frames.iter().enumerate() {
         let frame = source::decode(f, &rec).expect("decode");
         let seeds = tracker.seeds(f.timestamp);
@@ -234,13 +256,9 @@ fn two_people_crossing_keep_their_ids() {
         let mut line = format!("frame {i:2}: {} scans", scans.len());
         for p in &out.people {
             let c = scans[p.scan].centroid().unwrap();
-            let k = if c.distance(truth[0]) < c.distance(truth[1]) {
-                0
-            } else {
-                1
-            };
-            if *truth_of.entry(p.id).or_insert(k) != k {
-                switches += 1;
+            let k = usize::from(c.distance(truth[0]) >= c.distance(truth[1]));
+            if *t.truth_of.entry(p.id).or_insert(k) != k {
+                t.switches += 1;
             }
             let q = &p.registration.quality;
             medians.push(q.median_mm);
@@ -250,18 +268,113 @@ fn two_people_crossing_keep_their_ids() {
             );
         }
         if out.people.len() == 2 {
-            two += 1;
+            t.both += 1;
         }
         eprintln!("{line} {:?}", out.events);
+        t.events.extend(out.events);
     }
-    let _ = std::fs::remove_dir_all(&dir);
     medians.sort_by(f32::total_cmp);
-    let median = medians[medians.len() / 2];
-    eprintln!("ids {truth_of:?}, {two} frames with both, median residual {median:.1} mm");
-    assert_eq!(switches, 0, "identity switches");
-    assert_eq!(truth_of.len(), 2, "exactly two identities: {truth_of:?}");
-    assert!(two >= 70, "both people tracked in {two} of 90 frames");
-    assert!(median <= 20.0, "median residual {median:.1} mm");
+    t.median_mm = medians[medians.len() / 2];
+    t
+}
+
+#[test]
+fn two_people_crossing_keep_their_ids() {
+    if !prior().1 {
+        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+        return;
+    }
+    let t = track_crossing(PeopleConfig::default());
+    eprintln!(
+        "ids {:?}, {} frames with both, median residual {:.1} mm",
+        t.truth_of, t.both, t.median_mm
+    );
+    assert_eq!(t.switches, 0, "identity switches");
+    assert_eq!(
+        t.truth_of.len(),
+        2,
+        "exactly two identities: {:?}",
+        t.truth_of
+    );
+    assert!(
+        t.both >= 80,
+        "both people tracked in {} of 90 frames",
+        t.both
+    );
+    assert!(t.median_mm <= 20.0, "median residual {:.1} mm", t.median_mm);
+    assert!(
+        !t.events
+            .iter()
+            .any(|e| matches!(e, IdentityEvent::Forgotten(_))),
+        "{:?}",
+        t.events
+    );
+}
+
+#[test]
+fn a_person_hidden_longer_than_the_window_comes_back_with_a_new_id() {
+    if !prior().1 {
+        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+        return;
+    }
+    // The far person is wholly hidden for three frames (0.1 s) as they cross: with a window
+    // shorter than that, their track is forgotten and they come back as someone new.
+    let t = track_crossing(PeopleConfig {
+        keep_s: 0.05,
+        ..PeopleConfig::default()
+    });
+    assert_eq!(t.switches, 0, "an id never shows the other person");
+    let far: Vec<u32> = t
+        .truth_of
+        .iter()
+        .filter(|(_, &k)| k == 1)
+        .map(|(&id, _)| id)
+        .collect();
+    assert!(
+        far.len() >= 2,
+        "the far person got a new id: {:?}",
+        t.truth_of
+    );
+    assert!(t
+        .events
+        .iter()
+        .any(|e| matches!(e, IdentityEvent::Forgotten(id) if *id == far[0])));
+    assert_eq!(
+        t.truth_of.values().filter(|&&k| k == 0).count(),
+        1,
+        "the near person, never hidden, keeps one id"
+    );
+}
+
+#[test]
+fn a_shipped_one_person_recording_gives_exactly_one_track() {
+    if !prior().1 {
+        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+        return;
+    }
+    let rec = source::open(&common::recording("step-turn"), None).expect("step-turn");
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let mut tracker = PeopleTracker::new(
+        PeopleConfig::default(),
+        registrar(RegisterConfig::default()),
+    )
+    .unwrap();
+    let (mut scans, mut ids) = (Vec::new(), std::collections::BTreeSet::new());
+    for f in rec.frames.iter().step_by(2) {
+        let frame = source::decode(f, &rec).expect("decode");
+        let seeds = tracker.seeds(f.timestamp);
+        pre.process_people_into(&frame, 4, &seeds, &mut scans)
+            .unwrap();
+        let out = tracker.update(f.timestamp, &mut scans, &rec.camera.intrinsics);
+        assert!(
+            out.people.len() <= 1,
+            "frame {}: {} people",
+            f.index,
+            out.people.len()
+        );
+        ids.extend(out.people.iter().map(|p| p.id));
+    }
+    assert_eq!(ids.len(), 1, "ids {ids:?}");
 }
 
 fn bin() -> std::process::Command {

@@ -84,6 +84,12 @@ pub struct EvalArgs {
     /// camera frame). Needs ground truth.
     #[arg(long, value_name = "DIR")]
     pub export_truth: Option<PathBuf>,
+    /// Several people: replay through the several-people tracker (up to N people) and score
+    /// each rendered person against the track that shows them (identity switches, merged
+    /// points, missed frames), on the frames with the dense truth. A recording rendered with
+    /// `synth --person` needs it; --modes, --start and --frames are not used.
+    #[arg(long, value_name = "N")]
+    pub people: Option<usize>,
 }
 
 /// One evaluated frame as `--export-truth` writes it (metres, camera frame).
@@ -216,6 +222,49 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         );
         None
     };
+    if let Some(n) = args.people {
+        let Some(truth) = &truth else {
+            anyhow::bail!(
+                "--people scores against ground truth; {} has no groundtruth/ folder",
+                path.display()
+            );
+        };
+        let people_cfg = super::people_option(n)?.unwrap_or(deformstream::people::PeopleConfig {
+            max_people: 1,
+            ..Default::default()
+        });
+        let mut factory = registrar_factory(args.model.as_deref())?;
+        let prototype = factory(&cfg.register)?;
+        let b = bar(recording.frames.len() as u64, "replay, several people");
+        let report = deformstream::eval::people::evaluate_people(
+            &recording,
+            truth,
+            &cfg.preprocess,
+            &people_cfg,
+            prototype,
+            args.geodesic_samples,
+            &mut || b.inc(1),
+        )?;
+        b.finish_and_clear();
+        out!("{}", format_people(&report));
+        if let Some(p) = &args.json {
+            let text = serde_json::to_string_pretty(&report)?;
+            if p.as_os_str() == "-" {
+                outln!("{text}");
+            } else {
+                std::fs::write(p, text).with_context(|| format!("writing {}", p.display()))?;
+                eprintln!("wrote {}", p.display());
+            }
+        }
+        return Ok(());
+    }
+    if truth.as_ref().is_some_and(|t| t.is_crowd()) {
+        anyhow::bail!(
+            "{} shows {} people (synth --person): score it with --people N",
+            path.display(),
+            truth.as_ref().map_or(0, |t| t.meta.people.len())
+        );
+    }
     if let Some(m) = modes
         .iter()
         .find(|m| (m.oracle || m.gt_init) && truth.is_none())
@@ -313,6 +362,52 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The per-person table of `eval --people`.
+pub fn format_people(r: &deformstream::eval::people::PeopleReport) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{}: {} frames, {} scored (dense truth), {:.1} fps",
+        r.recording, r.frames, r.dense_frames, r.fps
+    );
+    let _ = writeln!(
+        s,
+        "  {:<3} {:<28} {:>8} {:>8} {:>7} {:>7}  {:<8} {}",
+        "#", "motion / shape", "geo cm", "med cm", "<5cm %", "<10cm %", "tracked", "ids"
+    );
+    for p in &r.people {
+        let ids: Vec<String> = p.ids.iter().map(|i| i.to_string()).collect();
+        let _ = writeln!(
+            s,
+            "  {:<3} {:<28} {:>8.2} {:>8.2} {:>7.1} {:>7.1}  {:<8} {}",
+            p.person,
+            format!("{} / {}", p.motion, p.shape),
+            p.geodesic.mean_cm,
+            p.geodesic.median_cm,
+            100.0 * p.geodesic.under_5cm,
+            100.0 * p.geodesic.under_10cm,
+            format!("{}/{}", p.frames_tracked, p.frames_in_view),
+            if ids.is_empty() {
+                "-".into()
+            } else {
+                ids.join(",")
+            }
+        );
+    }
+    let _ = writeln!(
+        s,
+        "  identity switches {}, merged points {} of {} ({:.2} %), missed person-frames {}, tracks on no person {:?}",
+        r.identity_switches,
+        r.merged_points,
+        r.scored_points,
+        100.0 * r.merged_points as f64 / r.scored_points.max(1) as f64,
+        r.missed,
+        r.phantom_ids
+    );
+    s
 }
 
 /// The side-by-side table of an evaluation.

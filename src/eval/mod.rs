@@ -10,6 +10,7 @@
 pub mod geodesic;
 pub mod hands;
 pub mod metrics;
+pub mod people;
 pub mod plots;
 pub mod report;
 pub mod surface;

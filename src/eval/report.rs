@@ -336,7 +336,11 @@ pub struct EvalReport {
     pub modes: Vec<ModeSummary>,
 }
 
-fn hit_point(h: &SurfaceHit, adj: &VertexTriangles, tris: &[[u32; 3]]) -> Option<SurfacePoint> {
+pub(crate) fn hit_point(
+    h: &SurfaceHit,
+    adj: &VertexTriangles,
+    tris: &[[u32; 3]],
+) -> Option<SurfacePoint> {
     if (h.triangle as usize) < tris.len() {
         return Some(SurfacePoint {
             triangle: h.triangle,

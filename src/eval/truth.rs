@@ -178,22 +178,35 @@ impl RecordingTruth {
             path: root.clone(),
             message,
         };
-        let params = ShapeParams::parse(&meta.shape)
-            .map_err(|e| mismatch(format!("shape '{}' in meta.json: {e}", meta.shape)))?;
+        // Several people: the rest mesh holds one body per person, in turn; each maps onto
+        // the template like a single body (the map goes by vertex, whatever the shape).
+        let bodies = meta.people.len().max(1);
+        let first_shape = meta.people.first().map_or(&meta.shape, |p| &p.shape);
+        let params = ShapeParams::parse(first_shape)
+            .map_err(|e| mismatch(format!("shape '{first_shape}' in meta.json: {e}")))?;
         let body = model.shape(&params);
-        if body.rest.vertices.len() != rest.vertices.len()
-            || body.rest.triangles.len() != rest.triangles.len()
-        {
+        let (nv, nt) = (body.rest.vertices.len(), body.rest.triangles.len());
+        if rest.vertices.len() != nv * bodies || rest.triangles.len() != nt * bodies {
             return Err(mismatch(format!(
-                "ground truth has {} vertices / {} triangles, the body asset {} / {} (re-render the recording)",
+                "ground truth has {} vertices / {} triangles, {bodies} bodies of the asset {} / {} (re-render the recording)",
                 rest.vertices.len(),
                 rest.triangles.len(),
-                body.rest.vertices.len(),
-                body.rest.triangles.len()
+                nv * bodies,
+                nt * bodies
+            )));
+        }
+        if let Some(k) =
+            meta.people.iter().enumerate().position(|(k, p)| {
+                p.vertex_count as usize != nv || p.vertex_start as usize != k * nv
+            })
+        {
+            return Err(mismatch(format!(
+                "person {k} of meta.json does not span one body's vertices ({nv} from {})",
+                k * nv
             )));
         }
         let template = model.template().clone();
-        let full_on_template: Vec<Vec3> = template
+        let one: Vec<Vec3> = template
             .full_to_template
             .iter()
             .map(|tp| {
@@ -202,13 +215,13 @@ impl RecordingTruth {
                     .unwrap_or(Vec3::ZERO)
             })
             .collect();
-        if full_on_template.len() != rest.vertices.len() {
+        if one.len() != nv {
             return Err(mismatch(format!(
-                "template maps {} full vertices, ground truth has {}",
-                full_on_template.len(),
-                rest.vertices.len()
+                "template maps {} full vertices, a body has {nv}",
+                one.len()
             )));
         }
+        let full_on_template: Vec<Vec3> = (0..bodies).flat_map(|_| one.iter().copied()).collect();
         let template_locator =
             SurfaceLocator::new(&template.mesh).map_err(|source| EvalError::Locator {
                 what: "rest template".into(),
@@ -268,8 +281,28 @@ impl RecordingTruth {
         Ok(gt)
     }
 
-    /// The ground-truth body of `gt` posed and moved into the camera frame (full mesh).
+    /// Whether several people were rendered together (`people` in meta.json).
+    pub fn is_crowd(&self) -> bool {
+        !self.meta.people.is_empty()
+    }
+
+    /// The person a full-mesh surface point belongs to (0 for one person).
+    pub fn person_of(&self, p: &SurfacePoint) -> Option<usize> {
+        let v = self.rest.triangles.get(p.triangle as usize)?[0];
+        self.meta.person_of(v).map(|(k, _)| k)
+    }
+
+    /// The ground-truth body of `gt` posed and moved into the camera frame (full mesh). With
+    /// several people only the stored posed vertices give every body (the stored pose is the
+    /// first person's): empty on a frame without them.
     pub fn posed_in_camera(&self, gt: &FrameGroundTruth) -> Vec<Vec3> {
+        if self.is_crowd() {
+            return gt.vertices.as_ref().map_or_else(Vec::new, |v| {
+                v.iter()
+                    .map(|&p| gt.world_to_camera.transform_point3(p))
+                    .collect()
+            });
+        }
         let pose = Pose {
             root_translation: gt.root_translation,
             rotations: gt.rotations.clone(),

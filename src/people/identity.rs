@@ -104,7 +104,7 @@ pub struct TrackIdentity {
     pub id: u32,
     /// Last seen centroid, camera frame.
     pub centroid: Vec3,
-    /// Velocity estimated from the last two sightings, metres per second.
+    /// Velocity, a running mean of the displacements between sightings, metres per second.
     pub velocity: Vec3,
     /// Last seen visible height, metres.
     pub height_m: f32,
@@ -122,6 +122,10 @@ impl TrackIdentity {
         self.centroid + self.velocity * dt
     }
 }
+
+/// Weight of the latest displacement in a track's velocity (a running mean over about three
+/// sightings).
+const VELOCITY_SMOOTHING: f32 = 0.3;
 
 /// Unseen for at least this long, a track that takes a person again is "re-identified".
 const REIDENTIFY_AFTER_S: f64 = 0.25;
@@ -185,56 +189,21 @@ impl Identities {
     /// Assigns the detections of the frame at `t_s` (seconds, increasing) to tracks,
     /// starting new ones for the people no track claims while there is room.
     pub fn assign(&mut self, t_s: f64, detections: &[Detection]) -> Assignment {
-        let cfg = &self.cfg;
         let mut out = Assignment {
             ids: vec![None; detections.len()],
             events: Vec::new(),
             piece_of: vec![None; detections.len()],
         };
-        // Every admissible (cost, detection, track) pair.
-        let mut pairs = Vec::new();
-        for (d, det) in detections.iter().enumerate() {
-            for (k, tr) in self.tracks.iter().enumerate() {
-                let unseen = (t_s - tr.seen_s).max(0.0);
-                let gate = cfg.gate_m + cfg.walk_speed_mps * unseen.min(cfg.keep_s) as f32;
-                let dist = det.centroid.distance(tr.predict(t_s));
-                if dist > gate {
-                    continue;
-                }
-                let height = if unseen >= REIDENTIFY_AFTER_S {
-                    cfg.height_weight * (det.height_m - tr.height_m).abs()
-                } else {
-                    0.0
-                };
-                pairs.push((dist + height, d, k));
-            }
-        }
-        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let mut track_taken = vec![false; self.tracks.len()];
-        for (_, d, k) in pairs {
-            if out.ids[d].is_some() || track_taken[k] {
-                continue;
-            }
-            track_taken[k] = true;
-            let tr = &mut self.tracks[k];
-            out.ids[d] = Some(tr.id);
-            if t_s - tr.seen_s >= REIDENTIFY_AFTER_S {
-                out.events.push(IdentityEvent::Reidentified(tr.id));
-            }
-            let det = detections[d];
-            let dt = (t_s - tr.seen_s) as f32;
-            tr.velocity = if dt > 1e-3 && dt <= 0.5 {
-                (det.centroid - tr.centroid) / dt
-            } else {
-                Vec3::ZERO
-            };
-            tr.centroid = det.centroid;
-            tr.height_m = det.height_m;
-            tr.seen_s = t_s;
-            tr.frames += 1;
-        }
+        let mut taken = vec![false; self.tracks.len()];
+        // The people seen a moment ago first, then the pieces of them, and only then what is
+        // left to the tracks unseen for a while: a piece of a person hidden behind another
+        // must not re-identify someone else.
+        self.match_pass(t_s, detections, false, &mut taken, &mut out);
+        self.mark_pieces(t_s, detections, &mut out);
+        self.match_pass(t_s, detections, true, &mut taken, &mut out);
+        self.mark_pieces(t_s, detections, &mut out);
         // Forget what has been unseen too long, then make room for newcomers.
-        let keep = cfg.keep_s;
+        let keep = self.cfg.keep_s;
         let before: Vec<u32> = self.tracks.iter().map(|t| t.id).collect();
         self.tracks.retain(|t| t_s - t.seen_s <= keep);
         for id in before {
@@ -242,26 +211,8 @@ impl Identities {
                 out.events.push(IdentityEvent::Forgotten(id));
             }
         }
-        // A detection within the gate, across the floor, of a person seen in this very frame
-        // is a piece of them (an occluded body: its head above the shoulder of the one in
-        // front, its legs below), not a newcomer.
-        let seen_now: Vec<(u32, Vec3)> = self
-            .tracks
-            .iter()
-            .filter(|t| t.seen_s == t_s)
-            .map(|t| (t.id, t.centroid))
-            .collect();
         for (d, det) in detections.iter().enumerate() {
-            if out.ids[d].is_some() {
-                continue;
-            }
-            let nearest = seen_now
-                .iter()
-                .map(|&(id, c)| (det.across(c), id))
-                .filter(|&(dist, _)| dist <= self.cfg.gate_m)
-                .min_by(|a, b| a.0.total_cmp(&b.0));
-            if let Some((_, id)) = nearest {
-                out.piece_of[d] = Some(id);
+            if out.ids[d].is_some() || out.piece_of[d].is_some() {
                 continue;
             }
             if self.tracks.len() >= self.cfg.max_people {
@@ -286,6 +237,85 @@ impl Identities {
             IdentityEvent::Forgotten(_) => 2,
         });
         out
+    }
+
+    /// Greedy gated matching of the free detections to the free tracks seen within
+    /// [`REIDENTIFY_AFTER_S`] (`unseen` false) or unseen for longer (`unseen` true, with the
+    /// height in the cost and a `Reidentified` event).
+    fn match_pass(
+        &mut self,
+        t_s: f64,
+        detections: &[Detection],
+        unseen: bool,
+        taken: &mut [bool],
+        out: &mut Assignment,
+    ) {
+        let cfg = &self.cfg;
+        let mut pairs = Vec::new();
+        for (d, det) in detections.iter().enumerate() {
+            if out.ids[d].is_some() || out.piece_of[d].is_some() {
+                continue;
+            }
+            for (k, tr) in self.tracks.iter().enumerate() {
+                let gone = (t_s - tr.seen_s).max(0.0);
+                if taken[k] || (gone >= REIDENTIFY_AFTER_S) != unseen {
+                    continue;
+                }
+                let gate = cfg.gate_m + cfg.walk_speed_mps * gone.min(cfg.keep_s) as f32;
+                let dist = det.centroid.distance(tr.predict(t_s));
+                if dist > gate {
+                    continue;
+                }
+                let height = if unseen {
+                    cfg.height_weight * (det.height_m - tr.height_m).abs()
+                } else {
+                    0.0
+                };
+                pairs.push((dist + height, d, k));
+            }
+        }
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for (_, d, k) in pairs {
+            if out.ids[d].is_some() || taken[k] {
+                continue;
+            }
+            taken[k] = true;
+            let tr = &mut self.tracks[k];
+            out.ids[d] = Some(tr.id);
+            if unseen {
+                out.events.push(IdentityEvent::Reidentified(tr.id));
+            }
+            let det = detections[d];
+            let dt = (t_s - tr.seen_s) as f32;
+            if dt > 1e-3 {
+                // Smoothed: the centroid of a partly hidden person jumps with what is seen.
+                let v = (det.centroid - tr.centroid) / dt;
+                tr.velocity += VELOCITY_SMOOTHING * (v - tr.velocity);
+            }
+            tr.centroid = det.centroid;
+            tr.height_m = det.height_m;
+            tr.seen_s = t_s;
+            tr.frames += 1;
+        }
+    }
+
+    /// Marks as a piece every free detection within the gate, across the floor, of a person
+    /// matched in this frame (an occluded body: its head above the shoulder of the one in
+    /// front, its legs below), not a newcomer.
+    fn mark_pieces(&self, t_s: f64, detections: &[Detection], out: &mut Assignment) {
+        for (d, det) in detections.iter().enumerate() {
+            if out.ids[d].is_some() || out.piece_of[d].is_some() {
+                continue;
+            }
+            out.piece_of[d] = self
+                .tracks
+                .iter()
+                .filter(|t| t.seen_s == t_s)
+                .map(|t| (det.across(t.centroid), t.id))
+                .filter(|&(dist, _)| dist <= self.cfg.gate_m)
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .map(|(_, id)| id);
+        }
     }
 }
 

@@ -74,7 +74,17 @@ pub struct PeopleTracker {
     registrars: Vec<(u32, Registrar)>,
     /// Spots whose candidate was no person, and when.
     rejected: Vec<(Vec3, f64)>,
+    /// Each track's usual visible size: the most person points (before downsampling) it
+    /// showed lately, a maximum that decays by [`VISIBLE_DECAY`] a frame (a person walking
+    /// away shrinks slowly; an occluder hides them within a few frames).
+    visible: std::collections::BTreeMap<u32, f32>,
 }
+
+/// A track showing fewer person points than this fraction of its usual count is hidden
+/// (occluded by someone in front) and is not re-detected.
+const HIDDEN_FRACTION: f32 = 0.6;
+/// Per-frame decay of a track's usual visible size (1 % a frame: a third in a second).
+const VISIBLE_DECAY: f32 = 0.01;
 
 /// A track seeds the segmentation while it was seen within this many seconds.
 const SEED_RECENT_S: f64 = 0.5;
@@ -103,6 +113,7 @@ impl PeopleTracker {
             prototype,
             registrars: Vec::new(),
             rejected: Vec::new(),
+            visible: Default::default(),
         })
     }
 
@@ -178,10 +189,22 @@ impl PeopleTracker {
                 frame_pieces += 1;
             }
         }
+        // Everyone else in view may hide part of each person.
+        for i in 0..scans.len() {
+            let mut occ = std::mem::take(&mut scans[i].occluders);
+            occ.clear();
+            for (j, other) in scans.iter().enumerate() {
+                if j != i {
+                    occ.extend_from_slice(&other.points);
+                }
+            }
+            scans[i].occluders = occ;
+        }
         let scans: &[Scan] = scans;
         for e in &assignment.events {
             if let IdentityEvent::Forgotten(id) = e {
                 self.registrars.retain(|(r, _)| r != id);
+                self.visible.remove(id);
             }
         }
         // Take out the registrar of each assigned person (a twin for a new one).
@@ -194,10 +217,18 @@ impl PeopleTracker {
                 continue;
             };
             let scan = offered[d];
-            let (new, reg) = match self.registrars.iter().position(|(r, _)| *r == id) {
+            let (new, mut reg) = match self.registrars.iter().position(|(r, _)| *r == id) {
                 Some(k) => (false, self.registrars.swap_remove(k).1),
                 None => (true, self.prototype.twin()),
             };
+            // A person much less visible than usual is hidden behind someone: their track
+            // goes on warm, without re-detections, which the few pieces in view would mislead.
+            let seen = scans[scan].stats.person_points as f32;
+            let usual = self.visible.get(&id).copied();
+            let hidden = usual.is_some_and(|u| seen < HIDDEN_FRACTION * u);
+            reg.defer_searches(hidden);
+            let u = usual.map_or(seen, |u| seen.max(u * (1.0 - VISIBLE_DECAY)));
+            self.visible.insert(id, u);
             jobs.push((id, scan, new, reg));
         }
         let results: Vec<RegistrationResult> = jobs

@@ -25,6 +25,11 @@ pub struct Scan {
     pub floor: Option<Plane>,
     /// Counts and timings; says why the scan is empty when it is.
     pub stats: PreprocessStats,
+    /// Points of the other people in view (several people are tracked), camera frame: the
+    /// registration treats template vertices behind them as hidden, so a person partly
+    /// hidden by another is not pulled toward the points of what hides them. Empty for one
+    /// person.
+    pub occluders: Vec<Vec3>,
 }
 
 impl Scan {
@@ -64,6 +69,7 @@ impl Scan {
         self.pixels.clear();
         self.colors = None;
         self.floor = None;
+        self.occluders.clear();
         self.stats = PreprocessStats::default();
     }
 }

@@ -134,6 +134,9 @@ pub(crate) struct FrameData<'a> {
     pub all_points: &'a [Vec3],
     pub tree: &'a PointTree,
     pub camera: &'a Intrinsics,
+    /// Points of other people in view ([`crate::preprocess::Scan::occluders`]): template
+    /// vertices behind them are hidden.
+    pub occluders: &'a [Vec3],
 }
 
 impl DataTerm {
@@ -162,9 +165,8 @@ impl DataTerm {
             None => {
                 vertex_normals_into(&self.verts, triangles, &mut self.normals);
                 self.zbuffer.visible_vertices(
-                    &self.verts,
-                    &self.normals,
-                    triangles,
+                    (&self.verts, &self.normals, triangles),
+                    frame.occluders,
                     frame.camera,
                     cfg.zbuffer_downscale,
                     cfg.zbuffer_tolerance_m,
@@ -403,6 +405,7 @@ mod tests {
             all_points: &points,
             tree: &tree,
             camera: &camera,
+            occluders: &[],
         };
         let pairs = || {
             let cfg = RegisterConfig::default();

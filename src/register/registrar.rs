@@ -580,8 +580,14 @@ impl Registrar {
             },
             || {
                 vertex_normals_into(verts, tris, normals);
-                zbuffer
-                    .visible_vertices(verts, normals, tris, camera, downscale, tolerance, visible)
+                zbuffer.visible_vertices(
+                    (verts, normals, tris),
+                    &scan.occluders,
+                    camera,
+                    downscale,
+                    tolerance,
+                    visible,
+                )
             },
         );
         *tree_fresh = true;

@@ -22,13 +22,12 @@ pub struct ZBuffer {
 impl ZBuffer {
     /// Marks in `visible` (resized to the vertex count) the vertices that are inside the
     /// image, front-facing (`normal · v < 0`) and within `tolerance` of the nearest surface at
-    /// their pixel. Returns the number of visible vertices.
-    #[allow(clippy::too_many_arguments)]
+    /// their pixel: the template's own triangles, and `occluders`, points of other people in
+    /// front (each covers its buffer pixel). Returns the number of visible vertices.
     pub fn visible_vertices(
         &mut self,
-        vertices: &[Vec3],
-        normals: &[Vec3],
-        triangles: &[[u32; 3]],
+        (vertices, normals, triangles): (&[Vec3], &[Vec3], &[[u32; 3]]),
+        occluders: &[Vec3],
         camera: &Intrinsics,
         downscale: u32,
         tolerance: f32,
@@ -71,6 +70,16 @@ impl ZBuffer {
         for (d, &o) in self.depth.iter_mut().zip(&self.depth_half) {
             if o < *d {
                 *d = o;
+            }
+        }
+        for p in occluders {
+            if p.z <= 1e-3 {
+                continue;
+            }
+            let (x, y) = ((fx * p.x / p.z + cx).round(), (fy * p.y / p.z + cy).round());
+            if x >= 0.0 && y >= 0.0 && x < w as f32 && y < h as f32 {
+                let d = &mut self.depth[y as usize * w + x as usize];
+                *d = d.min(p.z);
             }
         }
         visible.clear();
@@ -282,6 +291,45 @@ mod tests {
             differ.len(),
             differ.first().map(|&i| (i % w, i / w, fast[i], slow[i]))
         );
+    }
+
+    #[test]
+    fn points_of_someone_in_front_hide_the_vertices_behind_them() {
+        // A quad facing the camera 2 m away, and a point 0.5 m in front of one corner.
+        let verts = [
+            Vec3::new(-0.3, -0.3, 2.0),
+            Vec3::new(0.3, -0.3, 2.0),
+            Vec3::new(0.3, 0.3, 2.0),
+            Vec3::new(-0.3, 0.3, 2.0),
+        ];
+        let normals = [Vec3::NEG_Z; 4];
+        let tris = [[0, 1, 2], [0, 2, 3]];
+        let cam = Intrinsics::KINECT_V1;
+        let mut zb = ZBuffer::default();
+        let mut visible = Vec::new();
+        let n = zb.visible_vertices((&verts, &normals, &tris), &[], &cam, 4, 0.03, &mut visible);
+        assert_eq!(n, 4);
+        let in_front = [verts[0] * 0.75];
+        let n = zb.visible_vertices(
+            (&verts, &normals, &tris),
+            &in_front,
+            &cam,
+            4,
+            0.03,
+            &mut visible,
+        );
+        assert_eq!((n, visible.clone()), (3, vec![false, true, true, true]));
+        // A point behind the quad hides nothing.
+        let behind = [verts[0] * 1.25];
+        let n = zb.visible_vertices(
+            (&verts, &normals, &tris),
+            &behind,
+            &cam,
+            4,
+            0.03,
+            &mut visible,
+        );
+        assert_eq!(n, 4);
     }
 
     #[test]

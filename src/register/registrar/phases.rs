@@ -78,7 +78,7 @@ impl Registrar {
             self.buffers.stale_evals = self.cfg.correspondence_every;
         }
         let solver = self.cfg.solver;
-        let mut ctx = FrameSolver::new(self, &scan.points, camera);
+        let mut ctx = FrameSolver::new(self, scan, camera);
         let mut e = ctx.eval_trial(&st.pose, &st.z, &st.delta_u);
         ctx.accept();
         // The warm start's visibility holds for the whole frame.
@@ -96,7 +96,7 @@ impl Registrar {
             if alt.delta_u.len() != k {
                 alt.delta_u = vec![Vec3::ZERO; k];
             }
-            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, scan, camera);
             let fixed = std::mem::replace(&mut ctx.buffers.fixed_visibility, false);
             let e_alt = ctx.eval_trial(&alt.pose, &alt.z, &alt.delta_u);
             f.evals += 1;
@@ -123,7 +123,7 @@ impl Registrar {
             f.guided = moved;
         }
         let steps = self.cfg.max_iterations;
-        let mut ctx = FrameSolver::new(self, &scan.points, camera);
+        let mut ctx = FrameSolver::new(self, scan, camera);
         f.evals += match solver {
             Solver::GaussNewton => ctx.gauss_newton(&mut sol, steps),
             Solver::Adam => ctx.adam(&mut sol, steps, 1) + ctx.polish(&mut sol),
@@ -142,7 +142,7 @@ impl Registrar {
         let iterations = self.cfg.delta_u.iterations;
         if self.cfg.delta_u.enabled && iterations > 0 {
             let td = Instant::now();
-            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, scan, camera);
             f.evals += ctx.delta_u_polish(sol, iterations);
             f.timings.delta_u_ms = ms(td);
         }
@@ -203,7 +203,7 @@ impl Registrar {
                     *sol = c;
                     kept = true;
                 } else {
-                    let mut ctx = FrameSolver::new(self, &scan.points, camera);
+                    let mut ctx = FrameSolver::new(self, scan, camera);
                     ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
                     ctx.accept();
                     f.evals += 1;
@@ -244,7 +244,7 @@ impl Registrar {
         {
             let td = Instant::now();
             let iterations = self.cfg.delta_u.iterations;
-            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, scan, camera);
             f.evals += ctx.delta_u_polish(sol, iterations);
             f.timings.delta_u_ms = ms(td);
             let tcor = Instant::now();

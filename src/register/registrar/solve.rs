@@ -5,6 +5,7 @@ use super::{Buffers, Registrar, Solution};
 use crate::camera::Intrinsics;
 use crate::deform::Basis;
 use crate::geom::{cholesky_factor, cholesky_solve, cholesky_substitute};
+use crate::preprocess::Scan;
 use crate::register::config::{RegisterConfig, Solver};
 use crate::register::geometry::RigidPose;
 use crate::register::latent::LatentPrior;
@@ -25,11 +26,7 @@ pub(super) struct FrameSolver<'a> {
 }
 
 impl<'a> FrameSolver<'a> {
-    pub(super) fn new(
-        r: &'a mut Registrar,
-        all_points: &'a [Vec3],
-        camera: &'a Intrinsics,
-    ) -> Self {
+    pub(super) fn new(r: &'a mut Registrar, scan: &'a Scan, camera: &'a Intrinsics) -> Self {
         let Registrar {
             prior,
             basis,
@@ -49,9 +46,10 @@ impl<'a> FrameSolver<'a> {
             cfg,
             frame: FrameData {
                 points: solve_points,
-                all_points,
+                all_points: &scan.points,
                 tree: scan_tree,
                 camera,
+                occluders: &scan.occluders,
             },
             buffers,
         }

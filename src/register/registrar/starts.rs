@@ -29,13 +29,13 @@ impl Registrar {
         let (mut sol, heading, mut evals) = self.cold_start(scan, camera);
         let initial = sol.e.total();
         {
-            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, scan, camera);
             evals += ctx.adam(&mut sol, fine.cold.coarse_steps, fine.cold.visibility_every);
         }
         let fine_steps = fine.cold.fine_steps;
         self.cfg = fine;
         if fine_steps > 0 {
-            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, scan, camera);
             evals += ctx.refine_from(Solver::Adam, &mut sol, fine_steps);
         }
         (sol, heading, evals, initial)
@@ -62,7 +62,7 @@ impl Registrar {
                 scale: 1.0,
             };
             let z = self.encode_at(&scan.points, &pose);
-            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, scan, camera);
             let e = ctx.eval_trial(&pose, &z, &zero);
             tracing::debug!(
                 "cold start heading {:.0}°: data term {:.3e}",
@@ -88,7 +88,7 @@ impl Registrar {
         let mut best: Option<(Solution, f32)> = None;
         let mut best_is_cur = false;
         for (mut sol, theta) in candidates.into_iter().take(n_refine) {
-            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, scan, camera);
             if n_refine > 1 && iters > 0 {
                 sol.e = ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
                 ctx.accept();
@@ -111,7 +111,7 @@ impl Registrar {
         }
         let (mut sol, theta) = best.expect("at least one heading");
         if !best_is_cur {
-            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, scan, camera);
             sol.e = ctx.eval_trial(&sol.pose, &sol.z, &sol.du);
             ctx.accept();
             evals += 1;
@@ -134,7 +134,7 @@ impl Registrar {
     ) -> (usize, bool) {
         let (target, z_enc) = self.encoder_estimate(scan, &sol.pose);
         let (n, reach) = (self.cfg.guide.starts, self.cfg.guide.reach);
-        let mut ctx = FrameSolver::new(self, &scan.points, camera);
+        let mut ctx = FrameSolver::new(self, scan, camera);
         // The encoder's point buffer is free again: it holds the warm start's vertices.
         let mut start_verts = std::mem::take(&mut ctx.buffers.canon);
         start_verts.clone_from(&ctx.buffers.cur.verts);
@@ -235,11 +235,11 @@ impl Registrar {
                 e: EnergyTerms::default(),
             };
             self.cfg = fine.coarse();
-            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, scan, camera);
             ctx.buffers.fixed_visibility = false;
             let mut evals = ctx.refine_from(fine.solver, &mut cand, fine.redetect.iterations);
             self.cfg = fine.clone();
-            let mut ctx = FrameSolver::new(self, &scan.points, camera);
+            let mut ctx = FrameSolver::new(self, scan, camera);
             ctx.buffers.give_up = fine
                 .redetect
                 .abandon_after
@@ -267,7 +267,7 @@ impl Registrar {
             (cand, evals)
         };
         // Both scored afresh (visibility and pairs of their own) under the fine settings.
-        let mut ctx = FrameSolver::new(self, &scan.points, camera);
+        let mut ctx = FrameSolver::new(self, scan, camera);
         ctx.buffers.fixed_visibility = false;
         let e_warm = ctx.eval_trial(&warm.pose, &warm.z, &warm.du);
         ctx.accept();

@@ -375,8 +375,8 @@ pub fn format_people(r: &deformstream::eval::people::PeopleReport) -> String {
     );
     let _ = writeln!(
         s,
-        "  {:<3} {:<28} {:>8} {:>8} {:>7} {:>7}  {:<8} {}",
-        "#", "motion / shape", "geo cm", "med cm", "<5cm %", "<10cm %", "tracked", "ids"
+        "  {:<3} {:<28} {:>8} {:>8} {:>7} {:>7}  {:<8} ids",
+        "#", "motion / shape", "geo cm", "med cm", "<5cm %", "<10cm %", "tracked"
     );
     for p in &r.people {
         let ids: Vec<String> = p.ids.iter().map(|i| i.to_string()).collect();

@@ -45,6 +45,25 @@ pub struct PersonScore {
     pub euclidean: ErrorStats,
 }
 
+/// One tracked person on one scored frame.
+#[derive(Clone, Debug, Serialize)]
+pub struct PersonFrame {
+    /// Frame index.
+    pub frame: usize,
+    /// The rendered person the track showed.
+    pub person: usize,
+    /// The track's id.
+    pub id: u32,
+    /// Its scan points.
+    pub points: usize,
+    /// Mean geodesic error of its scored points, cm (`None` without any).
+    pub geodesic_mean_cm: Option<f64>,
+    /// Tracking state of the registration.
+    pub state: Option<crate::register::TrackState>,
+    /// Whether a re-detection replaced the warm fit.
+    pub redetected: bool,
+}
+
 /// Scores of a several-people replay.
 #[derive(Clone, Debug, Serialize)]
 pub struct PeopleReport {
@@ -68,6 +87,8 @@ pub struct PeopleReport {
     pub phantom_ids: Vec<u32>,
     /// Frames per second of the replay (decode, preprocess, registration of everyone).
     pub fps: f64,
+    /// Every tracked person on every scored frame.
+    pub per_frame: Vec<PersonFrame>,
 }
 
 /// Replays `recording` (with `truth`, several people or one) through a [`PeopleTracker`]
@@ -99,6 +120,7 @@ pub fn evaluate_people(
     let mut seen_ids: Vec<u32> = Vec::new();
     let (mut switches, mut merged, mut scored, mut missed, mut dense) = (0, 0, 0, 0, 0);
     let mut scans = Vec::new();
+    let mut per_frame = Vec::new();
     for (fi, f) in recording.frames.iter().enumerate() {
         let frame = source::decode(f, recording).map_err(|e| EvalError::Frame {
             index: f.index,
@@ -192,6 +214,16 @@ pub fn evaluate_people(
                 vec![None; scans[p.scan].len()]
             };
             let fe = score_frame(&predicted, &mine, &template.mesh, &geo, geodesic_samples);
+            let g = error_stats(&fe.geodesic);
+            per_frame.push(PersonFrame {
+                frame: fi,
+                person: k,
+                id: p.id,
+                points: scans[p.scan].len(),
+                geodesic_mean_cm: (g.count > 0).then_some(g.mean_cm),
+                state: p.registration.state,
+                redetected: p.registration.redetected,
+            });
             geodesic[k].extend(fe.geodesic);
             euclidean[k].extend(fe.euclidean);
         }
@@ -236,5 +268,6 @@ pub fn evaluate_people(
             .filter(|id| !person_of_id.contains_key(id))
             .collect(),
         fps: recording.frames.len() as f64 / wall.max(1e-9),
+        per_frame,
     })
 }

@@ -7,6 +7,7 @@ by hand):
 - dev-NAME.json          the same for the development suite (SUITE=suite/dev.tsv)
 - bench-NAME.json        `deformstream bench --json` of one run (NAME says what was run)
 - peer-cpd-NAME.json     `scripts/peer-cpd` on recording NAME (deformstream beside pycpd)
+- people-NAME.json       `scripts/people-suite` summary.json (NAME: dev or heldout)
 
     scripts/results.py            # rewrite docs/results.md
     scripts/results.py --check    # exit 1 if docs/results.md is not what the JSON gives
@@ -108,6 +109,22 @@ def peer_table(reports):
     return "\n".join(lines)
 
 
+def people_table(rows):
+    lines = [
+        "| scenario | person | geodesic cm | alone cm | ratio | < 5 cm | tracked | ids | switches | merged | missed | fps |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        motion = r["motion"].rsplit("/", 1)[-1]
+        lines.append(
+            f"| {r['scenario']} | {r['person']} {motion} / {r['shape']} | {r['geodesic_cm']:.2f} "
+            f"| {r['alone_cm']:.2f} | {r['ratio']:.2f} | {100 * r['under_5cm']:.1f} % "
+            f"| {r['tracked']}/{r['in_view']} | {','.join(map(str, r['ids'])) or '-'} "
+            f"| {r['switches']} | {100 * r['merged']:.2f} % | {r['missed']} | {r['fps']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
 def load(prefix):
     return [
         (p.stem[len(prefix):], json.loads(p.read_text()))
@@ -150,6 +167,17 @@ def render():
             f"{benches[0][1]['cpus']} CPUs; how each was run: `docs/experiments/live-latency.md`.",
             "",
             bench_table(benches),
+            "",
+        ]
+    for name, rows in load("people-"):
+        parts += [
+            f"## Several people (`scripts/people-suite`): {name}",
+            "",
+            "Each person's geodesic error in the scene and rendered alone on the same path; "
+            "identity switches, merged points and missed person-frames are the scene's. "
+            "Scenarios and how they were used: `docs/experiments/several-people.md`.",
+            "",
+            people_table(rows),
             "",
         ]
     peers = load("peer-cpd-")

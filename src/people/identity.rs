@@ -262,7 +262,7 @@ impl Identities {
                     continue;
                 }
                 let gate = cfg.gate_m + cfg.walk_speed_mps * gone.min(cfg.keep_s) as f32;
-                let dist = det.across(tr.predict(t_s));
+                let dist = det.centroid.distance(tr.predict(t_s));
                 if dist > gate {
                     continue;
                 }

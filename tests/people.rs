@@ -461,6 +461,50 @@ fn synth_and_run_with_two_people_crossing_end_to_end() {
         assert!(t["frames"].as_u64().unwrap() >= 60, "{t}");
         assert!(t["median_residual_mm"].as_f64().unwrap() <= 20.0, "{t}");
     }
+    // Paced like the sensor: the cold starts run in the background, frames go out
+    // `Searching` meanwhile, and every frame is accounted for.
+    let paced = tmp.path().join("paced.json");
+    let out = bin()
+        .arg("run")
+        .arg(&rec)
+        .args([
+            "--people",
+            "4",
+            "--realtime",
+            "-q",
+            "--viewer",
+            "none",
+            "--json",
+        ])
+        .arg(&paced)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&paced).unwrap()).unwrap();
+    eprintln!("paced: {}", s["people"]);
+    assert_eq!(
+        s["frames_processed"].as_u64().unwrap() + s["frames_passed_over"].as_u64().unwrap(),
+        66
+    );
+    assert!(
+        s["searching_frames"].as_u64().unwrap() > 0,
+        "cold starts in the background"
+    );
+    assert!(
+        s["people"]["tracks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|t| t["frames"].as_u64().unwrap() > 0),
+        "a person registered once their cold start was in: {}",
+        s["people"]
+    );
+    assert_eq!(s["lost_frames"], 0);
     let Some(python) = common::project_python() else {
         return;
     };
@@ -494,22 +538,4 @@ fn bad_people_options_are_refused_with_a_reason() {
     let out = bin().args(["run", "--people", "0"]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("at least 1"), "{err}");
-    let out = bin()
-        .args([
-            "run",
-            "--people",
-            "2",
-            "--realtime",
-            "-q",
-            "--viewer",
-            "save",
-        ])
-        .arg(tmp.path().join("x.rrd"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success() && err.contains("recorded replays"),
-        "{err}"
-    );
 }

@@ -106,7 +106,8 @@ pub struct RunArgs {
     pub no_images: bool,
     /// Track up to N people at once, each with a registration and an identity of their own
     /// (kept through occlusions and crossings, for 3 s unseen). 1 tracks the one person in
-    /// view, as before. Recorded replays only for now: not with --realtime or live input.
+    /// view, as before. With --realtime or live input a new person's cold start runs in the
+    /// background (they show up about a second later, one person at a time).
     #[arg(long, default_value_t = 1, value_name = "N")]
     pub people: usize,
     /// Live input: frames the drop-oldest queue keeps before dropping the oldest.

@@ -301,20 +301,33 @@ impl Identities {
 
     /// Marks as a piece every free detection within the gate, across the floor, of a person
     /// matched in this frame (an occluded body: its head above the shoulder of the one in
-    /// front, its legs below), not a newcomer.
+    /// front, its legs below), not a newcomer: unless a track unseen for a while expects its
+    /// person nearer still (someone coming out from behind).
     fn mark_pieces(&self, t_s: f64, detections: &[Detection], out: &mut Assignment) {
+        let cfg = &self.cfg;
         for (d, det) in detections.iter().enumerate() {
             if out.ids[d].is_some() || out.piece_of[d].is_some() {
                 continue;
             }
-            out.piece_of[d] = self
+            let Some((dist, id)) = self
                 .tracks
                 .iter()
                 .filter(|t| t.seen_s == t_s)
                 .map(|t| (det.across(t.centroid), t.id))
-                .filter(|&(dist, _)| dist <= self.cfg.gate_m)
+                .filter(|&(dist, _)| dist <= cfg.gate_m)
                 .min_by(|a, b| a.0.total_cmp(&b.0))
-                .map(|(_, id)| id);
+            else {
+                continue;
+            };
+            let returning = self.tracks.iter().any(|t| {
+                let gone = (t_s - t.seen_s).max(0.0);
+                let gate = cfg.gate_m + cfg.walk_speed_mps * gone.min(cfg.keep_s) as f32;
+                let e = det.centroid.distance(t.predict(t_s));
+                t.seen_s < t_s && e <= gate && e < dist
+            });
+            if !returning {
+                out.piece_of[d] = Some(id);
+            }
         }
     }
 }

@@ -15,7 +15,7 @@ pub type PeopleConfig = IdentityConfig;
 use crate::camera::Intrinsics;
 use crate::preprocess::eigen::{smallest_eigenvector, Moments};
 use crate::preprocess::Scan;
-use crate::register::{Registrar, RegistrationResult, TrackState};
+use crate::register::{Registrar, RegistrationResult, Track, TrackSnapshot, TrackState};
 use glam::Vec3;
 use rayon::prelude::*;
 
@@ -65,6 +65,70 @@ pub struct PeopleFrame {
     pub pieces: usize,
 }
 
+/// A search for the worker: the person's id, scan and camera, and the state to start from
+/// (`None`: a cold start; else a re-detection of that frame).
+type SearchJob = (u32, Scan, Intrinsics, Option<TrackSnapshot>);
+
+/// A search's outcome: the id, the track found, the result, and whether it was a cold start.
+type SearchDone = (u32, Option<Track>, RegistrationResult, bool);
+
+/// Searches on a thread of their own (live input): a new or lost person's cold start, or a
+/// tracked person's re-detection, one at a time.
+struct Searcher {
+    jobs: crossbeam_channel::Sender<SearchJob>,
+    done: crossbeam_channel::Receiver<SearchDone>,
+    /// The id whose search runs now.
+    busy: Option<u32>,
+    /// The centroid of that person's scan the search started from.
+    from: Option<Vec3>,
+}
+
+impl Searcher {
+    /// Starts the worker on a twin of `prototype`, below the stream's priority.
+    fn start(prototype: &Registrar) -> Self {
+        let (jobs, job_rx) = crossbeam_channel::bounded::<SearchJob>(1);
+        let (done_tx, done) = crossbeam_channel::bounded(1);
+        let mut twin = prototype.twin();
+        let spawned = std::thread::Builder::new()
+            .name("people-cold-start".into())
+            .spawn(move || {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(1)
+                    .thread_name(|_| "people-cold-start-work".into())
+                    .start_handler(|_| crate::pipeline::yield_to_the_stream())
+                    .build()
+                    .ok();
+                for (id, scan, camera, start) in job_rx {
+                    let cold = start.is_none();
+                    match start {
+                        Some(state) => twin.resume(state),
+                        None => twin.reset(),
+                    }
+                    let mut search = || twin.register(&scan, &camera);
+                    let res = match &pool {
+                        Some(pool) => pool.install(search),
+                        None => search(),
+                    };
+                    if done_tx
+                        .send((id, twin.track().cloned(), res, cold))
+                        .is_err()
+                    {
+                        break;
+                    }
+                }
+            });
+        if let Err(e) = spawned {
+            tracing::warn!("no background cold starts for new people ({e}): they start in line");
+        }
+        Self {
+            jobs,
+            done,
+            busy: None,
+            from: None,
+        }
+    }
+}
+
 /// Tracks every person in view (see the module documentation).
 pub struct PeopleTracker {
     cfg: PeopleConfig,
@@ -74,6 +138,9 @@ pub struct PeopleTracker {
     registrars: Vec<(u32, Registrar)>,
     /// Spots whose candidate was no person, and when.
     rejected: Vec<(Vec3, f64)>,
+    /// With live input: new people's cold starts run here, and the ids waiting for theirs.
+    searcher: Option<Searcher>,
+    searching: std::collections::BTreeSet<u32>,
     /// Each track's usual visible size: the most person points (before downsampling) it
     /// showed lately, a maximum that decays by [`VISIBLE_DECAY`] a frame (a person walking
     /// away shrinks slowly; an occluder hides them within a few frames).
@@ -113,8 +180,74 @@ impl PeopleTracker {
             prototype,
             registrars: Vec::new(),
             rejected: Vec::new(),
+            searcher: None,
+            searching: Default::default(),
             visible: Default::default(),
         })
+    }
+
+    /// Live input: searches run on a thread of their own below the stream's priority, one
+    /// at a time. A new person's (or a lost track's) cold start, about a second: the person is
+    /// `Searching` until it is done. A tracked person's re-detection: the frame keeps its
+    /// warm fit, the worker registers it again from the same state, and the person's
+    /// registrar takes the result only if it fits better.
+    /// Off (the default), everything runs in line, as a replay may.
+    pub fn set_background(&mut self, on: bool) {
+        match (on, self.searcher.is_some()) {
+            (true, false) => self.searcher = Some(Searcher::start(&self.prototype)),
+            (false, true) => {
+                self.searcher = None;
+                self.searching.clear();
+            }
+            _ => {}
+        }
+    }
+
+    /// Takes over the background cold starts that finished: the person's registrar gets the
+    /// track, or, when the fit was no person, the track is dropped and its spot remembered.
+    fn adopt_searches(&mut self, t_s: f64, frame: &mut PeopleFrame, dropped: &mut Vec<u32>) {
+        let Some(searcher) = self.searcher.as_mut() else {
+            return;
+        };
+        while let Ok((id, track, res, cold)) = searcher.done.try_recv() {
+            searcher.busy = None;
+            // The person walked on while the search ran: move its pose along.
+            let moved = match (
+                searcher.from.take(),
+                self.identities.tracks().iter().find(|t| t.id == id),
+            ) {
+                (Some(from), Some(now)) => now.centroid - from,
+                _ => Vec3::ZERO,
+            };
+            let track = track.map(|mut t| {
+                t.pose.translation += moved;
+                t
+            });
+            let reg = self.registrars.iter_mut().find(|(r, _)| *r == id);
+            if !cold {
+                // A re-detection: taken only if it fits better (the registrar decides).
+                if let (Some(track), Some((_, reg))) = (track, reg) {
+                    reg.offer(track, &res);
+                }
+                continue;
+            }
+            self.searching.remove(&id);
+            let person = res.state == Some(TrackState::Cold) && !res.quality.bad;
+            match (person, track, reg) {
+                (true, Some(track), Some((_, reg))) => reg.set_track(track),
+                (_, _, Some(_)) => {
+                    let spot = self.identities.tracks().iter().find(|t| t.id == id);
+                    let spot = spot.map_or(Vec3::ZERO, |t| t.centroid);
+                    self.rejected.push((spot, t_s));
+                    frame.rejected.push(spot);
+                    self.identities.remove(id);
+                    self.registrars.retain(|(r, _)| *r != id);
+                    dropped.push(id);
+                }
+                // Forgotten meanwhile.
+                _ => {}
+            }
+        }
     }
 
     /// The identities kept now.
@@ -207,8 +340,17 @@ impl PeopleTracker {
                 self.visible.remove(id);
             }
         }
+        let mut frame = PeopleFrame {
+            untracked: 0,
+            rejected: frame_rejected,
+            pieces: frame_pieces,
+            ..PeopleFrame::default()
+        };
+        let mut dropped = Vec::new();
+        self.adopt_searches(t_s, &mut frame, &mut dropped);
         // Take out the registrar of each assigned person (a twin for a new one).
         let mut jobs: Vec<(u32, usize, bool, Registrar)> = Vec::new();
+        let mut waiting: Vec<(u32, usize, Registrar)> = Vec::new();
         for (d, id) in assignment.ids.iter().enumerate() {
             let Some(id) = *id else {
                 if assignment.piece_of[d].is_none() {
@@ -216,6 +358,10 @@ impl PeopleTracker {
                 }
                 continue;
             };
+            if dropped.contains(&id) {
+                untracked += 1;
+                continue;
+            }
             let scan = offered[d];
             let (new, mut reg) = match self.registrars.iter().position(|(r, _)| *r == id) {
                 Some(k) => (false, self.registrars.swap_remove(k).1),
@@ -229,19 +375,66 @@ impl PeopleTracker {
             reg.defer_searches(hidden);
             let u = usual.map_or(seen, |u| seen.max(u * (1.0 - VISIBLE_DECAY)));
             self.visible.insert(id, u);
+            if let Some(searcher) = self.searcher.as_mut() {
+                reg.defer_searches(true);
+                // A new person, or one whose track was lost, waits for a cold start.
+                if new || reg.needs_cold_start() {
+                    self.searching.insert(id);
+                }
+                if self.searching.contains(&id) {
+                    // Handed to the worker when it is free.
+                    if searcher.busy.is_none()
+                        && searcher
+                            .jobs
+                            .try_send((id, scans[scan].clone(), *camera, None))
+                            .is_ok()
+                    {
+                        searcher.busy = Some(id);
+                        searcher.from = scans[scan].centroid();
+                    }
+                    waiting.push((id, scan, reg));
+                    continue;
+                }
+            }
             jobs.push((id, scan, new, reg));
         }
+        // The states the frame starts from, for a re-detection the worker may redo.
+        let idle = self.searcher.as_ref().is_some_and(|s| s.busy.is_none());
+        let starts: Vec<Option<TrackSnapshot>> = jobs
+            .iter()
+            .map(|(_, _, _, reg)| idle.then(|| reg.snapshot()))
+            .collect();
         let results: Vec<RegistrationResult> = jobs
             .par_iter_mut()
             .map(|(_, scan, _, reg)| reg.register(&scans[*scan], camera))
             .collect();
-        let mut frame = PeopleFrame {
-            untracked,
-            rejected: frame_rejected,
-            pieces: frame_pieces,
-            ..PeopleFrame::default()
-        };
-        let mut dropped = Vec::new();
+        if let Some(searcher) = self.searcher.as_mut() {
+            for ((id, scan, _, reg), start) in jobs.iter().zip(starts) {
+                let Some(start) = start.filter(|_| reg.search_wanted()) else {
+                    continue;
+                };
+                if searcher.busy.is_none()
+                    && searcher
+                        .jobs
+                        .try_send((*id, scans[*scan].clone(), *camera, Some(start)))
+                        .is_ok()
+                {
+                    searcher.busy = Some(*id);
+                    searcher.from = scans[*scan].centroid();
+                }
+            }
+        }
+        for (id, scan, reg) in waiting {
+            self.registrars.push((id, reg));
+            frame.people.push(PersonResult {
+                id,
+                scan,
+                registration: RegistrationResult {
+                    state: Some(TrackState::Searching),
+                    ..RegistrationResult::default()
+                },
+            });
+        }
         for ((id, scan, new, reg), registration) in jobs.into_iter().zip(results) {
             let no_person =
                 new && (registration.state != Some(TrackState::Cold) || registration.quality.bad);
@@ -260,6 +453,7 @@ impl PeopleTracker {
                 registration,
             });
         }
+        frame.untracked = untracked;
         frame.events = assignment
             .events
             .into_iter()

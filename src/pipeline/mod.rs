@@ -55,8 +55,7 @@ pub struct PipelineOptions {
     /// registrar on the shipped template and default model.
     pub register: Option<RegisterConfig>,
     /// Several people: every person in view gets a track of their own
-    /// ([`crate::people`]); `None` tracks one person. Needs the register stage; recorded
-    /// replays only for now (not `realtime` or live input).
+    /// ([`crate::people`]); `None` tracks one person. Needs the register stage.
     pub people: Option<PeopleConfig>,
 }
 
@@ -418,13 +417,6 @@ pub fn run_with_registrar(
             )));
         }
     }
-    if opts.people.is_some() && (opts.realtime || matches!(input, Input::Live { .. })) {
-        return Err(PipelineError::Register(
-            "several people are tracked in recorded replays for now, not with --realtime or \
-             live input (a new person's cold start would hold back the stream)"
-                .into(),
-        ));
-    }
     let cap = opts.channel_capacity.max(1);
     let (dec_tx, dec_rx) = bounded::<Msg<Decoded>>(cap);
     let (out_tx, out_rx) = bounded::<Msg<FrameOutput>>(cap);
@@ -532,7 +524,7 @@ pub fn run_with_registrar(
                     std::thread::Builder::new()
                         .name("people".into())
                         .spawn_scoped(s, move || {
-                            people_stage(&opts.preprocess, tracker, max, dec_rx, out_tx)
+                            people_stage(&opts.preprocess, tracker, (max, keep_up), dec_rx, out_tx)
                         })
                         .map_err(spawn_err)?,
                 ));
@@ -726,65 +718,88 @@ fn preprocess_stage(
 
 /// Preprocess and register in one stage when several people are tracked: the tracks'
 /// predictions seed the next frame's segmentation, so the two steps take turns.
+///
+/// With paced and live input (`keep_up`) a frame never waits behind a slow one: the stage
+/// takes the newest frame that has arrived (the older ones are passed over and counted), and
+/// a new person's cold start runs in the background ([`PeopleTracker::set_background`]).
 fn people_stage(
     pre_cfg: &PreprocessConfig,
     mut tracker: PeopleTracker,
-    max_people: usize,
+    (max_people, keep_up): (usize, bool),
     rx: Receiver<Msg<Decoded>>,
     tx: Sender<Msg<FrameOutput>>,
 ) {
     let mut pre = Preprocessor::new(pre_cfg.clone());
     let mut scans = Vec::new();
-    for msg in rx {
-        let out = match msg {
-            Msg::Skipped(s) => Msg::Skipped(s),
-            Msg::Item(d) => {
-                let t = Instant::now();
-                let seeds = tracker.seeds(d.job.sensor_time);
-                match pre.process_people_into(&d.frame, max_people, &seeds, &mut scans) {
-                    Ok(view) => {
-                        let preprocess_ms = StageTimings::ms_since(t);
-                        let t = Instant::now();
-                        let camera = d.frame.camera.intrinsics;
-                        let tracked = tracker.update(d.job.sensor_time, &mut scans, &camera);
-                        let people = tracked
-                            .people
-                            .into_iter()
-                            .map(|p| PersonOutput {
-                                id: p.id,
-                                scan: std::mem::take(&mut scans[p.scan]),
-                                registration: p.registration,
-                            })
-                            .collect();
-                        Msg::Item(FrameOutput {
-                            seq: d.job.seq,
-                            sensor_time: d.job.sensor_time,
-                            timings: StageTimings {
-                                decode_ms: d.decode_ms,
-                                preprocess_ms,
-                                register_ms: StageTimings::ms_since(t),
-                                end_to_end_ms: 0.0,
-                            },
-                            registration: None,
-                            released: d.job.sent,
-                            passed_over: 0,
-                            background_cold_ms: None,
-                            frame: d.frame,
-                            scan: Scan {
-                                stats: view.stats,
-                                floor: view.floor,
-                                ..Scan::default()
-                            },
-                            people,
-                            identity_events: tracked.events,
-                        })
+    tracker.set_background(keep_up);
+    let mut passed_over = 0u64;
+    while let Ok(first) = rx.recv() {
+        let mut msgs = vec![first];
+        if keep_up {
+            msgs.extend(rx.try_iter());
+        }
+        let mut newest = None;
+        for msg in msgs {
+            match msg {
+                Msg::Skipped(s) => {
+                    if tx.send(Msg::Skipped(s)).is_err() {
+                        return;
                     }
-                    Err(e) => Msg::Skipped(SkippedFrame {
-                        index: d.frame.index,
-                        name: d.frame.name.clone(),
-                        reason: e.to_string(),
-                    }),
                 }
+                Msg::Item(d) => {
+                    if newest.replace(d).is_some() {
+                        passed_over += 1;
+                    }
+                }
+            }
+        }
+        let Some(d) = newest else { continue };
+        let out = {
+            let t = Instant::now();
+            let seeds = tracker.seeds(d.job.sensor_time);
+            match pre.process_people_into(&d.frame, max_people, &seeds, &mut scans) {
+                Ok(view) => {
+                    let preprocess_ms = StageTimings::ms_since(t);
+                    let t = Instant::now();
+                    let camera = d.frame.camera.intrinsics;
+                    let tracked = tracker.update(d.job.sensor_time, &mut scans, &camera);
+                    let people = tracked
+                        .people
+                        .into_iter()
+                        .map(|p| PersonOutput {
+                            id: p.id,
+                            scan: std::mem::take(&mut scans[p.scan]),
+                            registration: p.registration,
+                        })
+                        .collect();
+                    Msg::Item(FrameOutput {
+                        seq: d.job.seq,
+                        sensor_time: d.job.sensor_time,
+                        timings: StageTimings {
+                            decode_ms: d.decode_ms,
+                            preprocess_ms,
+                            register_ms: StageTimings::ms_since(t),
+                            end_to_end_ms: 0.0,
+                        },
+                        registration: None,
+                        released: d.job.sent,
+                        passed_over: std::mem::take(&mut passed_over),
+                        background_cold_ms: None,
+                        frame: d.frame,
+                        scan: Scan {
+                            stats: view.stats,
+                            floor: view.floor,
+                            ..Scan::default()
+                        },
+                        people,
+                        identity_events: tracked.events,
+                    })
+                }
+                Err(e) => Msg::Skipped(SkippedFrame {
+                    index: d.frame.index,
+                    name: d.frame.name.clone(),
+                    reason: e.to_string(),
+                }),
             }
         };
         if tx.send(out).is_err() {
@@ -959,7 +974,7 @@ fn register_stage_keeping_up(
 /// Lowers the calling thread's scheduling priority (nice 10): a background search takes the
 /// CPU the stream's stages leave, so it never slows the frames it must not hold back.
 #[cfg(target_os = "linux")]
-fn yield_to_the_stream() {
+pub(crate) fn yield_to_the_stream() {
     // SAFETY: neither call takes a pointer; on Linux the nice value is per thread, and
     // PRIO_PROCESS with a thread id sets that thread's. A failure leaves it as it was.
     let done = unsafe {
@@ -975,7 +990,7 @@ fn yield_to_the_stream() {
 }
 
 #[cfg(not(target_os = "linux"))]
-fn yield_to_the_stream() {}
+pub(crate) fn yield_to_the_stream() {}
 
 /// Offers a background search's outcome to `registrar` (see [`Registrar::offer`]): a cold
 /// start, or a re-detection when the twin's search replaced its warm fit. Returns how long a
@@ -1102,6 +1117,10 @@ fn drain(
                     people.record(&out);
                     for p in &out.people {
                         let r = &p.registration;
+                        if r.state == Some(TrackState::Searching) {
+                            summary.searching_frames += 1;
+                            continue;
+                        }
                         reg_it.push(r.iterations as f64);
                         summary.redetections += u64::from(r.redetected);
                         match r.state {

@@ -124,7 +124,7 @@ mod tests {
 pub struct TrackSummary {
     /// The id.
     pub id: u32,
-    /// Frames it was registered in.
+    /// Frames it was registered in (not the frames it waited for its cold start).
     pub frames: u64,
     /// Output sequence numbers of its first and last frame.
     pub first_seq: u64,
@@ -169,6 +169,9 @@ impl PeopleRecorder {
         }
         self.summary.most_at_once = self.summary.most_at_once.max(out.people.len());
         for p in &out.people {
+            if !p.registration.state.is_some_and(|s| s.fitted_this_frame()) {
+                continue;
+            }
             let (t, residuals) = self.tracks.entry(p.id).or_insert_with(|| {
                 (
                     TrackSummary {

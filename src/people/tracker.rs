@@ -63,14 +63,18 @@ pub struct PeopleFrame {
     pub untracked: usize,
     /// Scans merged into a tracked person's scan as pieces of them.
     pub pieces: usize,
+    /// A background cold start ([`PeopleTracker::set_background`]) finished before this
+    /// frame: how long it took, ms (taken or not).
+    pub background_cold_ms: Option<f64>,
 }
 
 /// A search for the worker: the person's id, scan and camera, and the state to start from
 /// (`None`: a cold start; else a re-detection of that frame).
 type SearchJob = (u32, Scan, Intrinsics, Option<TrackSnapshot>);
 
-/// A search's outcome: the id, the track found, the result, and whether it was a cold start.
-type SearchDone = (u32, Option<Track>, RegistrationResult, bool);
+/// A search's outcome: the id, the track found, the result, whether it was a cold start,
+/// and how long it took (ms).
+type SearchDone = (u32, Option<Track>, RegistrationResult, bool, f64);
 
 /// Searches on a thread of their own (live input): a new or lost person's cold start, or a
 /// tracked person's re-detection, one at a time.
@@ -100,6 +104,7 @@ impl Searcher {
                     .ok();
                 for (id, scan, camera, start) in job_rx {
                     let cold = start.is_none();
+                    let t = std::time::Instant::now();
                     match start {
                         Some(state) => twin.resume(state),
                         None => twin.reset(),
@@ -109,8 +114,9 @@ impl Searcher {
                         Some(pool) => pool.install(search),
                         None => search(),
                     };
+                    let ms = t.elapsed().as_secs_f64() * 1e3;
                     if done_tx
-                        .send((id, twin.track().cloned(), res, cold))
+                        .send((id, twin.track().cloned(), res, cold, ms))
                         .is_err()
                     {
                         break;
@@ -209,7 +215,7 @@ impl PeopleTracker {
         let Some(searcher) = self.searcher.as_mut() else {
             return;
         };
-        while let Ok((id, track, res, cold)) = searcher.done.try_recv() {
+        while let Ok((id, track, res, cold, ms)) = searcher.done.try_recv() {
             searcher.busy = None;
             // The person walked on while the search ran: move its pose along.
             let moved = match (
@@ -232,6 +238,7 @@ impl PeopleTracker {
                 continue;
             }
             self.searching.remove(&id);
+            frame.background_cold_ms = Some(ms);
             let person = res.state == Some(TrackState::Cold) && !res.quality.bad;
             match (person, track, reg) {
                 (true, Some(track), Some((_, reg))) => reg.set_track(track),

@@ -784,7 +784,7 @@ fn people_stage(
                         registration: None,
                         released: d.job.sent,
                         passed_over: std::mem::take(&mut passed_over),
-                        background_cold_ms: None,
+                        background_cold_ms: tracked.background_cold_ms,
                         frame: d.frame,
                         scan: Scan {
                             stats: view.stats,

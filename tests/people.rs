@@ -7,7 +7,7 @@ mod common;
 use common::registration::{prior, registrar};
 use deformstream::people::{flatness_m, IdentityEvent, PeopleConfig, PeopleTracker, FLAT_M};
 use deformstream::preprocess::{PreprocessConfig, Preprocessor};
-use deformstream::register::RegisterConfig;
+use deformstream::register::{RegisterConfig, TrackState};
 use deformstream::source;
 use std::path::{Path, PathBuf};
 
@@ -347,6 +347,69 @@ fn a_person_hidden_longer_than_the_window_comes_back_with_a_new_id() {
 }
 
 #[test]
+fn background_cold_starts_hand_over_to_the_track() {
+    if !prior().1 {
+        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+        return;
+    }
+    // The crossing's first frame, offered again and again as if live: both people go out
+    // `Searching` (no template) until their cold start is in, one at a time, then track.
+    let (dir, _, _) = crossing();
+    let rec = source::open(dir, None).expect("the render");
+    let frame = source::decode(&rec.frames[0], &rec).expect("decode");
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let mut tracker = PeopleTracker::new(
+        PeopleConfig::default(),
+        registrar(RegisterConfig::default()),
+    )
+    .unwrap();
+    tracker.set_background(true);
+    let mut scans = Vec::new();
+    let (mut searching, mut tracked_at) = (0, None);
+    let start = std::time::Instant::now();
+    for k in 0..6000 {
+        let t = k as f64 / 30.0;
+        let seeds = tracker.seeds(t);
+        pre.process_people_into(&frame, 4, &seeds, &mut scans)
+            .unwrap();
+        let out = tracker.update(t, &mut scans, &rec.camera.intrinsics);
+        assert_eq!(
+            out.people.len(),
+            2,
+            "frame {k}: both people are tracks from the start"
+        );
+        for p in &out.people {
+            match p.registration.state {
+                Some(TrackState::Searching) => {
+                    searching += 1;
+                    assert!(p.registration.vertices.is_empty());
+                }
+                state => {
+                    assert!(state.is_some_and(|s| s.fitted_this_frame()), "{state:?}");
+                    assert!(p.registration.quality.median_mm <= 20.0);
+                }
+            }
+        }
+        if out
+            .people
+            .iter()
+            .all(|p| p.registration.state != Some(TrackState::Searching))
+        {
+            tracked_at = Some(k);
+            break;
+        }
+        // A liveness bound, not a timing: the two cold starts take about 2 s here.
+        assert!(
+            start.elapsed().as_secs() < 300,
+            "the cold starts never came back"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    eprintln!("both tracked after {tracked_at:?} frames, {searching} person-frames searching");
+    assert!(tracked_at.is_some() && searching >= 2);
+}
+
+#[test]
 fn a_shipped_one_person_recording_gives_exactly_one_track() {
     if !prior().1 {
         eprintln!("skipped: needs the trained default model (models/default) for cold starts");
@@ -462,7 +525,8 @@ fn synth_and_run_with_two_people_crossing_end_to_end() {
         assert!(t["median_residual_mm"].as_f64().unwrap() <= 20.0, "{t}");
     }
     // Paced like the sensor: the cold starts run in the background, frames go out
-    // `Searching` meanwhile, and every frame is accounted for.
+    // `Searching` meanwhile, and every frame is accounted for. (When the cold starts are in
+    // depends on the machine's load: `background_cold_starts_hand_over_to_the_track`.)
     let paced = tmp.path().join("paced.json");
     let out = bin()
         .arg("run")
@@ -494,15 +558,6 @@ fn synth_and_run_with_two_people_crossing_end_to_end() {
     assert!(
         s["searching_frames"].as_u64().unwrap() > 0,
         "cold starts in the background"
-    );
-    assert!(
-        s["people"]["tracks"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .any(|t| t["frames"].as_u64().unwrap() > 0),
-        "a person registered once their cold start was in: {}",
-        s["people"]
     );
     assert_eq!(s["lost_frames"], 0);
     let Some(python) = common::project_python() else {

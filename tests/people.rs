@@ -593,4 +593,12 @@ fn bad_people_options_are_refused_with_a_reason() {
     let out = bin().args(["run", "--people", "0"]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("at least 1"), "{err}");
+    // The file and ROS 2 sinks write one person: refused, not silently empty.
+    let out = bin()
+        .args(["run", "--people", "2", "--export"])
+        .arg(tmp.path().join("export"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--export"), "{err}");
 }

@@ -271,6 +271,30 @@ fn viewer_target(
 /// Runs `deformstream run`.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let recording_path = args.recording.clone().unwrap_or_else(default_recording);
+    if args.people > 1 {
+        let one_person: Vec<&str> = [
+            (args.export.is_some(), "--export"),
+            (args.record.is_some(), "--record"),
+            (args.publish.is_some(), "--publish"),
+            (
+                recording_path
+                    .to_str()
+                    .is_some_and(|s| s.starts_with("ros2:")),
+                "ros2:// input",
+            ),
+        ]
+        .iter()
+        .filter(|(on, _)| *on)
+        .map(|(_, name)| *name)
+        .collect();
+        if !one_person.is_empty() {
+            bail!(
+                "--people {}: {} write one person's results; with several people only the viewer (and --json) has them so far",
+                args.people,
+                one_person.join(", ")
+            );
+        }
+    }
     let mut cfg = super::eval::base_config(args.config.as_deref())?;
     if let Some(c) = &args.camera {
         cfg.camera = Some(c.clone());

@@ -18,8 +18,9 @@ pub const NODES: &str = "world/nodes";
 /// Per-frame `LineStrips3D`: a subsample of scan point → matched template point.
 pub const CORRESPONDENCES: &str = "world/correspondences";
 /// Several people: one subtree per track id, `world/people/<id>/` with `template`, `scan`,
-/// `nodes`, `correspondences` and a labelled `box` in the person's colour; metrics under
-/// `metrics/people/<id>/`.
+/// `nodes`, `correspondences` and a labelled `box` in the person's colour; each metric of a
+/// person under its one-person path, `metrics/<metric>/people/<id>` (the residual view then
+/// shows everyone's).
 pub const PEOPLE: &str = "world/people";
 
 /// The entity `part` of person `id` (several people).

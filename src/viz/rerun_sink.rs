@@ -381,9 +381,10 @@ impl RerunSink {
                 let res = self.rec.log(ent::person(p.id, "box"), &b);
                 self.check(res);
             }
+            // Under each metric, so the default views that show a metric show everyone's.
             for (name, v) in &log.scalars {
                 let res = self.rec.log(
-                    format!("{}/people/{}/{name}", ent::METRICS, p.id),
+                    format!("{}/{name}/people/{}", ent::METRICS, p.id),
                     &rerun::Scalars::single(*v),
                 );
                 self.check(res);

@@ -59,6 +59,9 @@ pub fn default_blueprint() -> Blueprint {
         .with_contents([
             format!("/{}/iterations", ent::METRICS),
             format!("/{}/tracking_state", ent::METRICS),
+            // Several people: each one's series under the one-person path.
+            format!("/{}/iterations/people/**", ent::METRICS),
+            format!("/{}/tracking_state/people/**", ent::METRICS),
         ])
         .into();
     let side: ContainerLike = Vertical::new([depth, rgb, latency, residual, tracking, rate]).into();

@@ -330,10 +330,15 @@ impl RerunSink {
             self.template = TemplateViz::shipped();
         }
         for p in &out.people {
+            let r = &p.registration;
+            let res = self.rec.log(
+                format!("{}/tracking_state/people/{}", ent::METRICS, p.id),
+                &rerun::Scalars::single(super::registration::state_code(r.state)),
+            );
+            self.check(res);
             let Some(tv) = self.template.as_ref() else {
                 return;
             };
-            let r = &p.registration;
             if r.vertices.len() != tv.colors.len() {
                 continue;
             }

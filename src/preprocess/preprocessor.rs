@@ -4,13 +4,13 @@ use super::backproject::{
     fill_grid, ray_tables, sample_grid, CloudSource, DepthSource, GridSpec, PixelSource,
 };
 use super::cell_clusters::CellClusters;
-use super::components::{BoundaryFinder, GridComponents};
+use super::components::{Boundary, BoundaryFinder, GridComponents};
 use super::config::{ClusterConfig, PreprocessConfig};
 use super::downsample::{DownsampleInput, DownsampleOutput, VoxelDownsampler};
 use super::error::PreprocessError;
 use super::floor::FloorTracker;
 use super::normals::{GridView, KnnNormals};
-use super::person::{attach, exclusions, rank, Axes};
+use super::person::{attach, exclusions, rank, Axes, ClusterStats};
 use super::plane::Plane;
 use super::scan::{EmptyReason, PreprocessStats, Scan};
 use super::split::PeopleSplitter;
@@ -411,25 +411,14 @@ impl Preprocessor {
                 continue;
             }
             let t = Instant::now();
-            exclusions(
+            let (attached, _) = pick_person(
                 &self.components.clusters,
-                (seeds, &axes),
-                seed,
-                cluster_cfg.track_gate_m,
-                &self.taken,
-                &mut self.excluded,
-            );
-            let (attached, _) = attach(
-                &self.components.clusters,
-                person,
+                (person, seed, seeds, &axes),
                 &cluster_cfg,
                 boundaries,
-                &self.excluded,
-                &mut self.selected,
+                &mut self.taken,
+                (&mut self.excluded, &mut self.selected),
             );
-            for (taken, &sel) in self.taken.iter_mut().zip(&self.selected) {
-                *taken |= sel;
-            }
             gather_members(
                 self.grid_points.len(),
                 |i| self.components.cluster_of(i),
@@ -442,21 +431,11 @@ impl Preprocessor {
             if found == 0 {
                 self.previous_person_pixels = self.members.len() * stride * stride;
             }
-            if people.len() == found {
-                people.push(Scan::default());
-            }
-            if self.downsamplers.len() == found {
-                self.downsamplers.push(VoxelDownsampler::default());
-            }
-            let scan = &mut people[found];
-            let kept_colors = scan.colors.take();
-            scan.clear();
-            scan.floor = floor;
-            scan.stats = *stats;
-            let ps = &mut scan.stats;
-            ps.attached_clusters = attached;
-            ps.person_points = self.members.len();
-            ps.times.segment_ms += ms(t);
+            let (scan, kept_colors) =
+                person_slot(people, &mut self.downsamplers, found, (*stats, floor));
+            scan.stats.attached_clusters = attached;
+            scan.stats.person_points = self.members.len();
+            scan.stats.times.segment_ms += ms(t);
 
             let t = Instant::now();
             let area: f32 = self
@@ -648,25 +627,14 @@ impl Preprocessor {
                 continue;
             }
             let t = Instant::now();
-            exclusions(
+            let (attached, union) = pick_person(
                 &self.cells.clusters,
-                (seeds, &axes),
-                seed,
-                cfg.cluster.track_gate_m,
-                &self.taken,
-                &mut self.excluded,
-            );
-            let (attached, union) = attach(
-                &self.cells.clusters,
-                person,
+                (person, seed, seeds, &axes),
                 &cfg.cluster,
                 &[],
-                &self.excluded,
-                &mut self.selected,
+                &mut self.taken,
+                (&mut self.excluded, &mut self.selected),
             );
-            for (taken, &sel) in self.taken.iter_mut().zip(&self.selected) {
-                *taken |= sel;
-            }
             let extent = union.extent();
             gather_members(
                 self.cloud_points.len(),
@@ -677,17 +645,8 @@ impl Preprocessor {
                 &self.selected,
                 &mut self.members,
             );
-            if people.len() == found {
-                people.push(Scan::default());
-            }
-            if self.downsamplers.len() == found {
-                self.downsamplers.push(VoxelDownsampler::default());
-            }
-            let scan = &mut people[found];
-            let kept_colors = scan.colors.take();
-            scan.clear();
-            scan.floor = floor;
-            scan.stats = *stats;
+            let (scan, kept_colors) =
+                person_slot(people, &mut self.downsamplers, found, (*stats, floor));
             scan.stats.attached_clusters = attached;
             scan.stats.person_points = self.members.len();
             scan.stats.times.segment_ms += ms(t);
@@ -752,6 +711,55 @@ struct GridInput<'a> {
     height: usize,
     colors: Option<&'a [[u8; 3]]>,
     intr: &'a Intrinsics,
+}
+
+/// Marks in `selected` person cluster `person` (chosen for seed `seed`, if any) and its parts
+/// ([`attach`]), leaving out the clusters another person has `taken` and those nearer another
+/// seed ([`exclusions`], with `excluded` as scratch), and marks them all taken. Returns the
+/// number of attached parts and the person's statistics.
+fn pick_person(
+    clusters: &[ClusterStats],
+    (person, seed, seeds, axes): (usize, Option<usize>, &[Vec3], &Axes),
+    cfg: &ClusterConfig,
+    boundaries: &[Boundary],
+    taken: &mut [bool],
+    (excluded, selected): (&mut Vec<bool>, &mut Vec<bool>),
+) -> (usize, ClusterStats) {
+    exclusions(
+        clusters,
+        (seeds, axes),
+        seed,
+        cfg.track_gate_m,
+        taken,
+        excluded,
+    );
+    let picked = attach(clusters, person, cfg, boundaries, excluded, selected);
+    for (t, &sel) in taken.iter_mut().zip(selected.iter()) {
+        *t |= sel;
+    }
+    picked
+}
+
+/// Person slot `k` of `people` and its downsampler (both added when new), cleared for this
+/// frame with the frame's `stats` and `floor`, and the colour buffer it kept for reuse.
+fn person_slot<'a>(
+    people: &'a mut Vec<Scan>,
+    downsamplers: &mut Vec<VoxelDownsampler>,
+    k: usize,
+    (stats, floor): (PreprocessStats, Option<Plane>),
+) -> (&'a mut Scan, Option<Vec<[u8; 3]>>) {
+    if people.len() == k {
+        people.push(Scan::default());
+    }
+    if downsamplers.len() == k {
+        downsamplers.push(VoxelDownsampler::default());
+    }
+    let scan = &mut people[k];
+    let kept_colors = scan.colors.take();
+    scan.clear();
+    scan.floor = floor;
+    scan.stats = stats;
+    (scan, kept_colors)
 }
 
 /// Indices of the points whose (post-split) cluster is marked in `selected`, into `out`.

@@ -13,6 +13,7 @@ use super::identity::{Detection, Identities, IdentityConfig, IdentityEvent};
 /// Several-people tracking (`[people]` in the configuration file): the identities.
 pub type PeopleConfig = IdentityConfig;
 use crate::camera::Intrinsics;
+use crate::pipeline::BackgroundSearcher;
 use crate::preprocess::eigen::{smallest_eigenvector, Moments};
 use crate::preprocess::Scan;
 use crate::register::{Registrar, RegistrationResult, Track, TrackSnapshot, TrackState};
@@ -61,8 +62,6 @@ pub struct PeopleFrame {
     pub rejected: Vec<Vec3>,
     /// Scans not tracked: beyond the cap, or at a spot rejected recently.
     pub untracked: usize,
-    /// Scans merged into a tracked person's scan as pieces of them.
-    pub pieces: usize,
     /// A background cold start ([`PeopleTracker::set_background`]) finished before this
     /// frame: how long it took, ms (taken or not).
     pub background_cold_ms: Option<f64>,
@@ -92,33 +91,16 @@ impl Searcher {
     fn start(prototype: &Registrar) -> Self {
         let (jobs, job_rx) = crossbeam_channel::bounded::<SearchJob>(1);
         let (done_tx, done) = crossbeam_channel::bounded(1);
-        let mut twin = prototype.twin();
+        let mut searcher = BackgroundSearcher::new(prototype.twin(), "people-cold-start-work");
         let spawned = std::thread::Builder::new()
             .name("people-cold-start".into())
             .spawn(move || {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(1)
-                    .thread_name(|_| "people-cold-start-work".into())
-                    .start_handler(|_| crate::pipeline::yield_to_the_stream())
-                    .build()
-                    .ok();
                 for (id, scan, camera, start) in job_rx {
                     let cold = start.is_none();
                     let t = std::time::Instant::now();
-                    match start {
-                        Some(state) => twin.resume(state),
-                        None => twin.reset(),
-                    }
-                    let mut search = || twin.register(&scan, &camera);
-                    let res = match &pool {
-                        Some(pool) => pool.install(search),
-                        None => search(),
-                    };
+                    let (track, res) = searcher.search(&scan, &camera, start);
                     let ms = t.elapsed().as_secs_f64() * 1e3;
-                    if done_tx
-                        .send((id, twin.track().cloned(), res, cold, ms))
-                        .is_err()
-                    {
+                    if done_tx.send((id, track, res, cold, ms)).is_err() {
                         break;
                     }
                 }
@@ -297,7 +279,6 @@ impl PeopleTracker {
         let mut detections = Vec::new();
         let mut untracked = 0;
         let mut frame_rejected = Vec::new();
-        let mut frame_pieces = 0;
         for (i, s) in scans.iter().enumerate() {
             let Some(c) = s.centroid() else { continue };
             let near_rejected = self.rejected.iter().any(|(p, _)| p.distance(c) <= gate);
@@ -326,7 +307,6 @@ impl PeopleTracker {
             let Some(owner) = piece_of else { continue };
             if let Some(o) = assignment.ids.iter().position(|id| id == &Some(*owner)) {
                 Self::merge(scans, offered[o], offered[d]);
-                frame_pieces += 1;
             }
         }
         // Everyone else in view may hide part of each person.
@@ -350,7 +330,6 @@ impl PeopleTracker {
         let mut frame = PeopleFrame {
             untracked: 0,
             rejected: frame_rejected,
-            pieces: frame_pieces,
             ..PeopleFrame::default()
         };
         let mut dropped = Vec::new();

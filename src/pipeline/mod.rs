@@ -328,6 +328,39 @@ struct Decoded {
     decode_ms: f64,
 }
 
+impl Decoded {
+    /// The frame's output with its `scan`, before registration.
+    fn into_output(self, scan: Scan, preprocess_ms: f64) -> FrameOutput {
+        FrameOutput {
+            seq: self.job.seq,
+            sensor_time: self.job.sensor_time,
+            timings: StageTimings {
+                decode_ms: self.decode_ms,
+                preprocess_ms,
+                register_ms: 0.0,
+                end_to_end_ms: 0.0,
+            },
+            registration: None,
+            released: self.job.sent,
+            passed_over: 0,
+            background_cold_ms: None,
+            frame: self.frame,
+            scan,
+            people: Vec::new(),
+            identity_events: Vec::new(),
+        }
+    }
+
+    /// The frame skipped because preprocessing failed with `e`.
+    fn skipped(&self, e: &crate::preprocess::PreprocessError) -> SkippedFrame {
+        SkippedFrame {
+            index: self.frame.index,
+            name: self.frame.name.clone(),
+            reason: e.to_string(),
+        }
+    }
+}
+
 enum Msg<T> {
     Item(T),
     Skipped(SkippedFrame),
@@ -684,29 +717,11 @@ fn preprocess_stage(
             Msg::Item(d) => {
                 let t = Instant::now();
                 match pre.process(&d.frame) {
-                    Ok(scan) => Msg::Item(FrameOutput {
-                        seq: d.job.seq,
-                        sensor_time: d.job.sensor_time,
-                        timings: StageTimings {
-                            decode_ms: d.decode_ms,
-                            preprocess_ms: StageTimings::ms_since(t),
-                            register_ms: 0.0,
-                            end_to_end_ms: 0.0,
-                        },
-                        registration: None,
-                        released: d.job.sent,
-                        passed_over: 0,
-                        background_cold_ms: None,
-                        frame: d.frame,
-                        scan,
-                        people: Vec::new(),
-                        identity_events: Vec::new(),
-                    }),
-                    Err(e) => Msg::Skipped(SkippedFrame {
-                        index: d.frame.index,
-                        name: d.frame.name.clone(),
-                        reason: e.to_string(),
-                    }),
+                    Ok(scan) => {
+                        let preprocess_ms = StageTimings::ms_since(t);
+                        Msg::Item(d.into_output(scan, preprocess_ms))
+                    }
+                    Err(e) => Msg::Skipped(d.skipped(&e)),
                 }
             }
         };
@@ -734,25 +749,9 @@ fn people_stage(
     tracker.set_background(keep_up);
     let mut passed_over = 0u64;
     while let Ok(first) = rx.recv() {
-        let mut msgs = vec![first];
-        if keep_up {
-            msgs.extend(rx.try_iter());
-        }
-        let mut newest = None;
-        for msg in msgs {
-            match msg {
-                Msg::Skipped(s) => {
-                    if tx.send(Msg::Skipped(s)).is_err() {
-                        return;
-                    }
-                }
-                Msg::Item(d) => {
-                    if newest.replace(d).is_some() {
-                        passed_over += 1;
-                    }
-                }
-            }
-        }
+        let Ok(newest) = newest_of(first, &rx, keep_up, &tx, &mut passed_over) else {
+            return;
+        };
         let Some(d) = newest else { continue };
         let out = {
             let t = Instant::now();
@@ -772,40 +771,53 @@ fn people_stage(
                             registration: p.registration,
                         })
                         .collect();
-                    Msg::Item(FrameOutput {
-                        seq: d.job.seq,
-                        sensor_time: d.job.sensor_time,
-                        timings: StageTimings {
-                            decode_ms: d.decode_ms,
-                            preprocess_ms,
-                            register_ms: StageTimings::ms_since(t),
-                            end_to_end_ms: 0.0,
-                        },
-                        registration: None,
-                        released: d.job.sent,
-                        passed_over: std::mem::take(&mut passed_over),
-                        background_cold_ms: tracked.background_cold_ms,
-                        frame: d.frame,
-                        scan: Scan {
-                            stats: view.stats,
-                            floor: view.floor,
-                            ..Scan::default()
-                        },
-                        people,
-                        identity_events: tracked.events,
-                    })
+                    let register_ms = StageTimings::ms_since(t);
+                    let background_cold_ms = tracked.background_cold_ms;
+                    let scan = Scan {
+                        stats: view.stats,
+                        floor: view.floor,
+                        ..Scan::default()
+                    };
+                    let mut out = d.into_output(scan, preprocess_ms);
+                    out.timings.register_ms = register_ms;
+                    out.passed_over = std::mem::take(&mut passed_over);
+                    out.background_cold_ms = background_cold_ms;
+                    out.people = people;
+                    out.identity_events = tracked.events;
+                    Msg::Item(out)
                 }
-                Err(e) => Msg::Skipped(SkippedFrame {
-                    index: d.frame.index,
-                    name: d.frame.name.clone(),
-                    reason: e.to_string(),
-                }),
+                Err(e) => Msg::Skipped(d.skipped(&e)),
             }
         };
         if tx.send(out).is_err() {
             break;
         }
     }
+}
+
+/// The newest item among `first` and, with `more`, all that already waits in `rx`: what a
+/// stage that keeps up works on. Skipped frames go on to `tx` at once; the items passed over
+/// are counted into `passed_over`. `Err` when the sink has gone.
+fn newest_of<T>(
+    first: Msg<T>,
+    rx: &Receiver<Msg<T>>,
+    more: bool,
+    tx: &Sender<Msg<FrameOutput>>,
+    passed_over: &mut u64,
+) -> Result<Option<T>, ()> {
+    let mut newest = None;
+    let waiting = more.then(|| rx.try_iter()).into_iter().flatten();
+    for msg in std::iter::once(first).chain(waiting) {
+        match msg {
+            Msg::Skipped(skip) => tx.send(Msg::Skipped(skip)).map_err(|_| ())?,
+            Msg::Item(item) => {
+                if newest.replace(item).is_some() {
+                    *passed_over += 1;
+                }
+            }
+        }
+    }
+    Ok(newest)
 }
 
 /// The register stage: one registrar for the whole run (its track state and work buffers
@@ -858,7 +870,7 @@ fn register_stage_keeping_up(
     rx: Receiver<Msg<FrameOutput>>,
     tx: Sender<Msg<FrameOutput>>,
 ) {
-    let mut twin = registrar.twin();
+    let twin = registrar.twin();
     registrar.defer_searches(true);
     let (job_tx, job_rx) = bounded::<Search>(1);
     let (done_tx, done_rx) = bounded::<ColdDone>(1);
@@ -866,31 +878,10 @@ fn register_stage_keeping_up(
         let worker = std::thread::Builder::new()
             .name("cold-start".into())
             .spawn_scoped(s, move || {
-                // The search's parallel loops stay on this thread, below the stream's priority.
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(1)
-                    .thread_name(|_| "cold-start-work".into())
-                    .start_handler(|_| yield_to_the_stream())
-                    .build();
-                let pool = match pool {
-                    Ok(pool) => Some(pool),
-                    Err(e) => {
-                        tracing::warn!("background searches share the stream's threads: {e}");
-                        None
-                    }
-                };
+                let mut searcher = BackgroundSearcher::new(twin, "cold-start-work");
                 for (scan, camera, start) in job_rx {
-                    match start {
-                        Some(state) => twin.resume(state),
-                        None => twin.reset(),
-                    }
-                    let mut res = RegistrationResult::default();
-                    let mut search = || twin.register_into(&scan, &camera, &mut res);
-                    match &pool {
-                        Some(pool) => pool.install(search),
-                        None => search(),
-                    }
-                    if done_tx.send((twin.track().cloned(), res)).is_err() {
+                    let (track, res) = searcher.search(&scan, &camera, start);
+                    if done_tx.send((track, res)).is_err() {
                         break;
                     }
                 }
@@ -919,21 +910,9 @@ fn register_stage_keeping_up(
                     Err(_) => break,
                 },
             };
-            let mut newest = None;
-            for msg in std::iter::once(first).chain(rx.try_iter()) {
-                match msg {
-                    Msg::Skipped(skip) => {
-                        if tx.send(Msg::Skipped(skip)).is_err() {
-                            return;
-                        }
-                    }
-                    Msg::Item(out) => {
-                        if newest.replace(out).is_some() {
-                            passed_over += 1;
-                        }
-                    }
-                }
-            }
+            let Ok(newest) = newest_of(first, &rx, true, &tx, &mut passed_over) else {
+                return;
+            };
             let Some(mut out) = newest else { continue };
             if let Ok(done) = done_rx.try_recv() {
                 in_flight = false;
@@ -971,10 +950,58 @@ fn register_stage_keeping_up(
     })
 }
 
+/// A registrar for searches in the background: a twin, and the one-thread pool its parallel
+/// loops run on, below the stream's priority, so a search takes only the CPU the stream leaves.
+pub(crate) struct BackgroundSearcher {
+    twin: Registrar,
+    pool: Option<rayon::ThreadPool>,
+}
+
+impl BackgroundSearcher {
+    /// Searches on `twin`; the pool's thread is called `name`.
+    pub(crate) fn new(twin: Registrar, name: &'static str) -> Self {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .thread_name(move |_| name.into())
+            .start_handler(|_| yield_to_the_stream())
+            .build();
+        let pool = match pool {
+            Ok(pool) => Some(pool),
+            Err(e) => {
+                tracing::warn!("background searches share the stream's threads: {e}");
+                None
+            }
+        };
+        Self { twin, pool }
+    }
+
+    /// Registers `scan` from `start` (`None`: a cold start, else a re-detection of that
+    /// frame): the track the twin ends on, and the result.
+    pub(crate) fn search(
+        &mut self,
+        scan: &Scan,
+        camera: &Intrinsics,
+        start: Option<TrackSnapshot>,
+    ) -> (Option<crate::register::Track>, RegistrationResult) {
+        let twin = &mut self.twin;
+        match start {
+            Some(state) => twin.resume(state),
+            None => twin.reset(),
+        }
+        let mut res = RegistrationResult::default();
+        let mut search = || twin.register_into(scan, camera, &mut res);
+        match &self.pool {
+            Some(pool) => pool.install(search),
+            None => search(),
+        }
+        (twin.track().cloned(), res)
+    }
+}
+
 /// Lowers the calling thread's scheduling priority (nice 10): a background search takes the
 /// CPU the stream's stages leave, so it never slows the frames it must not hold back.
 #[cfg(target_os = "linux")]
-pub(crate) fn yield_to_the_stream() {
+fn yield_to_the_stream() {
     // SAFETY: neither call takes a pointer; on Linux the nice value is per thread, and
     // PRIO_PROCESS with a thread id sets that thread's. A failure leaves it as it was.
     let done = unsafe {
@@ -990,7 +1017,7 @@ pub(crate) fn yield_to_the_stream() {
 }
 
 #[cfg(not(target_os = "linux"))]
-pub(crate) fn yield_to_the_stream() {}
+fn yield_to_the_stream() {}
 
 /// Offers a background search's outcome to `registrar` (see [`Registrar::offer`]): a cold
 /// start, or a re-detection when the twin's search replaced its warm fit. Returns how long a
@@ -1111,27 +1138,7 @@ fn drain(
                 points_total += out.scan.points.len() as u64;
                 points_total += out.people.iter().map(|p| p.scan.len() as u64).sum::<u64>();
                 if opts.people.is_some() {
-                    if !out.people.is_empty() {
-                        reg.push(out.timings.register_ms);
-                    }
                     people.record(&out);
-                    for p in &out.people {
-                        let r = &p.registration;
-                        if r.state == Some(TrackState::Searching) {
-                            summary.searching_frames += 1;
-                            continue;
-                        }
-                        reg_it.push(r.iterations as f64);
-                        summary.redetections += u64::from(r.redetected);
-                        match r.state {
-                            Some(TrackState::Lost) => summary.lost_frames += 1,
-                            Some(TrackState::Cold) => {
-                                summary.cold_starts += 1;
-                                cold.push(r.timings.total_ms as f64);
-                            }
-                            _ => {}
-                        }
-                    }
                 }
                 dec.push(out.timings.decode_ms);
                 pre.push(out.timings.preprocess_ms);
@@ -1147,13 +1154,28 @@ fn drain(
                     summary.cold_starts += 1;
                     cold.push(ms);
                 }
-                if let Some(r) = &out.registration {
-                    if r.state == Some(TrackState::Searching) {
+                // One person's registration, or every person's.
+                let registrations = || {
+                    out.registration
+                        .iter()
+                        .chain(out.people.iter().map(|p| &p.registration))
+                };
+                let searching = |r: &RegistrationResult| r.state == Some(TrackState::Searching);
+                // Register latency: frames that registered someone (with several people, every
+                // frame that had people).
+                let timed = match opts.people {
+                    Some(_) => !out.people.is_empty(),
+                    None => registrations().any(|r| !searching(r)),
+                };
+                if timed {
+                    reg.push(out.timings.register_ms);
+                }
+                for r in registrations() {
+                    if searching(r) {
                         summary.searching_frames += 1;
-                    } else {
-                        reg.push(out.timings.register_ms);
-                        reg_it.push(r.iterations as f64);
+                        continue;
                     }
+                    reg_it.push(r.iterations as f64);
                     summary.redetections += u64::from(r.redetected);
                     match r.state {
                         Some(TrackState::Lost) => summary.lost_frames += 1,

@@ -348,28 +348,8 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
         Framing::Follow => follow_offsets(&body, &poses, a.fps, FOLLOW_SMOOTHING_S),
     };
     let spec = RecordingSpec {
-        sensor: preset,
-        room: Room {
-            floor: !a.no_floor,
-            back_wall_z: (!a.no_wall).then_some(-a.wall),
-        },
-        eye: Vec3::new(0.0, a.height, a.distance),
-        target: Vec3::new(0.0, a.look_at_height.unwrap_or(a.height), 0.0),
         camera_path,
-        frames,
-        fps: a.fps,
-        seed: a.seed,
-        dense_every: a.dense_every.max(1),
-        motion: a.motion.clone(),
-        shape: a.shape.clone(),
-        generator: generator(),
-        rgb_format: match a.rgb_format {
-            RgbFileFormat::Png => RgbFormat::Png,
-            RgbFileFormat::Jpg => RgbFormat::Jpeg {
-                quality: a.jpeg_quality,
-            },
-        },
-        people: Vec::new(),
+        ..recording_spec(&a, preset, frames)
     };
     let bar = super::progress::counter(frames as u64, "frames");
     let summary = write_recording(&out, &spec, &scene, &source, &|| bar.inc(1))
@@ -388,6 +368,35 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
         100.0 * summary.mean_valid_fraction
     );
     Ok(())
+}
+
+/// The recording the arguments ask for, of `frames` frames from `preset`: static camera, one
+/// person, motion and shape as given (callers replace what differs).
+fn recording_spec(a: &RecordingArgs, preset: SensorPreset, frames: usize) -> RecordingSpec {
+    RecordingSpec {
+        sensor: preset,
+        room: Room {
+            floor: !a.no_floor,
+            back_wall_z: (!a.no_wall).then_some(-a.wall),
+        },
+        eye: Vec3::new(0.0, a.height, a.distance),
+        target: Vec3::new(0.0, a.look_at_height.unwrap_or(a.height), 0.0),
+        camera_path: Vec::new(),
+        frames,
+        fps: a.fps,
+        seed: a.seed,
+        dense_every: a.dense_every.max(1),
+        motion: a.motion.clone(),
+        shape: a.shape.clone(),
+        generator: generator(),
+        rgb_format: match a.rgb_format {
+            RgbFileFormat::Png => RgbFormat::Png,
+            RgbFileFormat::Jpg => RgbFormat::Jpeg {
+                quality: a.jpeg_quality,
+            },
+        },
+        people: Vec::new(),
+    }
 }
 
 /// The files a recording writes into its folder.
@@ -472,28 +481,10 @@ fn run_crowd(a: RecordingArgs, out: PathBuf, preset: SensorPreset) -> Result<()>
     };
     let (motion_names, shape_names) = (names(|p| &p.motion), names(|p| &p.shape));
     let spec = RecordingSpec {
-        sensor: preset,
-        room: Room {
-            floor: !a.no_floor,
-            back_wall_z: (!a.no_wall).then_some(-a.wall),
-        },
-        eye: Vec3::new(0.0, a.height, a.distance),
-        target: Vec3::new(0.0, a.look_at_height.unwrap_or(a.height), 0.0),
-        camera_path: Vec::new(),
-        frames,
-        fps: a.fps,
-        seed: a.seed,
-        dense_every: a.dense_every.max(1),
         motion: motion_names.join(" + "),
         shape: shape_names.join(" + "),
-        generator: generator(),
-        rgb_format: match a.rgb_format {
-            RgbFileFormat::Png => RgbFormat::Png,
-            RgbFileFormat::Jpg => RgbFormat::Jpeg {
-                quality: a.jpeg_quality,
-            },
-        },
         people: crowd.people_meta(&motion_names, &shape_names),
+        ..recording_spec(&a, preset, frames)
     };
     let bar = super::progress::counter(frames as u64, "frames");
     let summary = write_recording(&out, &spec, &scene, &crowd, &|| bar.inc(1))

@@ -148,31 +148,30 @@ pub fn evaluate_people(
         let gt = truth.frame(fi as u32)?;
         let mut visible = vec![0usize; n_people];
         let mut tracked_now = vec![false; n_people];
-        // Every scan of the frame, tracked or not, tells who is in view.
+        // Every scan of the frame, tracked or not, tells who is in view: how many of its
+        // points show each person.
         let mut truths: Vec<FrameTruth> = Vec::with_capacity(scans.len());
+        let mut votes_of: Vec<Vec<usize>> = Vec::with_capacity(scans.len());
         for s in &scans {
             let t = truth.truth_from(&gt, s, TruthPolicy::Dense)?;
+            let mut votes = vec![0usize; n_people];
             for k in t
                 .points
                 .iter()
                 .flatten()
                 .filter_map(|p| truth.person_of(&p.full))
             {
-                visible[k] += 1;
+                votes[k] += 1;
+            }
+            for (v, n) in visible.iter_mut().zip(&votes) {
+                *v += n;
             }
             truths.push(t);
+            votes_of.push(votes);
         }
         for p in &out.people {
             let t = &truths[p.scan];
-            let mut votes = vec![0usize; n_people];
-            for k in t
-                .points
-                .iter()
-                .flatten()
-                .filter_map(|q| truth.person_of(&q.full))
-            {
-                votes[k] += 1;
-            }
+            let votes = &votes_of[p.scan];
             let Some((k, &own)) = votes.iter().enumerate().max_by_key(|(_, &v)| v) else {
                 continue;
             };

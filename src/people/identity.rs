@@ -110,8 +110,6 @@ pub struct TrackIdentity {
     pub height_m: f32,
     /// When last seen, seconds.
     pub seen_s: f64,
-    /// Frames it was seen in.
-    pub frames: usize,
 }
 
 impl TrackIdentity {
@@ -226,7 +224,6 @@ impl Identities {
                 velocity: Vec3::ZERO,
                 height_m: det.height_m,
                 seen_s: t_s,
-                frames: 1,
             });
             out.ids[d] = Some(id);
             out.events.push(IdentityEvent::New(id));
@@ -295,7 +292,6 @@ impl Identities {
             tr.centroid = det.centroid;
             tr.height_m = det.height_m;
             tr.seen_s = t_s;
-            tr.frames += 1;
         }
     }
 

@@ -72,16 +72,22 @@ def check_registration(path, frames):
           f"{nsizes[0]} nodes per frame")
 
 
-def check_layout(path, frames, require):
-    import rerun as rr
-
-    reader = rr.experimental.RrdReader(str(path))
+def entity_rows(reader):
+    """The entities with static data, and each entity's row count on the 'frame' timeline."""
     static, rows = set(), {}
     for c in reader.stream().to_chunks():
         if c.is_static:
             static.add(c.entity_path)
         elif "frame" in c.timeline_names:
             rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
+    return static, rows
+
+
+def check_layout(path, frames, require):
+    import rerun as rr
+
+    reader = rr.experimental.RrdReader(str(path))
+    static, rows = entity_rows(reader)
     for e in ("/world", "/world/camera"):
         if e not in static:
             fail(f"{path}: expected static data at {e}, found static {sorted(static)}")
@@ -106,12 +112,7 @@ def check_people(path, frames, people):
     import rerun as rr
 
     reader = rr.experimental.RrdReader(str(path))
-    static, rows = set(), {}
-    for c in reader.stream().to_chunks():
-        if c.is_static:
-            static.add(c.entity_path)
-        elif "frame" in c.timeline_names:
-            rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
+    static, rows = entity_rows(reader)
     ids = sorted({e.split("/")[3] for e in rows if e.startswith("/world/people/") and len(e.split("/")) > 4})
     if len(ids) != people:
         fail(f"{path}: expected {people} people under /world/people, found ids {ids}")

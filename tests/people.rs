@@ -11,30 +11,23 @@ use deformstream::register::{RegisterConfig, TrackState};
 use deformstream::source;
 use std::path::{Path, PathBuf};
 
-fn shared(rel: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data")
-        .join(rel);
-    if p.exists() {
-        Some(p)
-    } else {
-        eprintln!("skipping: {} is absent", p.display());
-        None
+/// Whether the trained default model is there (cold starts need it); says so when not.
+fn trained() -> bool {
+    let ok = prior().1;
+    if !ok {
+        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
     }
+    ok
 }
 
 #[test]
 fn five_people_get_a_template_each() {
-    if !prior().1 {
-        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+    if !trained() {
         return;
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/kinect/pcl-people/five_people.pcd");
-    if !path.is_file() {
-        eprintln!("skipping: {} is absent", path.display());
+    let Some(path) = common::shared_data("kinect/pcl-people/five_people.pcd") else {
         return;
-    }
+    };
     let rec = source::open(&path, None).expect("five_people.pcd");
     let frame = source::decode(&rec.frames[0], &rec).expect("decode");
     let mut pre = Preprocessor::new(PreprocessConfig::default());
@@ -104,7 +97,7 @@ fn a_person_is_never_flat() {
                 .join(n)
         })
         .collect();
-    dirs.extend(shared("kinect/skeltrack"));
+    dirs.extend(common::shared_data("kinect/skeltrack"));
     for dir in dirs {
         let rec = source::open(&dir, None).expect("recording");
         let mut pre = Preprocessor::new(PreprocessConfig::default());
@@ -280,8 +273,7 @@ fn track_crossing(cfg: PeopleConfig) -> Tracked {
 
 #[test]
 fn two_people_crossing_keep_their_ids() {
-    if !prior().1 {
-        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+    if !trained() {
         return;
     }
     let t = track_crossing(PeopleConfig::default());
@@ -313,8 +305,7 @@ fn two_people_crossing_keep_their_ids() {
 
 #[test]
 fn a_person_hidden_longer_than_the_window_comes_back_with_a_new_id() {
-    if !prior().1 {
-        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+    if !trained() {
         return;
     }
     // The far person is wholly hidden for three frames (0.1 s) as they cross: with a window
@@ -348,8 +339,7 @@ fn a_person_hidden_longer_than_the_window_comes_back_with_a_new_id() {
 
 #[test]
 fn background_cold_starts_hand_over_to_the_track() {
-    if !prior().1 {
-        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+    if !trained() {
         return;
     }
     // The crossing's first frame, offered again and again as if live: both people go out
@@ -411,8 +401,7 @@ fn background_cold_starts_hand_over_to_the_track() {
 
 #[test]
 fn a_shipped_one_person_recording_gives_exactly_one_track() {
-    if !prior().1 {
-        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+    if !trained() {
         return;
     }
     let rec = source::open(&common::recording("step-turn"), None).expect("step-turn");
@@ -440,51 +429,41 @@ fn a_shipped_one_person_recording_gives_exactly_one_track() {
     assert_eq!(ids.len(), 1, "ids {ids:?}");
 }
 
-fn bin() -> std::process::Command {
-    std::process::Command::new(env!("CARGO_BIN_EXE_deformstream"))
-}
-
 #[test]
 fn synth_and_run_with_two_people_crossing_end_to_end() {
-    if !prior().1 {
-        eprintln!("skipped: needs the trained default model (models/default) for cold starts");
+    if !trained() {
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
     let rec = tmp.path().join("crossing");
-    let out = bin()
-        .args(["synth", "--person", "arms:default:-0.9:0.35:0.6"])
-        .args(["--person", "twist:tall:0.9:-0.35:-0.6"])
-        .args([
-            "--distance",
-            "3.3",
-            "--height",
-            "1.2",
-            "--look-at-height",
-            "1.0",
-        ])
-        .args([
-            "--wall",
-            "1.8",
-            "--duration",
-            "3.2",
-            "--frames",
-            "66",
-            "--dense-every",
-            "11",
-        ])
-        .args(["--rgb-format", "jpg", "-q", "--out"])
-        .arg(&rec)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let meta: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(rec.join("groundtruth/meta.json")).unwrap())
-            .unwrap();
+    let rec_s = rec.to_str().unwrap();
+    common::succeed(&[
+        "synth",
+        "--person",
+        "arms:default:-0.9:0.35:0.6",
+        "--person",
+        "twist:tall:0.9:-0.35:-0.6",
+        "--distance",
+        "3.3",
+        "--height",
+        "1.2",
+        "--look-at-height",
+        "1.0",
+        "--wall",
+        "1.8",
+        "--duration",
+        "3.2",
+        "--frames",
+        "66",
+        "--dense-every",
+        "11",
+        "--rgb-format",
+        "jpg",
+        "-q",
+        "--out",
+        rec_s,
+    ]);
+    let meta = common::read_json(&rec.join("groundtruth/meta.json"));
     let people = meta["people"].as_array().expect("people in meta.json");
     assert_eq!(people.len(), 2);
     assert_eq!(people[1]["shape"], "tall");
@@ -495,22 +474,19 @@ fn synth_and_run_with_two_people_crossing_end_to_end() {
 
     let rrd = tmp.path().join("people.rrd");
     let json = tmp.path().join("summary.json");
-    let out = bin()
-        .arg("run")
-        .arg(&rec)
-        .args(["--people", "4", "-q", "--viewer", "save"])
-        .arg(&rrd)
-        .arg("--json")
-        .arg(&json)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    common::succeed(&[
+        "run",
+        rec_s,
+        "--people",
+        "4",
+        "-q",
+        "--viewer",
+        "save",
+        rrd.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let s = common::read_json(&json);
     let p = &s["people"];
     eprintln!("{p}");
     assert_eq!(
@@ -528,28 +504,19 @@ fn synth_and_run_with_two_people_crossing_end_to_end() {
     // `Searching` meanwhile, and every frame is accounted for. (When the cold starts are in
     // depends on the machine's load: `background_cold_starts_hand_over_to_the_track`.)
     let paced = tmp.path().join("paced.json");
-    let out = bin()
-        .arg("run")
-        .arg(&rec)
-        .args([
-            "--people",
-            "4",
-            "--realtime",
-            "-q",
-            "--viewer",
-            "none",
-            "--json",
-        ])
-        .arg(&paced)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&paced).unwrap()).unwrap();
+    common::succeed(&[
+        "run",
+        rec_s,
+        "--people",
+        "4",
+        "--realtime",
+        "-q",
+        "--viewer",
+        "none",
+        "--json",
+        paced.to_str().unwrap(),
+    ]);
+    let s = common::read_json(&paced);
     eprintln!("paced: {}", s["people"]);
     assert_eq!(
         s["frames_processed"].as_u64().unwrap() + s["frames_passed_over"].as_u64().unwrap(),
@@ -580,25 +547,25 @@ fn synth_and_run_with_two_people_crossing_end_to_end() {
 #[test]
 fn bad_people_options_are_refused_with_a_reason() {
     let tmp = tempfile::tempdir().unwrap();
-    let out = bin()
-        .args(["synth", "--person", "arms:default:left", "--out"])
-        .arg(tmp.path().join("x"))
-        .output()
-        .unwrap();
+    let x = tmp.path().join("x");
+    let out = common::deformstream(&[
+        "synth",
+        "--person",
+        "arms:default:left",
+        "--out",
+        x.to_str().unwrap(),
+    ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         !out.status.success() && err.contains("X must be a number"),
         "{err}"
     );
-    let out = bin().args(["run", "--people", "0"]).output().unwrap();
+    let out = common::deformstream(&["run", "--people", "0"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("at least 1"), "{err}");
     // The file and ROS 2 sinks write one person: refused, not silently empty.
-    let out = bin()
-        .args(["run", "--people", "2", "--export"])
-        .arg(tmp.path().join("export"))
-        .output()
-        .unwrap();
+    let export = tmp.path().join("export");
+    let out = common::deformstream(&["run", "--people", "2", "--export", export.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("--export"), "{err}");
 }

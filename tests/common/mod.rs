@@ -38,10 +38,16 @@ pub fn read_json(path: &Path) -> serde_json::Value {
 
 /// A CMU clip of `../shared/data/mocap`, or `None` (with a message) when it is absent.
 pub fn mocap_clip(name: &str) -> Option<PathBuf> {
+    shared_data(&format!("mocap/{name}"))
+}
+
+/// `../shared/data/REL` (a file or folder), or `None` (with a message) when it is absent, as
+/// in a fresh clone.
+pub fn shared_data(rel: &str) -> Option<PathBuf> {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/mocap")
-        .join(name);
-    if p.is_file() {
+        .join("../shared/data")
+        .join(rel);
+    if p.exists() {
         Some(p)
     } else {
         println!("skipping: {} is absent", p.display());

@@ -9,6 +9,10 @@
 //! forgotten; a person seen again before that keeps the id (re-identified), after it gets a
 //! new one.
 //!
+//! Distances are measured across the floor, with the difference in distance from the camera
+//! counted twice ([`Detection::distance`]): what hides part of a person moves the centroid
+//! of what is seen sideways, up or down, hardly in depth. Velocities stay on the floor.
+//!
 //! The cost adds to the distance the difference of the visible heights, scaled by
 //! `height_weight`, so of two people crossing at the same spot, the tall one stays tall. It
 //! counts only once a track has been unseen for a while (re-identification), because the
@@ -84,7 +88,26 @@ impl Detection {
         let d = self.centroid - p;
         (d - self.up * self.up.dot(d)).length()
     }
+
+    /// How far this person is from a track expecting its person at `p` (camera frame, the
+    /// camera at the origin): across the floor, with the difference in distance from the
+    /// camera counted [`DEPTH_WEIGHT`] times. What hides part of a person moves the centroid
+    /// of what is seen sideways and up or down (only a head above a shoulder, only the legs
+    /// below an arm), hardly in depth: the visible surface stays where the person stands.
+    fn distance(&self, p: Vec3) -> f32 {
+        let flat = |q: Vec3| q - self.up * self.up.dot(q);
+        let (a, b) = (flat(self.centroid), flat(p));
+        let ray = b.normalize_or_zero();
+        let d = a - b;
+        let depth = d.dot(ray);
+        let side = (d - ray * depth).length();
+        side.hypot(DEPTH_WEIGHT * depth)
+    }
 }
+
+/// Weight of the difference in distance from the camera in [`Detection::distance`]: a piece
+/// of someone half a metre nearer than a hidden person counts as a metre away from them.
+const DEPTH_WEIGHT: f32 = 2.0;
 
 /// A change of the set of identities.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -259,7 +282,7 @@ impl Identities {
                     continue;
                 }
                 let gate = cfg.gate_m + cfg.walk_speed_mps * gone.min(cfg.keep_s) as f32;
-                let dist = det.centroid.distance(tr.predict(t_s));
+                let dist = det.distance(tr.predict(t_s));
                 if dist > gate {
                     continue;
                 }
@@ -286,7 +309,9 @@ impl Identities {
             let dt = (t_s - tr.seen_s) as f32;
             if dt > 1e-3 {
                 // Smoothed: the centroid of a partly hidden person jumps with what is seen.
+                // People walk on the floor: what rises or falls is what is seen of them.
                 let v = (det.centroid - tr.centroid) / dt;
+                let v = v - det.up * det.up.dot(v);
                 tr.velocity += VELOCITY_SMOOTHING * (v - tr.velocity);
             }
             tr.centroid = det.centroid;
@@ -318,7 +343,7 @@ impl Identities {
             let returning = self.tracks.iter().any(|t| {
                 let gone = (t_s - t.seen_s).max(0.0);
                 let gate = cfg.gate_m + cfg.walk_speed_mps * gone.min(cfg.keep_s) as f32;
-                let e = det.centroid.distance(t.predict(t_s));
+                let e = det.distance(t.predict(t_s));
                 t.seen_s < t_s && e <= gate && e < dist
             });
             if !returning {
@@ -453,6 +478,53 @@ mod tests {
         assert_eq!(a.ids, vec![Some(1), None]);
         assert_eq!(a.piece_of, vec![None, Some(1)]);
         assert!(a.events.is_empty());
+    }
+
+    #[test]
+    fn the_head_of_a_person_whose_legs_merged_with_another_keeps_its_id() {
+        // The back person's legs joined the scan of the one in front (whose centroid moves
+        // toward them); what is left of them is their head and shoulders, 0.65 m above their
+        // centroid but at their depth.
+        let mut ids = Identities::new(IdentityConfig::default());
+        let back = Detection {
+            centroid: Vec3::new(1.05, 0.3, 3.85),
+            ..det(0.0, 0.0, 1.1)
+        };
+        ids.assign(0.0, &[det(0.5, 3.4, 1.6), back]);
+        let front = Detection {
+            centroid: Vec3::new(0.68, 0.17, 3.59),
+            ..det(0.0, 0.0, 1.6)
+        };
+        let head = Detection {
+            centroid: Vec3::new(1.12, -0.34, 3.82),
+            ..det(0.0, 0.0, 0.5)
+        };
+        let a = ids.assign(DT, &[front, head]);
+        assert_eq!(a.ids, vec![Some(1), Some(2)]);
+        assert!(a.events.is_empty(), "no new track: {:?}", a.events);
+    }
+
+    #[test]
+    fn a_person_coming_out_from_behind_takes_their_own_track_not_the_neighbours() {
+        // The back person walks left at 0.6 m/s behind a standing one (0.35 m nearer) and is
+        // hidden from 1 s on; at 1.6 s the standing one is hidden in turn and the back one
+        // comes out at their side, nearer to the standing one's last centroid in 3D than the
+        // gate but at the back one's depth.
+        let mut ids = Identities::new(IdentityConfig::default());
+        let back_x = |t: f64| 1.2 - 0.6 * t as f32;
+        let mut k = 0;
+        while (k as f64) * DT < 1.0 {
+            let t = k as f64 * DT;
+            ids.assign(t, &[det(0.45, 3.5, 1.6), det(back_x(t), 3.85, 1.6)]);
+            k += 1;
+        }
+        while (k as f64) * DT < 1.6 {
+            ids.assign(k as f64 * DT, &[det(0.45, 3.5, 1.6)]);
+            k += 1;
+        }
+        let a = ids.assign(k as f64 * DT, &[det(0.1, 3.83, 1.2)]);
+        assert_eq!(a.ids, vec![Some(2)]);
+        assert_eq!(a.events, vec![IdentityEvent::Reidentified(2)]);
     }
 
     #[test]

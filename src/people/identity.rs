@@ -148,6 +148,14 @@ impl TrackIdentity {
 /// sightings).
 const VELOCITY_SMOOTHING: f32 = 0.3;
 
+/// A track unseen for at most this long, expecting its person within the gate of another
+/// track's scan, is taken to be merged into that scan.
+const MERGED_WITHIN_S: f64 = 1.0;
+
+/// How far from a merged scan's centroid the tracks in it may go on along their paths,
+/// metres (about half a body's width).
+const MERGED_SPREAD_M: f32 = 0.3;
+
 /// Unseen for at least this long, a track that takes a person again is "re-identified".
 const REIDENTIFY_AFTER_S: f64 = 0.25;
 
@@ -295,17 +303,52 @@ impl Identities {
             }
         }
         pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut matched = Vec::new();
         for (_, d, k) in pairs {
             if out.ids[d].is_some() || taken[k] {
                 continue;
             }
             taken[k] = true;
-            let tr = &mut self.tracks[k];
-            out.ids[d] = Some(tr.id);
+            out.ids[d] = Some(self.tracks[k].id);
             if unseen {
-                out.events.push(IdentityEvent::Reidentified(tr.id));
+                out.events
+                    .push(IdentityEvent::Reidentified(self.tracks[k].id));
             }
+            matched.push((d, k));
+        }
+        for (d, k) in matched {
             let det = detections[d];
+            // Two people at one depth side by side merge into one scan (walking past each
+            // other): the track that took it must not slow to the merged centroid's pace,
+            // or the two swap where they part. Both go on along their own paths, kept
+            // within `MERGED_SPREAD_M` of the merged scan.
+            // The ones merged into it count as seen, so that where the scan parts, all of
+            // them compete for the parts nearest first.
+            let inside: Vec<usize> = if unseen {
+                Vec::new()
+            } else {
+                (0..self.tracks.len())
+                    .filter(|&j| {
+                        let o = &self.tracks[j];
+                        j != k
+                            && !taken[j]
+                            && t_s - o.seen_s <= MERGED_WITHIN_S
+                            && det.distance(o.predict(t_s)) <= cfg.gate_m
+                    })
+                    .collect()
+            };
+            if !inside.is_empty() {
+                for j in inside.into_iter().chain([k]) {
+                    let tr = &mut self.tracks[j];
+                    let ahead = tr.predict(t_s) - det.centroid;
+                    let ahead = ahead - det.up * det.up.dot(ahead);
+                    tr.centroid = det.centroid + ahead.clamp_length_max(MERGED_SPREAD_M);
+                    tr.seen_s = t_s;
+                    taken[j] = true;
+                }
+                continue;
+            }
+            let tr = &mut self.tracks[k];
             let dt = (t_s - tr.seen_s) as f32;
             if dt > 1e-3 {
                 // Smoothed: the centroid of a partly hidden person jumps with what is seen.
@@ -525,6 +568,32 @@ mod tests {
         let a = ids.assign(k as f64 * DT, &[det(0.1, 3.83, 1.2)]);
         assert_eq!(a.ids, vec![Some(2)]);
         assert_eq!(a.events, vec![IdentityEvent::Reidentified(2)]);
+    }
+
+    #[test]
+    fn two_people_walking_past_each_other_at_one_depth_keep_their_ids() {
+        // 0.6 and 1.0 m/s toward each other at about the same depth: for half a second they
+        // are one scan, whose centroid leans to whoever shows more of themselves (first the
+        // one coming from the right, then the other), then they part.
+        let mut ids = Identities::new(IdentityConfig::default());
+        let mut switched = 0;
+        for k in 0..75 {
+            let t = k as f32 / 30.0;
+            let (a, b) = (-0.8 + 0.6 * t, 0.8 - 1.0 * t);
+            let dets = if (a - b).abs() < 0.8 {
+                let lean = if a < b { 0.25 } else { 0.75 };
+                vec![det(lean * a + (1.0 - lean) * b, 2.6, 1.6)]
+            } else {
+                vec![det(a, 2.6, 1.6), det(b, 2.6, 1.6)]
+            };
+            let t = k as f64 * DT;
+            let a = ids.assign(t, &dets);
+            if dets.len() == 2 && a.ids != vec![Some(1), Some(2)] {
+                switched += 1;
+            }
+        }
+        assert_eq!(switched, 0);
+        assert_eq!(ids.tracks().len(), 2);
     }
 
     #[test]

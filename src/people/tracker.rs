@@ -303,6 +303,24 @@ impl PeopleTracker {
             });
         }
         let assignment = self.identities.assign(t_s, &detections);
+        if tracing::enabled!(tracing::Level::DEBUG) {
+            for (d, det) in detections.iter().enumerate() {
+                let c = det.centroid;
+                let who = match (assignment.ids[d], assignment.piece_of[d]) {
+                    (Some(id), _) => format!("person {id}"),
+                    (None, Some(id)) => format!("a piece of person {id}"),
+                    (None, None) => "not tracked".into(),
+                };
+                tracing::debug!(
+                    "people at {t_s:.2} s: candidate {d} at ({:.2}, {:.2}, {:.2}), {:.2} m tall, {} points: {who}",
+                    c.x,
+                    c.y,
+                    c.z,
+                    det.height_m,
+                    scans[offered[d]].len()
+                );
+            }
+        }
         for (d, piece_of) in assignment.piece_of.iter().enumerate() {
             let Some(owner) = piece_of else { continue };
             if let Some(o) = assignment.ids.iter().position(|id| id == &Some(*owner)) {

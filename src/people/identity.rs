@@ -133,12 +133,14 @@ pub struct TrackIdentity {
     pub height_m: f32,
     /// When last seen, seconds.
     pub seen_s: f64,
+    /// Last frame this person was one of several in one scan (merged).
+    pub merged: bool,
 }
 
 impl TrackIdentity {
     /// Where the person is expected at time `t_s`: the velocity is trusted for one second
     /// at most (a hidden person may stop).
-    fn predict(&self, t_s: f64) -> Vec3 {
+    pub fn predict(&self, t_s: f64) -> Vec3 {
         let dt = (t_s - self.seen_s).clamp(0.0, 1.0) as f32;
         self.centroid + self.velocity * dt
     }
@@ -218,6 +220,19 @@ impl Identities {
     /// Assigns the detections of the frame at `t_s` (seconds, increasing) to tracks,
     /// starting new ones for the people no track claims while there is room.
     pub fn assign(&mut self, t_s: f64, detections: &[Detection]) -> Assignment {
+        self.assign_fitted(t_s, detections, &|_, _| None)
+    }
+
+    /// [`Identities::assign`], with `fit(detection, track id)`: how far (metres) the
+    /// detection's points lie from that track's last fitted body, moved to its prediction.
+    /// It adds to the cost of the tracks that were merged with others (where positions no
+    /// longer tell the people apart, the bodies do).
+    pub fn assign_fitted(
+        &mut self,
+        t_s: f64,
+        detections: &[Detection],
+        fit: &dyn Fn(usize, u32) -> Option<f32>,
+    ) -> Assignment {
         let mut out = Assignment {
             ids: vec![None; detections.len()],
             events: Vec::new(),
@@ -227,9 +242,9 @@ impl Identities {
         // The people seen a moment ago first, then the pieces of them, and only then what is
         // left to the tracks unseen for a while: a piece of a person hidden behind another
         // must not re-identify someone else.
-        self.match_pass(t_s, detections, false, &mut taken, &mut out);
+        self.match_pass(t_s, detections, false, fit, &mut taken, &mut out);
         self.mark_pieces(t_s, detections, &mut out);
-        self.match_pass(t_s, detections, true, &mut taken, &mut out);
+        self.match_pass(t_s, detections, true, fit, &mut taken, &mut out);
         self.mark_pieces(t_s, detections, &mut out);
         // Forget what has been unseen too long, then make room for newcomers.
         let keep = self.cfg.keep_s;
@@ -255,6 +270,7 @@ impl Identities {
                 velocity: Vec3::ZERO,
                 height_m: det.height_m,
                 seen_s: t_s,
+                merged: false,
             });
             out.ids[d] = Some(id);
             out.events.push(IdentityEvent::New(id));
@@ -275,6 +291,7 @@ impl Identities {
         t_s: f64,
         detections: &[Detection],
         unseen: bool,
+        fit: &dyn Fn(usize, u32) -> Option<f32>,
         taken: &mut [bool],
         out: &mut Assignment,
     ) {
@@ -299,7 +316,12 @@ impl Identities {
                 } else {
                     0.0
                 };
-                pairs.push((dist + height, d, k));
+                let body = if tr.merged {
+                    fit(d, tr.id).unwrap_or(0.0)
+                } else {
+                    0.0
+                };
+                pairs.push((dist + height + body, d, k));
             }
         }
         pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -344,11 +366,13 @@ impl Identities {
                     let ahead = ahead - det.up * det.up.dot(ahead);
                     tr.centroid = det.centroid + ahead.clamp_length_max(MERGED_SPREAD_M);
                     tr.seen_s = t_s;
+                    tr.merged = true;
                     taken[j] = true;
                 }
                 continue;
             }
             let tr = &mut self.tracks[k];
+            tr.merged = false;
             let dt = (t_s - tr.seen_s) as f32;
             if dt > 1e-3 {
                 // Smoothed: the centroid of a partly hidden person jumps with what is seen.
@@ -594,6 +618,38 @@ mod tests {
         }
         assert_eq!(switched, 0);
         assert_eq!(ids.tracks().len(), 2);
+    }
+
+    #[test]
+    fn inside_a_merged_scan_the_bodies_decide_who_holds_it() {
+        // Two people at one depth, 5 cm apart, walking past each other at 0.6 and 0.4 m/s,
+        // are one scan for over a second, its centroid between them. Without the bodies the
+        // track nearer that centroid holds it, whoever the scan shows; with a fit that says
+        // the scan is the first one's body, the first one holds it throughout.
+        let run = |fit: &dyn Fn(usize, u32) -> Option<f32>| {
+            let mut ids = Identities::new(IdentityConfig::default());
+            let mut holders = Vec::new();
+            for k in 0..60 {
+                let t = k as f32 / 30.0;
+                let (a, b) = (-0.5 + 0.6 * t, 0.5 - 0.4 * t);
+                let dets = if (a - b).abs() < 0.9 {
+                    vec![det(0.5 * (a + b), 2.6, 1.7)]
+                } else {
+                    vec![det(a, 2.6, 1.7), det(b, 2.65, 1.5)]
+                };
+                let out = ids.assign_fitted(k as f64 * DT, &dets, fit);
+                if dets.len() == 1 {
+                    holders.push(out.ids[0]);
+                }
+            }
+            holders
+        };
+        let front_body = |_: usize, id: u32| Some(if id == 1 { 0.02 } else { 0.12 });
+        assert!(run(&front_body).iter().all(|h| *h == Some(1)));
+        assert!(
+            run(&|_, _| None).iter().any(|h| *h == Some(2)),
+            "the case must need the bodies"
+        );
     }
 
     #[test]

@@ -16,6 +16,7 @@ use crate::camera::Intrinsics;
 use crate::pipeline::BackgroundSearcher;
 use crate::preprocess::eigen::{smallest_eigenvector, Moments};
 use crate::preprocess::Scan;
+use crate::register::objective::PointTree;
 use crate::register::{Registrar, RegistrationResult, Track, TrackSnapshot, TrackState};
 use glam::Vec3;
 use rayon::prelude::*;
@@ -133,6 +134,8 @@ pub struct PeopleTracker {
     /// showed lately, a maximum that decays by [`VISIBLE_DECAY`] a frame (a person walking
     /// away shrinks slowly; an occluder hides them within a few frames).
     visible: std::collections::BTreeMap<u32, f32>,
+    /// Each track's scan centroid on the frame of its last registration.
+    fitted_at: std::collections::BTreeMap<u32, Vec3>,
 }
 
 /// A track showing fewer person points than this fraction of its usual count is hidden
@@ -140,6 +143,10 @@ pub struct PeopleTracker {
 const HIDDEN_FRACTION: f32 = 0.6;
 /// Per-frame decay of a track's usual visible size (1 % a frame: a third in a second).
 const VISIBLE_DECAY: f32 = 0.01;
+
+/// Scan points (at most) whose distances to a merged track's body tell whose body a scan
+/// shows.
+const FIT_POINTS: usize = 256;
 
 /// A track seeds the segmentation while it was seen within this many seconds.
 const SEED_RECENT_S: f64 = 0.5;
@@ -171,6 +178,7 @@ impl PeopleTracker {
             searcher: None,
             searching: Default::default(),
             visible: Default::default(),
+            fitted_at: Default::default(),
         })
     }
 
@@ -302,7 +310,52 @@ impl PeopleTracker {
                 up: s.floor.map_or(Vec3::NEG_Y, |f| f.normal),
             });
         }
-        let assignment = self.identities.assign(t_s, &detections);
+        // Where people merged into one scan, whose body each scan shows: its points' median
+        // distance to each merged track's last fitted template, moved to its prediction.
+        let mut fits: Vec<(usize, u32, f32)> = Vec::new();
+        let mut tree = PointTree::default();
+        let mut moved = Vec::new();
+        for t in self.identities.tracks().iter().filter(|t| t.merged) {
+            let Some(verts) = self
+                .registrars
+                .iter()
+                .find(|(r, _)| *r == t.id)
+                .and_then(|(_, reg)| reg.last_good_vertices())
+            else {
+                continue;
+            };
+            let up = detections.first().map_or(Vec3::NEG_Y, |d| d.up);
+            let Some(&at) = self.fitted_at.get(&t.id) else {
+                continue;
+            };
+            let shift = t.predict(t_s) - at;
+            let shift = shift - up * up.dot(shift);
+            moved.clear();
+            moved.extend(verts.iter().map(|&v| v + shift));
+            tree.rebuild(&moved);
+            for (d, &i) in offered.iter().enumerate() {
+                let pts = &scans[i].points;
+                let stride = pts.len().div_ceil(FIT_POINTS).max(1);
+                let mut dist: Vec<f32> = pts
+                    .iter()
+                    .step_by(stride)
+                    .map(|&p| tree.nearest(p).1.sqrt())
+                    .collect();
+                if dist.is_empty() {
+                    continue;
+                }
+                let mid = dist.len() / 2;
+                let median = *dist.select_nth_unstable_by(mid, f32::total_cmp).1;
+                tracing::debug!("people at {t_s:.2} s: candidate {d} lies {:.1} cm from merged person {}'s body", median * 100.0, t.id);
+                fits.push((d, t.id, median));
+            }
+        }
+        let fit = |d: usize, id: u32| {
+            fits.iter()
+                .find(|&&(dd, k, _)| dd == d && k == id)
+                .map(|f| f.2)
+        };
+        let assignment = self.identities.assign_fitted(t_s, &detections, &fit);
         if tracing::enabled!(tracing::Level::DEBUG) {
             for (d, det) in detections.iter().enumerate() {
                 let c = det.centroid;
@@ -343,6 +396,7 @@ impl PeopleTracker {
             if let IdentityEvent::Forgotten(id) = e {
                 self.registrars.retain(|(r, _)| r != id);
                 self.visible.remove(id);
+                self.fitted_at.remove(id);
             }
         }
         let mut frame = PeopleFrame {
@@ -449,6 +503,9 @@ impl PeopleTracker {
                 self.identities.remove(id);
                 dropped.push(id);
                 continue;
+            }
+            if let Some(c) = scans[scan].centroid() {
+                self.fitted_at.insert(id, c);
             }
             self.registrars.push((id, reg));
             frame.people.push(PersonResult {

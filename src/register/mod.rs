@@ -120,7 +120,7 @@ pub mod fit;
 pub mod geometry;
 pub mod latent;
 pub mod model_prior;
-mod objective;
+pub(crate) mod objective;
 pub mod registrar;
 mod visibility;
 

@@ -437,6 +437,14 @@ impl Registrar {
         self.redetect_wait = 0;
     }
 
+    /// The template vertices of the last frame's fit (camera frame), when it was good.
+    pub fn last_good_vertices(&self) -> Option<&[Vec3]> {
+        self.last
+            .as_ref()
+            .filter(|l| !l.quality.bad && !l.vertices.is_empty())
+            .map(|l| &l.vertices[..])
+    }
+
     /// Forgets the track: the next frame cold-starts.
     pub fn reset(&mut self) {
         self.offered = None;

@@ -647,7 +647,7 @@ mod tests {
         let front_body = |_: usize, id: u32| Some(if id == 1 { 0.02 } else { 0.12 });
         assert!(run(&front_body).iter().all(|h| *h == Some(1)));
         assert!(
-            run(&|_, _| None).iter().any(|h| *h == Some(2)),
+            run(&|_, _| None).contains(&Some(2)),
             "the case must need the bodies"
         );
     }

@@ -50,6 +50,12 @@ impl Default for IdentityConfig {
 }
 
 impl IdentityConfig {
+    /// The gate of a track unseen for `gone_s` seconds: `gate_m`, widened by how far its
+    /// person may have walked meanwhile.
+    fn gate(&self, gone_s: f64) -> f32 {
+        self.gate_m + self.walk_speed_mps * gone_s.clamp(0.0, self.keep_s) as f32
+    }
+
     /// Checks the values, naming the first bad one.
     pub fn validate(&self) -> Result<(), String> {
         if self.max_people == 0 {
@@ -85,8 +91,7 @@ pub struct Detection {
 impl Detection {
     /// Distance to `p` across the floor (ignoring the up axis), metres.
     fn across(&self, p: Vec3) -> f32 {
-        let d = self.centroid - p;
-        (d - self.up * self.up.dot(d)).length()
+        (self.centroid - p).reject_from_normalized(self.up).length()
     }
 
     /// How far this person is from a track expecting its person at `p` (camera frame, the
@@ -95,8 +100,8 @@ impl Detection {
     /// of what is seen sideways and up or down (only a head above a shoulder, only the legs
     /// below an arm), hardly in depth: the visible surface stays where the person stands.
     fn distance(&self, p: Vec3) -> f32 {
-        let flat = |q: Vec3| q - self.up * self.up.dot(q);
-        let (a, b) = (flat(self.centroid), flat(p));
+        let a = self.centroid.reject_from_normalized(self.up);
+        let b = p.reject_from_normalized(self.up);
         let ray = b.normalize_or_zero();
         let d = a - b;
         let depth = d.dot(ray);
@@ -212,6 +217,12 @@ impl Identities {
             .collect()
     }
 
+    /// Whether `det` lies within the gate of `track`'s prediction at `t_s` (the pairs the
+    /// assignment considers).
+    pub fn within_gate(&self, det: &Detection, track: &TrackIdentity, t_s: f64) -> bool {
+        det.distance(track.predict(t_s)) <= self.cfg.gate(t_s - track.seen_s)
+    }
+
     /// Forgets track `id` at once (e.g. its first fit showed it was no person).
     pub fn remove(&mut self, id: u32) {
         self.tracks.retain(|t| t.id != id);
@@ -306,9 +317,8 @@ impl Identities {
                 if taken[k] || (gone >= REIDENTIFY_AFTER_S) != unseen {
                     continue;
                 }
-                let gate = cfg.gate_m + cfg.walk_speed_mps * gone.min(cfg.keep_s) as f32;
                 let dist = det.distance(tr.predict(t_s));
-                if dist > gate {
+                if dist > cfg.gate(gone) {
                     continue;
                 }
                 let height = if unseen {
@@ -362,8 +372,7 @@ impl Identities {
             if !inside.is_empty() {
                 for j in inside.into_iter().chain([k]) {
                     let tr = &mut self.tracks[j];
-                    let ahead = tr.predict(t_s) - det.centroid;
-                    let ahead = ahead - det.up * det.up.dot(ahead);
+                    let ahead = (tr.predict(t_s) - det.centroid).reject_from_normalized(det.up);
                     tr.centroid = det.centroid + ahead.clamp_length_max(MERGED_SPREAD_M);
                     tr.seen_s = t_s;
                     tr.merged = true;
@@ -377,8 +386,7 @@ impl Identities {
             if dt > 1e-3 {
                 // Smoothed: the centroid of a partly hidden person jumps with what is seen.
                 // People walk on the floor: what rises or falls is what is seen of them.
-                let v = (det.centroid - tr.centroid) / dt;
-                let v = v - det.up * det.up.dot(v);
+                let v = ((det.centroid - tr.centroid) / dt).reject_from_normalized(det.up);
                 tr.velocity += VELOCITY_SMOOTHING * (v - tr.velocity);
             }
             tr.centroid = det.centroid;
@@ -408,10 +416,8 @@ impl Identities {
                 continue;
             };
             let returning = self.tracks.iter().any(|t| {
-                let gone = (t_s - t.seen_s).max(0.0);
-                let gate = cfg.gate_m + cfg.walk_speed_mps * gone.min(cfg.keep_s) as f32;
                 let e = det.distance(t.predict(t_s));
-                t.seen_s < t_s && e <= gate && e < dist
+                t.seen_s < t_s && e <= cfg.gate(t_s - t.seen_s) && e < dist
             });
             if !returning {
                 out.piece_of[d] = Some(id);

@@ -13,6 +13,7 @@ use super::identity::{Detection, Identities, IdentityConfig, IdentityEvent};
 /// Several-people tracking (`[people]` in the configuration file): the identities.
 pub type PeopleConfig = IdentityConfig;
 use crate::camera::Intrinsics;
+use crate::geom::quantile;
 use crate::pipeline::BackgroundSearcher;
 use crate::preprocess::eigen::{smallest_eigenvector, Moments};
 use crate::preprocess::Scan;
@@ -310,46 +311,7 @@ impl PeopleTracker {
                 up: s.floor.map_or(Vec3::NEG_Y, |f| f.normal),
             });
         }
-        // Where people merged into one scan, whose body each scan shows: its points' median
-        // distance to each merged track's last fitted template, moved to its prediction.
-        let mut fits: Vec<(usize, u32, f32)> = Vec::new();
-        let mut tree = PointTree::default();
-        let mut moved = Vec::new();
-        for t in self.identities.tracks().iter().filter(|t| t.merged) {
-            let Some(verts) = self
-                .registrars
-                .iter()
-                .find(|(r, _)| *r == t.id)
-                .and_then(|(_, reg)| reg.last_good_vertices())
-            else {
-                continue;
-            };
-            let up = detections.first().map_or(Vec3::NEG_Y, |d| d.up);
-            let Some(&at) = self.fitted_at.get(&t.id) else {
-                continue;
-            };
-            let shift = t.predict(t_s) - at;
-            let shift = shift - up * up.dot(shift);
-            moved.clear();
-            moved.extend(verts.iter().map(|&v| v + shift));
-            tree.rebuild(&moved);
-            for (d, &i) in offered.iter().enumerate() {
-                let pts = &scans[i].points;
-                let stride = pts.len().div_ceil(FIT_POINTS).max(1);
-                let mut dist: Vec<f32> = pts
-                    .iter()
-                    .step_by(stride)
-                    .map(|&p| tree.nearest(p).1.sqrt())
-                    .collect();
-                if dist.is_empty() {
-                    continue;
-                }
-                let mid = dist.len() / 2;
-                let median = *dist.select_nth_unstable_by(mid, f32::total_cmp).1;
-                tracing::debug!("people at {t_s:.2} s: candidate {d} lies {:.1} cm from merged person {}'s body", median * 100.0, t.id);
-                fits.push((d, t.id, median));
-            }
-        }
+        let fits = self.merged_body_distances(t_s, scans, &offered, &detections);
         let fit = |d: usize, id: u32| {
             fits.iter()
                 .find(|&&(dd, k, _)| dd == d && k == id)
@@ -522,6 +484,63 @@ impl PeopleTracker {
             .collect();
         frame.people.sort_by_key(|p| p.id);
         frame
+    }
+
+    /// Where people merged into one scan last frame, whose body each candidate shows: for
+    /// every merged track and every candidate within its gate, the median distance of (at
+    /// most [`FIT_POINTS`] of) the candidate's points to the track's last good fitted
+    /// template, moved across the floor by how far its prediction went since that fit.
+    /// Returns (candidate, track id, metres).
+    fn merged_body_distances(
+        &self,
+        t_s: f64,
+        scans: &[Scan],
+        offered: &[usize],
+        detections: &[Detection],
+    ) -> Vec<(usize, u32, f32)> {
+        let mut fits = Vec::new();
+        let Some(up) = detections.first().map(|d| d.up) else {
+            return fits;
+        };
+        let mut tree = PointTree::default();
+        let mut dist = Vec::new();
+        for t in self.identities.tracks().iter().filter(|t| t.merged) {
+            let verts = self
+                .registrars
+                .iter()
+                .find(|(r, _)| *r == t.id)
+                .and_then(|(_, reg)| reg.last_good_vertices());
+            let (Some(verts), Some(&at)) = (verts, self.fitted_at.get(&t.id)) else {
+                continue;
+            };
+            // The template stays where it was fitted; the points move back instead.
+            let shift = (t.predict(t_s) - at).reject_from_normalized(up);
+            tree.rebuild(verts);
+            for (d, det) in detections.iter().enumerate() {
+                if !self.identities.within_gate(det, t, t_s) {
+                    continue;
+                }
+                let pts = &scans[offered[d]].points;
+                let stride = pts.len().div_ceil(FIT_POINTS).max(1);
+                dist.clear();
+                dist.extend(
+                    pts.iter()
+                        .step_by(stride)
+                        .map(|&p| tree.nearest(p - shift).1.sqrt()),
+                );
+                if dist.is_empty() {
+                    continue;
+                }
+                let median = quantile(&mut dist, 0.5);
+                tracing::debug!(
+                    "people at {t_s:.2} s: candidate {d} lies {:.1} cm from merged person {}'s body",
+                    median * 100.0,
+                    t.id
+                );
+                fits.push((d, t.id, median));
+            }
+        }
+        fits
     }
 
     /// Appends scan `piece` to scan `into` and leaves `piece` empty (its stats kept).

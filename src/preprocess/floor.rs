@@ -17,6 +17,7 @@ use super::config::FloorConfig;
 use super::eigen::Moments;
 use super::person::Axes;
 use super::plane::Plane;
+use crate::geom::quantile;
 use glam::Vec3;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
@@ -250,15 +251,6 @@ struct Limits {
     cos_tilt: f32,
     /// Smallest number of sample inliers.
     min_inliers: f32,
-}
-
-/// Value at quantile `q` of `xs` (reordered); 0 when empty.
-fn quantile(xs: &mut [f32], q: f32) -> f32 {
-    if xs.is_empty() {
-        return 0.0;
-    }
-    let k = ((xs.len() - 1) as f32 * q).round() as usize;
-    *xs.select_nth_unstable_by(k, f32::total_cmp).1
 }
 
 /// Least-squares refit on the inliers, a few rounds; keeps the camera on the positive side.

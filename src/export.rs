@@ -16,9 +16,16 @@
 //! quaternion `[x, y, z, w]`, translation in metres, scale), latent code, fit quality,
 //! energy, evaluations and timings. Nothing is dropped silently: a frame whose files could
 //! not be written is named in a warning, and [`ExportSink::finish`] fails with the count.
+//!
+//! With several people (`run --people N`) each registered person gets the two files, named
+//! `frame_N_person_ID.ply` and `.npy` (`ID` the track's id), and a frame's line holds no
+//! registration of its own but `people`: one object per tracked person with its `id`, its
+//! `scan_points` and the registration fields above, and `identity_events` (new,
+//! re-identified and forgotten ids).
 
 use crate::io::npy::{self, Field};
 use crate::io::ply::write_mesh_parts;
+use crate::people::IdentityEvent;
 use crate::pipeline::{FrameOutput, FrameSink, LiveStats, SkippedFrame};
 use crate::register::{RegistrationResult, TrackState};
 use crate::viz::registration::TemplateViz;
@@ -63,7 +70,8 @@ pub const SCAN_MAP_FIELDS: [Field; 5] = [
 pub struct ExportReport {
     /// Lines of `frames.jsonl` (frames out of the pipeline plus skipped frames).
     pub lines: u64,
-    /// Frames with a template and a scan map on disk.
+    /// Frames with a template and a scan map on disk (several people: at least one
+    /// person's).
     pub registered: u64,
 }
 
@@ -71,6 +79,7 @@ pub struct ExportReport {
 pub struct ExportSink {
     dir: PathBuf,
     template: TemplateViz,
+    people: bool,
     jsonl: std::io::BufWriter<std::fs::File>,
     report: ExportReport,
     failed: u64,
@@ -79,10 +88,11 @@ pub struct ExportSink {
 }
 
 impl ExportSink {
-    /// Creates `dir` (and its parents) for an export of frames registered on `template`.
-    /// A directory that already holds `frames.jsonl` is refused: an earlier export is not
-    /// overwritten file by file.
-    pub fn create(dir: &Path, template: TemplateViz) -> Result<Self, ExportError> {
+    /// Creates `dir` (and its parents) for an export of frames registered on `template`,
+    /// with `people` the several-people layout of the module documentation. A directory
+    /// that already holds `frames.jsonl` is refused: an earlier export is not overwritten
+    /// file by file.
+    pub fn create(dir: &Path, template: TemplateViz, people: bool) -> Result<Self, ExportError> {
         let err = |message: String| ExportError::Directory {
             path: dir.to_path_buf(),
             message,
@@ -100,6 +110,7 @@ impl ExportSink {
         Ok(Self {
             dir: dir.to_path_buf(),
             template,
+            people,
             jsonl: std::io::BufWriter::new(file),
             report: ExportReport::default(),
             failed: 0,
@@ -141,12 +152,21 @@ impl ExportSink {
 
     /// The template and scan map of a registered frame; `None` when there is nothing to
     /// write (no template this frame) or writing failed (counted).
-    fn write_files(&mut self, out: &FrameOutput, r: &RegistrationResult) -> Option<Value> {
+    fn write_files(
+        &mut self,
+        out: &FrameOutput,
+        points: &[glam::Vec3],
+        r: &RegistrationResult,
+        person: Option<u32>,
+    ) -> Option<Value> {
         let registered = r.state.is_some_and(TrackState::fitted_this_frame);
         if !registered || r.vertices.len() != self.template.colors.len() {
             return None;
         }
-        let stem = format!("frame_{:06}", out.seq);
+        let stem = match person {
+            None => format!("frame_{:06}", out.seq),
+            Some(id) => format!("frame_{:06}_person_{id}", out.seq),
+        };
         let ply = self.dir.join(format!("{stem}.ply"));
         if let Err(e) = write_mesh_parts(
             &ply,
@@ -157,7 +177,6 @@ impl ExportSink {
             self.fail(format!("frame {} ({}): {e}", out.seq, out.frame.name));
             return None;
         }
-        let points = &out.scan.points;
         let hits = &r.scan_to_template;
         let mut map = Value::Null;
         if hits.len() == points.len() {
@@ -191,8 +210,38 @@ impl ExportSink {
                 hits.len()
             ));
         }
-        self.report.registered += 1;
         Some(json!({ "template": format!("{stem}.ply"), "scan_map": map }))
+    }
+
+    /// A registration's fields of a line, with its files written.
+    fn registration(
+        &mut self,
+        out: &FrameOutput,
+        points: &[glam::Vec3],
+        r: &RegistrationResult,
+        person: Option<u32>,
+    ) -> serde_json::Map<String, Value> {
+        let files = self.write_files(out, points, r, person);
+        let q = r.pose.rotation;
+        let fields = json!({
+            "state": r.state,
+            "files": files,
+            "pose": {
+                "rotation_xyzw": [q.x, q.y, q.z, q.w],
+                "translation_m": r.pose.translation.to_array(),
+                "scale": r.pose.scale,
+            },
+            "latent": r.z,
+            "quality": r.quality,
+            "energy": r.energy.total(),
+            "evaluations": r.iterations,
+            "redetected": r.redetected,
+            "timings_ms": r.timings,
+        });
+        match fields {
+            Value::Object(m) => m,
+            _ => unreachable!("a json! object"),
+        }
     }
 }
 
@@ -206,25 +255,35 @@ impl FrameSink for ExportSink {
             "scan_points": out.scan.points.len(),
             "passed_over": out.passed_over,
         });
-        if let Some(r) = &out.registration {
-            let files = self.write_files(out, r);
-            let q = r.pose.rotation;
-            let fields = json!({
-                "state": r.state,
-                "files": files,
-                "pose": {
-                    "rotation_xyzw": [q.x, q.y, q.z, q.w],
-                    "translation_m": r.pose.translation.to_array(),
-                    "scale": r.pose.scale,
-                },
-                "latent": r.z,
-                "quality": r.quality,
-                "energy": r.energy.total(),
-                "evaluations": r.iterations,
-                "redetected": r.redetected,
-                "timings_ms": r.timings,
-            });
-            if let (Value::Object(line), Value::Object(fields)) = (&mut line, fields) {
+        if self.people {
+            let mut people = Vec::with_capacity(out.people.len());
+            let mut registered = false;
+            for p in &out.people {
+                let mut fields = serde_json::Map::new();
+                fields.insert("id".into(), json!(p.id));
+                fields.insert("scan_points".into(), json!(p.scan.points.len()));
+                fields.extend(self.registration(out, &p.scan.points, &p.registration, Some(p.id)));
+                registered |= !fields["files"].is_null();
+                people.push(Value::Object(fields));
+            }
+            let events: Vec<Value> = out
+                .identity_events
+                .iter()
+                .map(|e| match e {
+                    IdentityEvent::New(id) => json!({ "new": id }),
+                    IdentityEvent::Reidentified(id) => json!({ "reidentified": id }),
+                    IdentityEvent::Forgotten(id) => json!({ "forgotten": id }),
+                })
+                .collect();
+            if let Value::Object(line) = &mut line {
+                line.insert("people".into(), Value::Array(people));
+                line.insert("identity_events".into(), Value::Array(events));
+            }
+            self.report.registered += registered as u64;
+        } else if let Some(r) = &out.registration {
+            let fields = self.registration(out, &out.scan.points, r, None);
+            self.report.registered += !fields["files"].is_null() as u64;
+            if let Value::Object(line) = &mut line {
                 line.extend(fields);
             }
         }

@@ -474,6 +474,8 @@ fn synth_and_run_with_two_people_crossing_end_to_end() {
 
     let rrd = tmp.path().join("people.rrd");
     let json = tmp.path().join("summary.json");
+    let export = tmp.path().join("export");
+    let mcap = tmp.path().join("people.mcap");
     common::succeed(&[
         "run",
         rec_s,
@@ -485,6 +487,11 @@ fn synth_and_run_with_two_people_crossing_end_to_end() {
         rrd.to_str().unwrap(),
         "--json",
         json.to_str().unwrap(),
+        "--export",
+        export.to_str().unwrap(),
+        "--record",
+        mcap.to_str().unwrap(),
+        "--record-mesh",
     ]);
     let s = common::read_json(&json);
     let p = &s["people"];
@@ -542,6 +549,27 @@ fn synth_and_run_with_two_people_crossing_end_to_end() {
         check.status.success() && report.contains("people ok"),
         "{report}"
     );
+    // The files and the ROS 2 messages carry both people, read back by numpy and by two
+    // independent ROS 2 decoders (each scan against its own person's template).
+    let scripts = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts");
+    for (script, file, extra) in [
+        ("check_export.py", &export, vec![]),
+        ("check_mcap.py", &mcap, vec!["--registered", "66"]),
+    ] {
+        let check = std::process::Command::new(&python)
+            .arg(scripts.join(script))
+            .arg(file)
+            .args(["--frames", "66", "--people", "2", "--max-median-mm", "20"])
+            .args(extra)
+            .output()
+            .unwrap();
+        let report = String::from_utf8_lossy(&check.stdout);
+        eprintln!("{report}{}", String::from_utf8_lossy(&check.stderr));
+        assert!(
+            check.status.success() && report.contains("people: ids [1, 2]"),
+            "{script}: {report}"
+        );
+    }
 }
 
 #[test]
@@ -563,9 +591,4 @@ fn bad_people_options_are_refused_with_a_reason() {
     let out = common::deformstream(&["run", "--people", "0"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("at least 1"), "{err}");
-    // The file and ROS 2 sinks write one person: refused, not silently empty.
-    let export = tmp.path().join("export");
-    let out = common::deformstream(&["run", "--people", "2", "--export", export.to_str().unwrap()]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("--export"), "{err}");
 }

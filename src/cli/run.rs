@@ -271,30 +271,6 @@ fn viewer_target(
 /// Runs `deformstream run`.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let recording_path = args.recording.clone().unwrap_or_else(default_recording);
-    if args.people > 1 {
-        let one_person: Vec<&str> = [
-            (args.export.is_some(), "--export"),
-            (args.record.is_some(), "--record"),
-            (args.publish.is_some(), "--publish"),
-            (
-                recording_path
-                    .to_str()
-                    .is_some_and(|s| s.starts_with("ros2:")),
-                "ros2:// input",
-            ),
-        ]
-        .iter()
-        .filter(|(on, _)| *on)
-        .map(|(_, name)| *name)
-        .collect();
-        if !one_person.is_empty() {
-            bail!(
-                "--people {}: {} write one person's results; with several people only the viewer (and --json) has them so far",
-                args.people,
-                one_person.join(", ")
-            );
-        }
-    }
     let mut cfg = super::eval::base_config(args.config.as_deref())?;
     if let Some(c) = &args.camera {
         cfg.camera = Some(c.clone());
@@ -348,6 +324,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         register: Some(cfg.register.clone()),
         people: super::people_option(args.people)?,
     };
+    // Several people change the layout of the files and topics (module docs of `export`
+    // and `ros2::record`).
+    let several = opts.people.is_some();
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -403,7 +382,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let mut published = match &ros2_node {
         Some(node) => {
             let outlet = deformstream::ros2::live::LiveOutlet::new(node.clone());
-            let sink = deformstream::ros2::live::Ros2Sink::new(outlet, template()?, false, false)
+            let outputs = deformstream::ros2::Topics {
+                people: several,
+                ..Default::default()
+            };
+            let sink = deformstream::ros2::live::Ros2Sink::new(outlet, template()?, outputs)
                 .map_err(|e| anyhow::anyhow!("ROS 2 publishers: {e}"))?;
             let out =
                 "/deformstream/scan, /deformstream/template, /deformstream/diagnostics and /tf";
@@ -433,7 +416,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         None => None,
     };
     let mut export = match &args.export {
-        Some(dir) => Some(ExportSink::create(dir, template()?)?),
+        Some(dir) => Some(ExportSink::create(dir, template()?, several)?),
         None => None,
     };
     // Recording over the bag being replayed would truncate a file that is read in place.
@@ -452,8 +435,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         Some(path) => Some(McapSink::create(
             path,
             template()?,
-            args.record_inputs,
-            args.record_mesh,
+            deformstream::ros2::Topics {
+                inputs: args.record_inputs,
+                mesh: args.record_mesh,
+                people: several,
+            },
         )?),
         None => None,
     };
@@ -499,8 +485,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     }
     if let (Some(sink), Some(dir)) = (export, &args.export) {
         let r = sink.finish()?;
+        let files = if several {
+            "frames.jsonl, frame_N_person_ID.ply, frame_N_person_ID.npy"
+        } else {
+            "frames.jsonl, frame_N.ply, frame_N.npy"
+        };
         eprintln!(
-            "exported {} frames ({} registered) to {} (frames.jsonl, frame_N.ply, frame_N.npy)",
+            "exported {} frames ({} registered) to {} ({files})",
             r.lines,
             r.registered,
             dir.display()

@@ -7,4 +7,4 @@ pub mod msgs;
 pub mod record;
 pub mod type_hash;
 
-pub use record::{McapSink, Outlet, RecordError, RecordReport, RosResults};
+pub use record::{McapSink, Outlet, RecordError, RecordReport, RosResults, Topics};

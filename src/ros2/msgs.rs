@@ -235,20 +235,20 @@ pub const MARKER_TYPE: MsgType = MsgType {
     ],
 };
 
-/// A `Marker` of type `TRIANGLE_LIST` in `frame_id` (identity pose): every triangle's three
-/// corners in order, each with its vertex colour.
+/// A `Marker` of type `TRIANGLE_LIST` in `frame_id` (identity pose), `id` in namespace `ns`:
+/// every triangle's three corners in order, each with its vertex colour.
 pub fn triangle_list_marker(
     w: &mut CdrWriter,
     stamp_s: f64,
     frame_id: &str,
-    ns: &str,
+    (ns, id): (&str, i32),
     vertices: &[Vec3],
     triangles: &[[u32; 3]],
     colors: &[[u8; 3]],
 ) {
     w.put_header(stamp_s, frame_id);
     w.put_str(ns);
-    w.put_i32(0); // id
+    w.put_i32(id);
     w.put_i32(11); // TRIANGLE_LIST
     w.put_i32(0); // ADD
     for v in [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0] {
@@ -350,23 +350,29 @@ pub fn point_cloud2_grid(
     w.put_bool(height == 1);
 }
 
-/// A `TFMessage` with one transform: `child` in `parent` (p_parent = R·p_child + t).
-pub fn tf_message(
-    w: &mut CdrWriter,
-    stamp_s: f64,
-    parent: &str,
-    child: &str,
-    rotation: Quat,
-    translation: Vec3,
-) {
-    w.put_len(1);
-    w.put_header(stamp_s, parent);
-    w.put_str(child);
-    for v in translation.to_array() {
-        w.put_f64(v as f64);
-    }
-    for v in rotation.normalize().to_array() {
-        w.put_f64(v as f64);
+/// One transform of a `TFMessage`: `child` in the message's parent frame
+/// (p_parent = R·p_child + t).
+pub struct Transform<'a> {
+    /// The child frame id.
+    pub child: &'a str,
+    /// R.
+    pub rotation: Quat,
+    /// t, metres.
+    pub translation: Vec3,
+}
+
+/// A `TFMessage` with `transforms`, each of its child frame in `parent`.
+pub fn tf_message(w: &mut CdrWriter, stamp_s: f64, parent: &str, transforms: &[Transform]) {
+    w.put_len(transforms.len());
+    for t in transforms {
+        w.put_header(stamp_s, parent);
+        w.put_str(t.child);
+        for v in t.translation.to_array() {
+            w.put_f64(v as f64);
+        }
+        for v in t.rotation.normalize().to_array() {
+            w.put_f64(v as f64);
+        }
     }
 }
 
@@ -384,26 +390,32 @@ pub enum Level {
     Stale = 3,
 }
 
-/// A `DiagnosticArray` with one status of `values`.
-pub fn diagnostic_array(
-    w: &mut CdrWriter,
-    stamp_s: f64,
-    frame_id: &str,
-    level: Level,
-    name: &str,
-    message: &str,
-    values: &[(&str, String)],
-) {
+/// One `DiagnosticStatus` (hardware id `deformstream`).
+pub struct Status<'a> {
+    /// Its level.
+    pub level: Level,
+    /// Its name.
+    pub name: &'a str,
+    /// Its message.
+    pub message: &'a str,
+    /// Its key-value pairs.
+    pub values: &'a [(&'a str, String)],
+}
+
+/// A `DiagnosticArray` of `statuses`.
+pub fn diagnostic_array(w: &mut CdrWriter, stamp_s: f64, frame_id: &str, statuses: &[Status]) {
     w.put_header(stamp_s, frame_id);
-    w.put_len(1);
-    w.put_u8(level as u8);
-    w.put_str(name);
-    w.put_str(message);
-    w.put_str("deformstream");
-    w.put_len(values.len());
-    for (k, v) in values {
-        w.put_str(k);
-        w.put_str(v);
+    w.put_len(statuses.len());
+    for s in statuses {
+        w.put_u8(s.level as u8);
+        w.put_str(s.name);
+        w.put_str(s.message);
+        w.put_str("deformstream");
+        w.put_len(s.values.len());
+        for (k, v) in s.values {
+            w.put_str(k);
+            w.put_str(v);
+        }
     }
 }
 

@@ -15,6 +15,16 @@
 //!
 //! Frames without a registration (empty scans, `Searching`) get their diagnostics only.
 //!
+//! With several people ([`Topics::people`], `run --people N`) the same topics carry everyone
+//! registered in the frame:
+//!
+//! - the scan and template clouds hold each person's points one after the other, with a
+//!   `person` field (`uint32`, the track's id) after the fields above;
+//! - `/tf` holds one transform per person, `camera` → `deformstream/template/<id>`;
+//! - the mesh is one marker per person, its `id` the track's id;
+//! - the diagnostics hold a status of the frame first (`deformstream: people`: the ids in
+//!   view and the identity events), then one per person (`deformstream: person <id>`).
+//!
 //! With the inputs ([`McapSink::create`]'s `inputs`, `run --record-inputs`) every frame also
 //! goes out as it came in, on the topics a bag is read from: `/camera/depth/image_raw`
 //! (`Image`, 16UC1 millimetres), `/camera/depth/camera_info`, `/camera/color/image_raw`
@@ -24,13 +34,16 @@
 use super::cdr::CdrWriter;
 use super::msgs::{
     camera_info, diagnostic_array, image, point_cloud2, point_cloud2_grid, tf_message,
-    triangle_list_marker, Level, MsgType, PointFieldDef, PointType, CAMERA_INFO_TYPE,
+    triangle_list_marker, Level, MsgType, PointFieldDef, PointType, Status, Transform,
+    CAMERA_INFO_TYPE,
     DIAGNOSTIC_ARRAY_TYPE, IMAGE_TYPE, MARKER_TYPE, POINT_CLOUD2_TYPE, TF_MESSAGE_TYPE,
 };
 use crate::frame::FrameData;
+use crate::people::IdentityEvent;
 use crate::pipeline::{FrameOutput, FrameSink, LiveStats, SkippedFrame};
 use crate::register::{scan_colors, RegistrationResult, TrackState};
 use crate::viz::registration::TemplateViz;
+use glam::Vec3;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -68,6 +81,36 @@ const TEMPLATE_FIELDS: [PointFieldDef; 4] = [
     ("z", 8, PointType::F32),
     ("rgb", 12, PointType::F32),
 ];
+/// The scan's fields with several people: the person's id after the others.
+const PEOPLE_SCAN_FIELDS: [PointFieldDef; 7] = [
+    SCAN_FIELDS[0],
+    SCAN_FIELDS[1],
+    SCAN_FIELDS[2],
+    SCAN_FIELDS[3],
+    SCAN_FIELDS[4],
+    SCAN_FIELDS[5],
+    ("person", 24, PointType::U32),
+];
+/// The template's fields with several people.
+const PEOPLE_TEMPLATE_FIELDS: [PointFieldDef; 5] = [
+    TEMPLATE_FIELDS[0],
+    TEMPLATE_FIELDS[1],
+    TEMPLATE_FIELDS[2],
+    TEMPLATE_FIELDS[3],
+    ("person", 16, PointType::U32),
+];
+
+/// What goes out besides the results every recording has.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Topics {
+    /// The frames as they came in, on the input topics (`run --record-inputs`).
+    pub inputs: bool,
+    /// The deformed template as a `visualization_msgs/Marker` triangle list on
+    /// [`MESH_TOPIC`] (`run --record-mesh`).
+    pub mesh: bool,
+    /// Several people tracked (`run --people N`): the layout of the module documentation.
+    pub people: bool,
+}
 
 /// Errors of a recording.
 #[derive(Debug, thiserror::Error)]
@@ -109,11 +152,20 @@ pub struct RosResults<O: Outlet> {
     outlet: O,
     template: TemplateViz,
     channels: Channels,
+    people: bool,
     registered: u64,
     last_stamp_s: f64,
     colors: Vec<[u8; 3]>,
     data: Vec<u8>,
+    template_data: Vec<u8>,
     msg: Vec<u8>,
+}
+
+/// One registration of a frame to send: the person's id (several people), scan and fit.
+struct Fitted<'a> {
+    person: Option<u32>,
+    scan: &'a [Vec3],
+    r: &'a RegistrationResult,
 }
 
 /// The results recorded into an MCAP file (`run --record`).
@@ -221,16 +273,10 @@ impl Outlet for McapFile {
 }
 
 impl McapSink {
-    /// Creates `path` (replacing a file there) for frames registered on `template`; with
-    /// `inputs` the frames themselves are recorded too, with `mesh` the deformed template as
-    /// a `visualization_msgs/Marker` triangle list on [`MESH_TOPIC`].
-    pub fn create(
-        path: &Path,
-        template: TemplateViz,
-        inputs: bool,
-        mesh: bool,
-    ) -> Result<Self, RecordError> {
-        RosResults::new(McapFile::create(path)?, template, inputs, mesh).map_err(|message| {
+    /// Creates `path` (replacing a file there) for frames registered on `template`, with
+    /// the extra `topics`.
+    pub fn create(path: &Path, template: TemplateViz, topics: Topics) -> Result<Self, RecordError> {
+        RosResults::new(McapFile::create(path)?, template, topics).map_err(|message| {
             RecordError::Write {
                 path: path.to_path_buf(),
                 message,
@@ -261,15 +307,14 @@ impl McapSink {
 }
 
 impl<O: Outlet> RosResults<O> {
-    /// Opens the result topics on `outlet` for frames registered on `template`; with
-    /// `inputs` the frames themselves go out too, with `mesh` the deformed template as a
-    /// `visualization_msgs/Marker` triangle list on [`MESH_TOPIC`].
-    pub fn new(
-        mut outlet: O,
-        template: TemplateViz,
-        inputs: bool,
-        mesh: bool,
-    ) -> Result<Self, String> {
+    /// Opens the result topics on `outlet` for frames registered on `template`, with the
+    /// extra `topics`.
+    pub fn new(mut outlet: O, template: TemplateViz, topics: Topics) -> Result<Self, String> {
+        let Topics {
+            inputs,
+            mesh,
+            people,
+        } = topics;
         let mut channel = |topic: &str, ty: &MsgType| outlet.open(topic, ty);
         let mut channels = Channels {
             scan: channel(SCAN_TOPIC, &POINT_CLOUD2_TYPE)?,
@@ -294,10 +339,12 @@ impl<O: Outlet> RosResults<O> {
             outlet,
             template,
             channels,
+            people,
             registered: 0,
             last_stamp_s: 0.0,
             colors: Vec::new(),
             data: Vec::new(),
+            template_data: Vec::new(),
             msg: Vec::new(),
         })
     }
@@ -393,67 +440,272 @@ impl<O: Outlet> RosResults<O> {
         self.msg = self.write(ch.info, t, w.finish());
     }
 
-    fn send_registration(&mut self, out: &FrameOutput, r: &RegistrationResult) {
-        let t = out.sensor_time;
-        // The scan with its correspondence.
-        let hits = &r.scan_to_template;
-        if hits.len() == out.scan.points.len() {
-            let tv = &self.template;
-            scan_colors(hits, &tv.triangles, &tv.colors, &mut self.colors);
-            self.data.clear();
-            for ((p, h), c) in out.scan.points.iter().zip(hits).zip(&self.colors) {
-                for v in p.to_array() {
-                    self.data.extend_from_slice(&v.to_le_bytes());
+    /// The clouds, meshes and transforms of this frame's registrations (one, or one per
+    /// registered person); nothing when there is none.
+    fn send_registrations(&mut self, t: f64, fitted: &[Fitted]) {
+        if fitted.is_empty() {
+            return;
+        }
+        let n_vertices = self.template.colors.len();
+        // The scans with their correspondence, and the deformed templates.
+        self.data.clear();
+        self.template_data.clear();
+        let (mut scans, mut templates) = (0, 0);
+        for f in fitted {
+            let hits = &f.r.scan_to_template;
+            if hits.len() == f.scan.len() {
+                let tv = &self.template;
+                scan_colors(hits, &tv.triangles, &tv.colors, &mut self.colors);
+                for ((p, h), c) in f.scan.iter().zip(hits).zip(&self.colors) {
+                    for v in p.to_array() {
+                        self.data.extend_from_slice(&v.to_le_bytes());
+                    }
+                    self.data.extend_from_slice(&packed_rgb(*c).to_le_bytes());
+                    self.data.extend_from_slice(&h.vertex.to_le_bytes());
+                    self.data.extend_from_slice(&h.distance.to_le_bytes());
+                    if let Some(id) = f.person {
+                        self.data.extend_from_slice(&id.to_le_bytes());
+                    }
                 }
-                self.data.extend_from_slice(&packed_rgb(*c).to_le_bytes());
-                self.data.extend_from_slice(&h.vertex.to_le_bytes());
-                self.data.extend_from_slice(&h.distance.to_le_bytes());
+                scans += 1;
             }
+            if f.r.vertices.len() == n_vertices {
+                for (p, c) in f.r.vertices.iter().zip(&self.template.colors) {
+                    for v in p.to_array() {
+                        self.template_data.extend_from_slice(&v.to_le_bytes());
+                    }
+                    self.template_data
+                        .extend_from_slice(&packed_rgb(*c).to_le_bytes());
+                    if let Some(id) = f.person {
+                        self.template_data.extend_from_slice(&id.to_le_bytes());
+                    }
+                }
+                templates += 1;
+            }
+        }
+        let (scan_fields, template_fields): (&[PointFieldDef], &[PointFieldDef]) = if self.people
+        {
+            (&PEOPLE_SCAN_FIELDS, &PEOPLE_TEMPLATE_FIELDS)
+        } else {
+            (&SCAN_FIELDS, &TEMPLATE_FIELDS)
+        };
+        let step = |fields: &[PointFieldDef]| 4 * fields.len() as u32;
+        if scans > 0 {
             let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
-            point_cloud2(&mut w, t, CAMERA_FRAME, &SCAN_FIELDS, 24, &self.data);
+            let data = std::mem::take(&mut self.data);
+            point_cloud2(&mut w, t, CAMERA_FRAME, scan_fields, step(scan_fields), &data);
+            self.data = data;
             self.msg = self.write(self.channels.scan, t, w.finish());
         }
-        // The deformed template.
-        if r.vertices.len() == self.template.colors.len() {
-            self.data.clear();
-            for (p, c) in r.vertices.iter().zip(&self.template.colors) {
-                for v in p.to_array() {
-                    self.data.extend_from_slice(&v.to_le_bytes());
-                }
-                self.data.extend_from_slice(&packed_rgb(*c).to_le_bytes());
-            }
+        if templates > 0 {
             let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
-            point_cloud2(&mut w, t, CAMERA_FRAME, &TEMPLATE_FIELDS, 16, &self.data);
-            self.msg = self.write(self.channels.template, t, w.finish());
-        }
-        if let (Some(ch), true) = (
-            self.channels.mesh,
-            r.vertices.len() == self.template.colors.len(),
-        ) {
-            let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
-            triangle_list_marker(
+            let data = std::mem::take(&mut self.template_data);
+            point_cloud2(
                 &mut w,
                 t,
                 CAMERA_FRAME,
-                "deformstream/template",
-                &r.vertices,
-                &self.template.triangles,
-                &self.template.colors,
+                template_fields,
+                step(template_fields),
+                &data,
             );
-            self.msg = self.write(ch, t, w.finish());
+            self.template_data = data;
+            self.msg = self.write(self.channels.template, t, w.finish());
         }
+        if let Some(ch) = self.channels.mesh {
+            for f in fitted.iter().filter(|f| f.r.vertices.len() == n_vertices) {
+                let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
+                triangle_list_marker(
+                    &mut w,
+                    t,
+                    CAMERA_FRAME,
+                    ("deformstream/template", f.person.unwrap_or(0) as i32),
+                    &f.r.vertices,
+                    &self.template.triangles,
+                    &self.template.colors,
+                );
+                self.msg = self.write(ch, t, w.finish());
+            }
+        }
+        let children: Vec<String> = fitted
+            .iter()
+            .map(|f| match f.person {
+                Some(id) => format!("{TEMPLATE_FRAME}/{id}"),
+                None => TEMPLATE_FRAME.to_string(),
+            })
+            .collect();
+        let transforms: Vec<Transform> = fitted
+            .iter()
+            .zip(&children)
+            .map(|(f, child)| Transform {
+                child,
+                rotation: f.r.pose.rotation,
+                translation: f.r.pose.translation,
+            })
+            .collect();
         let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
-        tf_message(
-            &mut w,
-            t,
-            CAMERA_FRAME,
-            TEMPLATE_FRAME,
-            r.pose.rotation,
-            r.pose.translation,
-        );
+        tf_message(&mut w, t, CAMERA_FRAME, &transforms);
         self.msg = self.write(self.channels.tf, t, w.finish());
         self.registered += 1;
     }
+
+    fn send_diagnostics(&mut self, t: f64, statuses: &[Status]) {
+        let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
+        diagnostic_array(&mut w, t, CAMERA_FRAME, statuses);
+        self.msg = self.write(self.channels.diagnostics, t, w.finish());
+    }
+
+    /// A frame of one person: its registration and one status.
+    fn one_person(&mut self, out: &FrameOutput, live: &LiveStats) {
+        let t = out.sensor_time;
+        let r = out.registration.as_ref();
+        let fitted: Vec<Fitted> = r
+            .filter(|r| r.state.is_some_and(TrackState::fitted_this_frame))
+            .map(|r| Fitted {
+                person: None,
+                scan: &out.scan.points,
+                r,
+            })
+            .into_iter()
+            .collect();
+        self.send_registrations(t, &fitted);
+        let (level, message) = state_level(r.and_then(|r| r.state));
+        let mut values = vec![
+            ("frame", out.frame.name.clone()),
+            ("scan_points", out.scan.points.len().to_string()),
+            ("passed_over", out.passed_over.to_string()),
+            ("skipped_so_far", live.skipped.to_string()),
+        ];
+        if let Some(r) = r.filter(|_| level != Level::Stale) {
+            values.extend(fit_values(r));
+        }
+        let status = Status {
+            level,
+            name: "deformstream: registration",
+            message,
+            values: &values,
+        };
+        self.send_diagnostics(t, &[status]);
+    }
+
+    /// A frame of several people: everyone registered, a status of the frame and one per
+    /// person.
+    fn several_people(&mut self, out: &FrameOutput, live: &LiveStats) {
+        let t = out.sensor_time;
+        let fitted: Vec<Fitted> = out
+            .people
+            .iter()
+            .filter(|p| {
+                p.registration
+                    .state
+                    .is_some_and(TrackState::fitted_this_frame)
+            })
+            .map(|p| Fitted {
+                person: Some(p.id),
+                scan: &p.scan.points,
+                r: &p.registration,
+            })
+            .collect();
+        self.send_registrations(t, &fitted);
+        let levels: Vec<(Level, &str)> = out
+            .people
+            .iter()
+            .map(|p| state_level(p.registration.state))
+            .collect();
+        let level = if levels.is_empty() {
+            Level::Stale
+        } else if levels.iter().any(|(l, _)| *l == Level::Warn) {
+            Level::Warn
+        } else if levels.iter().any(|(l, _)| *l == Level::Ok) {
+            Level::Ok
+        } else {
+            Level::Stale
+        };
+        let ids: Vec<String> = out.people.iter().map(|p| p.id.to_string()).collect();
+        let message = match ids.len() {
+            0 => "no person in view".to_string(),
+            1 => "1 person".to_string(),
+            n => format!("{n} people"),
+        };
+        let events: Vec<String> = out
+            .identity_events
+            .iter()
+            .map(|e| match e {
+                IdentityEvent::New(id) => format!("new {id}"),
+                IdentityEvent::Reidentified(id) => format!("re-identified {id}"),
+                IdentityEvent::Forgotten(id) => format!("forgotten {id}"),
+            })
+            .collect();
+        let scan_points: usize = out.people.iter().map(|p| p.scan.points.len()).sum();
+        let frame_values = vec![
+            ("frame", out.frame.name.clone()),
+            ("people", ids.join(" ")),
+            ("identity_events", events.join(", ")),
+            ("scan_points", scan_points.to_string()),
+            ("passed_over", out.passed_over.to_string()),
+            ("skipped_so_far", live.skipped.to_string()),
+        ];
+        let names: Vec<String> = out
+            .people
+            .iter()
+            .map(|p| format!("deformstream: person {}", p.id))
+            .collect();
+        let person_values: Vec<Vec<(&str, String)>> = out
+            .people
+            .iter()
+            .zip(&levels)
+            .map(|(p, (level, _))| {
+                let mut v = vec![
+                    ("id", p.id.to_string()),
+                    ("scan_points", p.scan.points.len().to_string()),
+                ];
+                if *level != Level::Stale {
+                    v.extend(fit_values(&p.registration));
+                }
+                v
+            })
+            .collect();
+        let mut statuses = vec![Status {
+            level,
+            name: "deformstream: people",
+            message: &message,
+            values: &frame_values,
+        }];
+        for ((name, (level, message)), values) in names.iter().zip(&levels).zip(&person_values) {
+            statuses.push(Status {
+                level: *level,
+                name,
+                message,
+                values,
+            });
+        }
+        self.send_diagnostics(t, &statuses);
+    }
+}
+
+/// The diagnostics level and message of a tracking state.
+fn state_level(state: Option<TrackState>) -> (Level, &'static str) {
+    match state {
+        Some(TrackState::Tracking) => (Level::Ok, "tracking"),
+        Some(TrackState::Cold) => (Level::Warn, "cold start"),
+        Some(TrackState::Lost) => (Level::Warn, "track lost"),
+        Some(TrackState::Empty) => (Level::Stale, "no person in view"),
+        Some(TrackState::Searching) => (Level::Stale, "searching"),
+        None => (Level::Stale, "not registered"),
+    }
+}
+
+/// The fit figures of a registration's status.
+fn fit_values(r: &RegistrationResult) -> [(&'static str, String); 7] {
+    let q = r.quality;
+    [
+        ("inlier_ratio", format!("{:.4}", q.inlier_ratio)),
+        ("median_residual_mm", format!("{:.2}", q.median_mm)),
+        ("p95_residual_mm", format!("{:.2}", q.p95_mm)),
+        ("evaluations", r.iterations.to_string()),
+        ("energy", format!("{:.6e}", r.energy.total())),
+        ("redetected", r.redetected.to_string()),
+        ("register_ms", format!("{:.2}", r.timings.total_ms)),
+    ]
 }
 
 /// An RGB colour as PCL packs it into a `float32` field: the bits of `0x00RRGGBB`.
@@ -463,54 +715,15 @@ pub fn packed_rgb(c: [u8; 3]) -> f32 {
 
 impl<O: Outlet> FrameSink for RosResults<O> {
     fn frame(&mut self, out: &FrameOutput, live: &LiveStats) {
-        let t = out.sensor_time;
-        self.last_stamp_s = t;
+        self.last_stamp_s = out.sensor_time;
         if let Some(ch) = self.channels.inputs {
             self.input(out, ch);
         }
-        let state = out.registration.as_ref().and_then(|r| r.state);
-        if let Some(r) = &out.registration {
-            if state.is_some_and(TrackState::fitted_this_frame) {
-                self.send_registration(out, r);
-            }
+        if self.people {
+            self.several_people(out, live);
+        } else {
+            self.one_person(out, live);
         }
-        let (level, message) = match state {
-            Some(TrackState::Tracking) => (Level::Ok, "tracking"),
-            Some(TrackState::Cold) => (Level::Warn, "cold start"),
-            Some(TrackState::Lost) => (Level::Warn, "track lost"),
-            Some(TrackState::Empty) => (Level::Stale, "no person in view"),
-            Some(TrackState::Searching) => (Level::Stale, "searching"),
-            None => (Level::Stale, "not registered"),
-        };
-        let mut values = vec![
-            ("frame", out.frame.name.clone()),
-            ("scan_points", out.scan.points.len().to_string()),
-            ("passed_over", out.passed_over.to_string()),
-            ("skipped_so_far", live.skipped.to_string()),
-        ];
-        if let Some(r) = out.registration.as_ref().filter(|_| level != Level::Stale) {
-            let q = r.quality;
-            values.extend([
-                ("inlier_ratio", format!("{:.4}", q.inlier_ratio)),
-                ("median_residual_mm", format!("{:.2}", q.median_mm)),
-                ("p95_residual_mm", format!("{:.2}", q.p95_mm)),
-                ("evaluations", r.iterations.to_string()),
-                ("energy", format!("{:.6e}", r.energy.total())),
-                ("redetected", r.redetected.to_string()),
-                ("register_ms", format!("{:.2}", r.timings.total_ms)),
-            ]);
-        }
-        let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
-        diagnostic_array(
-            &mut w,
-            t,
-            CAMERA_FRAME,
-            level,
-            "deformstream: registration",
-            message,
-            &values,
-        );
-        self.msg = self.write(self.channels.diagnostics, t, w.finish());
     }
 
     fn skipped(&mut self, skip: &SkippedFrame) {
@@ -520,16 +733,18 @@ impl<O: Outlet> FrameSink for RosResults<O> {
             ("frame", skip.name.clone()),
             ("index", skip.index.to_string()),
         ];
-        let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
-        diagnostic_array(
-            &mut w,
-            t,
-            CAMERA_FRAME,
-            Level::Error,
-            "deformstream: registration",
-            &format!("frame skipped: {}", skip.reason),
-            &values,
-        );
-        self.msg = self.write(self.channels.diagnostics, t, w.finish());
+let message = format!("frame skipped: {}", skip.reason);
+        let name = if self.people {
+            "deformstream: people"
+        } else {
+            "deformstream: registration"
+        };
+        let status = Status {
+            level: Level::Error,
+            name,
+            message: &message,
+            values: &values,
+        };
+        self.send_diagnostics(t, &[status]);
     }
 }

@@ -592,3 +592,66 @@ fn bad_people_options_are_refused_with_a_reason() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("at least 1"), "{err}");
 }
+
+/// Two people passing each other at one depth are one scan for a while: cut between their
+/// bodies, each track registers its own part and follows it, so they part with the ids they
+/// came with and neither template is dragged onto the other body. Before the cut this pass (a
+/// development scene of `suite/people-heldout4.tsv`) swapped ids 11 times here and put the
+/// squatter at 9.9 cm; with it, 0 and 6.9 cm.
+#[test]
+fn people_passing_at_one_depth_keep_their_ids_and_their_bodies() {
+    if !trained() {
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = tmp.path().join("slow-pass");
+    let rec_s = rec.to_str().unwrap();
+    common::succeed(&[
+        "synth",
+        "--person",
+        "arms:muscular:-1.0:0.1:0.5",
+        "--person",
+        "squat:female:1.0:0.12:-0.5",
+        "--distance",
+        "3.3",
+        "--height",
+        "1.2",
+        "--look-at-height",
+        "1.0",
+        "--wall",
+        "1.8",
+        "--duration",
+        "3.2",
+        "--frames",
+        "90",
+        "--dense-every",
+        "6",
+        "--rgb-format",
+        "jpg",
+        "-q",
+        "--out",
+        rec_s,
+    ]);
+    let json = tmp.path().join("eval.json");
+    common::succeed(&[
+        "eval",
+        rec_s,
+        "--people",
+        "4",
+        "-q",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let e = common::read_json(&json);
+    eprintln!(
+        "switches {}, merged points {} of {}",
+        e["identity_switches"], e["merged_points"], e["scored_points"]
+    );
+    assert_eq!(e["identity_switches"], 0, "{}", e["people"]);
+    for p in e["people"].as_array().unwrap() {
+        let g = p["geodesic"]["mean_cm"].as_f64().unwrap();
+        // Alone, these two are at 2.2 and 3.5 cm.
+        assert!(g < 8.0, "person {}: {g:.2} cm", p["person"]);
+        assert_eq!(p["ids"].as_array().unwrap().len(), 1, "{p}");
+    }
+}

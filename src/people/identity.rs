@@ -185,6 +185,10 @@ pub struct Assignment {
     /// For each detection left out as a piece of a person tracked in this frame, that
     /// person's id.
     pub piece_of: Vec<Option<u32>>,
+    /// Detections that hold several tracked people at once (two passing at one depth), with
+    /// their ids: the one the detection was assigned to (`ids`) first, then those carried
+    /// inside it.
+    pub merged: Vec<(usize, Vec<u32>)>,
 }
 
 impl Identities {
@@ -248,6 +252,7 @@ impl Identities {
             ids: vec![None; detections.len()],
             events: Vec::new(),
             piece_of: vec![None; detections.len()],
+            merged: Vec::new(),
         };
         let mut taken = vec![false; self.tracks.len()];
         // The people seen a moment ago first, then the pieces of them, and only then what is
@@ -370,6 +375,9 @@ impl Identities {
                     .collect()
             };
             if !inside.is_empty() {
+                let ids = std::iter::once(k).chain(inside.iter().copied());
+                out.merged
+                    .push((d, ids.map(|j| self.tracks[j].id).collect()));
                 for j in inside.into_iter().chain([k]) {
                     let tr = &mut self.tracks[j];
                     let ahead = (tr.predict(t_s) - det.centroid).reject_from_normalized(det.up);
@@ -391,6 +399,15 @@ impl Identities {
             }
             tr.centroid = det.centroid;
             tr.height_m = det.height_m;
+            tr.seen_s = t_s;
+        }
+    }
+
+    /// A person of a merged scan was seen at `centroid`, the centroid of the part of the scan
+    /// their body explains: their track is there (its velocity goes on unchanged).
+    pub fn observe_part(&mut self, id: u32, t_s: f64, centroid: Vec3) {
+        if let Some(tr) = self.tracks.iter_mut().find(|t| t.id == id) {
+            tr.centroid = centroid;
             tr.seen_s = t_s;
         }
     }

@@ -273,7 +273,7 @@ impl PeopleTracker {
     /// A scan that is a piece of a person tracked in this frame (an occluded body seen above
     /// and below the one in front, see [`Identities::assign`]) is merged into that person's
     /// scan, in place: the person's scan gets its points, the piece is left empty.
-    pub fn update(&mut self, t_s: f64, scans: &mut [Scan], camera: &Intrinsics) -> PeopleFrame {
+    pub fn update(&mut self, t_s: f64, scans: &mut Vec<Scan>, camera: &Intrinsics) -> PeopleFrame {
         let keep = self.cfg.keep_s;
         let gate = self.cfg.gate_m;
         self.rejected.retain(|&(_, at)| t_s - at <= keep);
@@ -342,6 +342,25 @@ impl PeopleTracker {
                 Self::merge(scans, offered[o], offered[d]);
             }
         }
+        // Who registers which scan: the assigned detections, and the parts of merged ones.
+        let mut targets: Vec<(u32, usize)> = assignment
+            .ids
+            .iter()
+            .enumerate()
+            .filter_map(|(d, id)| id.map(|id| (id, offered[d])))
+            .collect();
+        for (d, ids) in &assignment.merged {
+            for (id, part) in self.split_merged(t_s, scans, offered[*d], ids) {
+                // The part's centroid is where the person is: their track follows it through
+                // the merge, not only their prediction.
+                if let Some(c) = scans[part].centroid() {
+                    self.identities.observe_part(id, t_s, c);
+                }
+                if part != offered[*d] {
+                    targets.push((id, part));
+                }
+            }
+        }
         // Everyone else in view may hide part of each person.
         for i in 0..scans.len() {
             let mut occ = std::mem::take(&mut scans[i].occluders);
@@ -354,6 +373,13 @@ impl PeopleTracker {
             scans[i].occluders = occ;
         }
         let scans: &[Scan] = scans;
+        let untracked_detections = assignment
+            .ids
+            .iter()
+            .zip(&assignment.piece_of)
+            .filter(|(id, piece)| id.is_none() && piece.is_none())
+            .count();
+        untracked += untracked_detections;
         for e in &assignment.events {
             if let IdentityEvent::Forgotten(id) = e {
                 self.registrars.retain(|(r, _)| r != id);
@@ -371,18 +397,11 @@ impl PeopleTracker {
         // Take out the registrar of each assigned person (a twin for a new one).
         let mut jobs: Vec<(u32, usize, bool, Registrar)> = Vec::new();
         let mut waiting: Vec<(u32, usize, Registrar)> = Vec::new();
-        for (d, id) in assignment.ids.iter().enumerate() {
-            let Some(id) = *id else {
-                if assignment.piece_of[d].is_none() {
-                    untracked += 1;
-                }
-                continue;
-            };
+        for (id, scan) in targets {
             if dropped.contains(&id) {
                 untracked += 1;
                 continue;
             }
-            let scan = offered[d];
             let (new, mut reg) = match self.registrars.iter().position(|(r, _)| *r == id) {
                 Some(k) => (false, self.registrars.swap_remove(k).1),
                 None => (true, self.prototype.twin()),
@@ -541,6 +560,101 @@ impl PeopleTracker {
             }
         }
         fits
+    }
+
+    /// Cuts scan `merged`, which holds the people `ids` at once (two passing at one depth),
+    /// between their bodies: each point goes to the person whose last fitted body, moved to
+    /// their track's position, lies nearest. The first person keeps the scan's slot, the
+    /// others' parts are appended to `scans`. Returns each person's part; nothing (the scan
+    /// stays whole, for the first person) when a body is missing.
+    fn split_merged(
+        &self,
+        t_s: f64,
+        scans: &mut Vec<Scan>,
+        merged: usize,
+        ids: &[u32],
+    ) -> Vec<(u32, usize)> {
+        let up = scans[merged].floor.map_or(Vec3::NEG_Y, |f| f.normal);
+        let mut bodies = Vec::with_capacity(ids.len());
+        for &id in ids {
+            let verts = self
+                .registrars
+                .iter()
+                .find(|(r, _)| *r == id)
+                .and_then(|(_, reg)| reg.last_good_vertices());
+            let track = self.identities.tracks().iter().find(|t| t.id == id);
+            let (Some(verts), Some(&at), Some(track)) = (verts, self.fitted_at.get(&id), track)
+            else {
+                return Vec::new();
+            };
+            let mut tree = PointTree::default();
+            tree.rebuild(verts);
+            // The template stays where it was fitted; the points move back instead.
+            bodies.push((tree, (track.predict(t_s) - at).reject_from_normalized(up)));
+        }
+        let whole = std::mem::take(&mut scans[merged]);
+        let owner: Vec<usize> = whole
+            .points
+            .iter()
+            .map(|&p| {
+                bodies
+                    .iter()
+                    .map(|(tree, shift)| tree.nearest(p - *shift).1)
+                    .enumerate()
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .map_or(0, |(b, _)| b)
+            })
+            .collect();
+        let mut parts = Vec::with_capacity(ids.len());
+        for (b, &id) in ids.iter().enumerate() {
+            let part = Self::part_of(&whole, &owner, b);
+            tracing::debug!(
+                "people at {t_s:.2} s: merged scan cut between the bodies, {} of {} points to person {id}",
+                part.len(),
+                whole.len()
+            );
+            let slot = if b == 0 {
+                scans[merged] = part;
+                merged
+            } else {
+                scans.push(part);
+                scans.len() - 1
+            };
+            parts.push((id, slot));
+        }
+        parts
+    }
+
+    /// The points of `whole` whose `owner` is `b`, as a scan of their own.
+    fn part_of(whole: &Scan, owner: &[usize], b: usize) -> Scan {
+        let keep = |i: &usize| owner[*i] == b;
+        let pick = |n: usize| (0..n).filter(keep);
+        let n = whole.points.len();
+        let mut stats = whole.stats;
+        let points: Vec<Vec3> = pick(n).map(|i| whole.points[i]).collect();
+        stats.output_points = points.len();
+        stats.person_points =
+            (whole.stats.person_points as f64 * points.len() as f64 / n.max(1) as f64) as usize;
+        Scan {
+            normals: if whole.normals.len() == n {
+                pick(n).map(|i| whole.normals[i]).collect()
+            } else {
+                Vec::new()
+            },
+            colors: whole
+                .colors
+                .as_ref()
+                .map(|c| pick(n).map(|i| c[i]).collect()),
+            pixels: if whole.pixels.len() == n {
+                pick(n).map(|i| whole.pixels[i]).collect()
+            } else {
+                Vec::new()
+            },
+            points,
+            floor: whole.floor,
+            stats,
+            occluders: Vec::new(),
+        }
     }
 
     /// Appends scan `piece` to scan `into` and leaves `piece` empty (its stats kept).

@@ -35,8 +35,8 @@ use super::cdr::CdrWriter;
 use super::msgs::{
     camera_info, diagnostic_array, image, point_cloud2, point_cloud2_grid, tf_message,
     triangle_list_marker, Level, MsgType, PointFieldDef, PointType, Status, Transform,
-    CAMERA_INFO_TYPE,
-    DIAGNOSTIC_ARRAY_TYPE, IMAGE_TYPE, MARKER_TYPE, POINT_CLOUD2_TYPE, TF_MESSAGE_TYPE,
+    CAMERA_INFO_TYPE, DIAGNOSTIC_ARRAY_TYPE, IMAGE_TYPE, MARKER_TYPE, POINT_CLOUD2_TYPE,
+    TF_MESSAGE_TYPE,
 };
 use crate::frame::FrameData;
 use crate::people::IdentityEvent;
@@ -483,8 +483,7 @@ impl<O: Outlet> RosResults<O> {
                 templates += 1;
             }
         }
-        let (scan_fields, template_fields): (&[PointFieldDef], &[PointFieldDef]) = if self.people
-        {
+        let (scan_fields, template_fields): (&[PointFieldDef], &[PointFieldDef]) = if self.people {
             (&PEOPLE_SCAN_FIELDS, &PEOPLE_TEMPLATE_FIELDS)
         } else {
             (&SCAN_FIELDS, &TEMPLATE_FIELDS)
@@ -493,7 +492,14 @@ impl<O: Outlet> RosResults<O> {
         if scans > 0 {
             let mut w = CdrWriter::reusing(std::mem::take(&mut self.msg));
             let data = std::mem::take(&mut self.data);
-            point_cloud2(&mut w, t, CAMERA_FRAME, scan_fields, step(scan_fields), &data);
+            point_cloud2(
+                &mut w,
+                t,
+                CAMERA_FRAME,
+                scan_fields,
+                step(scan_fields),
+                &data,
+            );
             self.data = data;
             self.msg = self.write(self.channels.scan, t, w.finish());
         }
@@ -733,7 +739,7 @@ impl<O: Outlet> FrameSink for RosResults<O> {
             ("frame", skip.name.clone()),
             ("index", skip.index.to_string()),
         ];
-let message = format!("frame skipped: {}", skip.reason);
+        let message = format!("frame skipped: {}", skip.reason);
         let name = if self.people {
             "deformstream: people"
         } else {

@@ -20,7 +20,8 @@ With --rate it plays like a live camera instead: HZ frames a second whatever the
 each stamped with the time it is sent (so the node's "from stamp" latency is the wire's and
 its own), the bag looped N times. With --announce-only it only announces its camera topics
 in the graph for that long (for `deformstream info ros2://`), and writes nothing. With
---listen-only it plays nothing and waits for N frames' results (`run BAG --publish`).
+--listen-only it plays nothing (BAG is not read) and waits for N frames' results (`run BAG
+--publish`).
 
 Exits non-zero with a message on any failure; RESULT.json holds what it saw.
 """
@@ -199,10 +200,11 @@ def main():
     ap.add_argument("--listen-only", type=int, default=0)
     a = ap.parse_args()
 
-    frames = bag_frames(a.bag)
+    # Listening only, nothing is played: BAG is not read.
+    frames = [] if a.listen_only else bag_frames(a.bag)
     if a.frames:
         frames = frames[: a.frames]
-    if not frames:
+    if not frames and not a.listen_only:
         fail(f"{a.bag}: no {DEPTH} messages")
 
     conf = zenoh.Config()
@@ -343,6 +345,7 @@ def main():
         if tfs:
             tr = tfs[-1][3].transforms[0]
             out["tf_frames"] = [tr.header.frame_id, tr.child_frame_id]
+            out["tf_children_last"] = sorted(t.child_frame_id for t in tfs[-1][3].transforms)
         # Same frames, same order: the live results are the replay's, bit for bit.
         if a.compare:
             with AnyReader([Path(a.compare)], default_typestore=TS) as reader:

@@ -316,3 +316,93 @@ fn publish_wants_a_ros2_url_and_not_twice() {
         "{stderr}"
     );
 }
+
+#[test]
+fn several_people_are_published_live_as_they_are_recorded() {
+    // `run REC --people 4 --publish ros2://…`: each person on the result topics, with a
+    // `person` field in the clouds and a /tf frame each, live as --record writes them.
+    let Some(python) = common::project_python() else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = tmp.path().join("two");
+    let frames = 8;
+    let n = frames.to_string();
+    common::succeed(&[
+        "synth",
+        "--person",
+        "arms:default:-0.5:0:0",
+        "--person",
+        "twist:tall:0.5:0:0",
+        "--distance",
+        "3.3",
+        "--height",
+        "1.2",
+        "--look-at-height",
+        "1.0",
+        "--wall",
+        "1.8",
+        "--frames",
+        &n,
+        "--rgb-format",
+        "jpg",
+        "-q",
+        "--out",
+        rec.to_str().unwrap(),
+    ]);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let result = tmp.path().join("peer.json");
+    let recorded = tmp.path().join("recorded.mcap");
+    let peer = spawn_peer(
+        &python,
+        &rec,
+        &endpoint,
+        &result,
+        &["--listen-only", &n, "--compare", recorded.to_str().unwrap()],
+    );
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let node = common::succeed(&[
+        "run",
+        rec.to_str().unwrap(),
+        "--people",
+        "4",
+        "--viewer",
+        "none",
+        "--record",
+        recorded.to_str().unwrap(),
+        "--publish",
+        &format!("ros2://{endpoint}"),
+    ]);
+    let node_err = String::from_utf8_lossy(&node.stderr);
+    let peer = peer.wait_with_output().unwrap();
+    assert!(
+        peer.status.success(),
+        "peer: {}\nnode: {node_err}",
+        String::from_utf8_lossy(&peer.stderr)
+    );
+    let r = read_json(&result);
+    for topic in [
+        "/deformstream/scan",
+        "/deformstream/template",
+        "/tf",
+        "/deformstream/diagnostics",
+    ] {
+        assert_eq!(r["topics"][topic], frames, "{topic}: {r}");
+    }
+    assert!(
+        r["scan_fields"]
+            .as_array()
+            .is_some_and(|f| f.iter().any(|n| n == "person")),
+        "{r}"
+    );
+    assert_eq!(
+        r["tf_children_last"],
+        serde_json::json!(["deformstream/template/1", "deformstream/template/2"]),
+        "{r}"
+    );
+    assert_eq!(r["compared"], frames, "{r}");
+    assert_eq!(
+        r["identical"], frames,
+        "published and recorded templates differ: {r}"
+    );
+}

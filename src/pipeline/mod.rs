@@ -976,8 +976,35 @@ impl BackgroundSearcher {
     }
 
     /// Registers `scan` from `start` (`None`: a cold start, else a re-detection of that
-    /// frame): the track the twin ends on, and the result.
+    /// frame): the track the twin ends on, and the result. A cold start is a quick one first
+    /// where configured (`cold.quick_coarse_steps`): the frames meanwhile wait for a track,
+    /// and the whole one runs only when the quick one did not converge.
     pub(crate) fn search(
+        &mut self,
+        scan: &Scan,
+        camera: &Intrinsics,
+        start: Option<TrackSnapshot>,
+    ) -> (Option<crate::register::Track>, RegistrationResult) {
+        let quick = self.twin.config().cold.quick().filter(|_| start.is_none());
+        if let Some(quick) = quick {
+            let own = self.twin.config().clone();
+            let mut cfg = own.clone();
+            cfg.cold = quick;
+            self.twin.set_config(cfg);
+            let done = self.run(scan, camera, None);
+            self.twin.set_config(own);
+            if done.1.state == Some(TrackState::Cold) && !done.1.quality.bad {
+                return done;
+            }
+            tracing::debug!(
+                "registration: quick cold start did not converge (inlier ratio {:.2}); the whole one runs",
+                done.1.quality.inlier_ratio
+            );
+        }
+        self.run(scan, camera, start)
+    }
+
+    fn run(
         &mut self,
         scan: &Scan,
         camera: &Intrinsics,

@@ -147,6 +147,25 @@ pub struct ColdConfig {
     /// step only; the steps in between keep it and, per `correspondence_every`, their pairs
     /// (1: every step, as the solve of a warm frame's first step).
     pub visibility_every: usize,
+    /// With paced and live input, where a cold start runs in the background while the
+    /// frames go out `Searching`: a quick one with this many coarse steps (and a fifth as
+    /// many fine ones), the whole one only when it does not converge ("never": the whole one
+    /// always). A lossless replay (`eval`, `bench` without `--realtime`) always runs the whole
+    /// one: on a track a quick start settles a slightly different body, `arms` 1.13 → 1.23 cm
+    /// (docs/experiments/live-latency.md), while live the person is tracked 0.8 s sooner.
+    #[serde(with = "crate::config::never")]
+    pub quick_coarse_steps: Option<usize>,
+}
+
+impl ColdConfig {
+    /// The quick cold start of [`ColdConfig::quick_coarse_steps`], if any.
+    pub fn quick(&self) -> Option<Self> {
+        self.quick_coarse_steps.map(|n| Self {
+            coarse_steps: n,
+            fine_steps: n / 5,
+            ..self.clone()
+        })
+    }
 }
 
 /// `[register.track]`: the tracking state's thresholds.
@@ -390,6 +409,7 @@ impl Default for ColdConfig {
             coarse_steps: 500,
             fine_steps: 100,
             visibility_every: 2,
+            quick_coarse_steps: Some(60),
         }
     }
 }

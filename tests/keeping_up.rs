@@ -80,9 +80,14 @@ fn state_count(report: &serde_json::Value, state: &str) -> u64 {
 #[test]
 fn a_slow_cold_start_does_not_hold_back_the_frames_after_it() {
     let tmp = tempfile::tempdir().unwrap();
-    // 800 coarse Adam steps instead of 500: a cold start of a second or more (30 frames of
-    // input and more), well inside the 10 s of input.
-    let r = paced_bench(tmp.path(), "[register.cold]\ncoarse_steps = 800", 300);
+    // The whole cold start in the background (not the quick one), and 800 coarse Adam steps
+    // instead of 500: a cold start of a second or more (30 frames of input and more), well
+    // inside the 10 s of input.
+    let r = paced_bench(
+        tmp.path(),
+        "[register.cold]\ncoarse_steps = 800\nquick_coarse_steps = \"never\"",
+        300,
+    );
     let (cold_p50, _) = latency(&r, "register.cold_start");
     let (_, e2e_max) = latency(&r, "end_to_end");
     assert_eq!(r["cold_starts"], 1, "{r}");

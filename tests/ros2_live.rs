@@ -250,38 +250,62 @@ fn a_replay_publishes_its_results_live_as_it_records_them() {
     let Some(bag) = test_bag(&tmp.path().join("bag"), frames, &[]) else {
         return;
     };
-    let python = common::project_python().expect("test_bag needed it");
+    let (r, node_err) = publish_while_recording(tmp.path(), &bag, frames, &[]);
+    let n = frames as u64;
+    assert_results_on_every_topic(&r, n);
+    assert!(
+        node_err.contains(&format!("published {} ROS 2 messages", 4 * n)),
+        "{node_err}"
+    );
+}
+
+/// `run REC RUN_ARGS… --record R --publish ros2://…` while a peer listens for `frames`
+/// frames' results and compares them with the recording R: the peer's report and the node's
+/// stderr.
+fn publish_while_recording(
+    tmp: &std::path::Path,
+    rec: &std::path::Path,
+    frames: usize,
+    run_args: &[&str],
+) -> (serde_json::Value, String) {
+    let python = common::project_python().expect("the recording's test needed it");
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let result = tmp.path().join("peer.json");
-    let recorded = tmp.path().join("recorded.mcap");
+    let result = tmp.join("peer.json");
+    let recorded = tmp.join("recorded.mcap");
     let n = frames.to_string();
     let peer = spawn_peer(
         &python,
-        &bag,
+        rec,
         &endpoint,
         &result,
         &["--listen-only", &n, "--compare", recorded.to_str().unwrap()],
     );
     std::thread::sleep(std::time::Duration::from_secs(2));
-    let node = common::succeed(&[
-        "run",
-        bag.to_str().unwrap(),
+    let mut args = vec!["run", rec.to_str().unwrap()];
+    args.extend(run_args);
+    let publish = format!("ros2://{endpoint}");
+    args.extend([
         "--viewer",
         "none",
         "--record",
         recorded.to_str().unwrap(),
         "--publish",
-        &format!("ros2://{endpoint}"),
+        &publish,
     ]);
-    let node_err = String::from_utf8_lossy(&node.stderr);
+    let node = common::succeed(&args);
+    let node_err = String::from_utf8_lossy(&node.stderr).to_string();
     let peer = peer.wait_with_output().unwrap();
     assert!(
         peer.status.success(),
         "peer: {}\nnode: {node_err}",
         String::from_utf8_lossy(&peer.stderr)
     );
-    let r = read_json(&result);
-    let n = frames as u64;
+    (read_json(&result), node_err)
+}
+
+/// A peer's report of `n` frames: every result topic once a frame, and the published
+/// templates bit for bit the recorded ones.
+fn assert_results_on_every_topic(r: &serde_json::Value, n: u64) {
     for topic in [
         "/deformstream/scan",
         "/deformstream/template",
@@ -294,10 +318,6 @@ fn a_replay_publishes_its_results_live_as_it_records_them() {
     assert_eq!(
         r["identical"], n,
         "published and recorded templates differ: {r}"
-    );
-    assert!(
-        node_err.contains(&format!("published {} ROS 2 messages", 4 * n)),
-        "{node_err}"
     );
 }
 
@@ -321,74 +341,19 @@ fn publish_wants_a_ros2_url_and_not_twice() {
 fn several_people_are_published_live_as_they_are_recorded() {
     // `run REC --people 4 --publish ros2://…`: each person on the result topics, with a
     // `person` field in the clouds and a /tf frame each, live as --record writes them.
-    let Some(python) = common::project_python() else {
+    if common::project_python().is_none() {
         return;
-    };
+    }
     let tmp = tempfile::tempdir().unwrap();
     let rec = tmp.path().join("two");
     let frames = 8;
-    let n = frames.to_string();
-    common::succeed(&[
-        "synth",
-        "--person",
-        "arms:default:-0.5:0:0",
-        "--person",
-        "twist:tall:0.5:0:0",
-        "--distance",
-        "3.3",
-        "--height",
-        "1.2",
-        "--look-at-height",
-        "1.0",
-        "--wall",
-        "1.8",
-        "--frames",
-        &n,
-        "--rgb-format",
-        "jpg",
-        "-q",
-        "--out",
-        rec.to_str().unwrap(),
-    ]);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let result = tmp.path().join("peer.json");
-    let recorded = tmp.path().join("recorded.mcap");
-    let peer = spawn_peer(
-        &python,
+    common::synth_people(
         &rec,
-        &endpoint,
-        &result,
-        &["--listen-only", &n, "--compare", recorded.to_str().unwrap()],
+        &["arms:default:-0.5:0:0", "twist:tall:0.5:0:0"],
+        &["--frames", &frames.to_string()],
     );
-    std::thread::sleep(std::time::Duration::from_secs(2));
-    let node = common::succeed(&[
-        "run",
-        rec.to_str().unwrap(),
-        "--people",
-        "4",
-        "--viewer",
-        "none",
-        "--record",
-        recorded.to_str().unwrap(),
-        "--publish",
-        &format!("ros2://{endpoint}"),
-    ]);
-    let node_err = String::from_utf8_lossy(&node.stderr);
-    let peer = peer.wait_with_output().unwrap();
-    assert!(
-        peer.status.success(),
-        "peer: {}\nnode: {node_err}",
-        String::from_utf8_lossy(&peer.stderr)
-    );
-    let r = read_json(&result);
-    for topic in [
-        "/deformstream/scan",
-        "/deformstream/template",
-        "/tf",
-        "/deformstream/diagnostics",
-    ] {
-        assert_eq!(r["topics"][topic], frames, "{topic}: {r}");
-    }
+    let (r, _) = publish_while_recording(tmp.path(), &rec, frames, &["--people", "4"]);
+    assert_results_on_every_topic(&r, frames as u64);
     assert!(
         r["scan_fields"]
             .as_array()
@@ -399,10 +364,5 @@ fn several_people_are_published_live_as_they_are_recorded() {
         r["tf_children_last"],
         serde_json::json!(["deformstream/template/1", "deformstream/template/2"]),
         "{r}"
-    );
-    assert_eq!(r["compared"], frames, "{r}");
-    assert_eq!(
-        r["identical"], frames,
-        "published and recorded templates differ: {r}"
     );
 }

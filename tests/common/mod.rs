@@ -29,6 +29,33 @@ pub fn succeed(args: &[&str]) -> Output {
     out
 }
 
+/// Renders `people` (`synth --person` specs) into `out` as `scripts/people-suite` frames
+/// them (3.3 m away, the camera 1.2 m up looking at 1.0 m, a wall 1.8 m behind, JPEG colour),
+/// with the `extra` synth arguments (frames, duration, dense truth).
+pub fn synth_people(out: &Path, people: &[&str], extra: &[&str]) {
+    let mut args = vec!["synth"];
+    for p in people {
+        args.extend(["--person", p]);
+    }
+    args.extend([
+        "--distance",
+        "3.3",
+        "--height",
+        "1.2",
+        "--look-at-height",
+        "1.0",
+        "--wall",
+        "1.8",
+        "--rgb-format",
+        "jpg",
+        "-q",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    args.extend(extra);
+    succeed(&args);
+}
+
 /// A JSON file, parsed.
 pub fn read_json(path: &Path) -> serde_json::Value {
     let text =

@@ -47,8 +47,12 @@ fn a_ros2_peer_gets_the_results_of_its_depth_topic_as_a_replay_of_the_bag_would(
         &result,
         &["--compare", replay.to_str().unwrap(), "--bad"],
     );
-    // The node connects to the peer as it would to rmw_zenohd, and runs until Ctrl-C.
-    let node = spawn_node(&endpoint, &summary);
+    // The node connects to the peer as it would to rmw_zenohd, and runs until Ctrl-C. Its
+    // background cold start is the whole one, as the replay's: a live node's default quick
+    // one (`cold.quick_coarse_steps`) settles another track, and the results would differ.
+    let whole = tmp.path().join("whole-cold-start.toml");
+    std::fs::write(&whole, "[register.cold]\nquick_coarse_steps = \"never\"\n").unwrap();
+    let node = spawn_node(&endpoint, &summary, &["--config", whole.to_str().unwrap()]);
     let peer = peer.wait_with_output().unwrap();
     interrupt(&node);
     let node = node.wait_with_output().unwrap();
@@ -138,8 +142,8 @@ fn spawn_peer(
         .unwrap()
 }
 
-/// `deformstream run ros2://ENDPOINT` until Ctrl-C, its summary into `summary`.
-fn spawn_node(endpoint: &str, summary: &std::path::Path) -> std::process::Child {
+/// `deformstream run ros2://ENDPOINT EXTRA…` until Ctrl-C, its summary into `summary`.
+fn spawn_node(endpoint: &str, summary: &std::path::Path, extra: &[&str]) -> std::process::Child {
     Command::new(env!("CARGO_BIN_EXE_deformstream"))
         .args([
             "run",
@@ -149,6 +153,7 @@ fn spawn_node(endpoint: &str, summary: &std::path::Path) -> std::process::Child 
             "--json",
             summary.to_str().unwrap(),
         ])
+        .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -169,7 +174,7 @@ fn a_node_without_a_router_says_so_and_stops_cleanly() {
     // Nothing listens on this port.
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let summary = tmp.path().join("node.json");
-    let child = spawn_node(&endpoint, &summary);
+    let child = spawn_node(&endpoint, &summary, &[]);
     std::thread::sleep(std::time::Duration::from_secs(4));
     interrupt(&child);
     let out = child.wait_with_output().unwrap();

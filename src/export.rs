@@ -25,7 +25,6 @@
 
 use crate::io::npy::{self, Field};
 use crate::io::ply::write_mesh_parts;
-use crate::people::IdentityEvent;
 use crate::pipeline::{FrameOutput, FrameSink, LiveStats, SkippedFrame};
 use crate::register::{RegistrationResult, TrackState};
 use crate::viz::registration::TemplateViz;
@@ -259,25 +258,16 @@ impl FrameSink for ExportSink {
             let mut people = Vec::with_capacity(out.people.len());
             let mut registered = false;
             for p in &out.people {
-                let mut fields = serde_json::Map::new();
+                let mut fields =
+                    self.registration(out, &p.scan.points, &p.registration, Some(p.id));
                 fields.insert("id".into(), json!(p.id));
                 fields.insert("scan_points".into(), json!(p.scan.points.len()));
-                fields.extend(self.registration(out, &p.scan.points, &p.registration, Some(p.id)));
                 registered |= !fields["files"].is_null();
                 people.push(Value::Object(fields));
             }
-            let events: Vec<Value> = out
-                .identity_events
-                .iter()
-                .map(|e| match e {
-                    IdentityEvent::New(id) => json!({ "new": id }),
-                    IdentityEvent::Reidentified(id) => json!({ "reidentified": id }),
-                    IdentityEvent::Forgotten(id) => json!({ "forgotten": id }),
-                })
-                .collect();
             if let Value::Object(line) = &mut line {
                 line.insert("people".into(), Value::Array(people));
-                line.insert("identity_events".into(), Value::Array(events));
+                line.insert("identity_events".into(), json!(out.identity_events));
             }
             self.report.registered += registered as u64;
         } else if let Some(r) = &out.registration {

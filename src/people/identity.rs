@@ -114,8 +114,10 @@ impl Detection {
 /// of someone half a metre nearer than a hidden person counts as a metre away from them.
 const DEPTH_WEIGHT: f32 = 2.0;
 
-/// A change of the set of identities.
+/// A change of the set of identities (serialised as `{"new": id}`, `{"reidentified": id}`,
+/// `{"forgotten": id}`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum IdentityEvent {
     /// A person not seen before (or gone longer than `keep_s`) got this id.
     New(u32),

@@ -8,7 +8,7 @@
 //! dropped. Either way the spot is remembered for `keep_s`, so the same object is not
 //! examined again on every frame.
 
-use super::identity::{Detection, Identities, IdentityConfig, IdentityEvent};
+use super::identity::{Detection, Identities, IdentityConfig, IdentityEvent, TrackIdentity};
 
 /// Several-people tracking (`[people]` in the configuration file): the identities.
 pub type PeopleConfig = IdentityConfig;
@@ -524,16 +524,9 @@ impl PeopleTracker {
         let mut tree = PointTree::default();
         let mut dist = Vec::new();
         for t in self.identities.tracks().iter().filter(|t| t.merged) {
-            let verts = self
-                .registrars
-                .iter()
-                .find(|(r, _)| *r == t.id)
-                .and_then(|(_, reg)| reg.last_good_vertices());
-            let (Some(verts), Some(&at)) = (verts, self.fitted_at.get(&t.id)) else {
+            let Some((verts, shift)) = self.moved_body(t, t_s, up) else {
                 continue;
             };
-            // The template stays where it was fitted; the points move back instead.
-            let shift = (t.predict(t_s) - at).reject_from_normalized(up);
             tree.rebuild(verts);
             for (d, det) in detections.iter().enumerate() {
                 if !self.identities.within_gate(det, t, t_s) {
@@ -562,6 +555,19 @@ impl PeopleTracker {
         fits
     }
 
+    /// A track's last good fitted template (camera frame) and how far, across the floor
+    /// (`up`), its prediction for `t_s` has gone since that fit: the template stays where it
+    /// was fitted, so a point is compared with it moved back by that shift.
+    fn moved_body(&self, track: &TrackIdentity, t_s: f64, up: Vec3) -> Option<(&[Vec3], Vec3)> {
+        let verts = self
+            .registrars
+            .iter()
+            .find(|(r, _)| *r == track.id)
+            .and_then(|(_, reg)| reg.last_good_vertices())?;
+        let at = self.fitted_at.get(&track.id)?;
+        Some((verts, (track.predict(t_s) - *at).reject_from_normalized(up)))
+    }
+
     /// Cuts scan `merged`, which holds the people `ids` at once (two passing at one depth),
     /// between their bodies: each point goes to the person whose last fitted body, moved to
     /// their track's position, lies nearest. The first person keeps the scan's slot, the
@@ -577,20 +583,13 @@ impl PeopleTracker {
         let up = scans[merged].floor.map_or(Vec3::NEG_Y, |f| f.normal);
         let mut bodies = Vec::with_capacity(ids.len());
         for &id in ids {
-            let verts = self
-                .registrars
-                .iter()
-                .find(|(r, _)| *r == id)
-                .and_then(|(_, reg)| reg.last_good_vertices());
             let track = self.identities.tracks().iter().find(|t| t.id == id);
-            let (Some(verts), Some(&at), Some(track)) = (verts, self.fitted_at.get(&id), track)
-            else {
+            let Some((verts, shift)) = track.and_then(|t| self.moved_body(t, t_s, up)) else {
                 return Vec::new();
             };
             let mut tree = PointTree::default();
             tree.rebuild(verts);
-            // The template stays where it was fitted; the points move back instead.
-            bodies.push((tree, (track.predict(t_s) - at).reject_from_normalized(up)));
+            bodies.push((tree, shift));
         }
         let whole = std::mem::take(&mut scans[merged]);
         let owner: Vec<usize> = whole

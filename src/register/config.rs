@@ -152,7 +152,7 @@ pub struct ColdConfig {
     /// many fine ones), the whole one only when it does not converge ("never": the whole one
     /// always). A lossless replay (`eval`, `bench` without `--realtime`) always runs the whole
     /// one: on a track a quick start settles a slightly different body, `arms` 1.13 → 1.23 cm
-    /// (docs/experiments/live-latency.md), while live the person is tracked 0.8 s sooner.
+    /// (docs/experiments/live-latency.md), while live the person is tracked 0.6–1.2 s sooner.
     #[serde(with = "crate::config::never")]
     pub quick_coarse_steps: Option<usize>,
 }

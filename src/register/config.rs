@@ -151,8 +151,9 @@ pub struct ColdConfig {
     /// frames go out `Searching`: a quick one with this many coarse steps (and a fifth as
     /// many fine ones), the whole one only when it does not converge ("never": the whole one
     /// always). A lossless replay (`eval`, `bench` without `--realtime`) always runs the whole
-    /// one: on a track a quick start settles a slightly different body, `arms` 1.13 → 1.23 cm
-    /// (docs/experiments/live-latency.md), while live the person is tracked 0.6–1.2 s sooner.
+    /// one: on a track a short start settles a slightly different body (measured with 60 + 20
+    /// steps: `arms` 1.13 → 1.23 cm, docs/experiments/live-latency.md), while live the person
+    /// is tracked 0.6–1.2 s sooner.
     #[serde(with = "crate::config::never")]
     pub quick_coarse_steps: Option<usize>,
 }

@@ -616,6 +616,24 @@ mod default_file_tests {
     }
 
     #[test]
+    fn the_fast_motion_preset_changes_only_the_model() {
+        let r = preset_register(include_str!("../config/fast-motion.toml"));
+        let d = RunConfig::default().register;
+        assert_eq!(
+            (d.model.as_str(), r.model.as_str()),
+            ("default", "fast-motion")
+        );
+        assert_eq!(
+            crate::register::RegisterConfig {
+                model: d.model.clone(),
+                ..r
+            },
+            d,
+            "every other registration key as the default's"
+        );
+    }
+
+    #[test]
     fn the_guided_preset_changes_only_the_registration() {
         let r = preset_register(include_str!("../config/guided.toml"));
         let d = RunConfig::default().register;

@@ -245,6 +245,26 @@ fn bad_ground_truth_and_bad_config_values_are_errors_naming_the_file() {
             && err.contains("gauss_newton.damping must be > 0"),
         "{err}"
     );
+    // A model that is not there: named, with the key that asked for it, by eval and run.
+    let cfg = tmp.path().join("model.toml");
+    std::fs::write(&cfg, "[register]\nmodel = \"no/such/model\"\n").unwrap();
+    for cmd in [&["eval"][..], &["run", "--viewer", "none"]] {
+        let out = common::deformstream(
+            &[
+                cmd,
+                &[rec.to_str().unwrap(), "--config", cfg.to_str().unwrap()],
+                &["--frames", "1"],
+            ]
+            .concat(),
+        );
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success()
+                && err.contains("register.model")
+                && err.contains("no/such/model/model.json"),
+            "{cmd:?}: {err}"
+        );
+    }
 }
 
 /// A reader that closes stdout early (`| head`) neither panics the command nor stops it

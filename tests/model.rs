@@ -278,7 +278,7 @@ fn targets_reproduce_rigid_motions_of_the_template() {
     let fitter = TargetFitter::new(basis).unwrap();
     // A posed body: rest turned by 30° and moved.
     let frame = Canonical {
-        heading: 0.5,
+        rotation: glam::Quat::from_rotation_y(0.5),
         origin: Vec3::new(0.3, 0.02, -0.4),
     };
     let r = frame.rotation();
@@ -514,4 +514,162 @@ fn model_eval_reports_the_held_out_error_by_standing_height() {
             assert!(cm > 0.5 && cm < 50.0, "{key} {cm}: {b}");
         }
     }
+}
+
+#[test]
+fn the_body_frame_stands_an_inverted_body_upright_and_the_floor_frame_does_not() {
+    use deformstream::model::data::{canonical_frame, Augment, CanonicalFrame};
+    use rand::SeedableRng;
+    let b = shipped();
+    let basis = &b.basis;
+    let fitter = TargetFitter::new(basis).unwrap();
+    assert!(
+        fitter.trunk.len() > 200,
+        "trunk of {} vertices",
+        fitter.trunk.len()
+    );
+    // The rest body turned upside down (a handstand's trunk) and moved.
+    let turn = glam::Quat::from_rotation_z(std::f32::consts::PI) * glam::Quat::from_rotation_y(0.7);
+    let shift = Vec3::new(0.4, 1.7, -2.0);
+    let posed: Vec<Vec3> = basis.rest.iter().map(|p| turn * *p + shift).collect();
+    let ex = Example {
+        index: 0,
+        source: "test".into(),
+        shape: String::new(),
+        partial: posed.clone(),
+        full: posed.clone(),
+        vertices: posed.clone(),
+        target_u: fitter.fit(basis, &posed),
+        heading: deformstream::model::data::body_heading(&basis.rest, &posed),
+        trunk: deformstream::model::data::trunk_pose(&basis.rest, &fitter.trunk, &posed),
+    };
+    let still = Augment {
+        heading_jitter: 0.0,
+        shift_xz: 0.0,
+        shift_y: 0.0,
+        partial_fraction: 1.0,
+        tilt_jitter: 0.0,
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+    let canonical_target = |frame: CanonicalFrame, rng: &mut rand::rngs::StdRng| {
+        let c = canonical_frame(&posed, 0.0, false, &ex, frame, &still, rng);
+        let mut u = Vec::new();
+        c.transform_u(&ex.target_u, &basis.nodes, &mut u);
+        basis.deform(&u).unwrap()
+    };
+    // Body frame: the canonical body is the rest body, moved only across the floor (its
+    // centroid on the up axis).
+    let v = canonical_target(CanonicalFrame::Body, &mut rng);
+    let n = v.len() as f32;
+    let d = (v.iter().sum::<Vec3>() - basis.rest.iter().sum::<Vec3>()) / n;
+    assert!(d.y.abs() < 1e-3, "vertical offset {d}");
+    let worst = v
+        .iter()
+        .zip(&basis.rest)
+        .map(|(a, r)| a.distance(*r + d))
+        .fold(0.0f32, f32::max);
+    assert!(
+        worst < 2e-3,
+        "body-frame target off the rest body by {worst} m"
+    );
+    // Floor frame: still upside down (head below the feet).
+    let v = canonical_target(CanonicalFrame::Floor, &mut rng);
+    let top = basis.rest.iter().map(|p| p.y).fold(f32::MIN, f32::max);
+    let head = basis.rest.iter().position(|p| p.y == top).unwrap();
+    let foot = (0..v.len())
+        .min_by(|&a, &c| basis.rest[a].y.total_cmp(&basis.rest[c].y))
+        .unwrap();
+    assert!(
+        v[head].y < v[foot].y,
+        "the floor frame turned the body over"
+    );
+}
+
+#[test]
+fn the_fast_motion_model_loads_by_name_with_its_axis_network_and_a_broken_one_is_named() {
+    use deformstream::model::data::CanonicalFrame;
+    let b = shipped();
+    let embedded = Prior::load_named("fast-motion").expect("the embedded fast-motion model");
+    assert_eq!(embedded.meta.frame(), CanonicalFrame::Body);
+    embedded
+        .check_basis(&b.template.mesh, &b.nodes)
+        .expect("made for the shipped basis");
+    assert!(embedded.axis.is_some(), "with its trunk-axis network");
+    let default = Prior::load_named("default").unwrap();
+    assert_eq!(default.meta.frame(), CanonicalFrame::Floor);
+    assert!(default.axis.is_none());
+    // The repository folder is the same model.
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/fast-motion");
+    let folder = Prior::load_named(repo.to_str().unwrap()).unwrap();
+    assert!(folder.axis.is_some() && folder.meta.frame() == CanonicalFrame::Body);
+
+    // The network tells a body's up axis from its shape, whichever way up it is: the rest
+    // template's whole surface (the floor's up as +Y, the centroid at the origin) upright,
+    // on its side and upside down.
+    let net = embedded.axis.as_ref().unwrap();
+    let rest = &b.basis.rest;
+    let c = rest.iter().sum::<Vec3>() / rest.len() as f32;
+    for (name, turn) in [
+        ("upright", glam::Quat::from_rotation_y(0.8)),
+        (
+            "on its side",
+            glam::Quat::from_rotation_z(std::f32::consts::FRAC_PI_2),
+        ),
+        (
+            "upside down",
+            glam::Quat::from_rotation_x(std::f32::consts::PI),
+        ),
+    ] {
+        let pts: Vec<Vec3> = rest.iter().map(|p| turn * (*p - c)).collect();
+        let (axis, _) = net.predict(&pts).expect("a prediction");
+        let truth = turn * Vec3::Y;
+        let deg = axis.dot(truth).clamp(-1.0, 1.0).acos().to_degrees();
+        println!("{name}: predicted axis {deg:.1}° from the truth");
+        assert!(deg < 30.0, "{name}: predicted axis {deg:.1}° off");
+    }
+
+    // A broken network beside a model is an error naming the file; a missing folder too.
+    let dir = tempfile::tempdir().unwrap();
+    default.save(dir.path()).unwrap();
+    std::fs::write(dir.path().join("axis.safetensors"), b"not weights").unwrap();
+    let msg = Prior::load(dir.path()).unwrap_err().to_string();
+    assert!(msg.contains("axis.safetensors"), "{msg}");
+    let missing = dir.path().join("no-such-model");
+    let msg = Prior::load_named(missing.to_str().unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("no-such-model"), "{msg}");
+}
+
+#[test]
+fn the_axis_network_trains_saves_and_loads_the_same() {
+    use deformstream::model::axis::{make_input, train as train_axis, AxisNet, Kind, AXIS_FILE};
+    use rand::SeedableRng;
+    let examples = tiny_training_set();
+    let out = tempfile::tempdir().unwrap();
+    // The mean axis error (degrees) over the examples' single-view scans, upright.
+    let error = |net: &AxisNet| {
+        let mut sum = 0.0;
+        for ex in examples {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(ex.index as u64);
+            let mut pts = Vec::new();
+            let (truth, _) = make_input(ex, Kind::Partial, false, &mut rng, &mut pts);
+            let (a, _) = net.predict(&pts).expect("a prediction");
+            sum += a
+                .dot(truth.normalize())
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees();
+        }
+        sum / examples.len() as f32
+    };
+    let untrained = AxisNet::new(5, &Device::Cpu).unwrap();
+    let net = train_axis(examples, &examples[..4], 8, 8, 3e-3, 5, out.path()).unwrap();
+    let (before, after) = (error(&untrained), error(&net));
+    println!(
+        "axis error on the training scans: {before:.1}° untrained, {after:.1}° after 8 epochs"
+    );
+    assert!(after < 0.5 * before, "{before:.1}° → {after:.1}°");
+    let back = AxisNet::load(&out.path().join(AXIS_FILE)).unwrap();
+    assert_eq!(error(&back), after, "the saved network is the trained one");
 }

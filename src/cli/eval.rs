@@ -71,7 +71,8 @@ pub struct EvalArgs {
     #[arg(long, default_value = "auto", value_parser = ["auto", "dense", "pose"])]
     pub truth: String,
     /// Latent prior to register with: a model folder written by `deformstream train`
-    /// (default: the committed model, models/default).
+    /// (default: the configuration's `register.model`, normally the committed model,
+    /// models/default).
     #[arg(long, value_name = "DIR")]
     pub model: Option<PathBuf>,
     /// Geodesic errors on at most N points per frame (0: Euclidean only).
@@ -175,17 +176,19 @@ pub fn base_config(path: Option<&std::path::Path>) -> anyhow::Result<RunConfig> 
 pub type Factory =
     dyn FnMut(&RegisterConfig) -> Result<Registrar, deformstream::register::RegisterError>;
 
-/// Loads the shipped basis and a model (`None`: the committed default) once and returns a
-/// registrar factory.
+/// Loads the shipped basis and a model once (`model`, a folder, else the configuration's
+/// `register.model`: [`Prior::load_named`]) and returns a registrar factory.
 pub fn registrar_factory(
     model: Option<&std::path::Path>,
+    cfg: &RegisterConfig,
 ) -> anyhow::Result<
     impl FnMut(&RegisterConfig) -> Result<Registrar, deformstream::register::RegisterError>,
 > {
     let shipped = deformstream::register::shipped_basis().context("loading the shipped basis")?;
     let prior = Arc::new(match model {
         Some(p) => Prior::load(p).with_context(|| format!("loading the model {}", p.display()))?,
-        None => Prior::load_default().context("loading the default model (models/default)")?,
+        None => Prior::load_named(&cfg.model)
+            .with_context(|| format!("loading the model register.model = {:?}", cfg.model))?,
     });
     Ok(move |cfg: &RegisterConfig| Registrar::with_shipped(&shipped, prior.clone(), cfg.clone()))
 }
@@ -233,7 +236,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             max_people: 1,
             ..Default::default()
         });
-        let mut factory = registrar_factory(args.model.as_deref())?;
+        let mut factory = registrar_factory(args.model.as_deref(), &cfg.register)?;
         let prototype = factory(&cfg.register)?;
         let b = bar(recording.frames.len() as u64, "replay, several people");
         let report = deformstream::eval::people::evaluate_people(
@@ -296,7 +299,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     b.finish_and_clear();
     let needs_registrar = modes.iter().any(|m| !m.oracle);
     let mut factory: Box<Factory> = if needs_registrar {
-        Box::new(registrar_factory(args.model.as_deref())?)
+        Box::new(registrar_factory(args.model.as_deref(), &cfg.register)?)
     } else {
         Box::new(|_: &RegisterConfig| {
             Err(deformstream::register::RegisterError::Setup(

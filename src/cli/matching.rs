@@ -236,7 +236,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<()> {
     let target = viewer_target(&args)?;
     let model = BodyModel::load_default().context("loading the body asset")?;
     let template = model.template();
-    let mut factory = super::eval::registrar_factory(None)?;
+    let mut factory = super::eval::registrar_factory(None, &cfg.register)?;
     let mut reg_cfg = cfg.register.clone();
     reg_cfg.start = deformstream::register::StartMode::Warm;
     let setup = SideSetup {

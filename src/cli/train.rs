@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Context, Result};
 use deformstream::deform::{default_basis, BasisCache};
-use deformstream::model::data::{Example, TargetFitter};
+use deformstream::model::data::{CanonicalFrame, Example, TargetFitter};
 use deformstream::model::train::{train, TrainConfig, TrainEvent, TrainJob, TrainingRecord};
 use deformstream::model::{BasisRef, ModelSizes};
 use deformstream::synth::training::{read_sample, read_training_meta};
@@ -68,6 +68,15 @@ pub struct TrainArgs {
     /// floorless cut-off scan.
     #[arg(long, default_value_t = 0.4)]
     crop_fraction: f32,
+    /// Canonical frame of the inputs and outputs: `floor` (turned about the floor's up axis;
+    /// the code carries a leaning or inverted body) or `body` (the trunk's own rotation taken
+    /// out; the registrar's pose carries it). Recorded in the model; the registrar follows it.
+    #[arg(long, value_enum, default_value_t = FrameArg::Floor)]
+    frame: FrameArg,
+    /// Tilt jitter of the body frame about its sideways and forward axes, ± degrees
+    /// (`--frame body`).
+    #[arg(long, default_value_t = 10.0)]
+    tilt_jitter_deg: f32,
     /// Every N-th sample (by index) is held out for validation.
     #[arg(long, default_value_t = 20)]
     val_every: u32,
@@ -80,6 +89,18 @@ pub struct TrainArgs {
     /// Replace an existing model in --out.
     #[arg(long)]
     force: bool,
+    /// Train the trunk-axis network of a body-frame model instead of the prior, into
+    /// `--out/axis.safetensors` (beside a `--frame body` model trained on the same data; the
+    /// recipe: models/fast-motion/README.md). Uses --data, --epochs, --batch, --lr, --seed.
+    #[arg(long)]
+    axis_net: bool,
+}
+
+/// `--frame` values.
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum FrameArg {
+    Floor,
+    Body,
 }
 
 /// Loads a training set as examples, with a progress bar.
@@ -145,6 +166,23 @@ pub fn run(args: TrainArgs) -> Result<()> {
         val.len(),
         args.data.display()
     );
+    if args.axis_net {
+        let file = args.out.join(deformstream::model::axis::AXIS_FILE);
+        if file.exists() && !args.force {
+            bail!("{} exists (--force replaces it)", file.display());
+        }
+        std::fs::create_dir_all(&args.out)?;
+        deformstream::model::axis::train(
+            &train_set,
+            &val,
+            args.epochs,
+            args.batch,
+            args.lr,
+            args.seed,
+            &args.out,
+        )?;
+        return Ok(());
+    }
     let mut sizes = ModelSizes::default_for(basis.n_nodes());
     sizes.latent = args.latent;
     sizes.encoder_widths = args.encoder.clone();
@@ -163,6 +201,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
     config.lambda_interp = args.lambda_interp;
     config.chamfer = args.chamfer;
     config.crop_fraction = args.crop_fraction;
+    config.frame = match args.frame {
+        FrameArg::Floor => CanonicalFrame::Floor,
+        FrameArg::Body => CanonicalFrame::Body,
+    };
+    if config.frame == CanonicalFrame::Body {
+        config.tilt_jitter_deg = args.tilt_jitter_deg;
+    }
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let record = TrainingRecord {
         command,

@@ -10,14 +10,65 @@
 
 use super::ModelError;
 use crate::deform::Basis;
+use crate::register::geometry::ProcrustesAcc;
 use crate::synth::training::TrainingSample;
-use glam::{Mat3, Vec3};
+use glam::{Mat3, Quat, Vec3};
 use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+/// Which frame a model's inputs and outputs are canonical in (recorded with the model).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CanonicalFrame {
+    /// Turned about the floor's up axis to the body's heading: a leaning or inverted body is
+    /// leaning or inverted in the canonical frame too, and the latent code has to carry it.
+    #[default]
+    Floor,
+    /// The body's own frame: the trunk's rotation (a rigid fit of the template's trunk) is
+    /// taken out, so the trunk stands upright in the canonical frame whatever the body does,
+    /// and a leaning or inverted body is the pose's to carry, not the code's.
+    Body,
+}
+
+/// The trunk of a rest template: vertices between 53 % and 85 % of its height, within 9 % of
+/// it from the midline (chest, abdomen, upper pelvis; no arms at rest).
+pub fn trunk_vertices(rest: &[Vec3]) -> Vec<u32> {
+    let (lo, hi) = rest
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), p| {
+            (a.min(p.y), b.max(p.y))
+        });
+    let h = (hi - lo).max(1e-6);
+    let n = rest.len().max(1) as f32;
+    let mid = rest.iter().map(|p| p.x).sum::<f32>() / n;
+    (0..rest.len() as u32)
+        .filter(|&i| {
+            let p = rest[i as usize];
+            let t = (p.y - lo) / h;
+            (0.53..=0.85).contains(&t) && (p.x - mid).abs() <= 0.09 * h
+        })
+        .collect()
+}
+
+/// The rigid map (R, t) that best carries the rest trunk onto the posed vertices `v`:
+/// posed trunk ≈ R·rest + t.
+pub fn trunk_pose(rest: &[Vec3], trunk: &[u32], v: &[Vec3]) -> (Quat, Vec3) {
+    let mut acc = ProcrustesAcc::default();
+    for &i in trunk {
+        acc.add(rest[i as usize], v[i as usize], 1.0);
+    }
+    match acc.solve(false, 1.0) {
+        Some(p) => (p.rotation, p.translation),
+        None => (Quat::IDENTITY, Vec3::ZERO),
+    }
+}
 
 /// Least-squares fitter of nodal parameters to vertex displacements.
 #[derive(Clone, Debug)]
 pub struct TargetFitter {
     k: usize,
+    /// The rest template's trunk ([`trunk_vertices`]).
+    pub trunk: Vec<u32>,
     /// ΦᵀΦ (K×K, row-major), f32, for the loss.
     pub gram: Vec<f32>,
     chol: Vec<f64>,
@@ -49,6 +100,7 @@ impl TargetFitter {
         }
         Ok(Self {
             k,
+            trunk: trunk_vertices(&basis.rest),
             gram: g.iter().map(|&v| v as f32).collect(),
             chol,
         })
@@ -116,6 +168,8 @@ pub struct Example {
     pub target_u: Vec<Vec3>,
     /// Body heading (rad).
     pub heading: f32,
+    /// The trunk's rigid pose ([`trunk_pose`]): posed trunk ≈ R·rest + t.
+    pub trunk: (Quat, Vec3),
 }
 
 impl Example {
@@ -126,6 +180,7 @@ impl Example {
         }
         let target_u = fitter.fit(basis, &s.template_vertices);
         let heading = body_heading(&basis.rest, &s.template_vertices);
+        let trunk = trunk_pose(&basis.rest, &fitter.trunk, &s.template_vertices);
         Some(Self {
             index: s.index,
             source: s.source,
@@ -135,6 +190,7 @@ impl Example {
             vertices: s.template_vertices,
             target_u,
             heading,
+            trunk,
         })
     }
 }
@@ -175,11 +231,11 @@ pub fn crop_below_top(points: &[Vec3], keep: f32, out: &mut Vec<Vec3>) -> f32 {
     top - TEMPLATE_HEIGHT_M
 }
 
-/// A rigid canonicalisation p_c = Rᵀ(p − o) with R a rotation about +Y.
+/// A rigid canonicalisation p_c = Rᵀ(p − o).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Canonical {
-    /// Heading of the frame (rad).
-    pub heading: f32,
+    /// R (canonical → world): about +Y in the floor frame.
+    pub rotation: Quat,
     /// Origin (world).
     pub origin: Vec3,
 }
@@ -187,7 +243,7 @@ pub struct Canonical {
 impl Canonical {
     /// R.
     pub fn rotation(&self) -> Mat3 {
-        Mat3::from_rotation_y(self.heading)
+        Mat3::from_quat(self.rotation)
     }
 
     /// World → canonical.
@@ -218,27 +274,64 @@ pub struct Augment {
     pub shift_y: f32,
     /// Probability of a partial (vs full) input.
     pub partial_fraction: f32,
+    /// Tilt jitter of the body frame about the canonical x and z axes, ± radians.
+    pub tilt_jitter: f32,
 }
 
-/// The canonical frame of `points` for a body of `heading` whose floor is at height
-/// `floor_y`, with jitter.
+/// The canonical frame of `points` (a view of `ex`; `cropped`: cut off below, its floor
+/// taken at `floor_y`) with jitter.
+///
+/// - [`CanonicalFrame::Floor`]: turned to the body's heading about +Y, origin on the floor
+///   (at height `floor_y`) under the points' centroid.
+/// - [`CanonicalFrame::Body`]: the trunk's rotation, jittered about its own axes; origin such
+///   that the points' centroid lies on the canonical up axis at the height it has in the
+///   body's own frame. Both place the centroid alike (on the up axis, at its height above the
+///   canonical ground), so a cold start, which knows only the floor, canonicalises an
+///   upright body the same way for either.
 pub fn canonical_frame<R: Rng>(
     points: &[Vec3],
     floor_y: f32,
-    heading: f32,
+    cropped: bool,
+    ex: &Example,
+    frame: CanonicalFrame,
     aug: &Augment,
     rng: &mut R,
 ) -> Canonical {
     let n = points.len().max(1) as f32;
     let c = points.iter().copied().sum::<Vec3>() / n;
     let j = |r: &mut R, a: f32| if a > 0.0 { r.random_range(-a..a) } else { 0.0 };
-    Canonical {
-        heading: heading + j(rng, aug.heading_jitter),
-        origin: Vec3::new(
-            c.x + j(rng, aug.shift_xz),
-            floor_y + j(rng, aug.shift_y),
-            c.z + j(rng, aug.shift_xz),
-        ),
+    match frame {
+        CanonicalFrame::Floor => Canonical {
+            rotation: Quat::from_rotation_y(ex.heading + j(rng, aug.heading_jitter)),
+            origin: Vec3::new(
+                c.x + j(rng, aug.shift_xz),
+                floor_y + j(rng, aug.shift_y),
+                c.z + j(rng, aug.shift_xz),
+            ),
+        },
+        CanonicalFrame::Body => {
+            let (rb, tb) = ex.trunk;
+            let heading = j(rng, aug.heading_jitter);
+            let shift = Vec3::new(
+                j(rng, aug.shift_xz),
+                j(rng, aug.shift_y),
+                j(rng, aug.shift_xz),
+            );
+            let tilt = Quat::from_rotation_x(j(rng, aug.tilt_jitter))
+                * Quat::from_rotation_z(j(rng, aug.tilt_jitter));
+            let rotation = (rb * Quat::from_rotation_y(heading) * tilt).normalize();
+            // The centroid's height in the body's own frame; a cropped view hangs from its top
+            // (at `floor_y`) as the registrar's cold start places a cut-off cloud.
+            let h = if cropped {
+                c.y - floor_y
+            } else {
+                (rb.inverse() * (c - tb)).y
+            };
+            Canonical {
+                rotation,
+                origin: c + rotation * Vec3::new(shift.x, shift.y - h, shift.z),
+            }
+        }
     }
 }
 

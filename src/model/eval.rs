@@ -231,6 +231,11 @@ pub fn evaluate(
 ) -> Result<EvalReport, ModelError> {
     let mut cfg = TrainConfig::default_for(basis.n_nodes());
     cfg.points = prior.meta.sizes.encoder_points;
+    // Inputs canonical in the model's own frame, jittered as it was trained.
+    if let Some(t) = &prior.meta.training {
+        cfg.frame = t.config.frame;
+        cfg.tilt_jitter_deg = t.config.tilt_jitter_deg;
+    }
     let mut out = [
         KindErrors::default(),
         KindErrors::default(),

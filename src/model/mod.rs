@@ -3,10 +3,13 @@
 //! the nodal parameters U ∈ R^{K×3} of the deformation basis ([`crate::deform`]).
 //!
 //! **Canonical frame** (what the encoder sees and the decoder answers in): metres, +Y up,
-//! origin on the floor under the input points' centroid, the template facing +Z. The model
-//! is trained *equivariantly*: its output lies where its input lies, for headings within
+//! the input points' centroid on the up axis, the template facing +Z. The model is trained
+//! *equivariantly*: its output lies where its input lies, for headings within
 //! ±[`train::HEADING_JITTER_DEG`] of the body's true heading, so a cold start tries a few
-//! headings about the up axis and keeps the best.
+//! headings about the up axis and keeps the best. Which up axis is the model's
+//! [`data::CanonicalFrame`]: the floor's (origin on the floor; a leaning or inverted body is
+//! so in the canonical frame too) or the body's own (the trunk's rotation taken out, the
+//! centroid at its height in the body's frame), recorded in `model.json`.
 //!
 //! - [`net`]: the network in candle (training);
 //! - [`kernel`]: the decoder as a hand-written kernel (forward, backward to z, Jacobian) for
@@ -17,6 +20,7 @@
 //!
 //! A model is a folder with `model.safetensors` and the sidecar `model.json` ([`ModelMeta`]).
 
+pub mod axis;
 pub mod data;
 pub mod eval;
 pub mod fourier;
@@ -49,6 +53,13 @@ pub const MODEL_FORMAT: &str = "deformstream-latent-prior";
 
 const DEFAULT_WEIGHTS: &[u8] = include_bytes!("../../models/default/model.safetensors");
 const DEFAULT_SIDECAR: &str = include_str!("../../models/default/model.json");
+
+/// Repository folder of the committed fast-motion model (a body-frame prior with its
+/// trunk-axis network; the `fast-motion` preset).
+pub const FAST_MOTION_MODEL_DIR: &str = "models/fast-motion";
+const FAST_WEIGHTS: &[u8] = include_bytes!("../../models/fast-motion/model.safetensors");
+const FAST_SIDECAR: &str = include_str!("../../models/fast-motion/model.json");
+const FAST_AXIS: &[u8] = include_bytes!("../../models/fast-motion/axis.safetensors");
 
 /// Errors of loading, checking and training models.
 #[derive(Debug, thiserror::Error)]
@@ -151,6 +162,17 @@ pub struct ModelMeta {
     pub metrics: Option<train::EpochMetrics>,
 }
 
+impl ModelMeta {
+    /// The canonical frame the model answers in (the floor's for untrained models and
+    /// sidecars written before the choice existed).
+    pub fn frame(&self) -> data::CanonicalFrame {
+        self.training
+            .as_ref()
+            .map(|t| t.config.frame)
+            .unwrap_or_default()
+    }
+}
+
 /// The encoder for inference (candle; its matrices are large enough for gemm to pay).
 #[derive(Clone, Debug)]
 pub struct Encoder {
@@ -200,6 +222,14 @@ pub fn subsample_even(points: &[Vec3], max: usize) -> Vec<[f32; 3]> {
     (0..max).map(|i| points[(i * n) / max].to_array()).collect()
 }
 
+/// The trunk-axis network in `bytes` (read from `path`, for messages).
+fn parse_axis(bytes: &[u8], path: &Path) -> Result<axis::AxisNet, ModelError> {
+    axis::AxisNet::from_bytes(bytes).map_err(|e| ModelError::Format {
+        path: path.to_path_buf(),
+        message: format!("not a trunk-axis network: {e}"),
+    })
+}
+
 /// A loaded model: encoder, decoder kernel and sidecar.
 #[derive(Clone, Debug)]
 pub struct Prior {
@@ -211,6 +241,9 @@ pub struct Prior {
     pub meta: ModelMeta,
     /// Where it came from (for messages).
     pub origin: PathBuf,
+    /// A body-frame model's trunk-axis network ([`axis`]), from `axis.safetensors` beside
+    /// the weights: a track's first start places the body by it.
+    pub axis: Option<axis::AxisNet>,
 }
 
 impl Prior {
@@ -218,6 +251,24 @@ impl Prior {
     pub fn load_default() -> Result<Self, ModelError> {
         let origin = Path::new(DEFAULT_MODEL_DIR);
         Self::from_bytes(DEFAULT_WEIGHTS, DEFAULT_SIDECAR, origin)
+    }
+
+    /// The committed fast-motion model with its axis network (embedded in the binary).
+    pub fn load_fast_motion() -> Result<Self, ModelError> {
+        let origin = Path::new(FAST_MOTION_MODEL_DIR);
+        let mut prior = Self::from_bytes(FAST_WEIGHTS, FAST_SIDECAR, origin)?;
+        prior.axis = Some(parse_axis(FAST_AXIS, &origin.join(axis::AXIS_FILE))?);
+        Ok(prior)
+    }
+
+    /// A model by name, as `register.model` gives it: `default` and `fast-motion` are the
+    /// embedded ones, anything else a model folder.
+    pub fn load_named(name: &str) -> Result<Self, ModelError> {
+        match name {
+            "default" => Self::load_default(),
+            "fast-motion" => Self::load_fast_motion(),
+            path => Self::load(Path::new(path)),
+        }
     }
 
     /// A model folder (or its `model.json` / `model.safetensors`).
@@ -237,7 +288,16 @@ impl Prior {
             path: weights.clone(),
             source,
         })?;
-        Self::from_bytes(&bytes, &text, &dir)
+        let mut prior = Self::from_bytes(&bytes, &text, &dir)?;
+        let axis_path = dir.join(axis::AXIS_FILE);
+        if axis_path.is_file() {
+            let bytes = std::fs::read(&axis_path).map_err(|source| ModelError::Io {
+                path: axis_path.clone(),
+                source,
+            })?;
+            prior.axis = Some(parse_axis(&bytes, &axis_path)?);
+        }
+        Ok(prior)
     }
 
     /// Parses weights and sidecar.
@@ -298,6 +358,7 @@ impl Prior {
             decoder,
             meta,
             origin: origin.to_path_buf(),
+            axis: None,
         })
     }
 

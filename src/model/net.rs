@@ -19,7 +19,7 @@ pub struct Layer {
 }
 
 impl Layer {
-    fn new(n_in: usize, n_out: usize, rng: &mut StdRng, dev: &Device) -> Result<Self> {
+    pub(crate) fn new(n_in: usize, n_out: usize, rng: &mut StdRng, dev: &Device) -> Result<Self> {
         // He-uniform for ReLU layers.
         let bound = (6.0 / n_in as f32).sqrt();
         let w: Vec<f32> = (0..n_in * n_out)

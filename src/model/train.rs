@@ -11,8 +11,8 @@
 //! every epoch, from which `--resume` continues with the same shuffles.
 
 use super::data::{
-    canonical_frame, crop_below_top, draw_points, Augment, Canonical, Example, InputKind,
-    TargetFitter, CROP_KEEP_M, CROP_MIN_POINTS,
+    canonical_frame, crop_below_top, draw_points, Augment, Canonical, CanonicalFrame, Example,
+    InputKind, TargetFitter, CROP_KEEP_M, CROP_MIN_POINTS,
 };
 use super::net::Net;
 use super::{fourier, save_model, BasisRef, ModelError, ModelMeta, ModelSizes, MODEL_FORMAT};
@@ -73,6 +73,13 @@ pub struct TrainConfig {
     /// [`InputKind::Cropped`]). 0 in sidecars written before it existed.
     #[serde(default)]
     pub crop_fraction: f32,
+    /// The canonical frame of inputs and outputs (the floor's in sidecars written before it
+    /// existed); the registrar reads it from the model.
+    #[serde(default)]
+    pub frame: CanonicalFrame,
+    /// Tilt jitter of the body frame, ± degrees (`frame = body` only; 0 before it existed).
+    #[serde(default)]
+    pub tilt_jitter_deg: f32,
 }
 
 impl TrainConfig {
@@ -94,6 +101,8 @@ impl TrainConfig {
             partial_fraction: 0.7,
             chamfer: false,
             crop_fraction: 0.4,
+            frame: CanonicalFrame::Floor,
+            tilt_jitter_deg: 0.0,
         }
     }
 
@@ -103,6 +112,7 @@ impl TrainConfig {
             shift_xz: self.shift_xz_m,
             shift_y: self.shift_y_m,
             partial_fraction: self.partial_fraction,
+            tilt_jitter: self.tilt_jitter_deg.to_radians(),
         }
     }
 }
@@ -427,20 +437,30 @@ pub fn make_example(
     target: &mut Vec<Vec3>,
 ) -> Canonical {
     let mut cropped = Vec::new();
-    let (cloud, floor_y) = match kind {
+    let (cloud, floor_y, is_cropped) = match kind {
         InputKind::Cropped if !ex.partial.is_empty() => {
             let keep = rng.random_range(CROP_KEEP_M.0..CROP_KEEP_M.1);
             let floor_y = crop_below_top(&ex.partial, keep, &mut cropped);
             if cropped.len() >= CROP_MIN_POINTS {
-                (&cropped, floor_y)
+                (&cropped, floor_y, true)
             } else {
-                (&ex.partial, 0.0)
+                (&ex.partial, 0.0, false)
             }
         }
-        InputKind::Partial | InputKind::Cropped if !ex.partial.is_empty() => (&ex.partial, 0.0),
-        _ => (&ex.full, 0.0),
+        InputKind::Partial | InputKind::Cropped if !ex.partial.is_empty() => {
+            (&ex.partial, 0.0, false)
+        }
+        _ => (&ex.full, 0.0, false),
     };
-    let frame = canonical_frame(cloud, floor_y, ex.heading, &cfg.augment(), rng);
+    let frame = canonical_frame(
+        cloud,
+        floor_y,
+        is_cropped,
+        ex,
+        cfg.frame,
+        &cfg.augment(),
+        rng,
+    );
     draw_points(cloud, cfg.points, rng, points);
     for p in points.iter_mut() {
         *p = frame.to_canonical(*p);

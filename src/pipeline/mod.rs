@@ -419,7 +419,7 @@ pub fn run(
 ) -> Result<RunSummary, PipelineError> {
     let registrar = match &opts.register {
         Some(cfg) => Some(
-            Registrar::with_default_model(cfg.clone())
+            Registrar::with_configured_model(cfg.clone())
                 .map_err(|e| PipelineError::Register(e.to_string()))?,
         ),
         None => None,

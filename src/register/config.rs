@@ -40,6 +40,11 @@ pub enum StartMode {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RegisterConfig {
+    /// The latent prior: `default` (the shipped model, in the floor's frame), `fast-motion`
+    /// (a prior in the body's own frame with its trunk-axis network, for running, jumping and
+    /// turning over: docs/experiments/fast-motion.md), both embedded in the binary, or a path to
+    /// a model folder. `eval --model` overrides it.
+    pub model: String,
     /// Latent optimiser of warm frames (a cold start refines with Adam after its heading
     /// search: Gauss-Newton's large latent steps on the first, far-off pairs settle in poorer
     /// states, measured).
@@ -151,9 +156,8 @@ pub struct ColdConfig {
     /// frames go out `Searching`: a quick one with this many coarse steps (and a fifth as
     /// many fine ones), the whole one only when it does not converge ("never": the whole one
     /// always). A lossless replay (`eval`, `bench` without `--realtime`) always runs the whole
-    /// one: on a track a short start settles a slightly different body (measured with 60 + 20
-    /// steps: `arms` 1.13 → 1.23 cm, docs/experiments/live-latency.md), while live the person
-    /// is tracked 0.6–1.2 s sooner.
+    /// one: on a track a quick start settles a slightly different body, `arms` 1.13 → 1.23 cm
+    /// (docs/experiments/live-latency.md), while live the person is tracked 0.6–1.2 s sooner.
     #[serde(with = "crate::config::never")]
     pub quick_coarse_steps: Option<usize>,
 }
@@ -360,6 +364,7 @@ impl RegisterConfig {
 impl Default for RegisterConfig {
     fn default() -> Self {
         Self {
+            model: "default".into(),
             solver: Solver::GaussNewton,
             start: StartMode::Warm,
             max_iterations: 7,

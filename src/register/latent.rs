@@ -6,6 +6,7 @@
 //! model is wanted (tests of the solver, a "no prior" baseline). Each implementation owns its
 //! scratch buffers, so the methods take `&mut self`.
 
+use crate::model::data::CanonicalFrame;
 use glam::Vec3;
 
 /// A latent deformation prior: `U = Dec(z)` in the canonical frame (metres, +Y up, origin on
@@ -25,6 +26,17 @@ pub trait LatentPrior: Send {
     fn jacobian(&mut self, jac: &mut [f32]);
     /// The same prior with work buffers of its own (a second registrar on another thread).
     fn boxed_clone(&self) -> Box<dyn LatentPrior>;
+    /// The canonical frame the prior answers in (where a warm frame's re-detection places
+    /// the scan for the encoder).
+    fn frame(&self) -> CanonicalFrame {
+        CanonicalFrame::Floor
+    }
+    /// A body-frame prior's estimate of the trunk's unit up axis and its origin's offset from
+    /// the points' centroid, for `points` with the floor's up as +Y and the centroid at the
+    /// origin ([`crate::model::axis`]); none when the prior has no such network.
+    fn trunk_axis(&self, _points: &[Vec3]) -> Option<(Vec3, Vec3)> {
+        None
+    }
 }
 
 /// A linear prior `U = A·z + b` (A: 3K×D). With `A = I` (D = 3K) it is "no prior": z is U.

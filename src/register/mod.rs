@@ -39,7 +39,11 @@
 //!   the lowest wins, then `cold.coarse_steps` Adam steps. The
 //!   heading search and that solve run *coarse* (`cold.sigma_m`, `cold.gate_m`,
 //!   `cold.adam_lr`: a wide kernel pulls limbs far from their scan points), then
-//!   `cold.fine_steps` run at the configured settings.
+//!   `cold.fine_steps` run at the configured settings. With a body-frame model
+//!   (`register.model = "fast-motion"`) the up axis is the trunk's instead: carried on from
+//!   the track's last two good fits (the trunk's last turn repeated, its centre moved on in a
+//!   straight line), else the model's trunk-axis network's ([`crate::model::axis`]), else the
+//!   floor's; a re-detection turns the track's rotation onto the same axis.
 //! - **Re-detection** (warm frames whose inlier ratio is below `redetect.below_inlier`, or,
 //!   with `redetect.motion_ratio`, whose start energy exceeds that multiple of the last final
 //!   energy — fast motion; `config/accurate.toml` sets it): the
@@ -111,8 +115,10 @@
 //!   `min_points` points keeps the state and reports [`TrackState::Empty`] with the previous
 //!   result. State changes are logged with `tracing`.
 //!
-//! Frames: camera RDF (metres); canonical frame per the model (metres, +Y up, origin on the
-//! floor under the scan centroid, template facing +Z).
+//! Frames: camera RDF (metres); canonical frame per the model (metres, +Y up, template facing
+//! +Z; origin on the floor under the scan centroid, or for a body-frame model
+//! ([`crate::model::data::CanonicalFrame::Body`]) under it along the body's own axis, where a
+//! warm frame's re-detection places the scan at the track's rotation).
 
 pub mod config;
 pub mod correspond;

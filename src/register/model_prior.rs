@@ -56,6 +56,14 @@ impl LatentPrior for ModelPrior {
         self.prior.decoder.backward(&mut self.ws, grad_u, grad_z);
     }
 
+    fn frame(&self) -> crate::model::data::CanonicalFrame {
+        self.prior.meta.frame()
+    }
+
+    fn trunk_axis(&self, points: &[Vec3]) -> Option<(Vec3, Vec3)> {
+        self.prior.axis.as_ref()?.predict(points)
+    }
+
     fn jacobian(&mut self, jac: &mut [f32]) {
         self.prior.decoder.jacobian(&mut self.ws, jac);
     }
@@ -101,6 +109,14 @@ impl Registrar {
     /// ```
     pub fn with_default_model(cfg: RegisterConfig) -> Result<Self, RegisterError> {
         let prior = Prior::load_default().map_err(|e| RegisterError::Setup(e.to_string()))?;
+        Self::with_prior(Arc::new(prior), cfg)
+    }
+
+    /// A registrar on the shipped template and basis and the model `cfg.model` names
+    /// ([`Prior::load_named`]).
+    pub fn with_configured_model(cfg: RegisterConfig) -> Result<Self, RegisterError> {
+        let prior = Prior::load_named(&cfg.model)
+            .map_err(|e| RegisterError::Setup(format!("register.model {:?}: {e}", cfg.model)))?;
         Self::with_prior(Arc::new(prior), cfg)
     }
 }

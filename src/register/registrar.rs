@@ -19,7 +19,7 @@ use crate::camera::Intrinsics;
 use crate::deform::Basis;
 use crate::geom::{cholesky_solve, vertex_normals_into};
 use crate::preprocess::{Plane, Scan};
-use glam::Vec3;
+use glam::{Quat, Vec3};
 use phases::Tally;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -47,6 +47,7 @@ pub struct TrackSnapshot {
     bad_streak: usize,
     cold_next: bool,
     redetect_wait: usize,
+    trunk_track: Vec<(Quat, Vec3)>,
 }
 
 /// What happened to the track on a frame.
@@ -244,6 +245,13 @@ pub struct Registrar {
     scan_tree: PointTree,
     solve_points: Vec<Vec3>,
     buffers: Buffers,
+    /// The trunk's rigid pose ([`crate::model::data::trunk_pose`]) in the last (up to) two
+    /// consecutive good fits, oldest first: what a body-frame prior's starts carry on
+    /// ([`Registrar::carried_trunk`]).
+    trunk_track: Vec<(Quat, Vec3)>,
+    /// The rest template's trunk vertices ([`crate::model::data::trunk_vertices`]) and their
+    /// centroid.
+    trunk: (Vec<u32>, Vec3),
 }
 
 /// The current solution inside a frame.
@@ -303,6 +311,9 @@ impl Registrar {
         smooth: Vec<f32>,
         cfg: RegisterConfig,
     ) -> Self {
+        let trunk = crate::model::data::trunk_vertices(&basis.rest);
+        let trunk_centre =
+            trunk.iter().map(|&i| basis.rest[i as usize]).sum::<Vec3>() / trunk.len().max(1) as f32;
         Self {
             prior,
             basis,
@@ -323,6 +334,42 @@ impl Registrar {
             scan_tree: PointTree::default(),
             solve_points: Vec::new(),
             buffers: Buffers::default(),
+            trunk_track: Vec::new(),
+            trunk: (trunk, trunk_centre),
+        }
+    }
+
+    /// The trunk pose that the last two good fits extrapolate to: their last turn of the
+    /// trunk's up axis repeated (constant angular velocity) and the trunk's centre moved on
+    /// in a straight line (its origin, on the floor between the rest body's feet, swings with
+    /// every turn). Fitted to the fits' vertices, so it is free of the pose's gauge (the
+    /// rotation the pose and the latent code share). Returns the carried up axis, rotation
+    /// and origin; none without two consecutive good fits.
+    pub(crate) fn carried_trunk(&self) -> Option<(Vec3, Quat, Vec3)> {
+        let [(r1, t1), (r2, t2)] = &self.trunk_track[..] else {
+            return None;
+        };
+        let (a1, a2) = (*r1 * Vec3::Y, *r2 * Vec3::Y);
+        let turn = Quat::from_rotation_arc(a1, a2);
+        let axis = (turn * a2).normalize();
+        let rotation = turn * *r2;
+        let m_rest = self.trunk.1;
+        let (m1, m2) = (*r1 * m_rest + *t1, *r2 * m_rest + *t2);
+        let origin = m2 + (m2 - m1) - rotation * m_rest;
+        Some((axis, rotation, origin))
+    }
+
+    /// Records the trunk of this frame's fit for [`Registrar::carried_trunk`] (a bad fit ends
+    /// the run of good ones).
+    fn record_trunk(&mut self, out: &RegistrationResult) {
+        if out.quality.bad || out.vertices.len() != self.basis.n_vertices() {
+            self.trunk_track.clear();
+            return;
+        }
+        let pose = crate::model::data::trunk_pose(&self.basis.rest, &self.trunk.0, &out.vertices);
+        self.trunk_track.push(pose);
+        if self.trunk_track.len() > 2 {
+            self.trunk_track.remove(0);
         }
     }
 
@@ -357,6 +404,7 @@ impl Registrar {
             bad_streak: self.bad_streak,
             cold_next: self.cold_next,
             redetect_wait: self.redetect_wait,
+            trunk_track: self.trunk_track.clone(),
         }
     }
 
@@ -369,6 +417,7 @@ impl Registrar {
         self.bad_streak = state.bad_streak;
         self.cold_next = state.cold_next;
         self.redetect_wait = state.redetect_wait;
+        self.trunk_track = state.trunk_track;
         self.offered = None;
         // The visibility in the work buffers is not this state's.
         self.buffers.track_visibility = None;
@@ -431,6 +480,7 @@ impl Registrar {
         self.prev_track = None;
         self.last = None;
         self.track = Some(track);
+        self.trunk_track.clear();
         self.buffers.track_visibility = None;
         self.cold_next = false;
         self.bad_streak = 0;
@@ -451,6 +501,7 @@ impl Registrar {
         self.track = None;
         self.prev_track = None;
         self.last = None;
+        self.trunk_track.clear();
         self.bad_streak = 0;
         self.cold_next = true;
         self.redetect_wait = 0;
@@ -519,11 +570,13 @@ impl Registrar {
         self.update_state(scan, camera, cold, sol, initial_energy, out, &mut f);
         f.timings.total_ms = ms(t0);
         out.timings = f.timings;
+        self.record_trunk(out);
         self.last = Some(Arc::new(out.clone()));
     }
 
     /// An empty or tiny scan: keep everything, report the previous frame's result.
     fn report_empty(&mut self, scan: &Scan, out: &mut RegistrationResult) {
+        self.trunk_track.clear();
         match &self.last {
             Some(last) => {
                 out.clone_from(last);

@@ -5,6 +5,7 @@
 use super::solve::FrameSolver;
 use super::{median_distance, Registrar, Solution};
 use crate::camera::Intrinsics;
+use crate::model::data::CanonicalFrame;
 use crate::preprocess::{Plane, Scan};
 use crate::register::config::Solver;
 use crate::register::geometry::RigidPose;
@@ -41,15 +42,22 @@ impl Registrar {
         (sol, heading, evals, initial)
     }
 
-    /// Cold start: canonicalise (floor up axis, centroid on the floor), encode at each
-    /// heading, keep the heading with the lowest data term. Returns the solution (evaluated
-    /// into the current data term), its heading and the evaluations used.
+    /// Cold start: canonicalise (floor up axis, centroid on the floor; for a body-frame prior
+    /// the trunk's axis, [`Registrar::trunk_hint`], when there is one), encode at each
+    /// heading about that axis, keep the heading with the lowest data term. Returns the
+    /// solution (evaluated into the current data term), its heading and the evaluations used.
     pub(super) fn cold_start(
         &mut self,
         scan: &Scan,
         camera: &Intrinsics,
     ) -> (Solution, f32, usize) {
-        let (up, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
+        let (mut up, mut origin) = canonical_frame(&scan.points, scan.floor.as_ref());
+        if self.prior.frame() == CanonicalFrame::Body {
+            if let Some((a, h)) = self.trunk_hint(scan) {
+                up = a;
+                origin = body_origin(scan, a, h);
+            }
+        }
         let k = self.basis.n_nodes();
         let headings = self.cfg.cold.headings.max(1);
         let zero = vec![Vec3::ZERO; k];
@@ -178,20 +186,64 @@ impl Registrar {
     }
 
     /// The encoder's estimate for `scan` seen from a track at `pose`: the pose with `pose`'s
-    /// rotation and the scan's canonical origin (as a cold start places it), and the
-    /// encoder's code for the scan in that frame.
+    /// rotation and the scan's canonical origin, and the encoder's code for the scan in that
+    /// frame. The origin is where the prior was trained to see it: for a floor-frame prior on
+    /// the floor under the scan's centroid (as a cold start places it). A body-frame prior
+    /// turns the track's up axis onto the trunk's ([`Registrar::trunk_hint`]), keeping its
+    /// heading about it, the origin under the centroid along that axis (the floor says nothing
+    /// about a leaning or inverted body).
     pub(super) fn encoder_estimate(
         &mut self,
         scan: &Scan,
         pose: &RigidPose,
     ) -> (RigidPose, Vec<f32>) {
-        let (_, origin) = canonical_frame(&scan.points, scan.floor.as_ref());
+        let mut pose = *pose;
+        let origin = match self.prior.frame() {
+            CanonicalFrame::Floor => canonical_frame(&scan.points, scan.floor.as_ref()).1,
+            CanonicalFrame::Body => match self.trunk_hint(scan) {
+                Some((a, h)) => {
+                    let up = pose.rotation * Vec3::Y;
+                    pose.rotation = (Quat::from_rotation_arc(up, a) * pose.rotation).normalize();
+                    body_origin(scan, a, h)
+                }
+                None => {
+                    let up = pose.rotation * Vec3::Y;
+                    body_origin(scan, up, up.dot(mean(&scan.points) - pose.translation))
+                }
+            },
+        };
         let target = RigidPose {
             translation: origin,
-            ..*pose
+            ..pose
         };
         let z = self.encode_at(&scan.points, &target);
         (target, z)
+    }
+
+    /// A body-frame prior's trunk axis for `scan` and the scan centroid's height along it in
+    /// the body's frame. From the track when it has two good fits in a row (the trunk fitted
+    /// to both, its last turn repeated and its centre moved on in a straight line:
+    /// [`Registrar::carried_trunk`]; an upside-down body is no harder to carry than an upright
+    /// one), else from the model's trunk-axis network, else none (the floor's axis).
+    fn trunk_hint(&self, scan: &Scan) -> Option<(Vec3, f32)> {
+        if let Some((a, _, origin)) = self.carried_trunk() {
+            return Some((a, a.dot(mean(&scan.points) - origin)));
+        }
+        let (up, _) = canonical_frame(&scan.points, scan.floor.as_ref());
+        let c = mean(&scan.points);
+        // The network's input frame: the floor's up as +Y, the centroid at the origin.
+        let q = heading_rotation(up, 0.0);
+        let qi = q.inverse();
+        let pts: Vec<Vec3> = scan.points.iter().map(|&p| qi * (p - c)).collect();
+        let (a, d) = self.prior.trunk_axis(&pts)?;
+        let a = (q * a).normalize();
+        let h = -a.dot(q * d);
+        tracing::debug!(
+            "axis network: trunk {:.0}° from the floor's up, centroid {:.2} m up the trunk",
+            a.dot(up).clamp(-1.0, 1.0).acos().to_degrees(),
+            h
+        );
+        Some((a, h))
     }
 
     /// The encoder's code for `points` mapped into the canonical frame of `pose` (its
@@ -317,6 +369,31 @@ pub fn canonical_frame(points: &[Vec3], floor: Option<&Plane>) -> (Vec3, Vec3) {
             (up, c - up * (c.dot(up) - floor))
         }
     }
+}
+
+/// The mean of `points` (summed in f32, as [`canonical_frame`] does).
+fn mean(points: &[Vec3]) -> Vec3 {
+    points.iter().copied().sum::<Vec3>() / points.len().max(1) as f32
+}
+
+/// The canonical origin of a body-frame prior for `scan` whose body has up axis `up` and the
+/// centroid at height `h` along it: under the centroid by `h`; a floorless cloud cut off
+/// below hangs from its top, as the prior was trained to see it.
+fn body_origin(scan: &Scan, up: Vec3, h: f32) -> Vec3 {
+    let c = mean(&scan.points);
+    let (low, high) = scan
+        .points
+        .iter()
+        .map(|p| p.dot(up))
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), h| {
+            (lo.min(h), hi.max(h))
+        });
+    let h = if scan.floor.is_none() && high - low < CUT_OFF_FRACTION * TEMPLATE_HEIGHT_M {
+        c.dot(up) - (high - TEMPLATE_HEIGHT_M)
+    } else {
+        h
+    };
+    c - up * h
 }
 
 /// The cut-off rule is the prior's: training places its cropped inputs the same way.

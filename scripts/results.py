@@ -8,6 +8,7 @@ by hand):
 - bench-NAME.json        `deformstream bench --json` of one run (NAME says what was run)
 - peer-cpd-NAME.json     `scripts/peer-cpd` on recording NAME (deformstream beside pycpd)
 - people-NAME.json       `scripts/people-suite` summary.json (NAME: dev or heldout)
+- spread-NAME.json       `scripts/suite_spread.py`: a suite's results over sensor-noise seeds
 
     scripts/results.py            # rewrite docs/results.md
     scripts/results.py --check    # exit 1 if docs/results.md is not what the JSON gives
@@ -125,6 +126,24 @@ def people_table(rows):
     return "\n".join(lines)
 
 
+def spread_table(report):
+    n = len(report["configs"][0]["runs"])
+    head = " | ".join(f"noise seed +{1000 * i}" for i in range(n))
+    lines = [
+        f"| configuration | {head} | worst recording per run |",
+        "|---|" + "---|" * n + "---|",
+    ]
+    for c in report["configs"]:
+        cells = " | ".join(
+            f"{r['geo_mean_cm']:.2f} cm, {100 * r['under_5cm']:.1f} % < 5 cm, "
+            f"{100 * r['redetection_share']:.0f} % re-detected, {r['lost']} lost"
+            for r in c["runs"]
+        )
+        worst = ", ".join(f"{r['worst']['name']} {r['worst']['geo_mean_cm']:.1f}" for r in c["runs"])
+        lines.append(f"| {c['config']} | {cells} | {worst} |")
+    return "\n".join(lines)
+
+
 def load(prefix):
     return [
         (p.stem[len(prefix):], json.loads(p.read_text()))
@@ -159,6 +178,17 @@ def render():
     ]:
         for name, summary in load(prefix):
             parts += [f"## {title}: {name}", "", suite_table(summary), ""]
+    for name, report in load("spread-"):
+        parts += [
+            f"## Spread over sensor-noise seeds: {report['suite']} suite",
+            "",
+            "The same motions, shapes and views rendered with other sensor noise "
+            "(`SEED_OFFSET` of `scripts/fast-motion-suite`); suite geodesic mean, share under "
+            "5 cm, re-detected frames and lost frames of each run.",
+            "",
+            spread_table(report),
+            "",
+        ]
     benches = load("bench-")
     if benches:
         parts += [

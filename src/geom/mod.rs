@@ -1,6 +1,6 @@
 //! Small geometry shared by every stage: the triangle mesh and its vertex normals, the closest
-//! point on a triangle, a dense Cholesky solve and a quantile by selection. Each helper has
-//! this one home.
+//! point on a triangle, a dense Cholesky solve, a quantile by selection and a cloud's extent
+//! along an axis. Each helper has this one home.
 
 pub mod cholesky;
 pub mod closest_point;
@@ -17,4 +17,14 @@ pub fn quantile(xs: &mut [f32], q: f32) -> f32 {
     }
     let k = ((xs.len() - 1) as f32 * q).round() as usize;
     *xs.select_nth_unstable_by(k, f32::total_cmp).1
+}
+
+/// The lowest and highest of `points` along `axis` (`(∞, −∞)` when empty).
+pub fn extent_along(points: &[glam::Vec3], axis: glam::Vec3) -> (f32, f32) {
+    points
+        .iter()
+        .map(|p| p.dot(axis))
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), h| {
+            (lo.min(h), hi.max(h))
+        })
 }

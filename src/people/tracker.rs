@@ -155,13 +155,7 @@ const SEED_RECENT_S: f64 = 0.5;
 /// The visible height of a scan: its extent along `up`.
 pub fn visible_height(scan: &Scan) -> f32 {
     let up = scan.floor.map_or(Vec3::NEG_Y, |f| f.normal);
-    let (lo, hi) = scan
-        .points
-        .iter()
-        .map(|p| p.dot(up))
-        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), h| {
-            (lo.min(h), hi.max(h))
-        });
+    let (lo, hi) = crate::geom::extent_along(&scan.points, up);
     (hi - lo).max(0.0)
 }
 

@@ -355,12 +355,7 @@ pub fn canonical_frame(points: &[Vec3], floor: Option<&Plane>) -> (Vec3, Vec3) {
             // to the camera, as in Skeltrack's frames) and hangs from its top, a template
             // height above the floor.
             let up = Vec3::NEG_Y;
-            let (low, high) = points
-                .iter()
-                .map(|p| p.dot(up))
-                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), h| {
-                    (lo.min(h), hi.max(h))
-                });
+            let (low, high) = crate::geom::extent_along(points, up);
             let floor = if high - low < CUT_OFF_FRACTION * TEMPLATE_HEIGHT_M {
                 high - TEMPLATE_HEIGHT_M
             } else {
@@ -381,13 +376,7 @@ fn mean(points: &[Vec3]) -> Vec3 {
 /// below hangs from its top, as the prior was trained to see it.
 fn body_origin(scan: &Scan, up: Vec3, h: f32) -> Vec3 {
     let c = mean(&scan.points);
-    let (low, high) = scan
-        .points
-        .iter()
-        .map(|p| p.dot(up))
-        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), h| {
-            (lo.min(h), hi.max(h))
-        });
+    let (low, high) = crate::geom::extent_along(&scan.points, up);
     let h = if scan.floor.is_none() && high - low < CUT_OFF_FRACTION * TEMPLATE_HEIGHT_M {
         c.dot(up) - (high - TEMPLATE_HEIGHT_M)
     } else {

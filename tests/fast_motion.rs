@@ -142,8 +142,9 @@ fn the_fast_motion_preset_follows_a_body_turning_over_better_than_the_default() 
     let default = track(&rec, "default");
     let fast = track(&rec, "fast-motion");
     assert_eq!(fast.no_person_frames, 0, "the camera follows the body");
-    // Measured (2026-12-25): default 31.8 cm, fast-motion 18.4 cm (another noise seed: 33.5
-    // and 22.5). Should the default catch up, the preset has lost its reason to exist.
+    // Measured (2026-12-25): default 31.8 cm, fast-motion 18.4 cm; over four other noise
+    // seeds default 30.2–35.8, fast-motion 14.8–22.5, the ratio 0.49–0.67. Should the default
+    // catch up, the preset has lost its reason to exist.
     assert!(
         fast.mean_cm < 0.75 * default.mean_cm && fast.mean_cm < 24.0,
         "fast-motion {} cm against the default's {} cm",

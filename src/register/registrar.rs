@@ -343,9 +343,9 @@ impl Registrar {
     /// trunk's up axis repeated (constant angular velocity) and the trunk's centre moved on
     /// in a straight line (its origin, on the floor between the rest body's feet, swings with
     /// every turn). Fitted to the fits' vertices, so it is free of the pose's gauge (the
-    /// rotation the pose and the latent code share). Returns the carried up axis, rotation
-    /// and origin; none without two consecutive good fits.
-    pub(crate) fn carried_trunk(&self) -> Option<(Vec3, Quat, Vec3)> {
+    /// rotation the pose and the latent code share). Returns the carried up axis and the
+    /// trunk's origin; none without two consecutive good fits.
+    pub(crate) fn carried_trunk(&self) -> Option<(Vec3, Vec3)> {
         let [(r1, t1), (r2, t2)] = &self.trunk_track[..] else {
             return None;
         };
@@ -356,7 +356,7 @@ impl Registrar {
         let m_rest = self.trunk.1;
         let (m1, m2) = (*r1 * m_rest + *t1, *r2 * m_rest + *t2);
         let origin = m2 + (m2 - m1) - rotation * m_rest;
-        Some((axis, rotation, origin))
+        Some((axis, origin))
     }
 
     /// Records the trunk of this frame's fit for [`Registrar::carried_trunk`] (a bad fit ends

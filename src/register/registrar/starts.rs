@@ -226,7 +226,7 @@ impl Registrar {
     /// [`Registrar::carried_trunk`]; an upside-down body is no harder to carry than an upright
     /// one), else from the model's trunk-axis network, else none (the floor's axis).
     fn trunk_hint(&self, scan: &Scan) -> Option<(Vec3, f32)> {
-        if let Some((a, _, origin)) = self.carried_trunk() {
+        if let Some((a, origin)) = self.carried_trunk() {
             return Some((a, a.dot(mean(&scan.points) - origin)));
         }
         let (up, _) = canonical_frame(&scan.points, scan.floor.as_ref());

@@ -360,8 +360,12 @@ impl Registrar {
     }
 
     /// Records the trunk of this frame's fit for [`Registrar::carried_trunk`] (a bad fit ends
-    /// the run of good ones).
+    /// the run of good ones). Only a body-frame prior's starts read it: a floor-frame one
+    /// skips the fit.
     fn record_trunk(&mut self, out: &RegistrationResult) {
+        if self.prior.frame() != crate::model::data::CanonicalFrame::Body {
+            return;
+        }
         if out.quality.bad || out.vertices.len() != self.basis.n_vertices() {
             self.trunk_track.clear();
             return;

@@ -342,8 +342,7 @@ impl Registrar {
 /// Up axis and canonical origin of a scan: the floor normal (else −Y of the camera) and the
 /// centroid projected onto the floor (else onto the plane through the lowest point).
 pub fn canonical_frame(points: &[Vec3], floor: Option<&Plane>) -> (Vec3, Vec3) {
-    let n = points.len().max(1) as f32;
-    let c = points.iter().copied().sum::<Vec3>() / n;
+    let c = mean(points);
     match floor {
         Some(f) if f.normal.is_finite() && f.normal.length_squared() > 0.5 => {
             let up = f.normal.normalize();
@@ -366,7 +365,8 @@ pub fn canonical_frame(points: &[Vec3], floor: Option<&Plane>) -> (Vec3, Vec3) {
     }
 }
 
-/// The mean of `points` (summed in f32, as [`canonical_frame`] does).
+/// The mean of `points` (summed in f32: the tracks were measured so, and they are sensitive
+/// to the last bit).
 fn mean(points: &[Vec3]) -> Vec3 {
     points.iter().copied().sum::<Vec3>() / points.len().max(1) as f32
 }

@@ -83,7 +83,9 @@ pub struct TrainArgs {
     /// Use only the first N samples (quick runs).
     #[arg(long)]
     limit: Option<usize>,
-    /// Continue from `OUT/checkpoint` (same settings).
+    /// Continue from `OUT/checkpoint` (same sizes, seed and batch). A larger --epochs
+    /// extends the run: the cosine schedule is stretched over the new total, so the learning
+    /// rate rises again before it decays.
     #[arg(long)]
     resume: bool,
     /// Replace an existing model in --out.

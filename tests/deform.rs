@@ -3,7 +3,8 @@
 
 use deformstream::deform::{
     self, densify, sample_nodes, Basis, BasisCache, DeformError, DensifyConfig, Keypoint,
-    NodeSamplingConfig, NodeSet, RejectionRule, SamplingTemplate, DEFAULT_MAX_CONDITION,
+    NodeSamplingConfig, NodeSet, RejectionRule, RestReference, SamplingTemplate,
+    DEFAULT_MAX_CONDITION,
 };
 use deformstream::TriMesh;
 use glam::{Mat3, Quat, Vec3};
@@ -986,4 +987,83 @@ fn bad_templates_and_configs_are_errors() {
     ));
     assert!(Basis::build(&mesh.vertices, &[], 0.2, DEFAULT_MAX_CONDITION).is_err());
     assert!(densify(&limb_basis().3, &[], &DensifyConfig::default()).is_err());
+}
+
+#[test]
+fn regularisers_about_a_scaled_reference_cost_nothing_at_that_scale() {
+    let (_, _, _, basis) = limb_basis();
+    let k = basis.n_nodes();
+    let s = 1.13f32;
+    let reference = RestReference::from_jacobians(vec![Mat3::from_diagonal(Vec3::splat(s)); k]);
+    assert_eq!(reference.len(), k);
+    assert!((reference.mean_volume_ratio() - s.powi(3)).abs() < 1e-4);
+    // The template scaled by s, then turned: a rotation of the reference shape.
+    let rot = Quat::from_axis_angle(Vec3::new(0.2, 1.0, 0.4).normalize(), 0.9);
+    let u: Vec<Vec3> = basis.nodes.iter().map(|q| rot * (*q * s) - *q).collect();
+    let mut g = vec![Vec3::ZERO; k];
+    let about = basis
+        .regularisers_accumulate_about(&u, 1.0, 1.0, &mut g, Some(&reference))
+        .unwrap();
+    assert!(about.arap < 1e-5 && about.volume < 1e-5, "{about:?}");
+    assert!(g.iter().all(|v| v.length() < 1e-3));
+    // The same state about the template's own shape: the scale is penalised as deformation.
+    let plain = basis
+        .regularisers_accumulate(&u, 1.0, 1.0, &mut vec![Vec3::ZERO; k])
+        .unwrap();
+    let kf = k as f32;
+    assert!((plain.volume - kf * (s.powi(3) - 1.0).powi(2)).abs() < 1e-2 * plain.volume);
+    // The identity reference is the plain terms.
+    let identity = RestReference::from_jacobians(vec![Mat3::IDENTITY; k]);
+    let w = wobble(&basis, 0.03);
+    let (mut ga, mut gb) = (vec![Vec3::ZERO; k], vec![Vec3::ZERO; k]);
+    let a = basis
+        .regularisers_accumulate(&w, 0.5, 2.0, &mut ga)
+        .unwrap();
+    let b = basis
+        .regularisers_accumulate_about(&w, 0.5, 2.0, &mut gb, Some(&identity))
+        .unwrap();
+    assert!(
+        (a.arap - b.arap).abs() < 1e-6 * a.arap && (a.volume - b.volume).abs() < 1e-6 * a.volume
+    );
+    assert!(ga.iter().zip(&gb).all(|(x, y)| (*x - *y).length() < 1e-5));
+}
+
+#[test]
+fn regulariser_gradients_about_a_reference_match_finite_differences() {
+    let (_, _, _, basis) = limb_basis();
+    let k = basis.n_nodes();
+    // A reference that differs from node to node and is not symmetric.
+    let reference = RestReference::from_jacobians((0..k).map(|i| {
+        let t = i as f32 * 0.37;
+        Mat3::from_cols(
+            Vec3::new(1.1 + 0.05 * t.sin(), 0.03, -0.02),
+            Vec3::new(0.04 * t.cos(), 0.95, 0.05),
+            Vec3::new(0.0, -0.03, 1.2),
+        )
+    }));
+    let u = wobble(&basis, 0.03);
+    let dir: Vec<Vec3> = wobble(&basis, 1.0)
+        .iter()
+        .map(|v| Vec3::new(v.y, v.z, -v.x))
+        .collect();
+    let energy = |s: f32| -> f64 {
+        let x: Vec<Vec3> = u.iter().zip(&dir).map(|(a, d)| *a + *d * s).collect();
+        let mut g = vec![Vec3::ZERO; k];
+        let e = basis
+            .regularisers_accumulate_about(&x, 1.0, 1.0, &mut g, Some(&reference))
+            .unwrap();
+        (0.5 * e.arap + 2.0 * e.volume) as f64
+    };
+    let mut g = vec![Vec3::ZERO; k];
+    basis
+        .regularisers_accumulate_about(&u, 0.5, 2.0, &mut g, Some(&reference))
+        .unwrap();
+    let h = 1e-3f32;
+    let fd = (energy(h) - energy(-h)) / (2.0 * h as f64);
+    let an: f64 = g.iter().zip(&dir).map(|(a, b)| a.dot(*b) as f64).sum();
+    assert!(energy(0.0) > 1e-3);
+    assert!(
+        (fd - an).abs() < 2e-3 * an.abs().max(1.0),
+        "fd {fd} vs analytic {an}"
+    );
 }

@@ -8,7 +8,7 @@ use common::recording;
 use common::registration::{gt_vertices, prior, registrar, scans, shipped, start_at};
 use deformstream::preprocess::Scan;
 use deformstream::register::{
-    correspondence_colors, scan_colors, RedetectConfig, RegisterConfig, TrackState,
+    correspondence_colors, scan_colors, template_height, RedetectConfig, RegisterConfig, TrackState,
 };
 use deformstream::synth::groundtruth::read_frame_gt;
 
@@ -359,4 +359,13 @@ fn a_deferred_search_runs_on_a_twin_and_its_better_fit_is_taken() {
     let mut kept = redo.clone();
     kept.redetected = false;
     assert!(!reg.offer(twin.track().unwrap().clone(), &kept));
+}
+
+#[test]
+fn the_template_stands_as_tall_as_the_default_body() {
+    // `register.subject_height_m` scales the regularisers' reference by the subject's height
+    // over this one; the default body (`deformstream body info`) stands 1.659 m.
+    let h = template_height(&shipped().basis);
+    println!("template height {h:.4} m");
+    assert!((h - 1.659).abs() < 0.005, "{h}");
 }

@@ -45,6 +45,14 @@ pub struct RegisterConfig {
     /// turning over: docs/experiments/fast-motion.md), both embedded in the binary, or a path to
     /// a model folder. `eval --model` overrides it.
     pub model: String,
+    /// The subject's standing height, metres, when it is known (`run`/`eval`/`bench
+    /// --subject-height`): the ARAP and volume terms then measure the deformation from the
+    /// template scaled to that height instead of from the template's own 1.66 m, which they
+    /// otherwise hold a taller or shorter body back toward (docs/experiments/body-shape.md).
+    /// `"never"`: the template's height. One height for every person a several-people
+    /// tracker follows.
+    #[serde(with = "crate::config::never")]
+    pub subject_height_m: Option<f32>,
     /// Latent optimiser of warm frames (a cold start refines with Adam after its heading
     /// search: Gauss-Newton's large latent steps on the first, far-off pairs settle in poorer
     /// states, measured).
@@ -341,6 +349,13 @@ impl RegisterConfig {
         if let Some(e) = first_out_of_range("[register] ", &checks) {
             return Err(e);
         }
+        if let Some(h) = self.subject_height_m {
+            if !(1.0..=2.5).contains(&h) {
+                return Err(format!(
+                    "[register] subject_height_m = {h}: expected a standing height in metres, 1.0 to 2.5"
+                ));
+            }
+        }
         if self.w_scan_to_model + self.w_model_to_scan <= 0.0 {
             return Err(
                 "[register] w_scan_to_model and w_model_to_scan are both 0: no data term".into(),
@@ -365,6 +380,7 @@ impl Default for RegisterConfig {
     fn default() -> Self {
         Self {
             model: "default".into(),
+            subject_height_m: None,
             solver: Solver::GaussNewton,
             start: StartMode::Warm,
             max_iterations: 7,

@@ -143,6 +143,6 @@ pub use latent::{LatentPrior, LinearPrior};
 pub use model_prior::{shipped_basis, ModelPrior};
 pub use objective::EnergyTerms;
 pub use registrar::{
-    canonical_frame, heading_rotation, Quality, RegisterError, RegisterTimings, Registrar,
-    RegistrationResult, Track, TrackSnapshot, TrackState,
+    canonical_frame, heading_rotation, template_height, Quality, RegisterError, RegisterTimings,
+    Registrar, RegistrationResult, Track, TrackSnapshot, TrackState,
 };

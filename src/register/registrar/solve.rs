@@ -3,7 +3,7 @@
 
 use super::{Buffers, Registrar, Solution};
 use crate::camera::Intrinsics;
-use crate::deform::Basis;
+use crate::deform::{Basis, RestReference};
 use crate::geom::{cholesky_factor, cholesky_solve, cholesky_substitute};
 use crate::preprocess::Scan;
 use crate::register::config::{RegisterConfig, Solver};
@@ -23,6 +23,7 @@ pub(super) struct FrameSolver<'a> {
     pub(super) cfg: &'a RegisterConfig,
     pub(super) frame: FrameData<'a>,
     pub(super) buffers: &'a mut Buffers,
+    pub(super) reference: Option<&'a RestReference>,
 }
 
 impl<'a> FrameSolver<'a> {
@@ -36,6 +37,7 @@ impl<'a> FrameSolver<'a> {
             scan_tree,
             solve_points,
             smooth,
+            rest_reference,
             ..
         } = r;
         FrameSolver {
@@ -52,6 +54,7 @@ impl<'a> FrameSolver<'a> {
                 occluders: &scan.occluders,
             },
             buffers,
+            reference: rest_reference.as_deref(),
         }
     }
 
@@ -87,7 +90,7 @@ impl<'a> FrameSolver<'a> {
         buf.reg_scratch.resize(k, Vec3::ZERO);
         let reg = self
             .basis
-            .regularisers_accumulate(&buf.t_u, 0.0, 0.0, &mut buf.reg_scratch)
+            .regularisers_accumulate_about(&buf.t_u, 0.0, 0.0, &mut buf.reg_scratch, self.reference)
             .unwrap_or_default();
         let kf = k.max(1) as f32;
         EnergyTerms {
@@ -135,11 +138,12 @@ impl<'a> FrameSolver<'a> {
             .phi_transpose_mul_into(&buf.grad_vc, &mut buf.grad_u)
             .expect("sizes");
         let kf = k.max(1) as f32;
-        let _ = self.basis.regularisers_accumulate(
+        let _ = self.basis.regularisers_accumulate_about(
             &buf.u,
             self.cfg.w_arap / kf,
             self.cfg.w_volume / kf,
             &mut buf.grad_u,
+            self.reference,
         );
         pose
     }

@@ -852,7 +852,7 @@ pub fn template_height(basis: &Basis) -> f32 {
 fn subject_reference(basis: &Basis, cfg: &RegisterConfig) -> Option<Arc<RestReference>> {
     let height = cfg.subject_height_m?;
     let template = template_height(basis);
-    if !(template > 0.0) {
+    if template <= 0.0 {
         return None;
     }
     let scale = glam::Mat3::from_diagonal(Vec3::splat(height / template));

@@ -9,6 +9,7 @@ by hand):
 - peer-cpd-NAME.json     `scripts/peer-cpd` on recording NAME (deformstream beside pycpd)
 - people-NAME.json       `scripts/people-suite` summary.json (NAME: dev or heldout)
 - spread-NAME.json       `scripts/suite_spread.py`: a suite's results over sensor-noise seeds
+- body-shapes-NAME.json  `scripts/body-shape-suite` summary.json (NAME: the height given)
 
     scripts/results.py            # rewrite docs/results.md
     scripts/results.py --check    # exit 1 if docs/results.md is not what the JSON gives
@@ -126,6 +127,30 @@ def people_table(rows):
     return "\n".join(lines)
 
 
+def body_shape_table(summary):
+    """One row per body: its height, the track with the template's height and with its own."""
+    lines = [
+        "| body | shape | height m | given m | template's height: cm, < 5 cm | own height: cm, < 5 cm |",
+        "|---|---|---|---|---|---|",
+    ]
+    rows = summary["recordings"]
+    for r in rows:
+        t, o = r["template"], r["own"]
+        lines.append(
+            f"| {r['name']} | `{r['shape']}` | {r['height_m']:.3f} | {r['given_m']:.3f} "
+            f"| {t['geo_mean_cm']:.2f}, {100 * t['under_5cm']:.1f} % "
+            f"| {o['geo_mean_cm']:.2f}, {100 * o['under_5cm']:.1f} % |"
+        )
+    n = max(1, len(rows))
+    mean = {k: sum(r[k]["geo_mean_cm"] for r in rows) / n for k in ("template", "own")}
+    worst = {k: max(r[k]["geo_mean_cm"] for r in rows) for k in ("template", "own")}
+    lines.append(
+        f"| all {len(rows)} | | | | mean {mean['template']:.2f}, worst {worst['template']:.2f} "
+        f"| mean {mean['own']:.2f}, worst {worst['own']:.2f} |"
+    )
+    return "\n".join(lines)
+
+
 def spread_table(report):
     n = len(report["configs"][0]["runs"])
     head = " | ".join(f"noise seed +{1000 * i}" for i in range(n))
@@ -187,6 +212,18 @@ def render():
             "5 cm, re-detected frames and lost frames of each run.",
             "",
             spread_table(report),
+            "",
+        ]
+    for name, summary in load("body-shapes-"):
+        parts += [
+            f"## Bodies of every size (`scripts/body-shape-suite`): {name}",
+            "",
+            "`arms` rendered with each body, geodesic mean and share under 5 cm of the warm "
+            "track, with the template's height (the default) and with `--subject-height` at "
+            f"{summary['height_factor']:g} × the body's own. Measured in "
+            "`docs/experiments/body-shape.md`.",
+            "",
+            body_shape_table(summary),
             "",
         ]
     benches = load("bench-")

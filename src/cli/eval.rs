@@ -184,6 +184,9 @@ pub fn set_subject_height(cfg: &mut RunConfig, height: Option<f32>) -> anyhow::R
         cfg.register
             .validate()
             .map_err(|e| anyhow::anyhow!("--subject-height {h}: {e}"))?;
+        tracing::info!(
+            "subject height {h:.3} m (given): ARAP and volume measure from the template scaled to it"
+        );
     }
     Ok(())
 }

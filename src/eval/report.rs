@@ -262,6 +262,9 @@ struct Solved {
 pub struct ModeSummary {
     /// Mode name.
     pub mode: String,
+    /// The subject's height the mode registered with (`register.subject_height_m`), metres;
+    /// none: the template's.
+    pub subject_height_m: Option<f32>,
     /// Frames registered.
     pub frames: usize,
     /// Euclidean correspondence error over all scored points (ground truth only).
@@ -646,6 +649,7 @@ pub fn evaluate(
         let n = records.len().max(1) as f64;
         summaries.push(ModeSummary {
             mode: mode.name.clone(),
+            subject_height_m: mode.config.subject_height_m,
             frames: records.len(),
             euclidean: truth.map(|_| error_stats(&all_e)),
             geodesic: truth.map(|_| error_stats(&all_g)),

@@ -191,15 +191,9 @@ pub struct RestReference {
 }
 
 impl RestReference {
-    /// The reference of the rest shape `rest + Φ·U_shape` (`u_shape`: one vector per node, e.g.
-    /// the least-squares fit of the subject's rest vertices). A node whose Jacobian is
-    /// degenerate (|det| < 0.1 or not finite) keeps the identity.
-    pub fn from_nodal(basis: &Basis, u_shape: &[Vec3]) -> Result<Self, DeformError> {
-        Ok(Self::from_jacobians(basis.node_jacobians(u_shape)?))
-    }
-
-    /// The reference of given rest-shape Jacobians `S_i`, one per node (degenerate ones: the
-    /// identity).
+    /// The reference of given rest-shape Jacobians `S_i`, one per node (`S = s·I` for a body
+    /// `s` times the template's size). A degenerate one (|det| < 0.1 or not finite) is taken
+    /// as the identity.
     pub fn from_jacobians(jacobians: impl IntoIterator<Item = Mat3>) -> Self {
         let inverse = jacobians
             .into_iter()

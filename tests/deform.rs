@@ -3,8 +3,7 @@
 
 use deformstream::deform::{
     self, densify, sample_nodes, Basis, BasisCache, DeformError, DensifyConfig, Keypoint,
-    NodeSamplingConfig, NodeSet, RejectionRule, RestReference, SamplingTemplate,
-    DEFAULT_MAX_CONDITION,
+    NodeSamplingConfig, NodeSet, RejectionRule, SamplingTemplate, DEFAULT_MAX_CONDITION,
 };
 use deformstream::TriMesh;
 use glam::{Mat3, Quat, Vec3};
@@ -990,19 +989,16 @@ fn bad_templates_and_configs_are_errors() {
 }
 
 #[test]
-fn regularisers_about_a_scaled_reference_cost_nothing_at_that_scale() {
+fn regularisers_about_a_rest_scale_cost_nothing_at_that_scale() {
     let (_, _, _, basis) = limb_basis();
     let k = basis.n_nodes();
     let s = 1.13f32;
-    let reference = RestReference::from_jacobians(vec![Mat3::from_diagonal(Vec3::splat(s)); k]);
-    assert_eq!(reference.len(), k);
-    assert!((reference.mean_volume_ratio() - s.powi(3)).abs() < 1e-4);
     // The template scaled by s, then turned: a rotation of the reference shape.
     let rot = Quat::from_axis_angle(Vec3::new(0.2, 1.0, 0.4).normalize(), 0.9);
     let u: Vec<Vec3> = basis.nodes.iter().map(|q| rot * (*q * s) - *q).collect();
     let mut g = vec![Vec3::ZERO; k];
     let about = basis
-        .regularisers_accumulate_about(&u, 1.0, 1.0, &mut g, Some(&reference))
+        .regularisers_accumulate_about(&u, 1.0, 1.0, &mut g, Some(s))
         .unwrap();
     assert!(about.arap < 1e-5 && about.volume < 1e-5, "{about:?}");
     assert!(g.iter().all(|v| v.length() < 1e-3));
@@ -1012,15 +1008,14 @@ fn regularisers_about_a_scaled_reference_cost_nothing_at_that_scale() {
         .unwrap();
     let kf = k as f32;
     assert!((plain.volume - kf * (s.powi(3) - 1.0).powi(2)).abs() < 1e-2 * plain.volume);
-    // The identity reference is the plain terms.
-    let identity = RestReference::from_jacobians(vec![Mat3::IDENTITY; k]);
+    // Scale 1 is the plain terms.
     let w = wobble(&basis, 0.03);
     let (mut ga, mut gb) = (vec![Vec3::ZERO; k], vec![Vec3::ZERO; k]);
     let a = basis
         .regularisers_accumulate(&w, 0.5, 2.0, &mut ga)
         .unwrap();
     let b = basis
-        .regularisers_accumulate_about(&w, 0.5, 2.0, &mut gb, Some(&identity))
+        .regularisers_accumulate_about(&w, 0.5, 2.0, &mut gb, Some(1.0))
         .unwrap();
     assert!(
         (a.arap - b.arap).abs() < 1e-6 * a.arap && (a.volume - b.volume).abs() < 1e-6 * a.volume
@@ -1029,18 +1024,10 @@ fn regularisers_about_a_scaled_reference_cost_nothing_at_that_scale() {
 }
 
 #[test]
-fn regulariser_gradients_about_a_reference_match_finite_differences() {
+fn regulariser_gradients_about_a_rest_scale_match_finite_differences() {
     let (_, _, _, basis) = limb_basis();
     let k = basis.n_nodes();
-    // A reference that differs from node to node and is not symmetric.
-    let reference = RestReference::from_jacobians((0..k).map(|i| {
-        let t = i as f32 * 0.37;
-        Mat3::from_cols(
-            Vec3::new(1.1 + 0.05 * t.sin(), 0.03, -0.02),
-            Vec3::new(0.04 * t.cos(), 0.95, 0.05),
-            Vec3::new(0.0, -0.03, 1.2),
-        )
-    }));
+    let scale = Some(1.13f32);
     let u = wobble(&basis, 0.03);
     let dir: Vec<Vec3> = wobble(&basis, 1.0)
         .iter()
@@ -1050,13 +1037,13 @@ fn regulariser_gradients_about_a_reference_match_finite_differences() {
         let x: Vec<Vec3> = u.iter().zip(&dir).map(|(a, d)| *a + *d * s).collect();
         let mut g = vec![Vec3::ZERO; k];
         let e = basis
-            .regularisers_accumulate_about(&x, 1.0, 1.0, &mut g, Some(&reference))
+            .regularisers_accumulate_about(&x, 1.0, 1.0, &mut g, scale)
             .unwrap();
         (0.5 * e.arap + 2.0 * e.volume) as f64
     };
     let mut g = vec![Vec3::ZERO; k];
     basis
-        .regularisers_accumulate_about(&u, 0.5, 2.0, &mut g, Some(&reference))
+        .regularisers_accumulate_about(&u, 0.5, 2.0, &mut g, scale)
         .unwrap();
     let h = 1e-3f32;
     let fd = (energy(h) - energy(-h)) / (2.0 * h as f64);
@@ -1066,4 +1053,17 @@ fn regulariser_gradients_about_a_reference_match_finite_differences() {
         (fd - an).abs() < 2e-3 * an.abs().max(1.0),
         "fd {fd} vs analytic {an}"
     );
+}
+
+#[test]
+fn a_rest_scale_that_is_not_positive_is_refused() {
+    let (_, _, _, basis) = limb_basis();
+    let k = basis.n_nodes();
+    let u = vec![Vec3::ZERO; k];
+    for bad in [0.0f32, -1.1, f32::NAN] {
+        let mut g = vec![Vec3::ZERO; k];
+        assert!(basis
+            .regularisers_accumulate_about(&u, 1.0, 1.0, &mut g, Some(bad))
+            .is_err());
+    }
 }

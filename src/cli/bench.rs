@@ -37,11 +37,8 @@ pub struct BenchArgs {
     /// config/accurate.toml).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// The subject's standing height in metres, when known (e.g. 1.88): the regularisers then
-    /// measure the deformation from the template scaled to it (`register.subject_height_m`).
-    /// Without it the template's 1.66 m body holds a taller or shorter subject back.
-    #[arg(long, value_name = "M")]
-    pub subject_height: Option<f32>,
+    #[command(flatten)]
+    pub subject: super::SubjectArgs,
     /// Camera preset or file (overrides the recording's camera.toml).
     #[arg(long, value_name = "NAME|FILE")]
     pub camera: Option<String>,
@@ -214,7 +211,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(super::run::default_recording);
     let mut cfg = super::eval::base_config(args.config.as_deref())?;
-    super::eval::set_subject_height(&mut cfg, args.subject_height)?;
+    args.subject.apply(&mut cfg)?;
     if let Some(c) = &args.camera {
         cfg.camera = Some(c.clone());
     }

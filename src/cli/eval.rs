@@ -61,11 +61,8 @@ pub struct EvalArgs {
     /// the paper's iterations), config/accurate.toml (below the paper's error), README "Presets".
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// The subject's standing height in metres, when known (e.g. 1.88): the regularisers then
-    /// measure the deformation from the template scaled to it (`register.subject_height_m`).
-    /// Without it the template's 1.66 m body holds a taller or shorter subject back.
-    #[arg(long, value_name = "M")]
-    pub subject_height: Option<f32>,
+    #[command(flatten)]
+    pub subject: super::SubjectArgs,
     /// Camera preset or file (overrides the recording's camera.toml).
     #[arg(long, value_name = "NAME|FILE")]
     pub camera: Option<String>,
@@ -177,20 +174,6 @@ pub fn base_config(path: Option<&std::path::Path>) -> anyhow::Result<RunConfig> 
     })
 }
 
-/// `--subject-height`: sets `register.subject_height_m` and checks it.
-pub fn set_subject_height(cfg: &mut RunConfig, height: Option<f32>) -> anyhow::Result<()> {
-    if let Some(h) = height {
-        cfg.register.subject_height_m = Some(h);
-        cfg.register
-            .validate()
-            .map_err(|e| anyhow::anyhow!("--subject-height {h}: {e}"))?;
-        tracing::info!(
-            "subject height {h:.3} m (given): ARAP and volume measure from the template scaled to it"
-        );
-    }
-    Ok(())
-}
-
 /// Builds a registrar for a configuration.
 pub type Factory =
     dyn FnMut(&RegisterConfig) -> Result<Registrar, deformstream::register::RegisterError>;
@@ -219,7 +202,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(super::run::default_recording);
     let mut cfg = base_config(args.config.as_deref())?;
-    set_subject_height(&mut cfg, args.subject_height)?;
+    args.subject.apply(&mut cfg)?;
     if let Some(c) = &args.camera {
         cfg.camera = Some(c.clone());
     }

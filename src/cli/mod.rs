@@ -179,6 +179,33 @@ fn init_logging(verbose: u8, quiet: bool) {
         .init();
 }
 
+/// What is known about the subject, for the commands that register (flattened into their
+/// arguments).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct SubjectArgs {
+    /// The subject's standing height in metres, when known (e.g. 1.88): the regularisers then
+    /// measure the deformation from the template scaled to it (`register.subject_height_m`).
+    /// Without it the template's 1.66 m body holds a taller or shorter subject back.
+    #[arg(long, value_name = "M")]
+    pub subject_height: Option<f32>,
+}
+
+impl SubjectArgs {
+    /// Sets `register.subject_height_m` from `--subject-height` and checks it.
+    pub fn apply(&self, cfg: &mut deformstream::config::RunConfig) -> anyhow::Result<()> {
+        if let Some(h) = self.subject_height {
+            cfg.register.subject_height_m = Some(h);
+            cfg.register
+                .validate()
+                .map_err(|e| anyhow::anyhow!("--subject-height {h}: {e}"))?;
+            tracing::info!(
+                "subject height {h:.3} m (given): ARAP and volume measure from the template scaled to it"
+            );
+        }
+        Ok(())
+    }
+}
+
 /// Which topics of a ROS 2 bag to read, for the commands that read recordings (flattened
 /// into their arguments). Unset, each is found by type and encoding (`info` shows which).
 #[derive(clap::Args, Debug, Clone, Default)]

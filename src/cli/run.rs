@@ -54,11 +54,8 @@ pub struct RunArgs {
     /// config/accurate.toml (below the paper's error, ≈ 10–13 fps), README "Presets".
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// The subject's standing height in metres, when known (e.g. 1.88): the regularisers then
-    /// measure the deformation from the template scaled to it (`register.subject_height_m`).
-    /// Without it the template's 1.66 m body holds a taller or shorter subject back.
-    #[arg(long, value_name = "M")]
-    pub subject_height: Option<f32>,
+    #[command(flatten)]
+    pub subject: super::SubjectArgs,
     /// Camera: a preset (kinect-v1, tum, kinect-v2, azure-nfov-unbinned, azure-nfov-binned) or a
     /// camera TOML file. Overrides the recording's own camera.toml.
     #[arg(long, value_name = "NAME|FILE")]
@@ -277,7 +274,7 @@ fn viewer_target(
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let recording_path = args.recording.clone().unwrap_or_else(default_recording);
     let mut cfg = super::eval::base_config(args.config.as_deref())?;
-    super::eval::set_subject_height(&mut cfg, args.subject_height)?;
+    args.subject.apply(&mut cfg)?;
     if let Some(c) = &args.camera {
         cfg.camera = Some(c.clone());
     }

@@ -40,5 +40,5 @@ pub use csr::Csr;
 pub use densify::{densify, DensifyConfig, DensifyResult, Keypoint};
 pub use error::DeformError;
 pub use nodes::{sample_nodes, NodeSamplingConfig, NodeSet, RejectionRule, SamplingTemplate};
-pub use regularisers::{RegulariserEnergy, RestReference};
+pub use regularisers::RegulariserEnergy;
 pub use shipped::{default_basis, ShippedBasis};

@@ -135,39 +135,41 @@ impl Basis {
         self.regularisers_accumulate_about(u, w_arap, w_volume, grad, None)
     }
 
-    /// [`Basis::regularisers_accumulate`] about a rest shape of the subject's own: with a
-    /// `reference`, each node's terms measure `J_i·S_i⁻¹` (the deformation from the subject's
-    /// rest shape, whose Jacobian at the node is `S_i`) instead of `J_i`; without one, `J_i`.
+    /// [`Basis::regularisers_accumulate`] about a body `rest_scale` times the template's size:
+    /// with `Some(s)`, each node's terms measure `J_i·S⁻¹` with `S = s·I` (the deformation from
+    /// the scaled template, so the scale itself costs nothing) instead of `J_i`; with `None`,
+    /// `J_i`. `s` must be positive and finite.
     pub fn regularisers_accumulate_about(
         &self,
         u: &[Vec3],
         w_arap: f32,
         w_volume: f32,
         grad: &mut [Vec3],
-        reference: Option<&RestReference>,
+        rest_scale: Option<f32>,
     ) -> Result<RegulariserEnergy, DeformError> {
         self.check_reg(u, grad)?;
         let mut vol = 0.0f64;
-        let arap = match reference {
+        let arap = match rest_scale {
             None => self.accumulate_node_term(u, grad, |j| {
                 let (ea, ga) = arap_term_a(j);
                 let (ev, gv) = volume_term_a(j);
                 vol += ev as f64;
                 (ea, ga * w_arap + gv * w_volume)
             }),
-            Some(r) => {
-                DeformError::check_len("rest reference", self.n_nodes(), r.inverse.len())?;
-                // The node pass visits the nodes in order, so a counter finds each one's S⁻¹.
-                let mut node = 0;
+            Some(scale) => {
+                if !(scale.is_finite() && scale > 0.0) {
+                    return Err(DeformError::Config(format!(
+                        "rest scale {scale}: expected a positive number"
+                    )));
+                }
+                // S⁻¹ as a matrix (symmetric, so ∂f(J·S⁻¹)/∂J = f′(J·S⁻¹)·S⁻¹).
+                let m = Mat3A::from(Mat3::from_diagonal(Vec3::splat(scale)).inverse());
                 self.accumulate_node_term(u, grad, |j| {
-                    let m = r.inverse[node];
-                    node += 1;
                     let jp = j * m;
                     let (ea, ga) = arap_term_a(jp);
                     let (ev, gv) = volume_term_a(jp);
                     vol += ev as f64;
-                    // ∂f(J·M)/∂J = f′(J·M)·Mᵀ.
-                    (ea, (ga * w_arap + gv * w_volume) * m.transpose())
+                    (ea, (ga * w_arap + gv * w_volume) * m)
                 })
             }
         };
@@ -175,59 +177,6 @@ impl Basis {
             arap,
             volume: vol as f32,
         })
-    }
-}
-
-/// The regularisers' reference: a rest shape of the subject's own, as the inverse Jacobian
-/// `S_i⁻¹` at every node of the map from the template's rest shape to it.
-///
-/// The template is the default body; a subject 10 % taller is `J ≈ 1.1·I` at every node, which
-/// the identity-referenced terms penalise as a deformation (docs/experiments/body-shape.md).
-/// Measured about `S_i`, the terms leave the subject's own proportions free and penalise only
-/// what the pose does to them.
-#[derive(Clone, Debug, PartialEq)]
-pub struct RestReference {
-    inverse: Vec<Mat3A>,
-}
-
-impl RestReference {
-    /// The reference of given rest-shape Jacobians `S_i`, one per node (`S = s·I` for a body
-    /// `s` times the template's size). A degenerate one (|det| < 0.1 or not finite) is taken
-    /// as the identity.
-    pub fn from_jacobians(jacobians: impl IntoIterator<Item = Mat3>) -> Self {
-        let inverse = jacobians
-            .into_iter()
-            .map(|s| {
-                let det = s.determinant();
-                if det.is_finite() && det.abs() >= 0.1 {
-                    Mat3A::from(s.inverse())
-                } else {
-                    Mat3A::IDENTITY
-                }
-            })
-            .collect();
-        Self { inverse }
-    }
-
-    /// Number of nodes.
-    pub fn len(&self) -> usize {
-        self.inverse.len()
-    }
-
-    /// True for a reference of no nodes.
-    pub fn is_empty(&self) -> bool {
-        self.inverse.is_empty()
-    }
-
-    /// Mean over the nodes of `det S_i` (the subject's volume relative to the template's, per
-    /// node; 1 for the template's own shape).
-    pub fn mean_volume_ratio(&self) -> f32 {
-        let n = self.inverse.len().max(1) as f32;
-        self.inverse
-            .iter()
-            .map(|m| 1.0 / m.determinant())
-            .sum::<f32>()
-            / n
     }
 }
 

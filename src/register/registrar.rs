@@ -16,7 +16,7 @@ use super::geometry::RigidPose;
 use super::latent::LatentPrior;
 use super::objective::{DataTerm, EnergyTerms, PointTree};
 use crate::camera::Intrinsics;
-use crate::deform::{Basis, RestReference};
+use crate::deform::Basis;
 use crate::geom::{cholesky_solve, vertex_normals_into};
 use crate::preprocess::{Plane, Scan};
 use glam::{Quat, Vec3};
@@ -252,9 +252,9 @@ pub struct Registrar {
     /// The rest template's trunk vertices ([`crate::model::data::trunk_vertices`]) and their
     /// centroid.
     trunk: (Vec<u32>, Vec3),
-    /// The subject's rest shape the regularisers measure against (`register.subject_height_m`;
-    /// none: the template's own).
-    rest_reference: Option<Arc<RestReference>>,
+    /// The size the regularisers measure the deformation from, relative to the template's
+    /// (`register.subject_height_m` over [`template_height`]; none: the template's own).
+    rest_scale: Option<f32>,
 }
 
 /// The current solution inside a frame.
@@ -317,7 +317,7 @@ impl Registrar {
         let trunk = crate::model::data::trunk_vertices(&basis.rest);
         let trunk_centre =
             trunk.iter().map(|&i| basis.rest[i as usize]).sum::<Vec3>() / trunk.len().max(1) as f32;
-        let rest_reference = subject_reference(&basis, &cfg);
+        let rest_scale = subject_scale(&basis, &cfg);
         Self {
             prior,
             basis,
@@ -340,7 +340,7 @@ impl Registrar {
             buffers: Buffers::default(),
             trunk_track: Vec::new(),
             trunk: (trunk, trunk_centre),
-            rest_reference,
+            rest_scale,
         }
     }
 
@@ -462,7 +462,7 @@ impl Registrar {
 
     /// Replaces the configuration (takes effect on the next frame).
     pub fn set_config(&mut self, cfg: RegisterConfig) {
-        self.rest_reference = subject_reference(&self.basis, &cfg);
+        self.rest_scale = subject_scale(&self.basis, &cfg);
         self.cfg = cfg;
         self.buffers.track_visibility = None;
     }
@@ -846,20 +846,13 @@ pub fn template_height(basis: &Basis) -> f32 {
     }
 }
 
-/// The regularisers' reference for `register.subject_height_m`: the template scaled by the
-/// subject's height over the template's, the same at every node (docs/experiments/body-shape.md:
-/// a reference in the subject's whole shape, node by node, measured worse).
-fn subject_reference(basis: &Basis, cfg: &RegisterConfig) -> Option<Arc<RestReference>> {
+/// The regularisers' rest scale for `register.subject_height_m`: the subject's height over the
+/// template's, the same at every node (docs/experiments/body-shape.md: a reference in the
+/// subject's whole shape, node by node, measured worse).
+fn subject_scale(basis: &Basis, cfg: &RegisterConfig) -> Option<f32> {
     let height = cfg.subject_height_m?;
     let template = template_height(basis);
-    if template <= 0.0 {
-        return None;
-    }
-    let scale = glam::Mat3::from_diagonal(Vec3::splat(height / template));
-    Some(Arc::new(RestReference::from_jacobians(vec![
-        scale;
-        basis.n_nodes()
-    ])))
+    (template > 0.0).then(|| height / template)
 }
 
 fn median_distance(a: &[Vec3], b: &[Vec3], scratch: &mut Vec<f32>) -> f32 {

@@ -3,7 +3,7 @@
 
 use super::{Buffers, Registrar, Solution};
 use crate::camera::Intrinsics;
-use crate::deform::{Basis, RestReference};
+use crate::deform::Basis;
 use crate::geom::{cholesky_factor, cholesky_solve, cholesky_substitute};
 use crate::preprocess::Scan;
 use crate::register::config::{RegisterConfig, Solver};
@@ -23,7 +23,8 @@ pub(super) struct FrameSolver<'a> {
     pub(super) cfg: &'a RegisterConfig,
     pub(super) frame: FrameData<'a>,
     pub(super) buffers: &'a mut Buffers,
-    pub(super) reference: Option<&'a RestReference>,
+    /// `register.subject_height_m` over the template's height (none: unset).
+    pub(super) rest_scale: Option<f32>,
 }
 
 impl<'a> FrameSolver<'a> {
@@ -37,7 +38,7 @@ impl<'a> FrameSolver<'a> {
             scan_tree,
             solve_points,
             smooth,
-            rest_reference,
+            rest_scale,
             ..
         } = r;
         FrameSolver {
@@ -54,7 +55,7 @@ impl<'a> FrameSolver<'a> {
                 occluders: &scan.occluders,
             },
             buffers,
-            reference: rest_reference.as_deref(),
+            rest_scale: *rest_scale,
         }
     }
 
@@ -90,7 +91,13 @@ impl<'a> FrameSolver<'a> {
         buf.reg_scratch.resize(k, Vec3::ZERO);
         let reg = self
             .basis
-            .regularisers_accumulate_about(&buf.t_u, 0.0, 0.0, &mut buf.reg_scratch, self.reference)
+            .regularisers_accumulate_about(
+                &buf.t_u,
+                0.0,
+                0.0,
+                &mut buf.reg_scratch,
+                self.rest_scale,
+            )
             .unwrap_or_default();
         let kf = k.max(1) as f32;
         EnergyTerms {
@@ -143,7 +150,7 @@ impl<'a> FrameSolver<'a> {
             self.cfg.w_arap / kf,
             self.cfg.w_volume / kf,
             &mut buf.grad_u,
-            self.reference,
+            self.rest_scale,
         );
         pose
     }

@@ -10,6 +10,7 @@ by hand):
 - people-NAME.json       `scripts/people-suite` summary.json (NAME: dev or heldout)
 - spread-NAME.json       `scripts/suite_spread.py`: a suite's results over sensor-noise seeds
 - body-shapes-NAME.json  `scripts/body-shape-suite` summary.json (NAME: the height given)
+- body-heights-NAME.json `scripts/height-suite` summary.json (NAME: the view, full)
 
     scripts/results.py            # rewrite docs/results.md
     scripts/results.py --check    # exit 1 if docs/results.md is not what the JSON gives
@@ -151,6 +152,40 @@ def body_shape_table(summary):
     return "\n".join(lines)
 
 
+def body_height_table(summary):
+    """One row per body: true and estimated height, the track with the template's height and
+    with the estimate."""
+    lines = [
+        "| body | set | motion | height m | estimated m | error cm "
+        "| template's height: cm, < 5 cm | estimated height: cm, < 5 cm |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    rows = summary["recordings"]
+    for r in rows:
+        t, e = r["template"], r["estimate"]
+        h = e["subject_height_m"]
+        est = f"{h:.3f} | {100 * (h - r['height_m']):+.1f}" if h is not None else "none | –"
+        lines.append(
+            f"| {r['name']} | {r['set']} | {r['motion']} | {r['height_m']:.3f} | {est} "
+            f"| {t['geo_mean_cm']:.2f}, {100 * t['under_5cm']:.1f} % "
+            f"| {e['geo_mean_cm']:.2f}, {100 * e['under_5cm']:.1f} % |"
+        )
+    for set_ in sorted({r["set"] for r in rows}) + ["all"]:
+        sel = [r for r in rows if set_ in ("all", r["set"])]
+        errs = [abs(r["estimate"]["subject_height_m"] - r["height_m"])
+                for r in sel if r["estimate"]["subject_height_m"] is not None]
+        within = sum(e <= 0.03 for e in errs)
+        mean = {k: sum(r[k]["geo_mean_cm"] for r in sel) / len(sel) for k in ("template", "estimate")}
+        worst = {k: max(r[k]["geo_mean_cm"] for r in sel) for k in ("template", "estimate")}
+        lines.append(
+            f"| {set_}: {len(sel)} | | | | {within} within 3 cm "
+            f"| mean {100 * sum(errs) / max(1, len(errs)):.1f} "
+            f"| mean {mean['template']:.2f}, worst {worst['template']:.2f} "
+            f"| mean {mean['estimate']:.2f}, worst {worst['estimate']:.2f} |"
+        )
+    return "\n".join(lines)
+
+
 def spread_table(report):
     n = len(report["configs"][0]["runs"])
     head = " | ".join(f"noise seed +{1000 * i}" for i in range(n))
@@ -224,6 +259,19 @@ def render():
             "`docs/experiments/body-shape.md`.",
             "",
             body_shape_table(summary),
+            "",
+        ]
+    for name, summary in load("body-heights-"):
+        parts += [
+            f"## The subject's height, estimated (`scripts/height-suite`): {name} body",
+            "",
+            "Full-body renders (3 m), each tracked with the template's height (the default) and "
+            "with `--subject-height estimate`: the height it held after 30 full-body frames "
+            "against the truth, and the geodesic mean and share under 5 cm of the warm track "
+            "either way. The sets and how they were used: `suite/body-heights.tsv`; the method: "
+            "`docs/experiments/body-shape.md`.",
+            "",
+            body_height_table(summary),
             "",
         ]
     benches = load("bench-")

@@ -4,6 +4,11 @@
 //! tall preset goes from about 4 cm to about 2. Here, on the first 60 frames (the arms' first
 //! raise, the hardest part), it measured 5.62 → 2.58 cm (57.5 → 85.1 % under 5 cm); the
 //! thresholds leave a margin on those figures.
+//!
+//! `--subject-height estimate`: the height from the first 30 frames that show the legs. On
+//! 29 full-body renders (15 bodies × `arms`, 8 × `step-turn`/`squat`, 6 × `twist`/`arms`
+//! turned 30°) it came within 3 cm of the truth on all 29, mean error 0.7 cm; the tall and
+//! short presets here measured 1.886 and 1.527 m (truth 1.876, 1.513).
 
 mod common;
 
@@ -82,4 +87,97 @@ fn an_implausible_height_is_refused_by_name() {
         err.contains("--subject-height 17.5") && err.contains("1.0 to 2.5"),
         "{err}"
     );
+}
+
+/// `synth` of `shape` doing `arms`, full body (3 m away, camera 1.1 m up), `frames` frames.
+fn full_body(dir: &Path, shape: &str, frames: usize) -> std::path::PathBuf {
+    let rec = dir.join(format!("full-{shape}"));
+    let frames = frames.to_string();
+    succeed(&[
+        "synth",
+        "--motion",
+        "arms",
+        "--shape",
+        shape,
+        "--distance",
+        "3.0",
+        "--height",
+        "1.1",
+        "--wall",
+        "1.6",
+        "--seed",
+        "1",
+        "--frames",
+        &frames,
+        "--out",
+        rec.to_str().unwrap(),
+        "-q",
+    ]);
+    rec
+}
+
+/// The height `eval --subject-height estimate` ended with, and where it says it came from.
+fn estimated(rec: &Path, frames: usize) -> (Option<f64>, String) {
+    let json = rec.with_extension("estimate.json");
+    let frames = frames.to_string();
+    succeed(&[
+        "eval",
+        rec.to_str().unwrap(),
+        "--modes",
+        "warm",
+        "--frames",
+        &frames,
+        "--subject-height",
+        "estimate",
+        "--json",
+        json.to_str().unwrap(),
+        "-q",
+    ]);
+    let m = &read_json(&json)["modes"][0];
+    (
+        m["subject_height_m"].as_f64(),
+        m["subject_height"].as_str().unwrap_or_default().to_string(),
+    )
+}
+
+#[test]
+fn a_tall_and_a_short_subject_converge_to_their_heights() {
+    let dir = tempfile::tempdir().unwrap();
+    for (shape, truth) in [("tall", 1.876), ("short", 1.513)] {
+        let rec = full_body(dir.path(), shape, 34);
+        let (h, source) = estimated(&rec, 34);
+        println!("{shape}: estimated {h:?} m, truth {truth} m");
+        assert_eq!(source, "estimate");
+        let h = h.unwrap_or_else(|| panic!("{shape}: no height estimated"));
+        assert!(
+            (h - truth).abs() < 0.03,
+            "{shape}: estimated {h:.3} m, truth {truth} m"
+        );
+    }
+}
+
+#[test]
+fn from_the_upper_body_the_height_stays_the_templates() {
+    // The shipped `arms` recording is cut at the knees: no shin, no estimate.
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("arms");
+    std::os::unix::fs::symlink(common::recording("arms"), &rec).unwrap();
+    let (h, source) = estimated(&rec, 12);
+    assert_eq!(source, "estimate");
+    assert_eq!(h, None, "an upper-body view gave a height");
+}
+
+#[test]
+fn a_height_that_is_neither_a_number_nor_estimate_is_refused() {
+    let o = deformstream(&[
+        "eval",
+        common::recording("arms").to_str().unwrap(),
+        "--frames",
+        "1",
+        "--subject-height",
+        "tall",
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("estimate") && err.contains("tall"), "{err}");
 }

@@ -2,6 +2,7 @@
 //! `run` function; this file dispatches and holds the stdout macros.
 
 use clap::{Parser, Subcommand};
+use deformstream::register::SubjectHeight;
 use std::process::ExitCode;
 
 /// Writes to stdout for the `outln!` / `out!` macros. A reader that has gone away
@@ -183,24 +184,32 @@ fn init_logging(verbose: u8, quiet: bool) {
 /// arguments).
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct SubjectArgs {
-    /// The subject's standing height in metres, when known (e.g. 1.88): the regularisers then
-    /// measure the deformation from the template scaled to it (`register.subject_height_m`).
+    /// The subject's standing height in metres when known (e.g. 1.88), or `estimate`: the
+    /// regularisers then measure the deformation from the template scaled to it
+    /// (`register.subject_height_m`). An estimate comes from the first 30 frames that show
+    /// the legs and is then held; from the upper body alone the height stays the template's.
     /// Without it the template's 1.66 m body holds a taller or shorter subject back.
-    #[arg(long, value_name = "M")]
-    pub subject_height: Option<f32>,
+    #[arg(long, value_name = "M|estimate")]
+    pub subject_height: Option<SubjectHeight>,
 }
 
 impl SubjectArgs {
     /// Sets `register.subject_height_m` from `--subject-height` and checks it.
     pub fn apply(&self, cfg: &mut deformstream::config::RunConfig) -> anyhow::Result<()> {
         if let Some(h) = self.subject_height {
-            cfg.register.subject_height_m = Some(h);
+            cfg.register.subject_height_m = h;
             cfg.register
                 .validate()
                 .map_err(|e| anyhow::anyhow!("--subject-height {h}: {e}"))?;
-            tracing::info!(
-                "subject height {h:.3} m (given): ARAP and volume measure from the template scaled to it"
-            );
+            match h {
+                SubjectHeight::Known(h) => tracing::info!(
+                    "subject height {h:.3} m (given): ARAP and volume measure from the template scaled to it"
+                ),
+                SubjectHeight::Estimate => tracing::info!(
+                    "subject height: estimated from the first full-body frames of each track"
+                ),
+                SubjectHeight::Template => {}
+            }
         }
         Ok(())
     }

@@ -587,6 +587,9 @@ fn print_summary(s: &RunSummary) {
             s.register_iterations.p50_ms, s.cold_starts, s.redetections, s.lost_frames
         );
     }
+    if let Some(h) = s.subject_height_m {
+        eprintln!("  subject height {h:.3} m (the regularisers' reference)");
+    }
     if s.frames_passed_over + s.searching_frames > 0 {
         eprintln!(
             "  keeping up: {} frames passed over for a newer one, {} went out unregistered while a cold start ran in the background",

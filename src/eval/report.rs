@@ -20,8 +20,8 @@ use crate::camera::Intrinsics;
 use crate::pipeline::stats::{LatencyRecorder, LatencySummary};
 use crate::preprocess::{PreprocessConfig, Preprocessor, Scan};
 use crate::register::{
-    RegisterConfig, RegisterError, Registrar, RegistrationResult, Solver, StartMode, SurfaceHit,
-    TrackState, VertexTriangles,
+    RegisterConfig, RegisterError, Registrar, RegistrationResult, Solver, StartMode, SubjectHeight,
+    SurfaceHit, TrackState, VertexTriangles,
 };
 use crate::source::{self, Recording};
 use glam::Vec3;
@@ -238,6 +238,9 @@ pub struct FrameRecord {
     pub redetected: bool,
     /// The refinement began at a guided start (fast motion).
     pub guided: bool,
+    /// The subject's height this frame registered with (given or the estimate so far),
+    /// metres; none: the template's.
+    pub subject_height_m: Option<f32>,
 }
 
 /// What one frame's registration (or the oracle) gives the scoring.
@@ -249,6 +252,7 @@ struct Solved {
     inlier_ratio: f32,
     redetected: bool,
     guided: bool,
+    subject_height_m: Option<f32>,
     /// Per scan point: where on the template the registration put it.
     predicted: Vec<Option<SurfacePoint>>,
     /// The deformed template (camera frame).
@@ -262,9 +266,12 @@ struct Solved {
 pub struct ModeSummary {
     /// Mode name.
     pub mode: String,
-    /// The subject's height the mode registered with (`register.subject_height_m`), metres;
-    /// none: the template's.
+    /// The subject's height the mode registered with at its last frame (given, or the
+    /// estimate), metres; none: the template's.
     pub subject_height_m: Option<f32>,
+    /// Where that height came from: `template`, `given` or `estimate`
+    /// (`register.subject_height_m`).
+    pub subject_height: String,
     /// Frames registered.
     pub frames: usize,
     /// Euclidean correspondence error over all scored points (ground truth only).
@@ -516,6 +523,7 @@ pub fn evaluate(
                         inlier_ratio: res.quality.inlier_ratio,
                         redetected: res.redetected,
                         guided: res.guided,
+                        subject_height_m: res.subject_height_m,
                         predicted: pred,
                         deformed: res.vertices.clone(),
                         residuals: res.scan_to_template.iter().map(|h| h.distance).collect(),
@@ -541,6 +549,7 @@ pub fn evaluate(
                         inlier_ratio: inl,
                         redetected: false,
                         guided: false,
+                        subject_height_m: None,
                         predicted: near.iter().map(|x| x.map(|y| y.0)).collect(),
                         deformed: gt_template.clone(),
                         residuals: near.iter().flatten().map(|x| x.1).collect(),
@@ -573,6 +582,7 @@ pub fn evaluate(
                 hands: None,
                 redetected: solved.redetected,
                 guided: solved.guided,
+                subject_height_m: solved.subject_height_m,
             };
             // Hands: the reference is the truth when there is one, else the scan.
             let pred_hands = hand_centroids(&solved.deformed, &hands_idx);
@@ -649,7 +659,13 @@ pub fn evaluate(
         let n = records.len().max(1) as f64;
         summaries.push(ModeSummary {
             mode: mode.name.clone(),
-            subject_height_m: mode.config.subject_height_m,
+            subject_height_m: records.iter().rev().find_map(|r| r.subject_height_m),
+            subject_height: match mode.config.subject_height_m {
+                SubjectHeight::Template => "template",
+                SubjectHeight::Known(_) => "given",
+                SubjectHeight::Estimate => "estimate",
+            }
+            .to_string(),
             frames: records.len(),
             euclidean: truth.map(|_| error_stats(&all_e)),
             geodesic: truth.map(|_| error_stats(&all_g)),

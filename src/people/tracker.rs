@@ -93,7 +93,8 @@ impl Searcher {
     fn start(prototype: &Registrar) -> Self {
         let (jobs, job_rx) = crossbeam_channel::bounded::<SearchJob>(1);
         let (done_tx, done) = crossbeam_channel::bounded(1);
-        let mut searcher = BackgroundSearcher::new(prototype.twin(), "people-cold-start-work");
+        let mut searcher =
+            BackgroundSearcher::new(prototype.search_twin(), "people-cold-start-work");
         let spawned = std::thread::Builder::new()
             .name("people-cold-start".into())
             .spawn(move || {

@@ -282,6 +282,9 @@ pub struct RunSummary {
     /// Resident memory at the end of the run, MiB: against `rss_settled_mib`, what a long
     /// run grew by.
     pub rss_end_mib: f64,
+    /// The subject's height the last registered frame measured against (given, or the
+    /// estimate: `register.subject_height_m`), metres; none: the template's.
+    pub subject_height_m: Option<f32>,
     /// With several people tracked: every identity of the run and the identity changes.
     /// (`mean_scan_points` then counts every person's points.)
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -870,7 +873,7 @@ fn register_stage_keeping_up(
     rx: Receiver<Msg<FrameOutput>>,
     tx: Sender<Msg<FrameOutput>>,
 ) {
-    let twin = registrar.twin();
+    let twin = registrar.search_twin();
     registrar.defer_searches(true);
     let (job_tx, job_rx) = bounded::<Search>(1);
     let (done_tx, done_rx) = bounded::<ColdDone>(1);
@@ -1204,6 +1207,9 @@ fn drain(
                     }
                     reg_it.push(r.iterations as f64);
                     summary.redetections += u64::from(r.redetected);
+                    if r.subject_height_m.is_some() {
+                        summary.subject_height_m = r.subject_height_m;
+                    }
                     match r.state {
                         Some(TrackState::Lost) => summary.lost_frames += 1,
                         Some(TrackState::Cold) => {

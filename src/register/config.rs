@@ -49,10 +49,10 @@ pub struct RegisterConfig {
     /// --subject-height`): the ARAP and volume terms then measure the deformation from the
     /// template scaled to that height instead of from the template's own 1.66 m, which they
     /// otherwise hold a taller or shorter body back toward (docs/experiments/body-shape.md).
-    /// `"never"`: the template's height. One height for every person a several-people
-    /// tracker follows.
-    #[serde(with = "crate::config::never")]
-    pub subject_height_m: Option<f32>,
+    /// `"never"`: the template's height. `"estimate"`: each track estimates its subject's
+    /// height from its first 30 full-body frames ([`super::height`]) and holds it; from the
+    /// upper body alone the height stays the template's.
+    pub subject_height_m: SubjectHeight,
     /// Latent optimiser of warm frames (a cold start refines with Adam after its heading
     /// search: Gauss-Newton's large latent steps on the first, far-off pairs settle in poorer
     /// states, measured).
@@ -349,7 +349,7 @@ impl RegisterConfig {
         if let Some(e) = first_out_of_range("[register] ", &checks) {
             return Err(e);
         }
-        if let Some(h) = self.subject_height_m {
+        if let SubjectHeight::Known(h) = self.subject_height_m {
             if !(1.0..=2.5).contains(&h) {
                 return Err(format!(
                     "[register] subject_height_m = {h}: expected a standing height in metres, 1.0 to 2.5"
@@ -380,7 +380,7 @@ impl Default for RegisterConfig {
     fn default() -> Self {
         Self {
             model: "default".into(),
-            subject_height_m: None,
+            subject_height_m: SubjectHeight::Template,
             solver: Solver::GaussNewton,
             start: StartMode::Warm,
             max_iterations: 7,
@@ -479,6 +479,67 @@ impl Default for DeltaUConfig {
             iterations: 2,
             above_median_mm: Some(15.0),
             weight: 0.05,
+        }
+    }
+}
+
+/// The subject's standing height the regularisers measure the deformation against
+/// (`register.subject_height_m`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum SubjectHeight {
+    /// The template's own (`"never"`).
+    #[default]
+    Template,
+    /// A known height, metres.
+    Known(f32),
+    /// Estimated by each track from its first full-body frames (`"estimate"`).
+    Estimate,
+}
+
+impl std::str::FromStr for SubjectHeight {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "never" => Ok(Self::Template),
+            "estimate" => Ok(Self::Estimate),
+            _ => s.parse::<f32>().map(Self::Known).map_err(|_| {
+                format!("expected a height in metres, \"estimate\" or \"never\", got \"{s}\"")
+            }),
+        }
+    }
+}
+
+impl std::fmt::Display for SubjectHeight {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Template => f.write_str("never"),
+            Self::Known(h) => write!(f, "{h}"),
+            Self::Estimate => f.write_str("estimate"),
+        }
+    }
+}
+
+impl Serialize for SubjectHeight {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::Known(h) => s.serialize_f32(*h),
+            other => s.serialize_str(&other.to_string()),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for SubjectHeight {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Number(f32),
+            Word(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Number(h) => Ok(Self::Known(h)),
+            Raw::Word(w) => w.parse().map_err(serde::de::Error::custom),
         }
     }
 }

@@ -124,6 +124,7 @@ pub mod config;
 pub mod correspond;
 pub mod fit;
 pub mod geometry;
+pub mod height;
 pub mod latent;
 pub mod model_prior;
 pub(crate) mod objective;
@@ -132,7 +133,7 @@ mod visibility;
 
 pub use config::{
     ColdConfig, DeltaUConfig, GaussNewtonConfig, GuideConfig, RedetectConfig, RegisterConfig,
-    Solver, StartMode, TrackConfig,
+    Solver, StartMode, SubjectHeight, TrackConfig,
 };
 pub use correspond::{
     correspondence_colors, hit_position, rest_colors, scan_colors, SurfaceHit, VertexTriangles,

@@ -10,9 +10,10 @@ mod starts;
 
 pub use starts::{canonical_frame, heading_rotation};
 
-use super::config::{fast_motion, RegisterConfig, StartMode};
+use super::config::{fast_motion, RegisterConfig, StartMode, SubjectHeight};
 use super::correspond::{refine_hit, SurfaceHit, VertexTriangles};
 use super::geometry::RigidPose;
+use super::height::HeightEstimate;
 use super::latent::LatentPrior;
 use super::objective::{DataTerm, EnergyTerms, PointTree};
 use crate::camera::Intrinsics;
@@ -105,6 +106,9 @@ pub struct RegisterTimings {
     pub delta_u_ms: f32,
     /// Dense correspondence and quality.
     pub correspond_ms: f32,
+    /// The subject-height estimate (`subject_height_m = "estimate"`, its first full-body
+    /// frames only).
+    pub height_ms: f32,
     /// The whole call.
     pub total_ms: f32,
 }
@@ -153,6 +157,11 @@ pub struct RegistrationResult {
     /// This warm frame began its refinement at a guided start (fast motion: see
     /// [`GuideConfig::starts`](crate::register::GuideConfig::starts)) instead of the last frame's state.
     pub guided: bool,
+    /// The subject's height the regularisers measured against, metres (given, or the
+    /// estimate so far; `None`: the template's).
+    pub subject_height_m: Option<f32>,
+    /// That height is given, or an estimate that has settled.
+    pub subject_height_settled: bool,
     /// Timings.
     pub timings: RegisterTimings,
 }
@@ -255,6 +264,9 @@ pub struct Registrar {
     /// The size the regularisers measure the deformation from, relative to the template's
     /// (`register.subject_height_m` over [`template_height`]; none: the template's own).
     rest_scale: Option<f32>,
+    /// The subject's height as this track estimates it (`subject_height_m = "estimate"`;
+    /// none otherwise, and in search twins: they use the rest scale they were made with).
+    height: Option<HeightEstimate>,
 }
 
 /// The current solution inside a frame.
@@ -291,17 +303,29 @@ impl Registrar {
         ))
     }
 
-    /// A second registrar on the same prior, basis, template and configuration, with no track
-    /// and buffers of its own: the pipeline runs cold starts on one in the background.
+    /// A second registrar on the same prior, basis, template, configuration and rest scale,
+    /// with no track and buffers of its own: the several-people tracker gives each person
+    /// one. Estimating heights, it starts an estimate of its own (a new person).
     pub fn twin(&self) -> Registrar {
-        Self::untracked(
+        let mut twin = Self::untracked(
             self.prior.boxed_clone(),
             self.basis.clone(),
             self.triangles.clone(),
             self.adjacency.clone(),
             self.smooth.clone(),
             self.cfg.clone(),
-        )
+        );
+        twin.rest_scale = self.rest_scale;
+        twin
+    }
+
+    /// A [`Registrar::twin`] for cold-start searches run elsewhere (the pipeline's and the
+    /// several-people tracker's background threads): it measures against this registrar's
+    /// rest scale and does not estimate the subject's height (its fits are offered back).
+    pub fn search_twin(&self) -> Registrar {
+        let mut twin = self.twin();
+        twin.height = None;
+        twin
     }
 
     /// A registrar on these parts with no track yet (the first frame cold-starts) and empty
@@ -318,6 +342,8 @@ impl Registrar {
         let trunk_centre =
             trunk.iter().map(|&i| basis.rest[i as usize]).sum::<Vec3>() / trunk.len().max(1) as f32;
         let rest_scale = subject_scale(&basis, &cfg);
+        let height =
+            (cfg.subject_height_m == SubjectHeight::Estimate).then(HeightEstimate::default);
         Self {
             prior,
             basis,
@@ -341,6 +367,7 @@ impl Registrar {
             trunk_track: Vec::new(),
             trunk: (trunk, trunk_centre),
             rest_scale,
+            height,
         }
     }
 
@@ -462,7 +489,11 @@ impl Registrar {
 
     /// Replaces the configuration (takes effect on the next frame).
     pub fn set_config(&mut self, cfg: RegisterConfig) {
-        self.rest_scale = subject_scale(&self.basis, &cfg);
+        if cfg.subject_height_m != self.cfg.subject_height_m {
+            self.rest_scale = subject_scale(&self.basis, &cfg);
+            self.height =
+                (cfg.subject_height_m == SubjectHeight::Estimate).then(HeightEstimate::default);
+        }
         self.cfg = cfg;
         self.buffers.track_visibility = None;
     }
@@ -505,8 +536,20 @@ impl Registrar {
             .map(|l| &l.vertices[..])
     }
 
+    /// The subject's height the regularisers measure against (metres) and whether it is
+    /// settled: a given height is; an estimate is once [`super::height::HEIGHT_FRAMES`] full-body
+    /// frames were seen. `None`: the template's.
+    pub fn subject_height(&self) -> Option<(f32, bool)> {
+        match (&self.height, self.cfg.subject_height_m) {
+            (_, SubjectHeight::Known(h)) => Some((h, true)),
+            (Some(est), _) => est.current().map(|h| (h, est.settled().is_some())),
+            _ => None,
+        }
+    }
+
     /// Forgets the track: the next frame cold-starts.
     pub fn reset(&mut self) {
+        self.restart_height();
         self.offered = None;
         self.track = None;
         self.prev_track = None;
@@ -581,7 +624,62 @@ impl Registrar {
         f.timings.total_ms = ms(t0);
         out.timings = f.timings;
         self.record_trunk(out);
+        self.estimate_height(scan, out);
         self.last = Some(Arc::new(out.clone()));
+    }
+
+    /// `subject_height_m = "estimate"`: a good frame's fit adds to the height estimate and
+    /// the regularisers' rest scale follows it until it settles.
+    fn estimate_height(&mut self, scan: &Scan, out: &mut RegistrationResult) {
+        if out.state == Some(TrackState::Lost) {
+            self.restart_height();
+        }
+        let Some(est) = &mut self.height else {
+            self.report_height(out);
+            return;
+        };
+        if out.quality.bad || est.settled().is_some() {
+            self.report_height(out);
+            return;
+        }
+        let t = Instant::now();
+        if let Some(h) = est.observe(&self.triangles, &scan.points, &out.scan_to_template) {
+            let template = template_height(&self.basis);
+            if template > 0.0 {
+                self.rest_scale = Some(h / template);
+            }
+            if let (Some(held), Some(fit)) = (est.settled(), est.last_fit()) {
+                let p = &fit.params;
+                tracing::info!(
+                    "subject height settled at {held:.3} m over {} full-body frames (last frame's body: gender {:.2}, age {:.2}, weight {:.2}, height {:.2})",
+                    est.frames(),
+                    p.gender,
+                    p.age,
+                    p.weight,
+                    p.height
+                );
+            }
+        }
+        out.timings.height_ms = ms(t);
+        out.timings.total_ms += out.timings.height_ms;
+        self.report_height(out);
+    }
+
+    fn report_height(&self, out: &mut RegistrationResult) {
+        let h = self.subject_height();
+        out.subject_height_m = h.map(|h| h.0);
+        out.subject_height_settled = h.is_some_and(|h| h.1);
+    }
+
+    /// A new track may be a new subject: its height is estimated afresh.
+    fn restart_height(&mut self) {
+        if let Some(est) = &mut self.height {
+            if est.frames() > 0 {
+                tracing::info!("subject height: the track was lost; estimating it afresh");
+            }
+            est.restart();
+            self.rest_scale = None;
+        }
     }
 
     /// An empty or tiny scan: keep everything, report the previous frame's result.
@@ -850,7 +948,9 @@ pub fn template_height(basis: &Basis) -> f32 {
 /// template's, the same at every node (docs/experiments/body-shape.md: a reference in the
 /// subject's whole shape, node by node, measured worse).
 fn subject_scale(basis: &Basis, cfg: &RegisterConfig) -> Option<f32> {
-    let height = cfg.subject_height_m?;
+    let SubjectHeight::Known(height) = cfg.subject_height_m else {
+        return None;
+    };
     let template = template_height(basis);
     (template > 0.0).then(|| height / template)
 }

@@ -139,6 +139,10 @@ pub fn build(
         ("tracking_state", state_code(r.state)),
         ("latency_ms/register", r.timings.total_ms as f64),
     ];
+    let mut scalars = scalars;
+    if let Some(h) = r.subject_height_m {
+        scalars.push(("subject_height_m", h as f64));
+    }
     RegistrationLog {
         template_static,
         template_positions,

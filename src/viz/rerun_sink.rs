@@ -80,6 +80,8 @@ pub struct RerunSink {
     template: Option<TemplateViz>,
     template_logged: bool,
     last_state: Option<TrackState>,
+    /// The last frame's subject height was settled (a log line when it settles).
+    height_settled: bool,
     /// Several people: the ids whose static template parts were logged.
     people_logged: std::collections::BTreeSet<u32>,
     /// Keeps the web-viewer HTTP server alive while the sink lives.
@@ -194,6 +196,7 @@ impl RerunSink {
             template: None,
             template_logged: false,
             last_state: None,
+            height_settled: false,
             people_logged: Default::default(),
             _web: web,
         })
@@ -257,6 +260,19 @@ impl RerunSink {
             self.scalar(name, *v);
         }
         self.log_state_change(r);
+        if r.subject_height_settled && !self.height_settled {
+            if let Some(h) = r.subject_height_m {
+                let res = self.rec.log(
+                    ent::LOG,
+                    &rerun::TextLog::new(format!(
+                        "subject height settled at {h:.3} m: the regularisers measure from the template scaled to it"
+                    ))
+                    .with_level(rerun::TextLogLevel::INFO),
+                );
+                self.check(res);
+            }
+        }
+        self.height_settled = r.subject_height_settled;
         if r.redetected {
             let res = self.rec.log(
                 ent::LOG,

@@ -71,18 +71,23 @@ fn a_tall_subject_is_tracked_better_with_its_height() {
     );
 }
 
-#[test]
-fn an_implausible_height_is_refused_by_name() {
+/// The error `eval --subject-height VALUE` fails with.
+fn refused(value: &str) -> String {
     let o = deformstream(&[
         "eval",
         common::recording("arms").to_str().unwrap(),
         "--frames",
         "1",
         "--subject-height",
-        "17.5",
+        value,
     ]);
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "--subject-height {value} was accepted");
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn an_implausible_height_is_refused_by_name() {
+    let err = refused("17.5");
     assert!(
         err.contains("--subject-height 17.5") && err.contains("1.0 to 2.5"),
         "{err}"
@@ -169,15 +174,6 @@ fn from_the_upper_body_the_height_stays_the_templates() {
 
 #[test]
 fn a_height_that_is_neither_a_number_nor_estimate_is_refused() {
-    let o = deformstream(&[
-        "eval",
-        common::recording("arms").to_str().unwrap(),
-        "--frames",
-        "1",
-        "--subject-height",
-        "tall",
-    ]);
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = refused("tall");
     assert!(err.contains("estimate") && err.contains("tall"), "{err}");
 }

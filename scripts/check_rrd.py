@@ -233,6 +233,27 @@ def check_eye(path):
     print(f"check_rrd: eye ok: the 3D view opens at {pos} looking at {target}")
 
 
+def check_height(path, height):
+    """The subject's height (`--subject-height estimate`): a `metrics/subject_height_m` scalar
+    whose last value is within 3 cm of `height`, and a log line when it settled."""
+    import rerun as rr
+
+    store = rr.experimental.RrdReader(str(path)).stream().collect()
+    m = store.reader(index="frame", contents="/metrics/subject_height_m").to_pandas()
+    col = "/metrics/subject_height_m:Scalars:scalars"
+    values = [float(v[0]) for v in m[col] if v is not None] if col in m.columns else []
+    if not values:
+        fail(f"{path}: no {col} values")
+    if abs(values[-1] - height) > 0.03:
+        fail(f"{path}: the last subject height is {values[-1]:.3f} m, expected {height} ± 0.03")
+    log = store.reader(index="frame", contents="/log").to_pandas()
+    text = [str(v[0]) for c in log.columns if c.endswith("TextLog:text") for v in log[c] if v is not None]
+    settled = [t for t in text if t.startswith("subject height settled at")]
+    if not settled:
+        fail(f"{path}: no log line says the subject height settled (log: {text[:5]})")
+    print(f"check_rrd: height ok: {values[-1]:.3f} m over {len(values)} frames; log: {settled[0]}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("rrd", type=Path)
@@ -242,6 +263,7 @@ def main():
     ap.add_argument("--registration", action="store_true",
                     help="also require the registration entities (template, nodes, correspondences, metrics)")
     ap.add_argument("--people", type=int, help="several people: this many track ids, each in its subtree")
+    ap.add_argument("--height", type=float, help="the subject's true height, metres: the estimate must be logged near it")
     ap.add_argument("--screenshot", type=Path, help="render with the real viewer into this PNG")
     ap.add_argument("--min-coloured", type=float, default=0.005,
                     help="minimum fraction of the 3D view covered by coloured points")
@@ -258,6 +280,8 @@ def main():
     if args.registration:
         check_registration(args.rrd, args.frames)
     check_eye(args.rrd)
+    if args.height is not None:
+        check_height(args.rrd, args.height)
     if args.screenshot:
         rerun_bin = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
         screenshot(args.rrd, args.screenshot, rerun_bin)

@@ -162,6 +162,53 @@ fn a_tall_and_a_short_subject_converge_to_their_heights() {
 }
 
 #[test]
+fn the_estimate_reaches_the_run_summary_and_the_viewer() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = full_body(dir.path(), "tall", 34);
+    let (rrd, json) = (dir.path().join("tall.rrd"), dir.path().join("run.json"));
+    succeed(&[
+        "run",
+        rec.to_str().unwrap(),
+        "--subject-height",
+        "estimate",
+        "--no-images",
+        "-q",
+        "--viewer",
+        "save",
+        rrd.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let h = read_json(&json)["subject_height_m"]
+        .as_f64()
+        .expect("no height in the run summary");
+    assert!((h - 1.876).abs() < 0.03, "run summary: {h:.3} m");
+    // The real client reads the stream back: the scalar and the log line when it settled.
+    let Some(python) = common::project_python() else {
+        return;
+    };
+    let check = std::process::Command::new(&python)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_rrd.py"))
+        .arg(&rrd)
+        .args([
+            "--frames",
+            "34",
+            "--require",
+            "/world/scan",
+            "--height",
+            "1.876",
+        ])
+        .output()
+        .unwrap();
+    let report = String::from_utf8_lossy(&check.stdout);
+    assert!(
+        check.status.success() && report.contains("height ok"),
+        "{report}{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+}
+
+#[test]
 fn from_the_upper_body_the_height_stays_the_templates() {
     // The shipped `arms` recording is cut at the knees: no shin, no estimate.
     let dir = tempfile::tempdir().unwrap();

@@ -208,6 +208,66 @@ fn the_estimate_reaches_the_run_summary_and_the_viewer() {
     );
 }
 
+/// One recording of `parts` played back to back (the first `n` frames of each), without
+/// ground truth: the RGB-D frames renamed to new timestamps 1/30 s apart.
+fn splice(out: &Path, parts: &[(&Path, usize)]) {
+    for sub in ["rgb", "depth"] {
+        std::fs::create_dir_all(out.join(sub)).unwrap();
+    }
+    std::fs::copy(parts[0].0.join("camera.toml"), out.join("camera.toml")).unwrap();
+    let mut list = String::new();
+    let mut k = 0;
+    for (rec, n) in parts {
+        let text = std::fs::read_to_string(rec.join("associations.txt")).unwrap();
+        for line in text.lines().filter(|l| !l.starts_with('#')).take(*n) {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            let t = format!("{:.6}", k as f64 / 30.0);
+            std::fs::copy(rec.join(f[1]), out.join(format!("rgb/{t}.png"))).unwrap();
+            std::fs::copy(rec.join(f[3]), out.join(format!("depth/{t}.png"))).unwrap();
+            list.push_str(&format!("{t} rgb/{t}.png {t} depth/{t}.png\n"));
+            k += 1;
+        }
+    }
+    std::fs::write(out.join("associations.txt"), list).unwrap();
+}
+
+#[test]
+fn a_new_subject_in_the_same_track_gets_a_new_estimate() {
+    // A tall subject, then a short one stepping into its place: the track is not lost, so
+    // the settled height's checks (every 15 frames, three in a row 5 cm off) restart it.
+    let dir = tempfile::tempdir().unwrap();
+    let tall = full_body(dir.path(), "tall", 40);
+    let short = full_body(dir.path(), "short", 80);
+    let rec = dir.path().join("spliced");
+    splice(&rec, &[(&tall, 40), (&short, 80)]);
+    let json = dir.path().join("spliced.json");
+    succeed(&[
+        "eval",
+        rec.to_str().unwrap(),
+        "--modes",
+        "warm",
+        "--subject-height",
+        "estimate",
+        "--json",
+        json.to_str().unwrap(),
+        "-q",
+    ]);
+    let frames = read_json(&json)["modes"][0]["per_frame"].clone();
+    let at = |i: usize| frames[i]["subject_height_m"].as_f64();
+    println!(
+        "height at frame 39: {:?}, at the end: {:?}",
+        at(39),
+        at(119)
+    );
+    let first = at(39).expect("no height for the first subject");
+    assert!((first - 1.876).abs() < 0.03, "first subject: {first:.3} m");
+    let second = at(119).expect("no height for the second subject");
+    assert!(
+        (second - 1.513).abs() < 0.03,
+        "second subject: {second:.3} m"
+    );
+}
+
 #[test]
 fn from_the_upper_body_the_height_stays_the_templates() {
     // The shipped `arms` recording is cut at the knees: no shin, no estimate.

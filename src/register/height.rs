@@ -13,9 +13,12 @@
 //! Two details carry the method:
 //! - The residual is measured in the shape's own units (divided by its scale squared). The
 //!   matches are noisy along the surface, and a least-squares fit of noisy points shrinks
-//!   them: the plain residual picked bodies 1–3 cm too short on every body measured.
+//!   them: the plain residual picked bodies up to 3 cm too short on nearly every body measured.
 //! - Only frames that see the legs count (a thigh and a shin): from the upper body the height
 //!   is a guess, so it stays the template's.
+//!
+//! A settled height is checked now and then ([`HeightEstimate::check`]): another subject can
+//! step into a track without it being lost.
 
 use std::sync::OnceLock;
 
@@ -28,6 +31,14 @@ use crate::body::{BodyModel, ShapeParams, NUM_BONES};
 
 /// Full-body frames whose median height is held for the track.
 pub const HEIGHT_FRAMES: usize = 30;
+
+/// A settled height is measured again every this many good frames ([`HeightEstimate::check`]).
+pub const CHECK_EVERY: usize = 15;
+/// A check disagrees when it differs from the held height by more than this (metres): the
+/// estimates of one body move by 1–2 cm from frame to frame, two adults by far more.
+pub const NEW_SUBJECT_M: f32 = 0.05;
+/// Disagreeing checks in a row that mean another subject.
+pub const CHECKS_TO_RESTART: usize = 3;
 
 /// A scan point further than this from the fitted template is not used (metres).
 const MATCH_GATE_M: f32 = 0.03;
@@ -205,6 +216,10 @@ pub fn fit_shape(
 #[derive(Clone, Debug, Default)]
 pub struct HeightEstimate {
     heights: Vec<f32>,
+    /// Good frames since the last check (settled only).
+    since_check: usize,
+    /// Checks in a row that disagreed with the held height.
+    disagreeing: usize,
     last: Option<ShapeFit>,
     settled: Option<f32>,
 }
@@ -231,6 +246,37 @@ impl HeightEstimate {
             self.settled = Some(h);
         }
         Some(h)
+    }
+
+    /// Once settled, every [`CHECK_EVERY`]th good frame measures the body again. When
+    /// [`CHECKS_TO_RESTART`] checks in a row disagree with the held height by more than
+    /// [`NEW_SUBJECT_M`], another subject is in the track (a person swapped in without the
+    /// track being lost): returns that last measurement, and the caller restarts.
+    pub fn check(
+        &mut self,
+        triangles: &[[u32; 3]],
+        points: &[Vec3],
+        hits: &[SurfaceHit],
+    ) -> Option<f32> {
+        let held = self.settled?;
+        self.since_check += 1;
+        if self.since_check < CHECK_EVERY {
+            return None;
+        }
+        let start = self
+            .last
+            .as_ref()
+            .map(|f| f.params.clone())
+            .unwrap_or_default();
+        let fit = fit_shape(triangles, points, hits, &start, false)?;
+        self.since_check = 0;
+        let h = fit.height_m;
+        self.disagreeing = if (h - held).abs() > NEW_SUBJECT_M {
+            self.disagreeing + 1
+        } else {
+            0
+        };
+        (self.disagreeing >= CHECKS_TO_RESTART).then_some(h)
     }
 
     /// The median of the frames' heights so far.

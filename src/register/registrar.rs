@@ -638,11 +638,24 @@ impl Registrar {
             self.report_height(out);
             return;
         };
-        if out.quality.bad || est.settled().is_some() {
+        if out.quality.bad {
             self.report_height(out);
             return;
         }
         let t = Instant::now();
+        if let Some(held) = est.settled() {
+            if let Some(now) = est.check(&self.triangles, &scan.points, &out.scan_to_template) {
+                tracing::info!(
+                    "subject height: the body measures {now:.3} m, not the {held:.3} m it settled at, three checks in a row: another subject? estimating afresh"
+                );
+                est.restart();
+                self.rest_scale = None;
+            }
+            out.timings.height_ms = ms(t);
+            out.timings.total_ms += out.timings.height_ms;
+            self.report_height(out);
+            return;
+        }
         if let Some(h) = est.observe(&self.triangles, &scan.points, &out.scan_to_template) {
             let template = template_height(&self.basis);
             if template > 0.0 {

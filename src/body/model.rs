@@ -84,6 +84,14 @@ impl BodyModel {
         Self::from_bytes(DEFAULT_ASSET)
     }
 
+    /// The committed asset, decoded once per process and shared (the registrar's height
+    /// estimate and the ground-truth helpers read it; a second copy would only cost memory).
+    pub fn shared_default() -> Result<&'static Self, &'static BodyError> {
+        static DEFAULT: std::sync::OnceLock<Result<BodyModel, BodyError>> =
+            std::sync::OnceLock::new();
+        DEFAULT.get_or_init(Self::load_default).as_ref()
+    }
+
     /// Loads an asset file written by `deformstream body build`.
     pub fn load(path: &Path) -> Result<Self, BodyError> {
         let bytes = std::fs::read(path).map_err(|source| BodyError::Io {

@@ -91,14 +91,10 @@ pub fn ground_truth_template_vertices(
 ) -> Result<Vec<Vec3>, crate::synth::groundtruth::GtError> {
     use crate::body::{BodyModel, Pose, ShapeParams};
     use crate::synth::groundtruth::{read_frame_gt, read_meta, GtError};
-    static BODY: std::sync::OnceLock<Option<BodyModel>> = std::sync::OnceLock::new();
-    let body = BODY
-        .get_or_init(|| BodyModel::load_default().ok())
-        .as_ref()
-        .ok_or_else(|| GtError::Format {
-            path: recording.to_path_buf(),
-            message: "the shipped body asset does not load".into(),
-        })?;
+    let body = BodyModel::shared_default().map_err(|_| GtError::Format {
+        path: recording.to_path_buf(),
+        message: "the shipped body asset does not load".into(),
+    })?;
     let meta = read_meta(recording)?;
     let gt = read_frame_gt(recording, index as u32)?;
     let shaped = body.shape(&ShapeParams::parse(&meta.shape).unwrap_or_default());

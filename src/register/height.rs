@@ -47,7 +47,7 @@ const MIN_BONE_POINTS: usize = 30;
 
 /// The default body model and the dominant bone of every template vertex (loaded once).
 struct Bones {
-    model: BodyModel,
+    model: &'static BodyModel,
     dominant: Vec<u8>,
     /// The default shape's standing height (the template's), metres.
     height: f32,
@@ -57,7 +57,7 @@ fn bones() -> Option<&'static Bones> {
     static BONES: OnceLock<Option<Bones>> = OnceLock::new();
     BONES
         .get_or_init(|| {
-            let model = match BodyModel::load_default() {
+            let model = match BodyModel::shared_default() {
                 Ok(m) => m,
                 Err(e) => {
                     tracing::warn!(
@@ -137,22 +137,25 @@ pub fn fit_shape(
         return None;
     }
     matches.retain(|m| count[m.0] >= MIN_BONE_POINTS);
-    let mut verts = Vec::new();
+    // Buffers reused by every shape the search tries: its template vertices and the matched
+    // points' rest positions on it.
+    let (mut verts, mut rest) = (Vec::new(), Vec::with_capacity(matches.len()));
     let mut cost = |p: &ShapeParams| -> (f64, f32) {
         let body = b.model.shape(p);
         b.model.template().gather(&body.rest.vertices, &mut verts);
-        let at = |t: &[u32; 3], w: &[f32; 3]| {
+        rest.clear();
+        rest.extend(matches.iter().map(|(_, t, w, _)| {
             verts[t[0] as usize] * w[0] + verts[t[1] as usize] * w[1] + verts[t[2] as usize] * w[2]
-        };
-        let mut acc = vec![ProcrustesAcc::default(); NUM_BONES];
-        for (k, t, w, p) in &matches {
-            acc[*k].add(at(t, w), *p, 1.0);
+        }));
+        let mut acc: [ProcrustesAcc; NUM_BONES] = std::array::from_fn(|_| ProcrustesAcc::default());
+        for ((k, _, _, p), x) in matches.iter().zip(&rest) {
+            acc[*k].add(*x, *p, 1.0);
         }
-        let poses: Vec<_> = acc.iter().map(|a| a.solve(false, 1.0)).collect();
+        let poses = acc.each_ref().map(|a| a.solve(false, 1.0));
         let mut res = 0.0f64;
-        for (k, t, w, p) in &matches {
+        for ((k, _, _, p), x) in matches.iter().zip(&rest) {
             if let Some(pose) = &poses[*k] {
-                res += (pose.apply(at(t, w)) - *p).length_squared() as f64;
+                res += (pose.apply(*x) - *p).length_squared() as f64;
             }
         }
         let h = body.height();
@@ -279,10 +282,10 @@ impl HeightEstimate {
         (self.disagreeing >= CHECKS_TO_RESTART).then_some(h)
     }
 
-    /// The median of the frames' heights so far.
+    /// The held height once settled, else the median of the frames' heights so far.
     pub fn current(&self) -> Option<f32> {
-        if self.heights.is_empty() {
-            return None;
+        if self.settled.is_some() || self.heights.is_empty() {
+            return self.settled;
         }
         let mut h = self.heights.clone();
         h.sort_by(f32::total_cmp);
